@@ -3,6 +3,8 @@
 import json
 import sys
 
+from hopperlab.errors import InputError
+
 __all__ = ["register", "cmd_run", "cmd_sweep", "cmd_analyze"]
 
 
@@ -27,6 +29,8 @@ def register(subparsers):
     sw.add_argument("--workers", type=int, default=None, help="local processes or LocalCluster workers")
     sw.add_argument("--scheduler", metavar="ADDR", help="address of a running dask scheduler (tcp://host:port)")
     sw.add_argument("--no-progress", action="store_true")
+    sw.add_argument("--wall-time", type=float, metavar="SECONDS", default=None,
+                    help="stop every replica, checkpointed, this long from now (continue with the same command)")
     sw.set_defaults(func=cmd_sweep)
     an = sub.add_parser("analyze", help="clog structure from snapshots: rho(r,z), clog location, wall layers")
     an.add_argument("run", metavar="RUN", help="run directory written by 'sim run'")
@@ -55,13 +59,16 @@ def cmd_run(args):
 def cmd_sweep(args):
     from hopperlab.sim.sweep import load_sweep, run_sweep
 
+    if args.wall_time is not None and not args.wall_time > 0:
+        raise InputError(f"--wall-time must be a positive number of seconds, got {args.wall_time!r}")
     sweep = load_sweep(args.sweep)
     defaults = sweep.get("executor") or {}
     executor = args.executor or defaults.get("kind", "local")
     workers = args.workers if args.workers is not None else defaults.get("workers")
     scheduler = args.scheduler or defaults.get("scheduler")
+    print(f"hopperlab: sweep: one release height for every point: {sweep['release_height_d']:g} d", file=sys.stderr)
     index = run_sweep(sweep, args.out, executor=executor, workers=workers, scheduler=scheduler,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, wall_time_s=args.wall_time)
     done = sum(r["state"] == "complete" for r in index)
     cpu = sum(r.get("cpu_s") or 0.0 for r in index)
     print(json.dumps({"out": str(args.out), "replicas": len(index), "complete": done, "cpu_s": round(cpu, 1),

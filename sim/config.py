@@ -12,8 +12,10 @@ The paper's contact law (Methods, "Simulation") is
 ``F = sqrt(d delta / 4) [k_n delta n - m_eff gamma_n v_n - k_t Δs_t - m_eff gamma_t v_t]``
 with the prefactor ``sqrt(d delta / 4)`` dimensionless (δ in units of d, d = 1) and the constants
 given in SI: k_n = 7e4 N/m, k_t = 9e4 N/m, gamma_n = 8e5 1/s, gamma_t = gamma_n / 2,
-dt = 3.2e-6 s. This is exactly LAMMPS's ``gran/hertz/history`` (``sqrt(delta R_eff)`` with
-``R_eff = d/4`` for two grains). With the grain's diameter and density from the config they map
+dt = 3.2e-6 s. This is LAMMPS's ``granular`` model ``hertz`` + ``damping viscoelastic`` +
+``tangential mindlin`` (``sqrt(delta R_eff)`` with ``R_eff = d/4`` for two grains; identical to the
+classic ``gran/hertz/history``), used for the walls too (:func:`hopperlab.sim.deck.contact_model`).
+With the grain's diameter and density from the config they map
 to reduced units as
 
 * ``k_red = k_SI * d / (m g)``          (force per unit overlap, in m g / d),
@@ -22,8 +24,12 @@ to reduced units as
 
 For glass grains of d = 2.5 mm, 2500 kg/m³ (the bench's grains, the default):
 m g / d = 0.0803 N/m, tau = 15.96 ms, so k_n = 8.7e5 m g/d, k_t = 1.12e6 m g/d,
-gamma_n = 1.28e4 / tau and dt = 2.0e-4 tau. ``limit_damping`` is set so the viscous term never
-turns a separating contact cohesive.
+gamma_n = 1.28e4 / tau and dt = 2.0e-4 tau. ``limit_damping`` is set on every surface so the
+viscous term never turns a separating contact cohesive.
+
+``contacts.preset`` names the preset whose constants are used unchanged; a config that overrides
+any of them is recorded as ``custom`` with every constant (so run.json never claims a preset it
+did not use).
 
 Every output is converted back to physical units (seconds, grams) with the same d, density, g.
 
@@ -32,11 +38,16 @@ Protocol keys (times in tau, speeds in sqrt(g d), lengths in d)
 ``discharges``          genuine discharges to simulate (the start-up one comes on top)
 ``max_sim_time_s``,     optional limits; the discharge in progress is then written censored
 ``max_wall_time_s``
-``release_height_d``    a release moves every grain below it to the top (default clears the obstacle)
+``release_height_d``    a release moves every grain below it to the top (default clears the obstacle;
+                        a sweep sets one for all its points, see :mod:`hopperlab.sim.sweep`)
 ``check_interval_tau``  LAMMPS runs this long between the loop's checks (0.05)
 ``clog_quiet_tau``      a clog needs no grain in the outlet (z < 0) for this long (0.5) ...
 ``clog_speed``          ... and every grain below the release height slower than this (0.02);
                         looser thresholds (0.1, 0.2) were seen to declare pauses that flowed again
+``clog_patience_tau``   ... or no grain in the outlet for this long (20), whatever still moves: a
+                        grain can roll round the cone wall for tens of tau (the law has no rolling
+                        resistance) without touching the arch. Shorter is wrong: an arch grain can
+                        take ~10 tau to roll over the outlet's rim and out (seen at 5 tau)
 ``settle_tau``          the closed bed settles at least this long before opening (3)
 ``checkpoint_every``    LAMMPS restart + loop state every this many discharges (1)
 ``snapshots``           write a snapshot at every clog (true)
@@ -49,7 +60,7 @@ from copy import deepcopy
 from hopperlab.errors import ConfigError
 from hopperlab.fileio import load_toml
 
-__all__ = ["DEFAULTS", "PRESETS", "G_M_S2", "load_config", "validate_config", "default_release_height",
+__all__ = ["DEFAULTS", "PRESETS", "CONTACT_KEYS", "CUSTOM", "G_M_S2", "load_config", "validate_config", "default_release_height",
            "reduced_units"]
 
 G_M_S2 = 9.80665
@@ -59,6 +70,11 @@ PRESETS = {
     "paper": {"kn_N_m": 7.0e4, "kt_N_m": 9.0e4, "gamma_n_per_s": 8.0e5, "gamma_t_per_s": 4.0e5,
               "timestep_s": 3.2e-6},
 }
+#: The contact constants a preset sets (SI).
+CONTACT_KEYS = tuple(PRESETS["paper"])
+#: ``contacts.preset`` of a config whose constants are not one preset's, unchanged: run.json
+#: then names no preset, and every constant is in the config.
+CUSTOM = "custom"
 
 DEFAULTS = {
     "geometry": {
@@ -96,6 +112,7 @@ DEFAULTS = {
         "check_interval_tau": 0.05,
         "clog_quiet_tau": 0.5,
         "clog_speed": 0.02,
+        "clog_patience_tau": 20.0,
         "max_flow_tau": None,
         "settle_tau": 3.0,
         "checkpoint_every": 1,
@@ -103,7 +120,7 @@ DEFAULTS = {
     },
 }
 
-_CHOICES = {("geometry", "obstacle"): ("none", "sphere", "rod"), ("contacts", "preset"): tuple(PRESETS)}
+_CHOICES = {("geometry", "obstacle"): ("none", "sphere", "rod"), ("contacts", "preset"): (*PRESETS, CUSTOM)}
 _STRINGS = {("grains", "material")}
 _INTS = {("grains", "count"), ("protocol", "discharges"), ("protocol", "seed"), ("protocol", "checkpoint_every")}
 _BOOLS = {("protocol", "snapshots")}
@@ -133,6 +150,7 @@ _RANGES = {
     ("protocol", "check_interval_tau"): (0.0, False),
     ("protocol", "clog_quiet_tau"): (0.0, False),
     ("protocol", "clog_speed"): (0.0, False),
+    ("protocol", "clog_patience_tau"): (0.0, False),
     ("protocol", "max_flow_tau"): (0.0, False),
     ("protocol", "settle_tau"): (0.0, True),
     ("protocol", "checkpoint_every"): (1, True),
@@ -212,13 +230,11 @@ def _check_consistency(cfg, where):
             raise ConfigError(f"{where}: geometry.obstacle_diameter_d leaves no room to the wall")
         if geo["obstacle_height_d"] <= 0:
             raise ConfigError(f"{where}: geometry.obstacle_height_d must be > 0 (above the outlet)")
+    if cfg["protocol"]["clog_patience_tau"] < cfg["protocol"]["clog_quiet_tau"]:
+        raise ConfigError(f"{where}: protocol.clog_patience_tau must be >= protocol.clog_quiet_tau")
     if cfg["grains"]["polydispersity"] >= 0.5:
         raise ConfigError(f"{where}: grains.polydispersity must be < 0.5, got {cfg['grains']['polydispersity']!r}")
-    contacts = cfg["contacts"]
-    preset = PRESETS[contacts["preset"]]
-    for key, value in preset.items():
-        if contacts[key] is None:
-            contacts[key] = value
+    _resolve_preset(cfg["contacts"], where)
     proto = cfg["protocol"]
     if proto["release_height_d"] is None:
         proto["release_height_d"] = default_release_height(geo)
@@ -227,6 +243,24 @@ def _check_consistency(cfg, where):
                           f"(>= obstacle_height_d + obstacle_diameter_d/2 + 1)")
     elif geo["obstacle"] == "rod" and proto["release_height_d"] < geo["obstacle_height_d"] + 1:
         raise ConfigError(f"{where}: protocol.release_height_d must be >= obstacle_height_d + 1 with a rod")
+
+
+def _resolve_preset(contacts, where):
+    """Fill the contact constants from the preset and name what was used: the preset's name only
+    when its values are used unchanged, ``custom`` otherwise (every constant is then in the config)."""
+    if contacts["preset"] == CUSTOM:
+        missing = [k for k in CONTACT_KEYS if contacts[k] is None]
+        if missing:
+            raise ConfigError(f"{where}: contacts.preset = 'custom' needs contacts.{missing[0]} "
+                              f"(and every one of {', '.join(CONTACT_KEYS)})")
+        return
+    preset = PRESETS[contacts["preset"]]
+    overridden = [k for k in CONTACT_KEYS if contacts[k] is not None and contacts[k] != preset[k]]
+    for key in CONTACT_KEYS:
+        if contacts[key] is None:
+            contacts[key] = preset[key]
+    if overridden:
+        contacts["preset"] = CUSTOM
 
 
 def default_release_height(geometry):

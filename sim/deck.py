@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-__all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "hopper_geometry", "wall_radius", "initial_positions", "deck_commands",
-           "floor_command"]
+__all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "hopper_geometry", "wall_radius",
+           "initial_positions", "contact_model", "wall_fixes", "deck_commands", "floor_command"]
 
 Z_EXIT = -1.0
 Z_BOTTOM = -4.0
@@ -98,19 +98,52 @@ def _outside_obstacle(geo, x, y, z, half):
     return np.ones_like(x, dtype=bool)
 
 
-def _contact_args(units, mu):
-    return (f"hertz/history {units['kn']:.8g} {units['kt']:.8g} {units['gamma_n']:.8g} "
-            f"{units['gamma_t']:.8g} {mu:.8g} 1")
+#: Normal (and with it tangential) damping of a wall relative to the grains' (docs/decisions/0008).
+#: With the paper's law, m_eff δ'' = -sqrt(R_eff δ) (k_n δ + m_eff γ_n δ'), the restitution of a
+#: contact depends only on γ_n R_eff^(1/5) m_eff^(3/5) (k_n)^(-3/5) v^(1/5). A wall is a grain of
+#: infinite mass and radius: R_eff = d/2 and m_eff = m against d/4 and m/2 between two grains, so the
+#: same γ_n would make every wall 2^(4/5) = 1.74 times as dissipative (e = 0.08 against 0.16 for
+#: the soft contacts). Scaling the wall's γ_n by 2^(-4/5) gives walls the grains' restitution at
+#: every impact speed; k_n, k_t, γ_t/γ_n and μ stay the same.
+WALL_DAMPING_FACTOR = 2.0 ** -0.8
+
+#: Wall layouts of :func:`deck_commands`: "analytic" (the default: the floor and the cylinder are
+#: LAMMPS's analytic ``zplane``/``zcylinder`` walls) or "regions" (one ``wall/gran/region`` per
+#: surface, the straightforward deck kept as the speed benchmark's baseline). Same contact law.
+WALL_LAYOUTS = ("analytic", "regions")
 
 
-def deck_commands(cfg, units, geom, *, create_box=True):
+def contact_model(units, mu, *, wall=False):
+    """The paper's contact law as a LAMMPS ``granular`` model (the same words for every surface).
+
+    ``hertz`` + ``damping viscoelastic`` + ``tangential mindlin`` is the law of the Methods,
+    F = sqrt(R_eff δ) [k_n δ n - m_eff γ_n v_n - k_t Δs_t - m_eff γ_t v_t], i.e. LAMMPS's classic
+    ``gran/hertz/history``; ``limit_damping`` keeps a separating contact from pulling. With
+    ``wall=True`` the damping is scaled by :data:`WALL_DAMPING_FACTOR`.
+    """
+    gamma_n = units["gamma_n"] * (WALL_DAMPING_FACTOR if wall else 1.0)
+    x_gamma_t = units["gamma_t"] / units["gamma_n"] if units["gamma_n"] > 0 else 0.0
+    return (f"hertz {units['kn']:.8g} {gamma_n:.8g} tangential mindlin {units['kt']:.8g} {x_gamma_t:.8g} "
+            f"{mu:.8g} damping viscoelastic limit_damping")
+
+
+def wall_fixes(obstacle):
+    """IDs of the wall fixes in :func:`deck_commands`, in the order of the snapshots' ``wall_part``."""
+    return ["wcone", "wcyl"] + (["wobst"] if obstacle != "none" else [])
+
+
+def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic"):
     """LAMMPS commands defining the hopper: box, contacts, walls, obstacle, gravity, integrator.
 
-    Each wall is its own ``fix wall/gran/region`` (a union of regions misbehaves at its edges).
+    Every surface (cone, cylinder, obstacle, and the floor of :func:`floor_command`) is its own
+    granular wall fix with the grains' law (:func:`contact_model`); a union of regions misbehaves
+    at its edges. ``walls`` picks the layout (:data:`WALL_LAYOUTS`).
 
     Atoms are not created here (see :func:`initial_positions`); the closed outlet is
     :func:`floor_command`.
     """
+    if walls not in WALL_LAYOUTS:
+        raise ValueError(f"walls must be one of {WALL_LAYOUTS}, got {walls!r}")
     geo = cfg["geometry"]
     a, big_r, z_cone, z_top, d_max = geom["a"], geom["R"], geom["z_cone"], geom["z_top"], geom["d_max"]
     c = cfg["contacts"]
@@ -128,26 +161,31 @@ def deck_commands(cfg, units, geom, *, create_box=True):
             "create_box 1 box",
         ]
     cmds += [
-        f"pair_style gran/{_contact_args(units, c['mu'])} limit_damping",
-        "pair_coeff * *",
+        "pair_style granular",
+        f"pair_coeff * * {contact_model(units, c['mu'])}",
         f"neighbor {0.2 * d_max:.4g} bin",
         "neigh_modify delay 0 every 1 check yes",
         f"timestep {units['dt']:.8g}",
         f"region cone cone z 0 0 {a / 2:.8g} {big_r:.8g} 0 {z_cone:.8g} side in open 1 open 2",
-        f"region cyl cylinder z 0 0 {big_r:.8g} {z_cone:.8g} {z_top + 10:.8g} side in open 1 open 2",
     ]
+    wall = contact_model(units, c["mu_wall"], wall=True)
+    cmds.append(f"fix wcone all wall/gran/region granular {wall} region cone contacts")
+    if walls == "regions":
+        cmds += [f"region cyl cylinder z 0 0 {big_r:.8g} {z_cone:.8g} {z_top + 10:.8g} side in open 1 open 2",
+                 f"fix wcyl all wall/gran/region granular {wall} region cyl contacts"]
+    else:
+        # Inside the cone a grain is at least 0.58 d from the cylinder's radius, so the analytic
+        # cylinder, which has no lower edge, touches only the grains the region cylinder would.
+        cmds.append(f"fix wcyl all wall/gran granular {wall} zcylinder {big_r:.8g} contacts")
     obstacle = geo["obstacle"]
     if obstacle == "sphere":
         cmds.append(f"region obst sphere 0 0 {geo['obstacle_height_d']:.8g} {geo['obstacle_diameter_d'] / 2:.8g} side out")
     elif obstacle == "rod":
         cmds.append(f"region obst cylinder z 0 0 {geo['obstacle_diameter_d'] / 2:.8g} "
                     f"{geo['obstacle_height_d']:.8g} {z_top + 10:.8g} side out")
-    cmds += [
-        f"fix wcone all wall/gran/region {_contact_args(units, c['mu_wall'])} region cone contacts",
-        f"fix wcyl all wall/gran/region {_contact_args(units, c['mu_wall'])} region cyl contacts",
-    ]
     if obstacle != "none":
-        cmds.append(f"fix wobst all wall/gran/region {_contact_args(units, c['mu_obstacle'])} region obst contacts")
+        cmds.append(f"fix wobst all wall/gran/region granular "
+                    f"{contact_model(units, c['mu_obstacle'], wall=True)} region obst contacts")
     cmds += [
         "fix grav all gravity 1.0 vector 0 0 -1",
         "fix integrate all nve/sphere",
@@ -161,4 +199,4 @@ def deck_commands(cfg, units, geom, *, create_box=True):
 
 def floor_command(cfg, units):
     """The closed outlet: a flat granular wall in the plane z = 0 (``unfix floor`` opens it)."""
-    return f"fix floor all wall/gran {_contact_args(units, cfg['contacts']['mu_wall'])} zplane 0.0 NULL"
+    return f"fix floor all wall/gran granular {contact_model(units, cfg['contacts']['mu_wall'], wall=True)} zplane 0.0 NULL"

@@ -7,7 +7,8 @@ chunks (``protocol.check_interval_tau``) and, between chunks, in Python on the a
   the top, above the free surface, keeping their atom ID and diameter;
 * a clog is declared when no grain has moved in the outlet (z < 0) for ``clog_quiet_tau`` and
   every grain below the release height moves slower than ``clog_speed`` [sqrt(g d)] (a grain
-  at rest with its centre just below the rim belongs to the arch);
+  at rest with its centre just below the rim belongs to the arch), or when none has for
+  ``clog_patience_tau`` whatever still moves above the arch (a grain rolling round the cone);
 * a release moves every grain below ``release_height_d`` to the top (the paper's protocol).
 
 Under ``mpirun -np K`` the grains are spread over K ranks (:mod:`hopperlab.sim.ranks`): every
@@ -33,7 +34,7 @@ from hopperlab.analysis.snapshots import snapshot_path, write_snapshot
 from hopperlab.fileio import atomic_write_json
 from hopperlab.sim.config import reduced_units
 from hopperlab.sim.deck import (DECOMPOSITION, Z_EXIT, deck_commands, floor_command, hopper_geometry, initial_positions,
-                                wall_radius)
+                                wall_fixes, wall_radius)
 from hopperlab.sim.lmp import open_lammps
 from hopperlab.sim.ranks import world
 
@@ -174,9 +175,15 @@ class HopperSim:
             self._reinsert(out)
         if outlet_busy:
             d["t_quiet"] = now
-        if now - d["t_quiet"] < self.cfg["protocol"]["clog_quiet_tau"] - 1e-9:
+        proto = self.cfg["protocol"]
+        quiet = now - d["t_quiet"]
+        if quiet < proto["clog_quiet_tau"] - 1e-9:
             return False
-        return self._max_speed(self.release_height) < self.cfg["protocol"]["clog_speed"]
+        # A grain rolling on a wall is not damped by this law (nor by the paper's: no rolling
+        # resistance), so stillness may never come: an outflux that vanished this long is a clog.
+        if quiet >= proto["clog_patience_tau"] - 1e-9:
+            return True
+        return self._max_speed(self.release_height) < proto["clog_speed"]
 
     def book_steps(self, clogged_at=None):
         """Split the discharge's steps into resettle / flow / detect (``clogged_at`` = end time)."""
@@ -294,8 +301,7 @@ class HopperSim:
         pairs = g(np.asarray(pairs, dtype=float).reshape(-1, 5))
         pids = g(np.asarray(pids, dtype=np.int64).reshape(-1, 2))
         wall_id, wall_part, wall_f = [], [], []
-        fixes = ["wcone", "wcyl"] + (["wobst"] if self.cfg["geometry"]["obstacle"] != "none" else [])
-        for part, fix in enumerate(fixes):
+        for part, fix in enumerate(wall_fixes(self.cfg["geometry"]["obstacle"])):
             arr = lmp.numpy.extract_fix(fix, lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
             # Columns: contact flag, force (3), then the contact point and radius; one row per local grain.
             arr = np.zeros((0, 4)) if arr is None or np.ndim(arr) != 2 else np.asarray(arr)[:len(id_arr)]
@@ -369,9 +375,9 @@ class HopperSim:
         sim = cls(cfg, log_path, ranks)
         sim.lmp.command(DECOMPOSITION)
         sim.lmp.command(f"read_restart {directory / 'restart.lmp'}")
+        # The pair style is given again rather than taken from the restart: LAMMPS's ``granular``
+        # restart was seen to come back with a neighbour cutoff it could not bin, once in four.
         for c in deck_commands(cfg, sim.units, sim.geom, create_box=False):
-            if c.startswith("pair_"):  # pair style and coefficients come from the restart
-                continue
             sim.lmp.command(c)
         # One set-up now lets the fixes take back their per-atom restart data (wall contact
         # histories); until then LAMMPS refuses to migrate atoms, which re-insertion may need.

@@ -29,6 +29,7 @@ Sweep file::
     [axes]                          # "section.key" = list, or {start, stop, num} (linspace)
     "geometry.obstacle_height_d" = [1.5, 2.0, 2.5]
     [[points]]                      # extra points, e.g. the reference without obstacle
+    name = "reference"              # optional: the point's directory is p<i>_<name>
     "geometry.obstacle" = "none"
     [executor]                      # defaults for the command line
     kind = "local"
@@ -54,12 +55,16 @@ import numpy as np
 from hopperlab.errors import ConfigError, InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, load_toml
 
-__all__ = ["load_sweep", "expand_sweep", "replica_state", "run_replica", "open_executor", "run_sweep",
+__all__ = ["load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor", "run_sweep",
            "merge_points", "EXECUTORS"]
 
 EXECUTORS = ("local", "dask", "mpi")
+#: The protocol key a sweep sets once for all its points (:func:`scan_release_height`).
+RELEASE_KEY = "protocol.release_height_d"
 _TOP_KEYS = {"base", "replicas", "discharges_per_point", "seed", "config", "axes", "points", "executor"}
 DONE_FILE = "replica.json"
+#: A replica is not started with less than this left before a sweep's deadline [s].
+_MIN_SLOT_S = 60.0
 
 
 def _set(cfg, dotted, value, where):
@@ -155,31 +160,74 @@ def expand_sweep(sweep):
     names = list(sweep["axes"])
     grids = [_axis_values(n, sweep["axes"][n], where) for n in names]
     combos = [dict(zip(names, values)) for values in itertools.product(*grids)] if names else []
+    names_given = {}
     for extra in sweep["points"]:
         if not isinstance(extra, dict):
             raise ConfigError(f"{where}: each [[points]] entry must be a table")
-        combos.append(dict(extra))
+        extra = dict(extra)
+        label = extra.pop("name", None)
+        if label is not None and (not isinstance(label, str) or not label.replace("_", "").isalnum()):
+            raise ConfigError(f"{where}: a point's name must be letters, digits and '_', got {label!r}")
+        if label is not None:
+            names_given[len(combos)] = label
+        combos.append(extra)
     replicas = sweep["replicas"]
     per_replica = math.ceil(sweep["discharges_per_point"] / replicas)
-    tasks = []
+    points = []
     seen = set()
     for i, params in enumerate(combos):
-        point = f"p{i:03d}_{_slug(params)}"
+        point = f"p{i:03d}_{names_given.get(i) or _slug(params)}"
         if point in seen:
             raise ConfigError(f"{where}: point {params} appears twice")
         seen.add(point)
+        if RELEASE_KEY in params:
+            raise ConfigError(f"{where}: point {point} sets {RELEASE_KEY}: a sweep uses one release height for "
+                              f"every point (set it in [config] or the base config, or leave it to the sweep)")
+        cfg = copy.deepcopy(base)
+        for key, value in params.items():
+            _set(cfg, key, value, where)
+        points.append((i, point, params, cfg))
+    release = scan_release_height(sweep)
+    sweep["release_height_d"] = release
+    tasks = []
+    for i, point, params, cfg in points:
         for r in range(replicas):
-            cfg = copy.deepcopy(base)
-            for key, value in params.items():
-                _set(cfg, key, value, where)
-            _set(cfg, "protocol.seed", sweep["seed"] + 1000 * i + r, where)
-            _set(cfg, "protocol.discharges", per_replica, where)
-            try:
-                full = validate_config(cfg, where=f"{where} (point {point})")
-            except ConfigError:
-                raise
+            cfg_r = copy.deepcopy(cfg)
+            _set(cfg_r, RELEASE_KEY, release, where)
+            _set(cfg_r, "protocol.seed", sweep["seed"] + 1000 * i + r, where)
+            _set(cfg_r, "protocol.discharges", per_replica, where)
+            full = validate_config(cfg_r, where=f"{where} (point {point})")
             tasks.append({"point": point, "replica": r, "params": params, "config": full, "target": per_replica})
     return tasks
+
+
+def scan_release_height(sweep):
+    """The one release height of a sweep [d]: the one its base/[config] sets, else the lowest that
+    clears every point's obstacle (the largest of the points' defaults,
+    :func:`hopperlab.sim.config.default_release_height`), the reference's included.
+
+    The paper's protocol removes the grains below *one fixed height* after every clog, so m(h)/m∞
+    compares like with like only when every point, the reference too, uses the same one.
+    """
+    from hopperlab.sim.config import default_release_height, validate_config
+
+    where = sweep.get("file", "sweep")
+    base = _deep_merge(sweep["base"], sweep["config"])
+    fixed = base.get("protocol", {}).get("release_height_d")
+    names = list(sweep["axes"])
+    grids = [_axis_values(n, sweep["axes"][n], where) for n in names]
+    combos = [dict(zip(names, values)) for values in itertools.product(*grids)] if names else []
+    combos += [{k: v for k, v in extra.items() if k != "name"} for extra in sweep["points"] if isinstance(extra, dict)]
+    heights = []
+    for params in combos:
+        cfg = copy.deepcopy(base)
+        for key, value in params.items():
+            _set(cfg, key, value, where)
+        cfg.setdefault("protocol", {}).pop("release_height_d", None)
+        heights.append(default_release_height(validate_config(cfg, where=where)["geometry"]))
+    if fixed is not None:
+        return fixed  # validate_config refuses it at any point whose obstacle it does not clear
+    return max(heights)
 
 
 def replica_dir(out, task):
@@ -225,8 +273,12 @@ def _exclusive(lock_path):
         fh.close()
 
 
-def run_replica(task, out):
+def run_replica(task, out, deadline=None):
     """Worker function: bring one replica to completion (resuming what a lost worker left).
+
+    With ``deadline`` (a ``time.time()`` value) the replica stops there, checkpointed, and stays
+    partial (its ``protocol.max_wall_time_s`` is the time left, a key a resume may change); one
+    reached after the deadline is not started.
 
     Safe to run twice, concurrently or after a crash: an flock serialises attempts, a finished
     replica returns at once, a checkpointed one resumes, one killed before its first checkpoint
@@ -243,6 +295,14 @@ def run_replica(task, out):
     run_dir = replica_dir(out, task)
     with _exclusive(run_dir.with_name(run_dir.name + ".lock")):
         state, n = replica_state(run_dir, task["target"])
+        left = None if deadline is None else deadline - time.time()
+        if left is not None and left < _MIN_SLOT_S:
+            return {"point": task["point"], "replica": task["replica"], "state": state, "discharges": n,
+                    "cpu_s": _cpu(run_dir), "host": os.uname().nodename, "pid": os.getpid()}
+        if left is not None:
+            task = copy.deepcopy(task)
+            limit = task["config"]["protocol"]["max_wall_time_s"]
+            task["config"]["protocol"]["max_wall_time_s"] = left if limit is None else min(limit, left)
         if state != "complete":
             resume = (run_dir / "checkpoint" / "state.json").exists()
             if not resume and run_dir.exists():
@@ -348,19 +408,23 @@ def _write_index(out, tasks, results):
     atomic_write(Path(out) / "index.csv", buf.getvalue())
 
 
-def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, progress=True):
+def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, progress=True, wall_time_s=None):
     """Run (or continue) a sweep into ``out``; returns the index as a list of per-replica dicts.
 
-    Replicas already complete are not submitted. Each finished replica updates ``index.csv``
-    at once; at the end each point's replicas are merged (:func:`merge_points`).
+    Replicas already complete are not submitted; the others go replica by replica across the
+    points (every point's r0, then every point's r1, ...), so a sweep stopped early has every
+    point at a similar count. Each finished replica updates ``index.csv`` at once; at the end each
+    point's replicas are merged (:func:`merge_points`). With ``wall_time_s`` every replica stops,
+    checkpointed, that long after the call (continue with the same command).
     """
+    deadline = None if wall_time_s is None else time.time() + wall_time_s
     from tqdm import tqdm
 
     tasks = expand_sweep(sweep)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "sweep.json"
-    plan_data = {"file": sweep.get("file"), "tasks": tasks}
+    plan_data = {"file": sweep.get("file"), "release_height_d": sweep["release_height_d"], "tasks": tasks}
     if plan.exists():
         old = json.loads(plan.read_text()).get("tasks")
         if _physics(old) != _physics(tasks):
@@ -380,7 +444,8 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
     if todo:
         t0 = time.monotonic()
         with open_executor(executor, workers, scheduler, (sweep.get("executor") or {}).get("slurm")) as ex:
-            futures = {ex.submit(run_replica, t, str(out)): t for t in todo}
+            todo.sort(key=lambda t: (t["replica"], t["point"]))
+            futures = {ex.submit(run_replica, t, str(out), deadline): t for t in todo}
             from concurrent.futures import as_completed
 
             bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="replica", file=sys.stderr,

@@ -47,7 +47,7 @@ def test_unit_mapping_worked_by_hand():
     ("[grains]\ncount = 10.5\n", "grains.count"),
     ("[grains]\ncolour = 'red'\n", "grains.colour"),
     ("[contacts]\nmu = -0.1\n", "contacts.mu"),
-    ("[contacts]\npreset = 'fast'\n", "contacts.preset"),
+    ("[contacts]\npreset = 'stiff'\n", "contacts.preset"),
     ("[protocol]\ndischarges = 0\n", "protocol.discharges"),
     ("[protocol]\nsnapshots = 1\n", "protocol.snapshots"),
     ("[geometry]\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 4.0\n"
