@@ -24,12 +24,14 @@ __all__ = ["SURFACES", "collision"]
 SURFACES = ("grain", "floor", "cone", "cylinder", "obstacle")
 
 
-def _start(cfg, geom, surface, gap):
-    """(position(s), unit direction of travel) for a grain ``gap`` [d] away from ``surface``."""
+def _start(cfg, geom, surface, gap, offset=0.0):
+    """(position(s), unit direction of travel) for a grain ``gap`` [d] away from ``surface``
+    (two grains ``offset`` [d] apart across their line of travel, for ``"grain"``)."""
     a, big_r, z_cone = geom["a"], geom["R"], geom["z_cone"]
     if surface == "grain":  # on the axis in the cylinder, clear of every wall and obstacle
         z = z_cone + 3.0
-        return [(-0.5 - gap / 2, 0.0, z), (0.5 + gap / 2, 0.0, z)], np.array([1.0, 0.0, 0.0])
+        dx = np.sqrt(max((1.0 + gap) ** 2 - offset**2, 0.0)) / 2
+        return [(-dx, -offset / 2, z), (dx, offset / 2, z)], np.array([1.0, 0.0, 0.0])
     if surface == "floor":
         return [(0.0, 0.0, 0.5 + gap)], np.array([0.0, 0.0, -1.0])
     if surface == "cone":
@@ -49,7 +51,7 @@ def _start(cfg, geom, surface, gap):
     raise ValueError("surface 'obstacle' needs a config with an obstacle")
 
 
-def collision(cfg, surface, speed=1.0, *, walls="analytic", gap=0.02):
+def collision(cfg, surface, speed=1.0, *, walls="analytic", pair="classic", gap=0.02, offset=0.0):
     """Send a grain at ``surface`` with normal speed ``speed`` [sqrt(g d)] in the deck of ``cfg``.
 
     Parameters
@@ -61,27 +63,30 @@ def collision(cfg, surface, speed=1.0, *, walls="analytic", gap=0.02):
         One of :data:`SURFACES`.
     speed : float
         Normal approach speed [sqrt(g d)]; for ``"grain"`` the relative speed of the two grains.
-    walls : str
-        Wall layout of :func:`hopperlab.sim.deck.deck_commands`.
+    walls, pair : str
+        Wall layout and pair style of :func:`hopperlab.sim.deck.deck_commands`.
     gap : float
         Initial distance to contact [d].
+    offset : float
+        For ``"grain"``: impact parameter [d] (0: head-on; > 0 tests the tangential law).
 
     Returns
     -------
     dict
-        ``e``, ``contact_tau`` and ``max_pull`` (see the module docstring), ``steps`` in contact.
+        ``e``, ``contact_tau`` and ``max_pull`` (see the module docstring), ``steps`` in contact,
+        and the grains' final ``v`` and ``omega`` (arrays).
     """
     if surface not in SURFACES:
         raise ValueError(f"surface must be one of {SURFACES}, got {surface!r}")
     units, geom = reduced_units(cfg), hopper_geometry(cfg)
     lmp = open_lammps(None)
     try:
-        for c in deck_commands(cfg, units, geom, walls=walls):
+        for c in deck_commands(cfg, units, geom, walls=walls, pair=pair):
             lmp.command(c)
         if surface == "floor":
             lmp.command(floor_command(cfg, units))
         lmp.command("unfix grav")
-        sites, direction = _start(cfg, geom, surface, gap)
+        sites, direction = _start(cfg, geom, surface, gap, offset)
         n = len(sites)
         lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, [c for s in sites for c in s])
         radius, rmass, v = (lmp.numpy.extract_atom(k)[:n] for k in ("radius", "rmass", "v"))
@@ -110,8 +115,10 @@ def collision(cfg, surface, speed=1.0, *, walls="analytic", gap=0.02):
                 break
         else:
             raise RuntimeError(f"collision with {surface} did not end within {limit} steps")
-        v = lmp.numpy.extract_atom("v")[:n]
+        v = np.array(lmp.numpy.extract_atom("v")[:n])
+        omega = np.array(lmp.numpy.extract_atom("omega")[:n])
         normal_after = float(np.dot(v[0] - v[1], direction)) if n == 2 else float(np.dot(v[0], direction))
-        return {"e": -normal_after / speed, "contact_tau": steps * dt, "max_pull": max_pull, "steps": steps}
+        return {"e": -normal_after / speed, "contact_tau": steps * dt, "max_pull": max_pull, "steps": steps,
+                "v": v, "omega": omega}
     finally:
         lmp.close()

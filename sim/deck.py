@@ -11,8 +11,8 @@ import math
 
 import numpy as np
 
-__all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "hopper_geometry", "wall_radius",
-           "initial_positions", "contact_model", "wall_fixes", "deck_commands", "floor_command"]
+__all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "PAIR_STYLES", "hopper_geometry",
+           "wall_radius", "initial_positions", "contact_model", "pair_commands", "wall_fixes", "deck_commands", "floor_command"]
 
 Z_EXIT = -1.0
 Z_BOTTOM = -4.0
@@ -109,8 +109,13 @@ WALL_DAMPING_FACTOR = 2.0 ** -0.8
 
 #: Wall layouts of :func:`deck_commands`: "analytic" (the default: the floor and the cylinder are
 #: LAMMPS's analytic ``zplane``/``zcylinder`` walls) or "regions" (one ``wall/gran/region`` per
-#: surface, the straightforward deck kept as the speed benchmark's baseline). Same contact law.
+#: surface). Same contact law.
 WALL_LAYOUTS = ("analytic", "regions")
+#: Grain–grain pair styles of :func:`deck_commands`, the same law: "classic" (the default,
+#: ``gran/hertz/history``, 1.6 times as fast) or "granular" (the walls' ``granular`` model).
+#: "regions" + "granular" is the straightforward deck, the speed benchmark's baseline
+#: (``bench/sim.py walls``, docs/decisions/0008).
+PAIR_STYLES = ("classic", "granular")
 
 
 def contact_model(units, mu, *, wall=False):
@@ -127,17 +132,32 @@ def contact_model(units, mu, *, wall=False):
             f"{mu:.8g} damping viscoelastic limit_damping")
 
 
+def pair_commands(units, mu, pair="classic"):
+    """The grain–grain contacts: the law of :func:`contact_model` as ``pair_style``/``pair_coeff``.
+
+    "classic" writes it as LAMMPS's ``gran/hertz/history`` (the same equation: restitution equal to
+    1e-6, tests/test_sim_contacts.py), whose kernel is 1.6 times as fast as the ``granular`` one.
+    """
+    if pair == "granular":
+        return ["pair_style granular", f"pair_coeff * * {contact_model(units, mu)}"]
+    if pair != "classic":
+        raise ValueError(f"pair must be one of {PAIR_STYLES}, got {pair!r}")
+    return [f"pair_style gran/hertz/history {units['kn']:.8g} {units['kt']:.8g} {units['gamma_n']:.8g} "
+            f"{units['gamma_t']:.8g} {mu:.8g} 1 limit_damping", "pair_coeff * *"]
+
+
 def wall_fixes(obstacle):
     """IDs of the wall fixes in :func:`deck_commands`, in the order of the snapshots' ``wall_part``."""
     return ["wcone", "wcyl"] + (["wobst"] if obstacle != "none" else [])
 
 
-def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic"):
+def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic", pair="classic"):
     """LAMMPS commands defining the hopper: box, contacts, walls, obstacle, gravity, integrator.
 
     Every surface (cone, cylinder, obstacle, and the floor of :func:`floor_command`) is its own
     granular wall fix with the grains' law (:func:`contact_model`); a union of regions misbehaves
-    at its edges. ``walls`` picks the layout (:data:`WALL_LAYOUTS`).
+    at its edges. ``walls`` picks the layout (:data:`WALL_LAYOUTS`), ``pair`` the grain–grain
+    pair style (:data:`PAIR_STYLES`).
 
     Atoms are not created here (see :func:`initial_positions`); the closed outlet is
     :func:`floor_command`.
@@ -160,9 +180,8 @@ def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic"):
             f"region box block {-half_box} {half_box} {-half_box} {half_box} {Z_BOTTOM} {z_top:.6g}",
             "create_box 1 box",
         ]
+    cmds += pair_commands(units, c["mu"], pair)
     cmds += [
-        "pair_style granular",
-        f"pair_coeff * * {contact_model(units, c['mu'])}",
         f"neighbor {0.2 * d_max:.4g} bin",
         "neigh_modify delay 0 every 1 check yes",
         f"timestep {units['dt']:.8g}",

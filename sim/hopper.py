@@ -375,8 +375,9 @@ class HopperSim:
         sim = cls(cfg, log_path, ranks)
         sim.lmp.command(DECOMPOSITION)
         sim.lmp.command(f"read_restart {directory / 'restart.lmp'}")
-        # The pair style is given again rather than taken from the restart: LAMMPS's ``granular``
-        # restart was seen to come back with a neighbour cutoff it could not bin, once in four.
+        # The pair style is given again rather than taken from the restart (the config is the one
+        # source of the constants; LAMMPS's ``granular`` pair restart was seen to come back with a
+        # neighbour cutoff it could not bin).
         for c in deck_commands(cfg, sim.units, sim.geom, create_box=False):
             sim.lmp.command(c)
         # One set-up now lets the fixes take back their per-atom restart data (wall contact

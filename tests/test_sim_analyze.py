@@ -52,7 +52,9 @@ def check_snapshots_carry_the_weight(run_dir, discharges, grains=250):
         # Nothing falls through the outlet at a clog: a grain below its plane rests in the arch, on the rim.
         below = s["x"][:, 2] < 0
         assert np.all(s["x"][below, 2] > -0.3) and np.all(np.linalg.norm(s["v"][below], axis=1) < 0.02)
-    assert all(0.9 < r < 1.05 for r in ratios), ratios
+    # The start-up clog (snapshot 0) is caught just after the floor opened, the bed still ringing
+    # on its rebound (the walls no longer stick): a looser bound there.
+    assert 0.85 < ratios[0] < 1.1 and all(0.9 < r < 1.05 for r in ratios[1:]), ratios
     assert min(abs(r - 1) for r in ratios) < 0.02, ratios
     # Net force on a still grain: a fraction of its weight (the bed still rings a little); with the
     # tangential forces of the wrong sign it would be ~1.3 weights.

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from hopperlab.sim.collisions import SURFACES, collision
-from hopperlab.sim.config import reduced_units, validate_config
-from hopperlab.sim.lmp import open_lammps
+from hopperlab.sim.config import validate_config
 
 SOFT = {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_n_per_s": 1.13e5,
         "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5}
@@ -60,33 +59,20 @@ def test_analytic_and_region_walls_are_the_same_wall():
         assert a["e"] == pytest.approx(b["e"], rel=1e-9) and a["steps"] == b["steps"]
 
 
-def _classic_head_on(units, speed):
-    """Two grains with LAMMPS's classic ``gran/hertz/history`` (the paper's equation, written out
-    independently of the ``granular`` model the twin uses): restitution at ``speed``."""
-    lmp = open_lammps(None)
-    try:
-        for c in ["units lj", "atom_style sphere", "boundary f f f", "newton off", "comm_modify vel yes",
-                  "region box block -3 3 -3 3 -3 3", "create_box 1 box",
-                  f"pair_style gran/hertz/history {units['kn']} {units['kt']} {units['gamma_n']} "
-                  f"{units['gamma_t']} 0.5 1 limit_damping", "pair_coeff * *",
-                  "neighbor 0.2 bin", f"timestep {units['dt']}", "fix integrate all nve/sphere"]:
-            lmp.command(c)
-        lmp.create_atoms(2, [1, 2], [1, 1], [-0.52, 0, 0, 0.52, 0, 0])
-        radius, rmass, v = (lmp.numpy.extract_atom(k)[:2] for k in ("radius", "rmass", "v"))
-        radius[:] = 0.5
-        rmass[:] = 1.0
-        v[0] = (speed / 2, 0, 0)
-        v[1] = (-speed / 2, 0, 0)
-        lmp.command(f"run {int(1.0 / units['dt'])}")
-        v = lmp.numpy.extract_atom("v")[:2]
-        return float(v[1, 0] - v[0, 0]) / speed
-    finally:
-        lmp.close()
-
-
 @pytest.mark.parametrize("contacts", [SOFT, {"preset": "paper"}], ids=["soft", "paper"])
-def test_grain_law_is_the_papers_equation(contacts):
+def test_grain_pairs_follow_the_walls_law(contacts):
+    """The deck's fast ``gran/hertz/history`` pair and the ``granular`` model of the walls are one
+    law: head-on to 1e-6, and oblique (the tangential part: Mindlin's history against the classic
+    one, which differ only in how a slipping contact's history is rescaled) to 1 %."""
     cfg = _cfg(contacts)
     for speed in (0.3, 1.0):
-        ours = collision(cfg, "grain", speed, gap=0.04)["e"]  # the classic pair's start: centres 1.04 d apart
-        assert ours == pytest.approx(_classic_head_on(reduced_units(cfg), speed), rel=1e-6)
+        ours = collision(cfg, "grain", speed, pair="classic")
+        walls_law = collision(cfg, "grain", speed, pair="granular")
+        assert ours["e"] == pytest.approx(walls_law["e"], rel=1e-6)
+        assert ours["steps"] == walls_law["steps"]
+    a = collision(cfg, "grain", 1.0, pair="classic", offset=0.4)
+    b = collision(cfg, "grain", 1.0, pair="granular", offset=0.4)
+    assert np.abs(a["omega"]).max() > 0.1  # friction really spun the grains
+    scale = np.abs(b["v"]).max()
+    assert np.abs(a["v"] - b["v"]).max() < 0.01 * scale
+    assert np.abs(a["omega"] - b["omega"]).max() < 0.01 * np.abs(b["omega"]).max()
