@@ -1,8 +1,14 @@
 """Arch heights from imaging-rig runs: ⟨h_clog⟩ against h (paper Fig. 5b) and p(h_clog) per h.
 
 Reads what ``hopperlab rig-hclog RUN`` leaves in a rig run directory: ``rig.json`` (its
-geometry) and ``hclog_by_height.csv`` / ``p_hclog_by_height.csv``. Plain files, so this module
-needs nothing from the acquisition package.
+geometry) and ``hclog_by_height.csv`` / ``p_hclog_by_height.csv`` / ``hclog_images.csv``. Plain
+files, so this module needs nothing from the acquisition package.
+
+Where the arch forms (:func:`arch_zones`): the supplement finds p(h_clog) bimodal below h_pk,
+arches either at the outlet (h_clog ≈ 0) or at the rod tip (h_clog ≈ tip height), and only at
+the outlet above h_pk. Per height we give the share of arches within :data:`ZONE_D` of the
+outlet plane and of the tip, and a test of two modes against one
+(:func:`hopperlab.analysis.stats.bimodality_test`).
 """
 
 import json
@@ -12,9 +18,16 @@ import numpy as np
 import pandas as pd
 
 from hopperlab.analysis import figures
+from hopperlab.analysis.stats import BIMODALITY_BOOT, bimodality_test
 from hopperlab.errors import InputError
 
-__all__ = ["load_arch_run", "plot_arch_heights", "plot_arch_distributions"]
+__all__ = ["ZONE_D", "RESOLUTION_D", "load_arch_run", "arch_zones", "plot_arch_heights", "plot_arch_distributions"]
+
+#: An arch lower than this above the orifice plane is "at the outlet"; one this close to the
+#: rod tip's height is "at the tip" [d].
+ZONE_D = 0.75
+#: Resolution of an arch height [d]: the smallest spread of a mode in the bimodality test.
+RESOLUTION_D = 0.1
 
 _HEIGHT_COLUMNS = ("obstacle_height_d", "n_measured", "mean_h_clog_d", "ci_low_d", "ci_high_d")
 
@@ -26,7 +39,8 @@ def load_arch_run(path):
     -------
     dict
         ``path``, ``geometry`` (from rig.json), ``heights`` (DataFrame of hclog_by_height.csv),
-        ``histograms`` (DataFrame of p_hclog_by_height.csv, or None).
+        ``histograms`` (DataFrame of p_hclog_by_height.csv, or None), ``images`` (DataFrame of
+        hclog_images.csv, or None).
     """
     path = Path(path)
     meta_path, heights_path = path / "rig.json", path / "hclog_by_height.csv"
@@ -49,7 +63,56 @@ def load_arch_run(path):
         raise InputError(f"{heights_path}: missing column(s) {', '.join(missing)}")
     hist_path = path / "p_hclog_by_height.csv"
     hists = pd.read_csv(hist_path) if hist_path.exists() else None
-    return {"path": str(path), "geometry": geometry, "heights": heights, "histograms": hists}
+    images_path = path / "hclog_images.csv"
+    images = pd.read_csv(images_path) if images_path.exists() else None
+    if images is not None:
+        missing = [c for c in ("obstacle_height_d", "tip_height_d", "h_clog_d") if c not in images]
+        if missing:
+            raise InputError(f"{images_path}: missing column(s) {', '.join(missing)}")
+    return {"path": str(path), "geometry": geometry, "heights": heights, "histograms": hists, "images": images}
+
+
+def arch_zones(arch_run, zone_d=ZONE_D, *, n_boot=BIMODALITY_BOOT, seed=0, confidence=0.95):
+    """Per obstacle height: share of arches at the outlet and at the tip, and a bimodality test.
+
+    Parameters
+    ----------
+    arch_run : dict from :func:`load_arch_run` (needs its ``images``)
+    zone_d : float
+        Half-width of the two zones [d]: at the outlet h_clog < zone_d; at the tip
+        |h_clog − tip height| < zone_d (tip height as imaged, h + δh) and not at the outlet.
+    n_boot, seed : int
+        Of :func:`hopperlab.analysis.stats.bimodality_test` (modes no narrower than :data:`RESOLUTION_D`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``obstacle_height_d``, ``tip_height_d``, ``n``, ``share_outlet``, ``share_tip``,
+        ``share_between`` (neither), ``zones_overlap`` (tip closer than 2·zone_d to the outlet:
+        the zones cannot be told apart), ``lr``, ``p_bimodal``, ``mode_low_d``, ``mode_high_d``,
+        ``bimodal`` (p below 1 − confidence); empty without per-image heights.
+    """
+    cols = ["obstacle_height_d", "tip_height_d", "n", "share_outlet", "share_tip", "share_between", "zones_overlap",
+            "lr", "p_bimodal", "mode_low_d", "mode_high_d", "bimodal"]
+    images = arch_run.get("images")
+    if images is None or not len(images):
+        return pd.DataFrame(columns=cols)
+    ok = images[np.isfinite(pd.to_numeric(images["h_clog_d"], errors="coerce"))]
+    rows = []
+    for h, df in ok.groupby("obstacle_height_d", sort=True):
+        x = df["h_clog_d"].to_numpy(float)
+        tip = df["tip_height_d"].to_numpy(float)
+        outlet = x < zone_d
+        at_tip = (np.abs(x - tip) < zone_d) & ~outlet
+        test = bimodality_test(x, RESOLUTION_D, n_boot=n_boot, seed=seed)
+        rows.append({"obstacle_height_d": float(h), "tip_height_d": float(tip.mean()), "n": int(x.size),
+                     "share_outlet": float(outlet.mean()), "share_tip": float(at_tip.mean()),
+                     "share_between": float(1 - outlet.mean() - at_tip.mean()),
+                     "zones_overlap": bool(tip.mean() < 2 * zone_d), "lr": test["lr"], "p_bimodal": test["p"],
+                     "mode_low_d": None if test["modes"] is None else test["modes"][0],
+                     "mode_high_d": None if test["modes"] is None else test["modes"][1],
+                     "bimodal": test["p"] is not None and test["p"] < 1 - confidence})
+    return pd.DataFrame(rows, columns=cols)
 
 
 def plot_arch_heights(arch_runs, peaks, out_png):

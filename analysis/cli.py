@@ -17,14 +17,19 @@ def register(sub):
                        description="Normalise runs by a reference (no obstacle) along a parameter; write "
                                    "scan.csv, peaks.csv, scan.json and PNG figures into --out.")
     p.add_argument("runs", nargs="+", metavar="RUN")
-    p.add_argument("--reference", action="append", required=True, metavar="RUN",
-                   help="run without obstacle (repeat: one per family/outlet)")
+    p.add_argument("--reference", action="append", default=[], metavar="RUN",
+                   help="run without obstacle (repeat: one per group). Each run is normalised by the reference that "
+                        "agrees with it in everything but the obstacle; runs without obstacle among RUN are "
+                        "candidates too. With --reference a run that none matches uses the closest given one, "
+                        "with a warning; without, it is an error")
     p.add_argument("--by", default="obstacle_height_d", help="scan parameter (default obstacle_height_d)")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--bootstrap", type=int, default=300, help="bootstrap resamples for h_pk (default 300)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--arches", action="append", default=[], metavar="RIG_RUN",
                    help="imaging-rig run reduced by 'hopperlab rig-hclog' (repeat): adds Fig. 5b")
+    p.add_argument("--beverloo", metavar="LOG",
+                   help="saved output of 'python bench/sim.py beverloo': adds the twin's Beverloo figure")
     p.set_defaults(func=_compare)
 
 
@@ -49,11 +54,16 @@ def _compare(args):
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
     result = compare_runs(args.runs, args.reference, args.by, args.out, n_boot=args.bootstrap, seed=args.seed,
-                          arch_paths=args.arches)
+                          arch_paths=args.arches, beverloo_log=args.beverloo)
     peaks = result["peaks"]
     for _, p in peaks.iterrows():
-        se = "" if p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
-        print(f"{p['kind_family']} {p['obstacle']} D={p['obstacle_diameter_d']:g}d {p['quantity']}: "
-              f"h_pk = {p['h_pk_d']:.2f}{se} d, peak = {p['peak_norm']:.2f}", file=sys.stderr)
+        if p["resolved"]:
+            se = "" if p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
+            text = f"h_pk = {p['h_pk_d']:.2f}{se} d, peak = {p['peak_norm']:.2f}"
+        else:
+            text = f"plateau / not resolved at these counts (highest {p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d)"
+        if p["second_resolved"]:
+            text += f"; secondary maximum at h = {p['second_h_d']:.2f} d (z = {p['second_z']:.1f})"
+        print(f"{p['group']} {p['quantity']}: {text}", file=sys.stderr)
     print(f"wrote {result['report']} ({len(result['figures'])} figures)", file=sys.stderr)
     return 0

@@ -46,57 +46,175 @@ def format_summary_table(summaries):
     return "\n".join(lines) + "\n"
 
 
+def _warn_stderr(message):
+    import sys
+
+    print(f"hopperlab: warning: {message}", file=sys.stderr, flush=True)
+
+
+def load_scan_runs(run_paths, reference_paths):
+    """Load a comparison's runs and its candidate references.
+
+    Returns
+    -------
+    (runs, references, explicit) : lists of Run
+        ``runs``: the runs with an obstacle; ``references``: the ``--reference`` runs (``explicit``)
+        followed by the runs without obstacle among ``run_paths``.
+
+    Raises
+    ------
+    InputError
+        A ``--reference`` run with an obstacle; no reference at all; no run besides the references.
+    """
+    explicit = [load_run(p) for p in reference_paths]
+    for r in explicit:
+        if r.geometry.get("obstacle", "none") != "none":
+            raise InputError(f"{r.path}: the reference run must have no obstacle (geometry.obstacle is "
+                             f"{r.geometry['obstacle']!r})")
+    seen = {str(r.path.resolve()) for r in explicit}
+    loaded = []
+    for p in run_paths:
+        key = str(Path(p).resolve())
+        if key not in seen:
+            seen.add(key)
+            loaded.append(load_run(p))
+    auto = [r for r in loaded if r.geometry.get("obstacle", "none") == "none"]
+    runs = [r for r in loaded if r.geometry.get("obstacle", "none") != "none"]
+    if not explicit and not auto:
+        raise InputError("compare needs a reference: a run without obstacle among RUN... or --reference RUN")
+    if not runs:
+        raise InputError("compare needs at least one run with an obstacle besides the reference(s)")
+    return runs, explicit + auto, explicit
+
+
+def _mismatch_warnings(scan):
+    """One line per reference used although it differs from its runs: which runs, which keys."""
+    lines = []
+    bad = scan[scan["reference_mismatch"] != ""]
+    for ref, df in bad.groupby("reference", sort=False):
+        keys = sorted({part.split(" ")[0] for text in df["reference_mismatch"] for part in text.split("; ")})
+        names = [Path(r).name for r in df["run"]]
+        lines.append(f"{len(names)} run(s) ({', '.join(names[:4])}{', ...' if len(names) > 4 else ''}) normalised by "
+                     f"the explicit reference {ref}, which differs from them in {', '.join(keys)} (e.g. "
+                     f"{df['reference_mismatch'].iloc[0]}); scan.csv column reference_mismatch has each run's")
+    return lines
+
+
+def _peak_notes(peaks):
+    notes = []
+    for p in peaks.to_dict("records"):
+        name = f"{p['group']}, {'<m>/m∞' if p['quantity'] == 'mass' else '<τ>/τ∞'}"
+        if p["resolved"]:
+            se = "" if p["h_pk_se"] is None or p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
+            head = f"{name}: peak at h_pk = {p['h_pk_d']:.2f}{se} d, value {p['peak_norm']:.2f} ({p['resolution']})"
+        else:
+            head = f"{name}: plateau / not resolved at these counts ({p['resolution']}); highest point " \
+                   f"{p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d"
+        if p["second_h_d"] is None or p["second_h_d"] != p["second_h_d"]:
+            tail = "no secondary maximum"
+        else:
+            tail = f"secondary maximum at h = {p['second_h_d']:.2f} d (value {p['second_norm']:.2f}, " \
+                   f"z = {p['second_z']:.2f}, one-sided p = {p['second_p']:.3g}): " + \
+                   ("resolved" if p["second_resolved"] else "not resolved")
+        notes.append(f"{head}; {tail}.")
+    return notes
+
+
+def _weibull_display(scan, by):
+    import pandas as pd
+
+    def k(row, q):
+        v, lo, hi = row[f"weibull_k_{q}"], row[f"weibull_k_{q}_low"], row[f"weibull_k_{q}_high"]
+        if v is None or v != v:
+            return "n/a"
+        f = lambda x: "?" if x is None or x != x else f"{x:.2f}"  # noqa: E731
+        return f"{v:.2f} [{f(lo)}, {f(hi)}]" + (" exponential rejected" if row[f"exponential_rejected_{q}"] else "")
+
+    return pd.DataFrame([{"run": Path(r["run"]).name, "group": r["group"], by: r[by], "clogs": r["n_clogged"],
+                          "k of P(m) [95% CI]": k(r, "mass"), "k of P(τ) [95% CI]": k(r, "duration")}
+                         for r in scan.to_dict("records")])
+
+
+_PEAK_COLUMNS = ["group", "quantity", "h_pk_d", "h_pk_se", "h_pk_low", "h_pk_high", "peak_norm", "peak_norm_se",
+                 "s_pk_d", "s_pk_se", "resolved", "h_pk_spread", "second_h_d", "second_norm", "second_z", "second_p",
+                 "second_resolved", "reference"]
+
+
+def _series_families(peaks):
+    """Families whose peaks form a series over D or over μ / rod material (Fig. 3, Fig. 4)."""
+    mass = peaks[peaks["quantity"] == "mass"] if len(peaks) else peaks
+    out = []
+    for fam in ("experiment", "simulation"):
+        sub = mass[mass["kind_family"] == fam] if len(mass) else mass
+        if len(sub) and (sub["obstacle_diameter_d"].nunique() > 1 or sub["mu"].nunique() > 1
+                         or sub["material"].nunique() > 1):
+            out.append(fam)
+    return out
+
+
 def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0, arch_paths=(),
-                 wall_layer_t_d=1.0, extra_sections=(), title="hopperlab report"):
+                 wall_layer_t_d=1.0, extra_sections=(), title="hopperlab report", beverloo_log=None, warn=None):
     """Scan table, peaks, figures and ``report.html`` for runs along parameter ``by``.
 
-    Experiment and simulation runs may be mixed: each is normalised by the reference of its own
-    family (see :func:`hopperlab.analysis.scan.match_reference`). Writes into ``out_dir``:
-    ``summary.csv`` (per-run statistics), ``scan.csv`` (one row per run), ``peaks.csv``
-    (h_pk per group), ``scan.json``, ``fig2_scan.png``, ``flow_rate.png`` and, with several
-    obstacle diameters, ``fig3_enhancement.png`` and ``fig4_peaks.png``; then ``report.html``
-    with every figure embedded.
+    Each run is normalised by the reference that matches it (everything but the obstacle agrees,
+    :func:`hopperlab.analysis.scan.match_reference`); candidates are the ``reference_paths`` and
+    the runs without obstacle among ``run_paths``. A run no candidate matches is an error, unless
+    ``reference_paths`` were given: then the closest of them is used, ``warn`` is called with a
+    line naming the difference and ``scan.csv``'s ``reference_mismatch`` says it per run.
+    Writes into ``out_dir``: ``summary.csv`` (per-run statistics), ``scan.csv`` (one row per
+    run), ``peaks.csv`` (h_pk per group, with its resolution and secondary maximum),
+    ``scan.json``, ``fig2_scan.png``, ``flow_rate.png``; when a family's peaks form a series over
+    D or μ, ``fig3_enhancement.png`` and ``fig4_peaks.png``; with simulated spheres
+    ``h_model.png``/``h_model.csv``; with Beverloo data ``beverloo.png``/``beverloo.csv``; then
+    ``report.html`` with every figure embedded.
 
     Parameters
     ----------
     arch_paths : list of path
         Imaging-rig run directories reduced by ``hopperlab rig-hclog``: adds Fig. 5b
-        (``fig5b_arches.png``, data ``arches.csv``) and p(h_clog) per height.
+        (``fig5b_arches.png``, data ``arches.csv``), p(h_clog) per height and the arch zones with
+        their bimodality test (``arch_zones.csv``).
     wall_layer_t_d : float
-        Layer spacing t of the supplement's model for ``h_model.png`` (first wall layer: t = d).
+        Layer spacing t of the supplement's model (first wall layer: t = d); measured, not fitted.
     extra_sections : list of hopperlab.analysis.report.Section
         Further sections (arch heights from images, snapshot analyses) added to the report.
+    beverloo_log : path, optional
+        Saved output of ``python bench/sim.py beverloo`` (W against a of the twin).
+    warn : callable, optional
+        ``warn(message)`` for each warning; default: one ``hopperlab: warning: ...`` line on stderr.
 
     Returns
     -------
     dict
-        ``scan`` and ``peaks`` DataFrames, ``figures`` (written PNG paths), ``report`` (its path).
+        ``scan`` and ``peaks`` DataFrames, ``figures`` (written PNG paths), ``report`` (its path),
+        ``warnings`` (the lines passed to ``warn``).
     """
     import pandas as pd
 
     from hopperlab.analysis.figures import plot_flow_rate, plot_peak_enhancement, plot_peaks, plot_scan
     from hopperlab.analysis.report import Section, write_report
+    from hopperlab.analysis.scan import MAX_PEAK_SPREAD
 
-    if not reference_paths:
-        raise InputError("compare needs at least one --reference run (the run without obstacle)")
-    refs = [load_run(p) for p in reference_paths]
-    ref_paths = {str(r.path.resolve()) for r in refs}
-    runs = [load_run(p) for p in run_paths if str(Path(p).resolve()) not in ref_paths]
-    if not runs:
-        raise InputError("compare needs at least one run besides the reference(s)")
-    for r in refs:
-        if r.geometry.get("obstacle", "none") != "none":
-            raise InputError(f"{r.path}: the reference run must have no obstacle (geometry.obstacle is "
-                             f"{r.geometry['obstacle']!r})")
-    scan = scan_table(runs, refs, by)
-    peaks = peak_table(runs, refs, by, n_boot=n_boot, seed=seed)
+    warn = warn or _warn_stderr
+    runs, refs, explicit = load_scan_runs(run_paths, reference_paths)
+    scan = scan_table(runs, refs, by, explicit=explicit)
+    bev = None
+    if beverloo_log is not None:
+        from hopperlab.analysis.beverloo import read_beverloo_log
+
+        bev = read_beverloo_log(beverloo_log)  # read before anything is written: a bad log leaves no output
+    warnings = _mismatch_warnings(scan)
+    for line in warnings:
+        warn(line)
+    peaks = peak_table(runs, refs, by, n_boot=n_boot, seed=seed, explicit=explicit)
     summary = pd.DataFrame([{"run": str(r.path), "kind": r.meta["kind"], **_flat(summarize_discharges(r.discharges))}
                             for r in refs + runs])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    params = {"by": by, "runs": [str(p) for p in run_paths], "references": [str(p) for p in reference_paths],
-              "n_boot": n_boot, "seed": seed, "confidence": 0.95, "wall_layer_t_d": wall_layer_t_d,
-              "arches": [str(p) for p in arch_paths]}
+    params = {"by": by, "runs": [str(p) for p in run_paths], "references": [str(r.path) for r in refs],
+              "explicit_references": [str(p) for p in reference_paths], "n_boot": n_boot, "seed": seed,
+              "confidence": 0.95, "wall_layer_t_d": wall_layer_t_d, "max_peak_spread": MAX_PEAK_SPREAD,
+              "arches": [str(p) for p in arch_paths], "beverloo_log": None if beverloo_log is None else str(beverloo_log)}
     atomic_write(out / "summary.csv", summary.to_csv(index=False))
     atomic_write(out / "scan.csv", scan.to_csv(index=False))
     atomic_write(out / "peaks.csv", peaks.to_csv(index=False))
@@ -107,56 +225,136 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     sections = [Section("Discharge statistics", "Censored maximum-likelihood means with 95 % χ² intervals, "
                         "flow rate Q = <m/τ>, Weibull shape of P(τ) (1 = exponential).",
                         tables=[("Per run (summary.csv)", _display(summary))])]
+    norm = pd.DataFrame([{"run": Path(r["run"]).name, "group": r["group"], "reference": r["reference"],
+                          "differs in": r["reference_mismatch"] or "(matches)"} for r in scan.to_dict("records")])
+    sections.append(Section("Normalisation", "Each run is divided by the run without obstacle that agrees with it in "
+                            "everything but the obstacle (family, outlet, cone and cylinder, grain diameter, density, "
+                            "material and polydispersity; for the twin the stored contact values μ, μ_wall, "
+                            "μ_obstacle, k_n, k_t, γ_n, γ_t, time step and the release height).",
+                            notes=[f"warning: {w}" for w in warnings], tables=[("Reference of each run", norm)]))
     png = out / "fig2_scan.png"
     plot_scan(scan, peaks, runs_by_path, by, png)
     figures.append(png)
+    shown = peaks[[c for c in _PEAK_COLUMNS if c in peaks]] if len(peaks) else peaks
     sections.append(Section("Flow as a function of obstacle position (paper Fig. 2)",
-                            f"Normalised mean duration and mass against {by}; red: h_pk with its bootstrap "
-                            "standard error. Insets: distributions of m/m∞ and τ/τ∞ over the whole scan.",
+                            f"Normalised mean duration and mass against {by}; red: h_pk with its bootstrap standard "
+                            "error, drawn only when the peak is resolved: a point on each side significantly lower "
+                            "(z of the log-ratio of the two means above 1.96) and the bootstrap h_pk (16–84 %) "
+                            f"within {100 * MAX_PEAK_SPREAD:.0f} % of the scan. Orange triangle: a secondary maximum "
+                            "that drops significantly on both sides. Blue squares: points whose P(m) or P(τ) is not "
+                            "exponential (Weibull shape k = 1 outside its 95 % profile-likelihood interval). Insets: "
+                            "distributions of m/m∞ and τ/τ∞ over the whole scan.",
                             figures=[(png, "<τ>/τ∞ and <m>/m∞ against h.", "scan.csv")],
-                            tables=[("Peaks (peaks.csv)", peaks)] if len(peaks) else []))
+                            notes=_peak_notes(peaks) if len(peaks) else [],
+                            tables=([("Peaks (peaks.csv)", shown)] if len(peaks) else [])
+                            + [("Weibull shape per point (scan.csv)", _weibull_display(scan, by))]))
     png = out / "flow_rate.png"
     plot_flow_rate(scan, by, png)
     figures.append(png)
     sections.append(Section("Flow rate (Supplement)", figures=[(png, "Q/Q∞ against h.", "scan.csv")]))
-    if by == "obstacle_height_d" and len(peaks) and peaks["obstacle_diameter_d"].nunique() > 1:
+    families = _series_families(peaks) if by == "obstacle_height_d" else []
+    if families:
+        series = peaks[peaks["kind_family"].isin(families)]
         png3, png4 = out / "fig3_enhancement.png", out / "fig4_peaks.png"
-        plot_peak_enhancement(peaks, png3)
-        plot_peaks(peaks, png4)
+        plot_peak_enhancement(series, png3)
+        plot_peaks(series, png4)
         figures += [png3, png4]
+        open_note = "Open symbols: the scan has no resolved peak (its h_pk is only the highest point)."
         sections.append(Section("Clog suppression against obstacle size (paper Fig. 3)",
+                                f"One row per family ({', '.join(families)}), one series per rod material or μ. "
+                                + open_note,
                                 figures=[(png3, "τ_pk/τ∞ and m_pk/m∞ against D.", "peaks.csv")]))
-        sections.append(Section("Optimal location and gap (paper Fig. 4)",
+        sections.append(Section("Optimal location and gap (paper Fig. 4)", open_note,
                                 figures=[(png4, "h_pk and s_pk = s(h_pk) against D.", "peaks.csv")]))
-    sim_peaks = peaks[(peaks["kind_family"] == "simulation") & (peaks["quantity"] == "mass")] if len(peaks) else peaks
-    if by == "obstacle_height_d" and len(sim_peaks):
-        from hopperlab.analysis.figures import plot_h_model
-
-        png = out / "h_model.png"
-        table = plot_h_model(peaks, png, t_d=wall_layer_t_d)
-        atomic_write(out / "h_model.csv", table.to_csv(index=False))
-        figures.append(png)
-        sections.append(Section("Geometric model (Supplement)",
-                                f"Simulated h_pk against h_model = (D/2 + 1) sec θ − (a/2) cot θ − t cos θ cosec² θ, "
-                                f"θ = 60°, wall-layer spacing t = {wall_layer_t_d:g} d; dotted: h_pk = h_model.",
-                                figures=[(png, "h_pk against h_model (symbol size grows with D).", "h_model.csv")]))
+    if by == "obstacle_height_d":
+        section = _h_model_section(peaks, wall_layer_t_d, out)
+        if section is not None:
+            sections.append(section)
+            figures += [f[0] for f in section.figures]
+    section = _beverloo_section(bev, refs, out)
+    if section is not None:
+        sections.append(section)
+        figures += [f[0] for f in section.figures]
     if arch_paths:
-        sections.append(_arch_section(arch_paths, peaks, out))
+        sections.append(_arch_section(arch_paths, peaks, out, seed=seed))
         figures += [f[0] for f in sections[-1].figures]
     for sec in extra_sections:
         sections.append(sec)
         figures += [f[0] for f in sec.figures]
     report = out / "report.html"
     write_report(report, title, sections, runs=refs + runs, params=params)
-    return {"scan": scan, "peaks": peaks, "figures": [str(f) for f in figures], "report": str(report)}
+    return {"scan": scan, "peaks": peaks, "figures": [str(f) for f in figures], "report": str(report),
+            "warnings": warnings}
 
 
-def _arch_section(arch_paths, peaks, out):
-    """Fig. 5b and the arch-height distributions from imaging-rig runs."""
+def _h_model_section(peaks, t_d, out):
+    """The supplement's model against the simulated h_pk, both forms, disagreement in numbers."""
+    from hopperlab.analysis.figures import plot_h_model
+    from hopperlab.analysis.report import Section
+    from hopperlab.analysis.scan import h_model_table
+
+    table = h_model_table(peaks, t_d)
+    if not len(table):
+        return None
+    png = out / "h_model.png"
+    plot_h_model(table, png)
+    atomic_write(out / "h_model.csv", table.to_csv(index=False))
+    notes = []
+    for r in table.to_dict("records"):
+        se = r["h_pk_se"]
+        sigma = lambda z: "" if z is None or z != z else f" = {z:+.1f} σ"  # noqa: E731
+        notes.append(
+            f"{r['group']}: measured h_pk = {r['h_pk_d']:.2f}" + ("" if se is None or se != se else f" ± {se:.2f}")
+            + f" d (s_pk = {r['s_pk_d']:.2f} d){'' if r['resolved'] else ', peak not resolved'}; re-derived model "
+            f"h_model = {r['h_model_tangent_d']:.2f} d (s = 1 + t = {r['s_model_d']:.2f} d): h_pk − h_model = "
+            f"{r['diff_tangent_d']:+.2f} d{sigma(r['z_tangent'])}; printed formula h_model = "
+            f"{r['h_model_printed_d']:.2f} d: h_pk − h_model = {r['diff_printed_d']:+.2f} d{sigma(r['z_printed'])}.")
+    return Section(
+        "Geometric model (Supplement)",
+        "The supplement's 2D construction (the grain layer on the sphere, outer radius D/2 + d, touches the wall "
+        "layer's outer envelope L′ at the distance t from the wall) gives, with h the sphere centre's height, "
+        "h_model = (D/2 + 1 + t) sec θ − (a/2) tan θ, i.e. a gap s = 1 + t whatever D and a. The formula printed "
+        "in the supplement, (D/2 + 1) sec θ − (a/2) cot θ − t cos θ cosec² θ, does not follow from that construction "
+        f"(docs/decisions/0011); both are shown. θ = 60°, t = {t_d:g} d (the first wall layer, not fitted); "
+        "dotted: h_pk = h_model; σ = the bootstrap standard error of h_pk.",
+        figures=[(png, "Simulated h_pk against h_model, re-derived (black) and as printed (red); symbol size grows "
+                       "with D; open: peak not resolved.", "h_model.csv")],
+        notes=notes, tables=[("Model against measurement (h_model.csv)", table)])
+
+
+def _beverloo_section(bev, refs, out):
+    """W against a of the twin with the Beverloo fit, from a bench log or the scan's no-obstacle runs."""
+    from hopperlab.analysis.beverloo import beverloo_fit, beverloo_from_runs, plot_beverloo
+    from hopperlab.analysis.report import Section
+
+    source = "the log of bench/sim.py beverloo (steady flow, outlets that do not clog)"
+    if bev is None:
+        bev = beverloo_from_runs(refs)
+        source = "the twin's runs without obstacle (mean of grains/τ over their discharges, start-up included)"
+    if bev["outlet_d"].nunique() < 2:
+        return None
+    fit = beverloo_fit(bev["outlet_d"], bev["w_grains_per_tau"])
+    png = out / "beverloo.png"
+    plot_beverloo(bev, fit, png)
+    atomic_write(out / "beverloo.csv", bev.to_csv(index=False))
+    k = f"k = {fit['k_d']:.2f}" + (f" ± {fit['k_se']:.2f}" if fit["k_se"] else "") + " d"
+    return Section("Beverloo check of the twin",
+                   f"W = C (a − k d)^(5/2) fitted as a line of W^(2/5) against a over {fit['n']} outlets from "
+                   f"{source}: {k}, C = {fit['C']:.3g} grains/τ/d^(5/2), largest relative residual of W^(2/5) "
+                   f"{fit['max_rel_residual']:.3f}; glass beads give k between 1 and 2"
+                   + (" (two outlets: the line passes through both, no check of the law's form)." if fit["n"] < 3
+                      else "."),
+                   figures=[(png, "W against a with the fit; right: W^(2/5) against a.", "beverloo.csv")])
+
+
+def _arch_section(arch_paths, peaks, out, seed=0):
+    """Fig. 5b, the arch-height distributions and the arch zones (outlet / tip) from imaging-rig runs."""
     import pandas as pd
 
-    from hopperlab.analysis.arches import load_arch_run, plot_arch_distributions, plot_arch_heights
+    from hopperlab.analysis.arches import (RESOLUTION_D, ZONE_D, arch_zones, load_arch_run, plot_arch_distributions,
+                                           plot_arch_heights)
     from hopperlab.analysis.report import Section
+    from hopperlab.analysis.stats import BIMODALITY_BOOT
 
     arch_runs = [load_arch_run(p) for p in arch_paths]
     table = pd.concat([r["heights"].assign(obstacle_diameter_d=r["geometry"]["obstacle_diameter_d"], run=r["path"])
@@ -172,8 +370,21 @@ def _arch_section(arch_paths, peaks, out):
             plot_arch_distributions(run, p)
             figs.append((p, f"p(h_clog) per obstacle height, {Path(run['path']).name}.",
                          f"{run['path']}/p_hclog_by_height.csv"))
-    return Section("Where the clog forms (paper Fig. 5b, Supplement arch heights)",
-                   "Arch heights measured on side-view images of clogs (imaging rig).", figures=figs)
+    zones = [arch_zones(r, seed=seed).assign(run=Path(r["path"]).name,
+                                             obstacle_diameter_d=r["geometry"]["obstacle_diameter_d"])
+             for r in arch_runs]
+    zones = pd.concat([z for z in zones if len(z)], ignore_index=True) if any(len(z) for z in zones) else None
+    tables, text = [], "Arch heights measured on side-view images of clogs (imaging rig)."
+    if zones is not None:
+        atomic_write(out / "arch_zones.csv", zones.to_csv(index=False))
+        tables.append(("Where the arches form, per height (arch_zones.csv)", zones))
+        text += (f" Per height: the share of arches at the outlet (h_clog < {ZONE_D:g} d) and at the rod tip "
+                 f"(within {ZONE_D:g} d of the tip's height), and a test of two modes against one: likelihood ratio "
+                 f"of a two-normal mixture to one normal (standard deviations floored at {RESOLUTION_D:g} d), p-value "
+                 f"from {BIMODALITY_BOOT} parametric-bootstrap samples under the single normal; bimodal when p < 0.05. "
+                 "The supplement "
+                 "finds p(h_clog) bimodal below h_pk and at the outlet above it.")
+    return Section("Where the clog forms (paper Fig. 5b, Supplement arch heights)", text, figures=figs, tables=tables)
 
 
 def _display(summary):

@@ -40,13 +40,15 @@ window.addEventListener('load', function () {
 
 
 class Section:
-    """A report section: a title, a paragraph, figures (PNG path, caption, CSV behind it) and tables."""
+    """A report section: a title, a paragraph, figures (PNG path, caption, CSV behind it), tables and
+    notes (one finding per line, listed under the paragraph)."""
 
-    def __init__(self, title, text="", figures=(), tables=()):
+    def __init__(self, title, text="", figures=(), tables=(), notes=()):
         self.title = title
         self.text = text
         self.figures = list(figures)
         self.tables = list(tables)
+        self.notes = list(notes)
 
 
 def software_versions():
@@ -99,6 +101,8 @@ def write_report(path, title, sections, runs=(), params=None):
         parts.append(f"<h2>{html.escape(sec.title)}</h2>")
         if sec.text:
             parts.append(f"<p>{html.escape(sec.text)}</p>")
+        if sec.notes:
+            parts.append("<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in sec.notes) + "</ul>")
         for png, caption, csv_name in sec.figures:
             data = base64.b64encode(Path(png).read_bytes()).decode("ascii")
             behind = f" Data: <code>{html.escape(csv_name)}</code>." if csv_name else ""

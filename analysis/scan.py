@@ -1,8 +1,21 @@
 """Scans: several runs along one parameter (e.g. obstacle height), normalised by a reference.
 
 The paper normalises ⟨m⟩, ⟨τ⟩ and Q by the run without an obstacle (m∞, τ∞, Q∞) and
-locates the peak height h_pk of ⟨m⟩/m∞ (and ⟨τ⟩/τ∞). Uncertainties:
+locates the peak height h_pk of ⟨m⟩/m∞ (and ⟨τ⟩/τ∞).
 
+Which reference
+---------------
+A reference matches a run when everything but the obstacle agrees (:func:`reference_key`):
+family (experiment/simulation), outlet, cone and cylinder, grain (diameter, density, material,
+polydispersity) and, for the twin, the contact values stored in ``run.json`` (μ, μ_wall,
+μ_obstacle, k_n, k_t, γ_n, γ_t, time step; the values, not the preset's name) and the release
+height. Each run is normalised by the one reference that matches it, so several families (two μ,
+two outlets) are each divided by their own. A run that no reference matches is an error naming
+what differs from the closest one, unless a reference was given explicitly (``explicit``): then
+the closest explicit reference is used and ``reference_mismatch`` names the differences.
+
+Uncertainties
+-------------
 - ratios of censored-exponential means: var(log θ̂) ≈ 1/d, so a ratio r = θ̂_a/θ̂_b has the
   interval r·exp(±z·√(1/d_a + 1/d_b));
 - Q/Q∞: first-order propagation of the two standard errors;
@@ -11,6 +24,17 @@ locates the peak height h_pk of ⟨m⟩/m∞ (and ⟨τ⟩/τ∞). Uncertainties
 
 The peak is located on the scan grid and refined by the vertex of the parabola through
 the maximum and its two neighbours (kept inside them), so h_pk is not stuck to the grid.
+
+Is the peak there?
+------------------
+Points of one group share their reference, so two points are compared by their own means
+only: z = (ln θ̂_i − ln θ̂_j)/√(1/d_i + 1/d_j). The peak is *resolved* when, on each side of
+it, some point is significantly lower (z above the two-sided critical value of ``confidence``)
+and the bootstrap's 16–84 % range of h_pk covers at most half of the scanned range
+(:func:`peak_resolution`). Otherwise the scan reads "plateau / not resolved at these counts".
+A secondary maximum is an interior local maximum other than the peak; its significance is
+the smaller z of its drop to the lowest point between it and the peak and to the lowest point
+beyond it (:func:`secondary_maximum`).
 """
 
 import math
@@ -20,11 +44,18 @@ import pandas as pd
 from scipy import stats as sps
 
 from hopperlab.analysis.geometry import gap
-from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_discharges
+from hopperlab.analysis.rundir import run_param
+from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_discharges, weibull_shape
+from hopperlab.errors import InputError
 
-__all__ = ["GROUP_KEYS", "scan_table", "locate_peak", "peak_table", "match_reference"]
+__all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "reference_key", "match_reference", "scan_table",
+           "locate_peak", "peak_resolution", "secondary_maximum", "peak_table", "h_model_table",
+           "describe_differences"]
 
-GROUP_KEYS = ("kind_family", "obstacle", "obstacle_diameter_d", "outlet_d", "material", "mu")
+#: Contact values of the twin's ``config.contacts`` a reference must share with its runs.
+CONTACT_KEYS = ("mu", "mu_wall", "mu_obstacle", "kn_N_m", "kt_N_m", "gamma_n_per_s", "gamma_t_per_s", "timestep_s")
+#: A peak whose bootstrap 16–84 % range of h_pk covers more than this share of the scan is not resolved.
+MAX_PEAK_SPREAD = 0.5
 QUANTITIES = {"mass": "mass_g", "duration": "duration_s"}
 
 
@@ -33,27 +64,107 @@ def _family(kind):
 
 
 def _run_keys(run):
+    """The columns that label a run's group in tables and figures."""
     g = run.meta["geometry"]
+    sim = run.meta["kind"] == "sim"
     return {
         "kind_family": _family(run.meta["kind"]),
         "obstacle": g.get("obstacle", "none"),
         "obstacle_diameter_d": g.get("obstacle_diameter_d"),
         "outlet_d": g.get("outlet_d"),
         "material": run.param("rod_material") or run.param("obstacle_material"),
-        "mu": run.param("mu"),
+        "mu": run_param(run.meta, "config.contacts.mu") if sim else run.param("mu"),
     }
 
 
-def match_reference(run, references):
-    """The reference run for ``run``: same family (experiment/simulation) and outlet, else same family."""
-    fam = _family(run.meta["kind"])
-    same = [r for r in references if _family(r.meta["kind"]) == fam]
-    exact = [r for r in same if r.geometry.get("outlet_d") == run.geometry.get("outlet_d")]
+def reference_key(run):
+    """Everything a run's no-obstacle reference must share with it (all but the obstacle).
+
+    Returns
+    -------
+    dict
+        ``kind_family``, ``outlet_d``, ``cone_half_angle_deg``, ``cylinder_radius_d``,
+        ``grain.diameter_mm``, ``grain.density_kg_m3``, ``grain.material``,
+        ``grain.polydispersity``; for the twin also ``contacts.<k>`` for k in
+        :data:`CONTACT_KEYS` and ``protocol.release_height_d`` (from ``run.json``'s ``config``).
+        Absent values are None (and match None).
+    """
+    meta = run.meta
+    g, grain = meta["geometry"], meta.get("grain") or {}
+    sim = meta["kind"] == "sim"
+    key = {"kind_family": _family(meta["kind"]), "outlet_d": g.get("outlet_d"),
+           "cone_half_angle_deg": g.get("cone_half_angle_deg", 30), "cylinder_radius_d": g.get("cylinder_radius_d"),
+           "grain.diameter_mm": grain.get("diameter_mm"), "grain.density_kg_m3": grain.get("density_kg_m3"),
+           "grain.material": grain.get("material"),
+           "grain.polydispersity": run_param(meta, "config.grains.polydispersity") if sim
+           else grain.get("polydispersity")}
+    if sim:
+        key.update({f"contacts.{k}": run_param(meta, f"config.contacts.{k}") for k in CONTACT_KEYS})
+        key["protocol.release_height_d"] = run_param(meta, "config.protocol.release_height_d")
+    return key
+
+
+def _same(a, b):
+    numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in (a, b))
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12) if numbers else a == b
+
+
+def _differences(run_key, ref_key):
+    """[(name, run value, reference value)] where the two keys disagree."""
+    return [(k, run_key.get(k), ref_key.get(k)) for k in dict.fromkeys([*run_key, *ref_key])
+            if not _same(run_key.get(k), ref_key.get(k))]
+
+
+def _fmt_value(v):
+    return f"{v:g}" if isinstance(v, float) else ("none" if v is None else str(v))
+
+
+def describe_differences(diffs):
+    """``"outlet_d 3.2 (run) vs 5 (reference); ..."`` for :func:`match_reference`'s differences."""
+    return "; ".join(f"{k} {_fmt_value(a)} (run) vs {_fmt_value(b)} (reference)" for k, a, b in diffs)
+
+
+def match_reference(run, references, *, explicit=None):
+    """The reference run for ``run`` and how it differs from it.
+
+    Parameters
+    ----------
+    run : Run
+    references : list of Run
+        Candidate runs without obstacle.
+    explicit : list of Run, optional
+        References the user named: used (closest first) when none matches exactly.
+        Default: all of ``references``.
+
+    Returns
+    -------
+    (Run, list of (key, run value, reference value))
+        The matching reference and an empty list, or the closest explicit one and its differences.
+
+    Raises
+    ------
+    InputError
+        No reference at all; several that match (name them: one per group); none matches and
+        none was given explicitly (names what differs from the closest).
+    """
+    if not references:
+        raise InputError(f"{run.path}: no reference run (a run without obstacle) to normalise by")
+    explicit = references if explicit is None else explicit
+    mine = reference_key(run)
+    scored = [(ref, _differences(mine, reference_key(ref))) for ref in references]
+    exact = [ref for ref, d in scored if not d]
+    if len(exact) > 1:
+        raise InputError(f"{run.path}: several references match it ({', '.join(str(r.path) for r in exact)}); "
+                         "give one reference per group")
     if exact:
-        return exact[0]
-    if same:
-        return same[0]
-    return references[0] if references else None
+        return exact[0], []
+    named = {id(r) for r in explicit}
+    pool = [(ref, d) for ref, d in scored if id(ref) in named]
+    if pool:
+        return min(pool, key=lambda rd: len(rd[1]))
+    ref, diffs = min(scored, key=lambda rd: len(rd[1]))
+    raise InputError(f"{run.path}: no reference matches it (everything but the obstacle must agree); the closest, "
+                     f"{ref.path}, differs in {describe_differences(diffs)}")
 
 
 def _means(table):
@@ -82,7 +193,55 @@ def _ratio(a, b, z):
     return r, r * math.exp(-w), r * math.exp(w)
 
 
-def scan_table(runs, references, by, confidence=0.95):
+#: Keys that must match the reference but do not split a scan into groups (the shipped twin scan
+#: released each point from its own default height).
+_NOT_GROUPING = ("protocol.release_height_d",)
+
+
+def _group_key(run, ref):
+    keys = _run_keys(run)
+    family = tuple((k, v) for k, v in reference_key(run).items() if k not in _NOT_GROUPING)
+    return (str(ref.path), family, keys["obstacle"], keys["obstacle_diameter_d"], keys["material"])
+
+
+def _label_text(k):
+    return f"{k['kind_family']}, {k['obstacle']}" + \
+        (f" D={k['obstacle_diameter_d']:g}d" if k["obstacle_diameter_d"] is not None else "") + \
+        f", a={k['outlet_d']:g}d" + (f", {k['material']}" if isinstance(k["material"], str) else "") + \
+        (f", μ={k['mu']:g}" if isinstance(k["mu"], (int, float)) and k["mu"] == k["mu"] else "")
+
+
+def _assign(runs, references, explicit):
+    """{id(run): (reference, differences, group label)}; one label per group, distinct groups distinct labels."""
+    out, texts = {}, {}
+    for run in runs:
+        ref, diffs = match_reference(run, references, explicit=explicit)
+        key = _group_key(run, ref)
+        out[id(run)] = (ref, diffs, key)
+        texts.setdefault(key, _label_text(_run_keys(run)))
+    labels, seen = {}, {}
+    for key, text in texts.items():
+        if sum(t == text for t in texts.values()) > 1:  # same visible label: say which reference, then count
+            text = f"{text} [ref {key[0].rstrip('/').split('/')[-1]}]"
+        seen[text] = seen.get(text, 0) + 1
+        labels[key] = text if seen[text] == 1 else f"{text} #{seen[text]}"
+    return {k: (ref, diffs, labels[key]) for k, (ref, diffs, key) in out.items()}
+
+
+def _weibull_columns(table, confidence):
+    t = usable_discharges(table)
+    row = {}
+    for q, col in QUANTITIES.items():
+        sub = t[np.isfinite(t[col].to_numpy(float))]
+        k = weibull_shape(sub[col].to_numpy(float), sub["clogged"].to_numpy(bool), confidence)
+        rejected = k.value is not None and ((k.ci_low is not None and k.ci_low > 1.0)
+                                            or (k.ci_high is not None and k.ci_high < 1.0))
+        row.update({f"weibull_k_{q}": k.value, f"weibull_k_{q}_low": k.ci_low, f"weibull_k_{q}_high": k.ci_high,
+                    f"exponential_rejected_{q}": bool(rejected)})
+    return row
+
+
+def scan_table(runs, references, by, confidence=0.95, *, explicit=None):
     """One row per run: the parameter ``by``, group keys, normalised means with intervals.
 
     Parameters
@@ -92,36 +251,42 @@ def scan_table(runs, references, by, confidence=0.95):
         Runs without obstacle; each run is normalised by :func:`match_reference`.
     by : str
         Parameter of the scan, looked up with :meth:`Run.param` (e.g. ``obstacle_height_d``).
+    explicit : list of Run, optional
+        References named by the user (see :func:`match_reference`; default all).
 
     Returns
     -------
     pandas.DataFrame
-        Columns ``run``, ``by`` value, group keys, ``n``, ``n_clogged``, ``mean_mass_g``,
-        ``mean_duration_s``, ``flow_rate_g_per_s``, ``m_norm``/``m_norm_low``/``m_norm_high``,
-        ``tau_norm``..., ``q_norm``/``q_norm_se``, ``s_d`` (obstacle–wall gap), ``reference``.
+        Columns ``run``, ``by`` value, group keys, ``group`` (label of the run's group),
+        ``n``, ``n_clogged``, ``mean_mass_g``, ``mean_duration_s``, ``flow_rate_g_per_s``,
+        ``m_norm``/``m_norm_low``/``m_norm_high``, ``tau_norm``..., ``q_norm``/``q_norm_se``,
+        ``s_d`` (obstacle–wall gap), ``reference`` (the run normalised by),
+        ``reference_mismatch`` (what differs from it; empty when it matches), and per point
+        the Weibull shape of P(m) and P(τ) with its interval, ``weibull_k_mass``/``_low``/``_high``,
+        and ``exponential_rejected_mass`` (k = 1 outside the interval), the same for duration.
     """
     z = sps.norm.ppf(0.5 + confidence / 2.0)
     rows = []
+    assigned = _assign(runs, references, explicit)
     ref_means = {id(r): _means(r.discharges) for r in references}
     for run in runs:
         value = run.param(by)
         if value is None:
-            from hopperlab.errors import InputError
-
             raise InputError(f"{run.path}: run.json has no parameter {by!r} to scan by")
-        ref = match_reference(run, references)
+        ref, diffs, label = assigned[id(run)]
         mine = _means(run.discharges)
-        refm = ref_means[id(ref)] if ref is not None else None
+        refm = ref_means[id(ref)]
         t = usable_discharges(run.discharges)
-        row = {"run": str(run.path), by: float(value), **_run_keys(run),
+        row = {"run": str(run.path), by: float(value), **_run_keys(run), "group": label,
                "n": int(len(t)), "n_clogged": int(t["clogged"].sum()),
                "mean_mass_g": mine["mass"][0], "mean_duration_s": mine["duration"][0],
-               "flow_rate_g_per_s": mine["flow"][0], "reference": None if ref is None else str(ref.path)}
+               "flow_rate_g_per_s": mine["flow"][0], "reference": str(ref.path),
+               "reference_mismatch": describe_differences(diffs)}
         for q, name in (("mass", "m_norm"), ("duration", "tau_norm")):
-            r, lo, hi = _ratio(mine[q], refm[q], z) if refm else (None, None, None)
+            r, lo, hi = _ratio(mine[q], refm[q], z)
             row.update({name: r, f"{name}_low": lo, f"{name}_high": hi})
         qa, sa = mine["flow"]
-        qb, sb = refm["flow"] if refm else (None, None)
+        qb, sb = refm["flow"]
         if qa is not None and qb:
             qn = qa / qb
             rel = math.sqrt(((sa or 0) / qa) ** 2 + ((sb or 0) / qb) ** 2) if qa else None
@@ -133,9 +298,10 @@ def scan_table(runs, references, by, confidence=0.95):
             row["s_d"] = float(gap(obstacle, value, row["outlet_d"], row["obstacle_diameter_d"]))
         else:
             row["s_d"] = None
+        row.update(_weibull_columns(run.discharges, confidence))
         rows.append(row)
     df = pd.DataFrame(rows)
-    return df.sort_values([k for k in ("kind_family", "obstacle_diameter_d", by) if k in df]).reset_index(drop=True)
+    return df.sort_values([k for k in ("kind_family", "group", by) if k in df]).reset_index(drop=True)
 
 
 def locate_peak(x, y):
@@ -170,6 +336,115 @@ def locate_peak(x, y):
     return float(x[i]), float(y[i])
 
 
+def _sorted_points(x, y, d):
+    x, y, d = (np.asarray(v, float) for v in (x, y, d))
+    ok = np.isfinite(y) & (y > 0) & (d > 0)
+    order = np.argsort(x[ok])
+    return x[ok][order], y[ok][order], d[ok][order]
+
+
+def _z(y, d, i, j):
+    """How far point i lies above point j, in standard errors of the log-ratio of their means."""
+    return (math.log(y[i]) - math.log(y[j])) / math.sqrt(1.0 / d[i] + 1.0 / d[j])
+
+
+def peak_resolution(x, y, clogs, boot_x=(), confidence=0.95, max_spread=MAX_PEAK_SPREAD):
+    """Whether the maximum of a scan is a resolved peak (see the module docstring).
+
+    Parameters
+    ----------
+    x : array_like, shape (n,)
+        Scan positions (e.g. h [d]).
+    y : array_like, shape (n,)
+        Means (normalised or not: only ratios between points enter).
+    clogs : array_like, shape (n,)
+        Observed clogs d behind each mean (var ln θ̂ ≈ 1/d).
+    boot_x : array_like
+        Bootstrap peak positions; their 16–84 % range is compared with the scanned range.
+    max_spread : float
+        Largest share of the scanned range that range may cover.
+
+    Returns
+    -------
+    dict
+        ``resolved`` (bool), ``z_left``/``z_right`` (largest z of a point below/above the
+        maximum over it, None without such a point), ``spread`` (share of the range), ``reason``.
+
+    Examples
+    --------
+    >>> peak_resolution([1, 2, 3], [1.0, 1.1, 1.0], [20, 20, 20])["resolved"]
+    False
+    >>> peak_resolution([1, 2, 3], [1.0, 3.0, 1.0], [100, 100, 100])["resolved"]
+    True
+    """
+    x, y, d = _sorted_points(x, y, clogs)
+    zc = sps.norm.ppf(0.5 + confidence / 2.0)
+    out = {"resolved": False, "z_left": None, "z_right": None, "spread": None, "reason": "no points"}
+    if x.size == 0:
+        return out
+    i = int(np.argmax(y))
+    out["z_left"] = max((_z(y, d, i, j) for j in range(i)), default=None)
+    out["z_right"] = max((_z(y, d, i, j) for j in range(i + 1, x.size)), default=None)
+    boot_x = np.asarray(boot_x, float)
+    boot_x = boot_x[np.isfinite(boot_x)]
+    span = float(x[-1] - x[0])
+    if boot_x.size > 1 and span > 0:
+        out["spread"] = float(np.percentile(boot_x, 84) - np.percentile(boot_x, 16)) / span
+    reasons = []
+    for side, zs in (("below", out["z_left"]), ("above", out["z_right"])):
+        if zs is None:
+            reasons.append(f"the maximum is the scan's {'first' if side == 'below' else 'last'} point")
+        elif zs < zc:
+            reasons.append(f"no point {side} it is significantly lower (largest z = {zs:.2f} < {zc:.2f})")
+    if out["spread"] is not None and out["spread"] > max_spread:
+        reasons.append(f"the bootstrap h_pk (16–84 %) spreads over {100 * out['spread']:.0f} % of the scan")
+    out["resolved"] = not reasons
+    out["reason"] = "; ".join(reasons) if reasons else \
+        f"points on both sides significantly lower (z = {out['z_left']:.2f}, {out['z_right']:.2f})"
+    return out
+
+
+def secondary_maximum(x, y, clogs, confidence=0.95):
+    """The most significant interior local maximum besides the scan's maximum.
+
+    Its significance is the smaller of its drops (in z, as in :func:`peak_resolution`) to the
+    lowest point between it and the maximum and to the lowest point beyond it.
+
+    Returns
+    -------
+    dict
+        ``x``, ``y``, ``z``, ``p`` (one-sided, 1 − Φ(z)), ``resolved`` (z above the two-sided
+        critical value of ``confidence``); all None (resolved False) without a local maximum.
+
+    Examples
+    --------
+    >>> s = secondary_maximum([1, 2, 3, 4, 5], [1.0, 3.0, 1.0, 2.0, 1.0], [400] * 5)
+    >>> s["x"], s["resolved"]
+    (4.0, True)
+    """
+    x, y, d = _sorted_points(x, y, clogs)
+    none = {"x": None, "y": None, "z": None, "p": None, "resolved": False}
+    if x.size < 3:
+        return none
+    i = int(np.argmax(y))
+    best = None
+    for j in range(1, x.size - 1):
+        if j == i or not (y[j] > y[j - 1] and y[j] > y[j + 1]):
+            continue
+        between = range(min(i, j) + 1, max(i, j))
+        beyond = range(j + 1, x.size) if j > i else range(0, j)
+        k_in = min(between, key=lambda k: y[k])
+        k_out = min(beyond, key=lambda k: y[k])
+        z = min(_z(y, d, j, k_in), _z(y, d, j, k_out))
+        if best is None or z > best[1]:
+            best = (j, z)
+    if best is None:
+        return none
+    j, z = best
+    zc = sps.norm.ppf(0.5 + confidence / 2.0)
+    return {"x": float(x[j]), "y": float(y[j]), "z": float(z), "p": float(sps.norm.sf(z)), "resolved": bool(z > zc)}
+
+
 def _arrays(table, col):
     """(values, observed) of the usable discharges with a finite ``col``."""
     t = usable_discharges(table)
@@ -186,33 +461,39 @@ def _boot_mean(arrays, rng):
     return float(vals[idx].sum()) / d if d else None
 
 
-def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0):
-    """h_pk, m_pk/m∞ and τ_pk/τ∞ per group of a scan, with bootstrap uncertainty.
+def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, confidence=0.95, *, explicit=None):
+    """h_pk, m_pk/m∞ and τ_pk/τ∞ per group of a scan, with bootstrap uncertainty and resolution.
 
     Returns
     -------
     pandas.DataFrame
-        One row per (group, quantity): ``quantity`` ("mass"|"duration"), ``h_pk_d``,
-        ``h_pk_se``, ``h_pk_low``, ``h_pk_high`` (16–84 %), ``peak_norm`` (m_pk/m∞ or τ_pk/τ∞),
-        ``peak_norm_se``, ``s_pk_d`` and its ``s_pk_se``, ``n_points``.
+        One row per (group, quantity): group keys, ``group``, ``reference``, ``quantity``
+        ("mass"|"duration"), ``h_pk_d``, ``h_pk_se``, ``h_pk_low``, ``h_pk_high`` (16–84 %),
+        ``peak_norm`` (m_pk/m∞ or τ_pk/τ∞), ``peak_norm_se``, ``s_pk_d`` and its ``s_pk_se``,
+        ``n_points``; ``resolved``, ``resolution`` (why, from :func:`peak_resolution`),
+        ``h_pk_spread``; ``second_h_d``, ``second_norm``, ``second_z``, ``second_p``,
+        ``second_resolved`` (from :func:`secondary_maximum`).
     """
     rng = np.random.default_rng(seed)
+    assigned = _assign(runs, references, explicit)
     groups = {}
     for run in runs:
-        key = tuple(_run_keys(run)[k] for k in GROUP_KEYS)
-        groups.setdefault(key, []).append(run)
+        groups.setdefault(assigned[id(run)][2], []).append(run)
     rows = []
-    for key, members in groups.items():
-        keys = dict(zip(GROUP_KEYS, key))
+    for label, members in groups.items():
+        keys = _run_keys(members[0])
         if keys["obstacle"] == "none" or len(members) < 2:
             continue
         hs = np.array([float(r.param(by)) for r in members])
-        ref = match_reference(members[0], references)
+        ref = assigned[id(members[0])][0]
+        ref_means = _means(ref.discharges)
+        member_means = [_means(r.discharges) for r in members]
         for q, col in QUANTITIES.items():
-            base = _means(ref.discharges)[q][0] if ref is not None else None
+            base = ref_means[q][0]
             if not base:
                 continue
-            ys = np.array([np.nan if (v := _means(r.discharges)[q][0]) is None else v / base for r in members])
+            ys = np.array([np.nan if m[q][0] is None else m[q][0] / base for m in member_means])
+            clogs = np.array([m[q][1] for m in member_means], float)
             h_pk, y_pk = locate_peak(hs, ys)
             if h_pk is None:
                 continue
@@ -229,14 +510,61 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0):
                     boot_h.append(hb)
                     boot_y.append(vb)
             boot_h = np.array(boot_h)
-            row = {**keys, "quantity": q, "h_pk_d": h_pk, "peak_norm": y_pk, "n_points": len(members),
+            res = peak_resolution(hs, ys, clogs, boot_h, confidence)
+            second = secondary_maximum(hs, ys, clogs, confidence)
+            row = {**keys, "group": label, "reference": str(ref.path), "quantity": q, "h_pk_d": h_pk,
+                   "peak_norm": y_pk, "n_points": len(members),
                    "h_pk_se": float(boot_h.std(ddof=1)) if boot_h.size > 1 else None,
                    "h_pk_low": float(np.percentile(boot_h, 16)) if boot_h.size else None,
                    "h_pk_high": float(np.percentile(boot_h, 84)) if boot_h.size else None,
-                   "peak_norm_se": float(np.std(boot_y, ddof=1)) if len(boot_y) > 1 else None}
+                   "peak_norm_se": float(np.std(boot_y, ddof=1)) if len(boot_y) > 1 else None,
+                   "resolved": res["resolved"], "resolution": res["reason"], "h_pk_spread": res["spread"],
+                   "second_h_d": second["x"], "second_norm": second["y"], "second_z": second["z"],
+                   "second_p": second["p"], "second_resolved": second["resolved"]}
             if by == "obstacle_height_d" and keys["obstacle"] in ("rod", "sphere"):
                 s = lambda h: float(gap(keys["obstacle"], h, keys["outlet_d"], keys["obstacle_diameter_d"]))  # noqa: E731
                 row["s_pk_d"] = s(h_pk)
                 row["s_pk_se"] = float(np.std([s(h) for h in boot_h], ddof=1)) if boot_h.size > 1 else None
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def h_model_table(peaks, t_d):
+    """The simulated spheres' h_pk (of ⟨m⟩/m∞) against the supplement's model, printed and re-derived.
+
+    Parameters
+    ----------
+    peaks : DataFrame from :func:`peak_table`
+    t_d : float
+        Wall-layer spacing t of the model [d] (measured, e.g. the first peak of P(t/d); not fitted).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per simulated sphere group: ``group``, ``obstacle_diameter_d``, ``outlet_d``, ``t_d``,
+        ``h_pk_d``, ``h_pk_se``, ``resolved``, ``s_pk_d``, ``h_model_printed_d``
+        (:func:`~hopperlab.analysis.geometry.h_model`), ``h_model_tangent_d``
+        (:func:`~hopperlab.analysis.geometry.h_model_tangent`, sphere centre), ``s_model_d`` (= 1 + t),
+        ``diff_printed_d`` and ``diff_tangent_d`` (h_pk − model), ``z_printed``, ``z_tangent``
+        (the differences over h_pk's bootstrap standard error).
+    """
+    from hopperlab.analysis.geometry import h_model, h_model_tangent
+
+    cols = ["group", "obstacle_diameter_d", "outlet_d", "t_d", "h_pk_d", "h_pk_se", "resolved", "s_pk_d",
+            "h_model_printed_d", "h_model_tangent_d", "s_model_d", "diff_printed_d", "diff_tangent_d", "z_printed",
+            "z_tangent"]
+    if not len(peaks):
+        return pd.DataFrame(columns=cols)
+    p = peaks[(peaks["quantity"] == "mass") & (peaks["kind_family"] == "simulation") & (peaks["obstacle"] == "sphere")]
+    rows = []
+    for r in p.to_dict("records"):
+        D, a = float(r["obstacle_diameter_d"]), float(r["outlet_d"])
+        se = r["h_pk_se"] if r["h_pk_se"] is not None and r["h_pk_se"] == r["h_pk_se"] and r["h_pk_se"] > 0 else None
+        printed, tangent = h_model(D, a, t_d), h_model_tangent(D, a, t_d)
+        rows.append({"group": r["group"], "obstacle_diameter_d": D, "outlet_d": a, "t_d": float(t_d),
+                     "h_pk_d": r["h_pk_d"], "h_pk_se": se, "resolved": bool(r["resolved"]), "s_pk_d": r.get("s_pk_d"),
+                     "h_model_printed_d": printed, "h_model_tangent_d": tangent, "s_model_d": 1.0 + float(t_d),
+                     "diff_printed_d": r["h_pk_d"] - printed, "diff_tangent_d": r["h_pk_d"] - tangent,
+                     "z_printed": None if se is None else (r["h_pk_d"] - printed) / se,
+                     "z_tangent": None if se is None else (r["h_pk_d"] - tangent) / se})
+    return pd.DataFrame(rows, columns=cols)

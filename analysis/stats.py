@@ -31,7 +31,12 @@ __all__ = [
     "clog_probability_per_grain",
     "usable_discharges",
     "summarize_discharges",
+    "bimodality_test",
+    "BIMODALITY_BOOT",
 ]
+
+#: Parametric-bootstrap samples of :func:`bimodality_test`'s p-value.
+BIMODALITY_BOOT = 200
 
 
 @dataclass(frozen=True)
@@ -249,3 +254,83 @@ def summarize_discharges(table, confidence=0.95):
         "weibull_shape_duration": weibull_shape(dur_rows["duration_s"], dur_rows["clogged"], confidence).as_dict(),
         "p_clog_per_grain": clog_probability_per_grain(grain_rows["grains"], grain_rows["clogged"], confidence).as_dict(),
     }
+
+
+def _normal_loglik(x, mean, sd):
+    return -0.5 * ((x - mean) / sd) ** 2 - np.log(sd) - 0.5 * math.log(2 * math.pi)
+
+
+def _mixture_lr(x, min_sd, iterations=300):
+    """2 (ln L₂ − ln L₁) of a two-normal mixture against one normal, row by row of x (shape (B, n))."""
+    n = x.shape[1]
+    m0 = x.mean(axis=1, keepdims=True)
+    s0 = np.maximum(x.std(axis=1, keepdims=True), min_sd)
+    ll1 = _normal_loglik(x, m0, s0).sum(axis=1)
+    xs = np.sort(x, axis=1)
+    best = ll1.copy()
+    # two starts: split at the widest gap and at the median
+    for cut in (np.argmax(np.diff(xs, axis=1), axis=1) + 1, np.full(x.shape[0], n // 2)):
+        low = np.arange(n)[None, :] < cut[:, None]
+        w = low.mean(axis=1, keepdims=True)
+        m1 = (xs * low).sum(axis=1, keepdims=True) / np.maximum(low.sum(axis=1, keepdims=True), 1)
+        m2 = (xs * ~low).sum(axis=1, keepdims=True) / np.maximum((~low).sum(axis=1, keepdims=True), 1)
+        s1 = s2 = np.maximum(s0 / 2, min_sd)
+        for _ in range(iterations):
+            l1 = np.log(w) + _normal_loglik(x, m1, s1)
+            l2 = np.log1p(-w) + _normal_loglik(x, m2, s2)
+            r = np.exp(l1 - np.logaddexp(l1, l2))
+            n1 = np.clip(r.sum(axis=1, keepdims=True), 1e-9, n - 1e-9)
+            w = np.clip(n1 / n, 1e-9, 1 - 1e-9)
+            m1 = (r * x).sum(axis=1, keepdims=True) / n1
+            m2 = ((1 - r) * x).sum(axis=1, keepdims=True) / (n - n1)
+            s1 = np.maximum(np.sqrt((r * (x - m1) ** 2).sum(axis=1, keepdims=True) / n1), min_sd)
+            s2 = np.maximum(np.sqrt(((1 - r) * (x - m2) ** 2).sum(axis=1, keepdims=True) / (n - n1)), min_sd)
+        ll2 = np.logaddexp(np.log(w) + _normal_loglik(x, m1, s1), np.log1p(-w) + _normal_loglik(x, m2, s2)).sum(axis=1)
+        best = np.maximum(best, ll2)
+    return 2.0 * (best - ll1), (m1[:, 0], m2[:, 0], w[:, 0])
+
+
+def bimodality_test(values, min_sd, *, n_boot=BIMODALITY_BOOT, seed=0):
+    """Likelihood-ratio test of two normal modes against one, p-value by parametric bootstrap.
+
+    The LR statistic of a mixture does not follow a χ² law (a component may vanish), so its
+    null distribution is drawn: samples of the same size from the single normal fitted to the
+    data, each refitted both ways. Standard deviations are floored at ``min_sd`` (a measurement
+    resolution), which keeps the mixture likelihood bounded.
+
+    Parameters
+    ----------
+    values : array_like, shape (n,)
+        E.g. arch heights h_clog [d] at one obstacle height. NaN values are left out.
+    min_sd : float
+        Smallest standard deviation of a component (units of ``values``).
+    n_boot : int
+        Bootstrap samples under one normal.
+    seed : int
+
+    Returns
+    -------
+    dict
+        ``n``, ``lr`` (2Δ ln L), ``p`` ((1 + #{LR* ≥ LR})/(n_boot + 1)), ``modes`` (the two fitted
+        means, low first) and ``weight_low``; all None with fewer than 6 values.
+
+    Examples
+    --------
+    >>> r = bimodality_test([0.1, 0.2, 0.15, 0.05, 0.1, 3.0, 3.1, 2.9, 3.05, 2.95], 0.1, n_boot=50)
+    >>> [round(m, 2) for m in r["modes"]], r["p"] < 0.05
+    ([0.12, 3.0], True)
+    """
+    x = np.asarray(values, float)
+    x = x[np.isfinite(x)]
+    out = {"n": int(x.size), "lr": None, "p": None, "modes": None, "weight_low": None}
+    if x.size < 6:
+        return out
+    lr, (m1, m2, w) = _mixture_lr(x[None, :], min_sd)
+    rng = np.random.default_rng(seed)
+    null = rng.normal(x.mean(), max(x.std(), min_sd), size=(n_boot, x.size))
+    lr_null, _ = _mixture_lr(null, min_sd)
+    low = 0 if m1[0] <= m2[0] else 1
+    modes = sorted((float(m1[0]), float(m2[0])))
+    out.update(lr=float(lr[0]), p=float((1 + np.sum(lr_null >= lr[0])) / (n_boot + 1)), modes=modes,
+               weight_low=float(w[0] if low == 0 else 1 - w[0]))
+    return out

@@ -34,8 +34,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from hopperlab.sim.config import validate_config
 
 REF = {"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0}, "grains": {"count": 3000},
@@ -236,6 +234,9 @@ def bench_reference(run, config=None, minutes=None):
 
 
 def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau):
+    """Print one ``beverloo: a = A d: W = W grains/tau`` line per outlet (``compare --beverloo`` reads
+    them) and the fit of :func:`hopperlab.analysis.beverloo.beverloo_fit`."""
+    from hopperlab.analysis.beverloo import beverloo_fit
     from hopperlab.sim.hopper import HopperSim
 
     rates = []
@@ -248,13 +249,10 @@ def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau):
         sim.close()
         rates.append(w)
         print(f"beverloo: a = {a} d: W = {w:.2f} grains/tau", flush=True)
-    a = np.asarray(outlets, float)
-    y = np.asarray(rates) ** 0.4
-    slope, intercept = np.polyfit(a, y, 1)
-    k = -intercept / slope
-    resid = y - (slope * a + intercept)
-    print(f"beverloo: W = C (a - k d)^(5/2) with k = {k:.2f} d, C = {slope ** 2.5:.3f} grains/tau/d^(5/2) "
-          f"(max relative residual of W^(2/5): {np.max(np.abs(resid) / y):.3f}); k in [1, 2]: {1 <= k <= 2}")
+    fit = beverloo_fit(outlets, rates)
+    k = fit["k_d"]
+    print(f"beverloo: W = C (a - k d)^(5/2) with k = {k:.2f} d, C = {fit['C']:.3f} grains/tau/d^(5/2) "
+          f"(max relative residual of W^(2/5): {fit['max_rel_residual']:.3f}); k in [1, 2]: {1 <= k <= 2}")
     return k
 
 
