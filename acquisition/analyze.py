@@ -22,18 +22,22 @@ the flows are attributed (the audio frame counter is the master timebase, DESIGN
 
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from hopperlab.errors import InputError
 
-__all__ = ["analyze_run", "strike_audio_times", "clock_offset", "format_report", "summary_json"]
+__all__ = ["ATTACH_SPACING", "analyze_run", "analyze_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
+           "format_report", "summary_json"]
 
 _TRANSIENT_SEARCH_S = 0.25  # look for a strike's ring this far around its serial time
 _CUT_TOL_S = 0.02  # a flow ending this close to the end of its session's recording was cut there
 _MIN_TRANSIENTS = 3  # strike rings needed before the measured clock offset is applied
 _APPLY_OFFSET_S = 0.002  # offsets below this are left alone
+#: By default a flow attaches to a strike up to this share of the shortest strike spacing after it.
+ATTACH_SPACING = 0.7
 
 
 def _rows(run_dir, name, required=True):
@@ -151,7 +155,9 @@ def analyze_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     progress : bool
         tqdm bar on stderr while the audio is read.
     **detect_kwargs
-        Passed to :func:`hopperlab.audio.detect_avalanches` (threshold, smoothing...).
+        Passed to :func:`hopperlab.audio.detect_avalanches` (threshold, smoothing...). ``attach_s``
+        None or absent: the detector's default, capped at :data:`ATTACH_SPACING` × the shortest strike
+        spacing.
 
     Returns
     -------
@@ -201,7 +207,11 @@ def analyze_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     # A pulse starting up to attach_s after a strike is that strike's; keep it shorter than the
     # strike spacing, or the next strike's own ring-and-flow is claimed too (fast virtual bench).
     spacing = float(np.min(np.diff(times))) if len(times) > 1 else math.inf
-    detect_kwargs.setdefault("attach_s", min(1.0, 0.7 * spacing))
+    if detect_kwargs.get("attach_s") is None:
+        import inspect
+
+        default = inspect.signature(detect_avalanches).parameters["attach_s"].default
+        detect_kwargs["attach_s"] = min(default, ATTACH_SPACING * spacing)
     result = detect_avalanches([str(p) for p in segments], strikes=times, progress=progress, **detect_kwargs)
     by_index = {e["strike_index"]: e for e in result.events if e.get("strike_index") is not None}
     unattributed = sum(e.get("strike_index") is None for e in result.events)
@@ -261,6 +271,96 @@ def analyze_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         atomic_write_json(run_dir / "analysis.json", summary)
     summary["discharges"] = rows
     return summary
+
+
+def find_bench_runs(paths, *, recursive=False):
+    """Bench run directories in ``paths``: each path itself, or with ``recursive`` every directory
+    below it holding ``run.json`` and ``hammer.csv`` (sorted).
+
+    Raises
+    ------
+    InputError
+        A path that does not exist; a path (not ``recursive``) that is no bench run; no run found.
+    """
+    found = []
+    for p in map(Path, paths):
+        if not p.is_dir():
+            raise InputError(f"{p}: no such run directory")
+        if recursive:
+            found += sorted(d.parent for d in p.rglob("hammer.csv") if (d.parent / "run.json").exists())
+        elif (p / "hammer.csv").exists() and (p / "run.json").exists():
+            found.append(p)
+        else:
+            raise InputError(f"{p}: not a bench run directory (no run.json and hammer.csv; use --all for a "
+                             "directory of runs)")
+    if not found:
+        raise InputError(f"no bench run (run.json + hammer.csv) under {', '.join(map(str, paths))}")
+    return list(dict.fromkeys(found))
+
+
+def analyze_runs(paths, *, recursive=False, out=None, progress=True, **detect_kwargs):
+    """Reprocess several bench runs with the same detection settings, one progress bar over runs.
+
+    Each run's ``discharges.csv`` and ``analysis.json`` are written into the run directory, or with
+    ``out`` into ``out/<the run's path below its root>/`` beside a copy of its ``run.json`` (so the
+    copy is a run directory for ``compare``). Raw files (audio, hammer, balance, clock logs,
+    ``run.json``) are only read.
+
+    Parameters
+    ----------
+    paths : list of path-like
+        Run directories, or with ``recursive`` directories to search.
+    out : path-like, optional
+    progress : bool
+        tqdm bar over runs on stderr.
+    **detect_kwargs
+        As :func:`analyze_run`.
+
+    Returns
+    -------
+    list of dict
+        One :func:`analyze_run` summary per run, with ``out`` (where its table went).
+
+    Raises
+    ------
+    InputError
+        After trying every run, if any failed (naming each with its error); the others are written.
+    """
+    from tqdm import tqdm
+
+    from hopperlab.analysis.rundir import read_run_json, write_discharges, write_run_json
+    from hopperlab.fileio import atomic_write_json
+
+    runs = find_bench_runs(paths, recursive=recursive)
+    roots = [Path(p) for p in paths]
+    targets = []
+    for run in runs:
+        if out is None:
+            targets.append(run)
+            continue
+        root = next((r for r in roots if run == r or r in run.parents), run)
+        targets.append(Path(out) / (run.relative_to(root) if run != root else Path(run.name)))
+    if len(set(targets)) != len(targets):
+        raise InputError("two runs would write to the same place under --out (same directory names); "
+                         "reprocess them separately")
+    summaries, failed = [], []
+    for run, target in tqdm(list(zip(runs, targets)), desc="analyze", unit="run", disable=not progress,
+                            file=sys.stderr):
+        try:
+            summary = analyze_run(run, write=out is None, progress=False, **dict(detect_kwargs))
+        except InputError as exc:
+            failed.append(f"{run} ({exc})")
+            continue
+        if out is not None:
+            target.mkdir(parents=True, exist_ok=True)
+            write_run_json(target, read_run_json(run))
+            write_discharges(target, summary["discharges"])
+            atomic_write_json(target / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+        summary["out"] = str(target)
+        summaries.append(summary)
+    if failed:
+        raise InputError(f"{len(failed)} of {len(runs)} runs could not be analysed: {'; '.join(failed)}")
+    return summaries
 
 
 def format_report(summary):

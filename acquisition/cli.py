@@ -46,6 +46,12 @@ def analyze(run_dir, *, progress=False, **detect_kwargs):
     return analyze_run(run_dir, progress=progress, **detect_kwargs)
 
 
+def _detect_options(args):
+    from hopperlab.audio.cli import DETECTION_OPTIONS
+
+    return {"channel": args.channel, **{name: getattr(args, name) for name in DETECTION_OPTIONS}}
+
+
 def _echo(msg):
     print(f"acquire: {msg}", file=sys.stderr, flush=True)
 
@@ -58,13 +64,24 @@ def _acquire_main(args):
 
 
 def _analyze_main(args):
-    from hopperlab.acquisition.analyze import format_report, summary_json
+    from hopperlab.acquisition.analyze import analyze_runs, format_report, summary_json
 
-    summary = analyze(args.run, progress=not args.quiet)
+    options = _detect_options(args)
+    if len(args.runs) == 1 and not args.all and args.out is None:
+        summary = analyze(args.runs[0], progress=not args.quiet, **options)
+        if args.format == "json":
+            sys.stdout.write(summary_json(summary) + "\n")
+        else:
+            sys.stdout.write(format_report(summary))
+        return 0
+    summaries = analyze_runs(args.runs, recursive=args.all, out=args.out, progress=not args.quiet, **options)
     if args.format == "json":
-        sys.stdout.write(summary_json(summary) + "\n")
+        doc = {"params": {"runs": args.runs, "all": args.all, "out": args.out, "options": options},
+               "runs": summaries}
+        sys.stdout.write(summary_json(doc) + "\n")
     else:
-        sys.stdout.write(format_report(summary))
+        for summary in summaries:
+            sys.stdout.write(f"== {summary['params']['run']} -> {summary['out']}\n{format_report(summary)}")
     return 0
 
 
@@ -85,7 +102,19 @@ def register(sub):
         "analyze", help="raw bench data -> discharges.csv (+ summary)",
         description="Join strikes, audio flow durations and balance increments into discharges.csv; "
                     "check the audio/serial clock alignment on the strike transients.")
-    p.add_argument("run", metavar="RUN", help="run directory written by hopperlab acquire")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run directory written by hopperlab acquire (several: "
+                                                         "reprocess them all with the same settings)")
+    p.add_argument("--all", action="store_true",
+                   help="RUN is a directory of runs: reprocess every run below it (run.json + hammer.csv)")
+    p.add_argument("--out", metavar="DIR",
+                   help="write each run's discharges.csv and analysis.json (with a copy of its run.json) under DIR "
+                        "instead of into the run; raw files are only read either way")
     p.add_argument("--format", choices=("text", "json"), default="text", help="summary format (stdout)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    from hopperlab.acquisition.analyze import ATTACH_SPACING
+    from hopperlab.audio.cli import add_detection_options
+
+    add_detection_options(p, attach_default=None,
+                          attach_help="a flow starting this long [s] after a strike belongs to it (default 1, "
+                                      f"capped at {ATTACH_SPACING:g} x the shortest strike spacing)")
     p.set_defaults(func=_analyze_main)

@@ -6,7 +6,7 @@ import io
 import json
 import sys
 
-__all__ = ["register", "durations", "format_events"]
+__all__ = ["register", "durations", "format_events", "add_detection_options", "DETECTION_OPTIONS"]
 
 
 def _channel(text):
@@ -38,13 +38,20 @@ def register(subparsers):
     p.add_argument("recordings", nargs="+", metavar="REC", help="audio file(s) (WAV, FLAC, OGG...)")
     p.add_argument("--strikes", metavar="HAMMER_CSV",
                    help="bench hammer.csv (audio_time_s): attribute each avalanche to its strike")
-    p.add_argument("--channel", type=_channel, default="mix", metavar="N|mix",
-                   help="0-based channel to analyse, or mix = mean of all channels (default)")
     p.add_argument("--format", choices=("csv", "json"), default="csv")
     p.add_argument("-o", "--output", metavar="FILE", help="write here (atomically) instead of stdout")
     p.add_argument("--plot", metavar="FILE.png", help="also draw S1, F(S1), envelope and pulses")
     p.add_argument("--plot-window", nargs=2, type=float, metavar=("START", "END"),
                    help="time window of the figure [s] (default: around the first event)")
+    add_detection_options(p)
+    p.set_defaults(func=_main)
+
+
+def add_detection_options(p, *, attach_default=1.0, attach_help=None):
+    """The detection options of ``audio durations`` (``--channel``, ``--centre-hz``, ... ``--blocksize``),
+    shared with ``hopperlab analyze``; their names are :data:`DETECTION_OPTIONS`."""
+    p.add_argument("--channel", type=_channel, default="mix", metavar="N|mix",
+                   help="0-based channel to analyse, or mix = mean of all channels (default)")
     p.add_argument("--centre-hz", type=float, default=5000.0,
                    help="centre of the pre-filter band [Hz] (default 5000: 2.8-8.3 kHz at 44.1 kHz)")
     p.add_argument("--on-db", type=float, help="fixed on level [dB re full scale] (default: automatic)")
@@ -53,10 +60,9 @@ def register(subparsers):
     p.add_argument("--min-gap-s", type=float, default=0.08, help="merge pulses closer than this [s] (default 0.08)")
     p.add_argument("--min-duration-s", type=float, default=0.05,
                    help="drop unattached pulses shorter than this [s] (default 0.05)")
-    p.add_argument("--attach-s", type=float, default=1.0,
-                   help="a flow starting this long [s] after a strike belongs to it (default 1)")
+    p.add_argument("--attach-s", type=float, default=attach_default,
+                   help=attach_help or "a flow starting this long [s] after a strike belongs to it (default 1)")
     p.add_argument("--blocksize", type=int, default=1 << 16, help="frames per read block (default 65536)")
-    p.set_defaults(func=_main)
 
 
 def format_events(result, fmt):
@@ -102,14 +108,17 @@ def durations(recordings, *, strikes=None, channel="mix", fmt="csv", output=None
     return result, text
 
 
-_PARAM_OPTIONS = ("centre_hz", "on_db", "off_db", "smooth_s", "min_gap_s", "min_duration_s", "attach_s", "blocksize")
+#: Keyword arguments of :func:`hopperlab.audio.detect.detect_avalanches` set by :func:`add_detection_options`
+#: (besides ``channel``).
+DETECTION_OPTIONS = ("centre_hz", "on_db", "off_db", "smooth_s", "min_gap_s", "min_duration_s", "attach_s",
+                     "blocksize")
 
 
 def _main(args):
     result, text = durations(
         args.recordings, strikes=args.strikes, channel=args.channel, fmt=args.format, output=args.output,
         plot=args.plot, plot_window=args.plot_window, progress=sys.stderr.isatty(),
-        **{name: getattr(args, name) for name in _PARAM_OPTIONS},
+        **{name: getattr(args, name) for name in DETECTION_OPTIONS},
     )
     if not args.output:
         sys.stdout.write(text)
