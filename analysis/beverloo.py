@@ -91,6 +91,11 @@ def beverloo_fit(outlet_d, w):
     dict
         ``k_d``, ``k_se`` (None with two outlets), ``C``, ``max_rel_residual`` (of W^{2/5}), ``n``.
 
+    Raises
+    ------
+    InputError
+        Fewer than two distinct outlets, or W not growing with a.
+
     Examples
     --------
     >>> a = [4.0, 5.0, 6.0]
@@ -102,11 +107,14 @@ def beverloo_fit(outlet_d, w):
     y = np.asarray(w, float) ** 0.4
     if np.unique(a).size < 2:
         raise InputError(f"the Beverloo fit needs at least two distinct outlets, got {sorted(set(a.tolist()))}")
-    fit = stats.linregress(a, y)
-    m, b = fit.slope, fit.intercept
+    m, b = np.polyfit(a, y, 1)
+    if not m > 0:
+        raise InputError("the flow rate W does not grow with the outlet a: no Beverloo fit "
+                         f"(a = {a.tolist()}, W = {np.asarray(w, float).tolist()})")
     k = -b / m
     k_se = None
     if a.size > 2:
+        fit = stats.linregress(a, y)
         var_m, var_b = fit.stderr ** 2, fit.intercept_stderr ** 2
         cov_mb = -a.mean() * var_m
         k_se = float(math.sqrt(max(var_b / m**2 + b**2 * var_m / m**4 - 2 * b * cov_mb / m**3, 0.0)))
@@ -127,7 +135,7 @@ def plot_beverloo(table, fit, out_png):
     grid = np.linspace(max(fit["k_d"], a.min() - 0.5), a.max() + 0.5, 100)
     a1.errorbar(a, w, yerr=np.nan_to_num(se), fmt="o", color="k", capsize=2, label="twin")
     a1.plot(grid, fit["C"] * (grid - fit["k_d"]) ** 2.5, "r-",
-            label=f"C (a − k)$^{{5/2}}$, k = {fit['k_d']:.2f}" + (f" ± {fit['k_se']:.2f}" if fit["k_se"] else "") + " d")
+            label=f"C (a − k)$^{{5/2}}$, k = {fit['k_d']:.2f}" + (f" ± {fit['k_se']:.2f}" if fit["k_se"] is not None else "") + " d")
     a1.set_xlabel("a / d")
     a1.set_ylabel("W / (grains/τ)")
     a1.legend(fontsize=8)

@@ -333,11 +333,16 @@ def _beverloo_section(bev, refs, out):
         source = "the twin's runs without obstacle (mean of grains/τ over their discharges, start-up included)"
     if bev["outlet_d"].nunique() < 2:
         return None
-    fit = beverloo_fit(bev["outlet_d"], bev["w_grains_per_tau"])
+    try:
+        fit = beverloo_fit(bev["outlet_d"], bev["w_grains_per_tau"])
+    except InputError as exc:
+        atomic_write(out / "beverloo.csv", bev.to_csv(index=False))
+        return Section("Beverloo check of the twin", f"From {source}: {exc}.",
+                       tables=[("W against a (beverloo.csv)", bev)])
     png = out / "beverloo.png"
     plot_beverloo(bev, fit, png)
     atomic_write(out / "beverloo.csv", bev.to_csv(index=False))
-    k = f"k = {fit['k_d']:.2f}" + (f" ± {fit['k_se']:.2f}" if fit["k_se"] else "") + " d"
+    k = f"k = {fit['k_d']:.2f}" + (f" ± {fit['k_se']:.2f}" if fit["k_se"] is not None else "") + " d"
     return Section("Beverloo check of the twin",
                    f"W = C (a − k d)^(5/2) fitted as a line of W^(2/5) against a over {fit['n']} outlets from "
                    f"{source}: {k}, C = {fit['C']:.3g} grains/τ/d^(5/2), largest relative residual of W^(2/5) "
