@@ -90,7 +90,8 @@ def arch_zones(arch_run, zone_d=ZONE_D, *, n_boot=BIMODALITY_BOOT, seed=0, confi
         ``obstacle_height_d``, ``tip_height_d``, ``n``, ``share_outlet``, ``share_tip``,
         ``share_between`` (neither), ``zones_overlap`` (tip closer than 2·zone_d to the outlet:
         the zones cannot be told apart), ``lr``, ``p_bimodal``, ``mode_low_d``, ``mode_high_d``,
-        ``bimodal`` (p below 1 − confidence); empty without per-image heights.
+        ``bimodal`` (p below 1 − confidence; None when too few arches were measured to test);
+        empty without per-image heights.
     """
     cols = ["obstacle_height_d", "tip_height_d", "n", "share_outlet", "share_tip", "share_between", "zones_overlap",
             "lr", "p_bimodal", "mode_low_d", "mode_high_d", "bimodal"]
@@ -111,7 +112,7 @@ def arch_zones(arch_run, zone_d=ZONE_D, *, n_boot=BIMODALITY_BOOT, seed=0, confi
                      "zones_overlap": bool(tip.mean() < 2 * zone_d), "lr": test["lr"], "p_bimodal": test["p"],
                      "mode_low_d": None if test["modes"] is None else test["modes"][0],
                      "mode_high_d": None if test["modes"] is None else test["modes"][1],
-                     "bimodal": test["p"] is not None and test["p"] < 1 - confidence})
+                     "bimodal": None if test["p"] is None else bool(test["p"] < 1 - confidence)})
     return pd.DataFrame(rows, columns=cols)
 
 

@@ -359,7 +359,7 @@ def _arch_section(arch_paths, peaks, out, seed=0):
     from hopperlab.analysis.arches import (RESOLUTION_D, ZONE_D, arch_zones, load_arch_run, plot_arch_distributions,
                                            plot_arch_heights)
     from hopperlab.analysis.report import Section
-    from hopperlab.analysis.stats import BIMODALITY_BOOT
+    from hopperlab.analysis.stats import BIMODALITY_BOOT, BIMODALITY_MIN_N
 
     arch_runs = [load_arch_run(p) for p in arch_paths]
     table = pd.concat([r["heights"].assign(obstacle_diameter_d=r["geometry"]["obstacle_diameter_d"], run=r["path"])
@@ -386,7 +386,8 @@ def _arch_section(arch_paths, peaks, out, seed=0):
         text += (f" Per height: the share of arches at the outlet (h_clog < {ZONE_D:g} d) and at the rod tip "
                  f"(within {ZONE_D:g} d of the tip's height), and a test of two modes against one: likelihood ratio "
                  f"of a two-normal mixture to one normal (standard deviations floored at {RESOLUTION_D:g} d), p-value "
-                 f"from {BIMODALITY_BOOT} parametric-bootstrap samples under the single normal; bimodal when p < 0.05. "
+                 f"from {BIMODALITY_BOOT} parametric-bootstrap samples under the single normal; bimodal when p < 0.05; "
+                 f"untested (empty) with fewer than {BIMODALITY_MIN_N} arches at a height. "
                  "The supplement "
                  "finds p(h_clog) bimodal below h_pk and at the outlet above it.")
     return Section("Where the clog forms (paper Fig. 5b, Supplement arch heights)", text, figures=figs, tables=tables)

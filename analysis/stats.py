@@ -33,10 +33,13 @@ __all__ = [
     "summarize_discharges",
     "bimodality_test",
     "BIMODALITY_BOOT",
+    "BIMODALITY_MIN_N",
 ]
 
 #: Parametric-bootstrap samples of :func:`bimodality_test`'s p-value.
 BIMODALITY_BOOT = 200
+#: Fewest values :func:`bimodality_test` tests (two modes need a few values each).
+BIMODALITY_MIN_N = 6
 
 
 @dataclass(frozen=True)
@@ -312,7 +315,7 @@ def bimodality_test(values, min_sd, *, n_boot=BIMODALITY_BOOT, seed=0):
     -------
     dict
         ``n``, ``lr`` (2Δ ln L), ``p`` ((1 + #{LR* ≥ LR})/(n_boot + 1)), ``modes`` (the two fitted
-        means, low first) and ``weight_low``; all None with fewer than 6 values.
+        means, low first) and ``weight_low``; all None with fewer than :data:`BIMODALITY_MIN_N` values.
 
     Examples
     --------
@@ -323,7 +326,7 @@ def bimodality_test(values, min_sd, *, n_boot=BIMODALITY_BOOT, seed=0):
     x = np.asarray(values, float)
     x = x[np.isfinite(x)]
     out = {"n": int(x.size), "lr": None, "p": None, "modes": None, "weight_low": None}
-    if x.size < 6:
+    if x.size < BIMODALITY_MIN_N:
         return out
     lr, (m1, m2, w) = _mixture_lr(x[None, :], min_sd)
     rng = np.random.default_rng(seed)
