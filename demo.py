@@ -127,8 +127,9 @@ def _main(args):
             continue
         se = "" if p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
         s = "" if "s_pk_d" not in p or p["s_pk_d"] != p["s_pk_d"] else f", s_pk = {p['s_pk_d']:.2f} d"
+        flag = "" if p["resolved"] else " (not resolved at these counts: plateau)"
         print(f"{p['kind_family']} {p['obstacle']} D={p['obstacle_diameter_d']:g}d: h_pk = {p['h_pk_d']:.2f}{se} d{s}, "
-              f"m_pk/m_inf = {p['peak_norm']:.2f}")
+              f"m_pk/m_inf = {p['peak_norm']:.2f}{flag}")
     print(f"report: {result['report']}")
     return 0
 
