@@ -96,7 +96,7 @@ def _mismatch_warnings(scan):
         names = [Path(r).name for r in df["run"]]
         lines.append(f"{len(names)} run(s) ({', '.join(names[:4])}{', ...' if len(names) > 4 else ''}) normalised by "
                      f"the explicit reference {ref}, which differs from them in {', '.join(keys)} (e.g. "
-                     f"{df['reference_mismatch'].iloc[0]}); scan.csv column reference_mismatch has each run's")
+                     f"{df['reference_mismatch'].iloc[0]}); per run in scan.csv, column reference_mismatch")
     return lines
 
 
@@ -141,15 +141,17 @@ _PEAK_COLUMNS = ["group", "quantity", "h_pk_d", "h_pk_se", "h_pk_low", "h_pk_hig
 
 
 def _series_families(peaks):
-    """Families whose peaks form a series over D or over μ / rod material (Fig. 3, Fig. 4)."""
+    """The families drawn in Fig. 3 and Fig. 4: all present once any family's peaks form a series over
+    D, μ or rod material, or the peaks span several D together; else none."""
     mass = peaks[peaks["quantity"] == "mass"] if len(peaks) else peaks
-    out = []
-    for fam in ("experiment", "simulation"):
-        sub = mass[mass["kind_family"] == fam] if len(mass) else mass
-        if len(sub) and (sub["obstacle_diameter_d"].nunique() > 1 or sub["mu"].nunique() > 1
-                         or sub["material"].nunique() > 1):
-            out.append(fam)
-    return out
+    present = [f for f in ("experiment", "simulation") if len(mass) and (mass["kind_family"] == f).any()]
+
+    def series(sub):
+        return sub["obstacle_diameter_d"].nunique() > 1 or sub["mu"].nunique() > 1 or sub["material"].nunique() > 1
+
+    if any(series(mass[mass["kind_family"] == f]) for f in present) or (len(mass) and series(mass)):
+        return present
+    return []
 
 
 def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0, arch_paths=(),
