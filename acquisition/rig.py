@@ -207,14 +207,13 @@ class _Session:
 
     # -- the cycle ---------------------------------------------------------------------
     def run(self, rig=None):
-        from tqdm import tqdm
+        from hopperlab.progress import progress
 
         cfg, r = self.cfg, self.cfg.run
         speed = r["speed_mm_s"] * 1000.0
         up_um = cfg.stage["up_sign"] * r["delta_h_mm"] * 1000.0
         total = len(self.done) * r["images_per_height"]
-        bar = tqdm(total=total, initial=sum(self.done.values()), desc="images", unit="img",
-                   disable=None if self.progress else True)
+        bar = progress(total, initial=sum(self.done.values()), desc="images", unit="img", enabled=self.progress)
         faults = 0
         try:
             for hi, h in enumerate(r["heights_d"]):
@@ -318,7 +317,7 @@ def acquire_images(cfg, run_dir, *, simulate=False, resume=False, progress=False
     resume : bool
         Continue the run in ``run_dir`` with the same numbering.
     progress : bool
-        tqdm bar on stderr.
+        Progress on stderr (:func:`hopperlab.progress.progress`).
 
     Raises
     ------

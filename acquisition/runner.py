@@ -476,14 +476,14 @@ class _Session:
 
     # -- procedure ---------------------------------------------------------------------
     def run(self):
-        from tqdm import tqdm
+        from hopperlab.progress import progress
 
         rc = self.c.run
         n = rc["strikes"]
         period = rc["strike_period_s"]
         lead = self.c.balance["read_lead_s"]
-        bar = tqdm(total=n, initial=self.next_strike, desc="strikes", unit="strike", file=sys.stderr,
-                   disable=not self.progress, leave=False)
+        bar = progress(n, initial=self.next_strike, desc="strikes", unit="strike", enabled=self.progress,
+                       leave=False)
         driver_log = _DriverLog(self.log)
         logging.getLogger("hopperlab.acquisition").addHandler(driver_log)
         try:
@@ -567,7 +567,7 @@ def run_bench(config, out_dir, devices=None, *, resume=False, progress=False, ki
     resume : bool
         Continue the run in ``out_dir`` at its next strike.
     progress : bool
-        tqdm progress bar on stderr.
+        Progress on stderr (:func:`hopperlab.progress.progress`).
     kind : {"bench", "virtual-bench"}
     echo : callable, optional
         Also receives every log message (e.g. print to stderr).

@@ -145,11 +145,11 @@ def _strike_times(strikes):
 
 def _envelope_frames(infos, channel, stream, dtype, blocksize, progress):
     """Run stage 1 over all segments; return the frame array (float32)."""
-    from tqdm import tqdm
+    from hopperlab.progress import progress as progress_bar
 
     total = sum(i.frames for i in infos)
     out = np.empty(total // stream.hop + 1, np.float32)  # filled in place: no list of chunks to join
-    with tqdm(total=total, unit="frame", unit_scale=True, desc="audio", disable=not progress, leave=False) as bar:
+    with progress_bar(total, unit="frame", unit_scale=True, desc="audio", enabled=progress, leave=False) as bar:
         for info in infos:
             seg_frames0 = stream.frames_out
             for block in segment_blocks(info, dtype, blocksize):
@@ -274,7 +274,7 @@ def detect_avalanches(
     blocksize : int
         Frames read per block (memory O(blocksize); the result does not depend on it).
     progress : bool
-        Show a tqdm bar on stderr.
+        Show progress on stderr (:func:`hopperlab.progress.progress`).
 
     Returns
     -------

@@ -247,10 +247,11 @@ def synthesize(flows, strikes=(), *, sample_rate=44100, seed=0, duration_s=None,
 def write_wav(path, scene, *, subtype="PCM_16", blocksize=1 << 18, progress=False):
     """Write a :class:`Scene` to a WAV file block by block (bounded memory)."""
     import soundfile as sf
-    from tqdm import tqdm
+
+    from hopperlab.progress import progress as progress_bar
 
     with sf.SoundFile(str(path), "w", samplerate=scene.sample_rate, channels=1, subtype=subtype) as out:
-        with tqdm(total=scene.n_frames, unit="frame", unit_scale=True, desc="synth", disable=not progress) as bar:
+        with progress_bar(scene.n_frames, unit="frame", unit_scale=True, desc="synth", enabled=progress) as bar:
             for block in scene.blocks(blocksize):
                 out.write(block)
                 bar.update(len(block))

@@ -56,7 +56,7 @@ def measure_files(items, calibration, *, debug_dir=None, progress=False, **optio
         Write the debug panels of each image there as ``<stem>_hclog.png`` (also for an
         image that failed after its rays were sampled, e.g. "no packing found").
     progress : bool
-        Show a tqdm bar on stderr.
+        Show progress on stderr (:func:`hopperlab.progress.progress`).
     **options
         Passed to :func:`hopperlab.imaging.hclog.analyse`.
 
@@ -66,10 +66,10 @@ def measure_files(items, calibration, *, debug_dir=None, progress=False, **optio
         One entry per image with the keys of ``RESULT_KEYS``; failed images have
         ``error`` set and the measurements None.
     """
-    from tqdm import tqdm
+    from hopperlab.progress import track
 
     results = []
-    for path, problem in tqdm(expand_inputs(items), desc="hclog", unit="img", disable=None if progress else True):
+    for path, problem in track(expand_inputs(items), desc="hclog", unit="img", enabled=progress):
         if problem is not None:
             results.append(error_entry(path, problem))
             continue

@@ -23,7 +23,6 @@ a discharge or the run is taken on numbers all ranks share.
 """
 
 import signal
-import sys
 import time
 from pathlib import Path
 
@@ -64,7 +63,7 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     resume : bool
         Continue the run in ``out`` from its last checkpoint.
     progress : bool
-        tqdm bar on stderr.
+        Progress on stderr (:func:`hopperlab.progress.progress`).
     stop : callable, optional
         ``stop(sim) -> bool`` checked after every chunk (tests use it to interrupt a run mid-flow,
         as Ctrl-C does).
@@ -74,8 +73,7 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     dict
         ``discharges`` (rows written this call), ``interrupted`` (bool), ``performance`` (see run.json).
     """
-    from tqdm import tqdm
-
+    from hopperlab.progress import progress as progress_bar
     from hopperlab.sim.hopper import HopperSim
 
     ranks = world()
@@ -113,8 +111,8 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     writer = DischargeWriter(out, extra_columns=EXTRA_COLUMNS) if ranks.root else None
     next_index = ranks.bcast(writer.next_index if writer is not None else None)
     written = 0
-    bar = tqdm(total=target_rows, initial=min(next_index, target_rows), unit="discharge",
-               disable=not (progress and ranks.root), file=sys.stderr, dynamic_ncols=True)
+    bar = progress_bar(target_rows, initial=min(next_index, target_rows), unit="discharge",
+                       enabled=progress and ranks.root, dynamic_ncols=True)
 
     def write_row(row, index, note=""):
         if writer is not None:

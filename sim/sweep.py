@@ -44,7 +44,6 @@ import itertools
 import json
 import math
 import os
-import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -354,7 +353,7 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
     Replicas already complete are not submitted. Each finished replica updates ``index.csv``
     at once; at the end each point's replicas are merged (:func:`merge_points`).
     """
-    from tqdm import tqdm
+    from hopperlab.progress import progress as progress_bar
 
     tasks = expand_sweep(sweep)
     out = Path(out)
@@ -383,8 +382,8 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
             futures = {ex.submit(run_replica, t, str(out)): t for t in todo}
             from concurrent.futures import as_completed
 
-            bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="replica", file=sys.stderr,
-                       disable=not progress, dynamic_ncols=True)
+            bar = progress_bar(len(tasks), initial=len(tasks) - len(todo), unit="replica", enabled=progress,
+                               dynamic_ncols=True)
             try:
                 for fut in as_completed(futures):
                     r = fut.result()
