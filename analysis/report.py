@@ -21,11 +21,20 @@ _PACKAGES = ("numpy", "scipy", "pandas", "matplotlib", "soundfile", "opencv-pyth
 _CSS = """
 body{font-family:system-ui,sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-figure{margin:1em 0}figure img{max-width:100%;border:1px solid #eee}
-figcaption{font-size:.9em;color:#444}
-table{border-collapse:collapse;font-size:.8em;margin:.5em 0}
+figure{margin:1em 0}figure img{max-width:100%;height:auto;box-sizing:border-box;border:1px solid #eee}
+figcaption{font-size:.9em;color:#444}code{overflow-wrap:anywhere}
+table{display:block;max-width:100%;overflow-x:auto;border-collapse:collapse;font-size:.8em;margin:.5em 0}
 td,th{border:1px solid #ddd;padding:2px 6px;text-align:right}th{background:#f4f4f4}
 details{margin:.3em 0}pre{font-size:.75em;background:#f8f8f8;padding:.5em;overflow:auto}
+@page{size:A4;margin:12mm}
+@media print{
+body{max-width:none;margin:0;padding:0;font-size:10pt}
+table{display:table;max-width:100%;font-size:6.5pt}
+td,th{padding:1px 2px}td{overflow-wrap:break-word}
+th{width:1px;overflow-wrap:anywhere}
+pre{white-space:pre-wrap;overflow-wrap:anywhere;overflow:visible}
+h2,h3{break-after:avoid}figure,tr{break-inside:avoid}figure img{max-height:230mm}
+}
 """
 
 # Marks the page once every image has decoded, so a headless browser test can check it.

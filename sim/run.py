@@ -111,7 +111,7 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     writer = DischargeWriter(out, extra_columns=EXTRA_COLUMNS) if ranks.root else None
     next_index = ranks.bcast(writer.next_index if writer is not None else None)
     written = 0
-    bar = progress_bar(target_rows, initial=min(next_index, target_rows), unit="discharge",
+    bar = progress_bar(target_rows, initial=min(next_index, target_rows), unit="discharge", desc="twin",
                        enabled=progress and ranks.root, dynamic_ncols=True)
 
     def write_row(row, index, note=""):
