@@ -11,19 +11,72 @@
 4. **Report**: ``compare`` over the bench scan and the twin scan shipped in
    ``data_samples/twin/scan`` (made by ``hopperlab sim sweep``; see its ``provenance.json``),
    plus the rig's arch heights and the live run's analyses, in one ``report.html``.
+
+The demo can be run again into the same ``--out``: it writes a marker file (:data:`MARKER`)
+there before anything else, and a later run that finds it replaces the entries the marker
+lists (the demo's own output). A directory that holds something but no marker is left alone
+(an error): the demo never deletes what it did not write.
 """
 
 import json
+import shutil
 import sys
+from datetime import datetime, timezone
 from pathlib import Path
 
-__all__ = ["register", "run_demo", "DATA_SAMPLES", "BENCH_HEIGHTS_D"]
+__all__ = ["register", "run_demo", "prepare_out_dir", "DATA_SAMPLES", "BENCH_HEIGHTS_D", "MARKER", "OUTPUTS"]
 
 DATA_SAMPLES = Path(__file__).resolve().parent / "data_samples"
 BENCH_HEIGHTS_D = (1.0, 1.75, 2.25, 2.75, 3.5, 4.5)
 # The virtual hopper's enhancement at the optimum gap: stronger than bench.toml's default so the
 # peak stands out of a demo-sized sample.
 DEMO_PEAK_GAIN = 5.0
+MARKER = ".hopperlab-demo.json"  # written into --out first: "this directory is the demo's"
+OUTPUTS = ("bench", "rig", "twin_live", "report")  # what the demo writes into --out
+
+
+def prepare_out_dir(out):
+    """Make ``out`` ready for a demo run; return the entries of a previous demo run removed.
+
+    ``out`` may be missing or empty (it is created), or hold a previous demo run, recognised by
+    its :data:`MARKER`: the entries that marker lists are removed (anything else the user put
+    there stays). The marker is written before any output, so an interrupted run is recognised too.
+
+    Raises
+    ------
+    InputError
+        ``out`` is a file, or a non-empty directory without the marker (not the demo's).
+    """
+    from hopperlab.errors import InputError
+    from hopperlab.fileio import atomic_write_json
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a directory; give the demo another --out")
+    marker = out / MARKER
+    removed = []
+    if out.is_dir() and any(out.iterdir()):
+        if not marker.is_file():
+            raise InputError(f"{out}: holds files the demo did not write (no {MARKER}); "
+                             "give the demo another --out (it never deletes what it did not write)")
+        try:
+            listed = json.loads(marker.read_text()).get("outputs", [])
+        except (ValueError, AttributeError, OSError) as exc:
+            raise InputError(f"{marker}: unreadable demo marker ({exc}); remove {out} yourself") from None
+        for name in listed:
+            entry = out / str(name)
+            if name not in OUTPUTS or entry.is_symlink():
+                continue  # only the demo's own entries, never through a link
+            if entry.is_dir():
+                shutil.rmtree(entry)
+                removed.append(name)
+            elif entry.exists():
+                entry.unlink()
+                removed.append(name)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(marker, {"written_by": "hopperlab demo", "outputs": list(OUTPUTS),
+                               "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")})
+    return removed
 
 
 def _bench_point(args):
@@ -42,7 +95,7 @@ def _bench_point(args):
     return str(out)
 
 
-def _twin_live(out, discharges):
+def _twin_live(out, discharges, progress=True):
     from hopperlab.analysis.clog_structure import analyze_run
     from hopperlab.sim.config import load_config
     from hopperlab.sim.run import run_sim
@@ -50,16 +103,16 @@ def _twin_live(out, discharges):
     cfg = load_config(DATA_SAMPLES / "twin" / "twin.toml")
     cfg["protocol"]["discharges"] = discharges
     cfg["protocol"]["snapshots"] = True  # the scan does without; the clog-structure analysis needs them
-    run_sim(cfg, out, progress=True)
+    run_sim(cfg, out, progress=progress)
     return analyze_run(out)
 
 
-def _rig(out):
+def _rig(out, progress=False):
     from hopperlab.acquisition.rig import acquire_images
     from hopperlab.acquisition.rig_hclog import rig_hclog, write_rig_hclog
     from hopperlab.acquisition.rigconfig import load_rig_config
 
-    acquire_images(load_rig_config(DATA_SAMPLES / "rig" / "rig.toml"), out, simulate=True)
+    acquire_images(load_rig_config(DATA_SAMPLES / "rig" / "rig.toml"), out, simulate=True, progress=progress)
     write_rig_hclog(rig_hclog(out), out)
     return out
 
@@ -71,31 +124,39 @@ def _twin_scan_runs():
     return runs, ref
 
 
-def run_demo(out_dir, *, heights=BENCH_HEIGHTS_D, strikes=60, workers=2, twin_discharges=3, echo=print):
-    """Run the embedded default job into ``out_dir``; returns the compare result plus paths."""
-    from concurrent.futures import ProcessPoolExecutor
+def run_demo(out_dir, *, heights=BENCH_HEIGHTS_D, strikes=60, workers=2, twin_discharges=3, echo=print,
+             progress=True):
+    """Run the embedded default job into ``out_dir``; returns the compare result plus paths.
+
+    ``out_dir`` is prepared by :func:`prepare_out_dir` (a previous demo run there is replaced).
+    ``progress`` shows each long step's progress on stderr (:func:`hopperlab.progress.progress`).
+    """
+    from concurrent.futures import ProcessPoolExecutor, as_completed
     import multiprocessing
 
     from hopperlab.analysis.compare import compare_runs
     from hopperlab.analysis.report import Section
+    from hopperlab.progress import progress as progress_bar
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    removed = prepare_out_dir(out)
+    if removed:
+        echo(f"replacing the previous demo run in {out} ({', '.join(removed)})")
     bench = out / "bench"
     points = [(bench / "reference", None, strikes, 100)] + [
         (bench / f"rod0.5_h{h:g}", h, strikes, 101 + i) for i, h in enumerate(heights)]
-    for p in points:
-        if p[0].exists():
-            from hopperlab.errors import InputError
-
-            raise InputError(f"{p[0]}: exists already; give the demo a new --out directory")
     echo(f"1/4 virtual bench: {len(points)} runs of {strikes} strikes, {workers} at a time")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-        bench_runs = [Path(p) for p in ex.map(_bench_point, points)]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex, \
+            progress_bar(len(points), desc="virtual bench", unit="run", enabled=progress) as bar:
+        futures = [ex.submit(_bench_point, p) for p in points]
+        for fut in as_completed(futures):
+            fut.result()
+            bar.update(1)
+        bench_runs = [Path(f.result()) for f in futures]
     echo("2/4 virtual imaging rig")
-    rig = _rig(out / "rig")
+    rig = _rig(out / "rig", progress)
     echo(f"3/4 live twin run: {twin_discharges} discharges of the LAMMPS hopper")
-    live = _twin_live(out / "twin_live", twin_discharges)
+    live = _twin_live(out / "twin_live", twin_discharges, progress)
     echo("4/4 report")
     twin_runs, twin_ref = _twin_scan_runs()
     live_summary = live["summary"]

@@ -382,8 +382,8 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
             futures = {ex.submit(run_replica, t, str(out)): t for t in todo}
             from concurrent.futures import as_completed
 
-            bar = progress_bar(len(tasks), initial=len(tasks) - len(todo), desc="sweep", unit="replica", enabled=progress,
-                               dynamic_ncols=True)
+            bar = progress_bar(len(tasks), initial=len(tasks) - len(todo), desc="sweep", unit="replica",
+                               enabled=progress, dynamic_ncols=True)
             try:
                 for fut in as_completed(futures):
                     r = fut.result()
