@@ -26,6 +26,7 @@ COMMAND_MODULES = [
     "hopperlab.imaging.cli",
     "hopperlab.friction.cli",
     "hopperlab.acquisition.rigcli",
+    "hopperlab.acquisition.setupcli",
 ]
 
 

@@ -65,9 +65,12 @@ def prepare_out_dir(out):
             raise InputError(f"{marker}: unreadable demo marker ({exc}); remove {out} yourself") from None
         for name in listed:
             entry = out / str(name)
-            if name not in OUTPUTS or entry.is_symlink():
-                continue  # only the demo's own entries, never through a link
-            if entry.is_dir():
+            if name not in OUTPUTS:
+                continue  # only the demo's own entries
+            if entry.is_symlink():  # never through a link: remove the link, not what it points to
+                entry.unlink()
+                removed.append(name)
+            elif entry.is_dir():
                 shutil.rmtree(entry)
                 removed.append(name)
             elif entry.exists():

@@ -1,17 +1,20 @@
 """``hopperlab demo`` end to end on a reduced budget (the README's ``make demo`` runs the default)."""
 
+import json
 import re
 
 import pandas as pd
 
+from hopperlab.demo import MARKER, OUTPUTS, prepare_out_dir
 
-def test_demo_end_to_end(cli, tmp_path):
-    out = tmp_path / "demo"
-    r = cli("demo", "--out", out, "--strikes", "12", "--twin-discharges", "1", timeout=900)
+
+def _check_demo_output(r, out):
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"report: {out / 'report' / 'report.html'}" in r.stdout
     # every virtual-bench run analysed: one discharge per strike
-    for run in sorted((out / "bench").iterdir()):
+    runs = sorted((out / "bench").iterdir())
+    assert len(runs) == 7
+    for run in runs:
         table = pd.read_csv(run / "discharges.csv")
         assert len(table) == 12, run
     scan = pd.read_csv(out / "report" / "scan.csv")
@@ -23,3 +26,65 @@ def test_demo_end_to_end(cli, tmp_path):
         assert title in html
     assert re.search(r"experiment rod D=0.5d: h_pk = \d", r.stdout)
     assert re.search(r"simulation sphere D=2d: h_pk = \d", r.stdout)
+
+
+def _progress_lines(stderr, desc, unit):
+    """(done, total) of every plain progress line of one step, in order."""
+    pat = rf"^hopperlab: {desc} (\d+)/(\d+) {unit} \(\d+%\), elapsed \d+:\d\d, ETA (?:\d+:\d\d|\?)"
+    return [(int(a), int(b)) for a, b in re.findall(pat, stderr, flags=re.M)]
+
+
+def test_demo_twice_into_one_directory(cli, tmp_path):
+    """The small demo (12 strikes, one twin discharge) run twice into the same --out, stderr a pipe."""
+    out = tmp_path / "demo"
+    args = ("demo", "--out", out, "--strikes", "12", "--twin-discharges", "1")
+    r = cli(*args, timeout=900)
+    _check_demo_output(r, out)
+    # stderr is not a terminal: progress comes as plain lines (the bench step takes > 30 s of real time)
+    bench = _progress_lines(r.stderr, "virtual bench", "runs")
+    assert len(bench) >= 2 and bench[-1] == (7, 7), r.stderr
+    assert [d for d, _ in bench] == sorted(d for d, _ in bench)
+    assert "\r" not in r.stderr  # no bar redrawn into a log
+
+    stale = out / "bench" / "reference" / "stale.txt"
+    stale.write_text("left by the first run")
+    mine = out / "my_notes.txt"
+    mine.write_text("the user's, not the demo's")
+    first_report = (out / "report" / "report.html").read_text()
+    r = cli(*args, timeout=900)
+    _check_demo_output(r, out)
+    assert "replacing the previous demo run" in r.stderr
+    assert not stale.exists()  # the demo's own output was replaced...
+    assert mine.read_text() == "the user's, not the demo's"  # ...and nothing else touched
+    assert (out / "report" / "report.html").read_text() != first_report  # a new report (its timestamp)
+
+
+def test_demo_refuses_a_directory_it_did_not_write(cli, tmp_path):
+    out = tmp_path / "mine"
+    (out / "bench").mkdir(parents=True)
+    (out / "bench" / "precious.csv").write_text("1,2,3\n")
+    r = cli("demo", "--out", out, "--strikes", "3", timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()] and r.stderr.startswith("hopperlab: error: ")
+    assert "did not write" in r.stderr
+    assert sorted(p.name for p in out.rglob("*")) == ["bench", "precious.csv"]  # nothing written, nothing removed
+
+
+def test_prepare_out_dir_removes_only_what_its_marker_lists(tmp_path):
+    out = tmp_path / "demo"
+    assert prepare_out_dir(out) == []  # new directory: created, marker written
+    assert json.loads((out / MARKER).read_text())["outputs"] == list(OUTPUTS)
+    for name in ("bench", "report"):
+        (out / name).mkdir()
+        (out / name / "x.csv").write_text("x")
+    (out / "rig").write_text("a file where a directory will go")
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    (outside / "keep.csv").write_text("keep")
+    (out / "twin_live").symlink_to(outside)
+    (out / "notes.txt").write_text("mine")
+    # a marker naming something the demo never writes is not obeyed for it
+    (out / MARKER).write_text(json.dumps({"outputs": list(OUTPUTS) + ["notes.txt", ".."]}))
+    assert sorted(prepare_out_dir(out)) == sorted(OUTPUTS)
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "notes.txt"])
+    assert (outside / "keep.csv").read_text() == "keep"  # the link went, not what it pointed to
