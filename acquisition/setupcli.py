@@ -111,7 +111,9 @@ def probe_port(port, *, timeout_s=0.5, ready_timeout_s=2.5):
 
     found = {"port": str(port), "kind": None, "protocol": None, "detail": "no hopperlab device answered"}
     with _quiet_drivers():
-        for name in PROTOCOLS:
+        for i, name in enumerate(PROTOCOLS):
+            if i:  # a late reply to the last query must land (and be discarded) before the next protocol asks
+                time.sleep(min(timeout_s, 0.2))
             try:
                 with Balance(port, protocol=name, timeout=2 * timeout_s, reply_timeout=timeout_s, probe=False,
                              reconnect_timeout=0.0) as bal:
@@ -192,11 +194,11 @@ def _bench_toml(found, ports, audio):
     default = next((a for a in audio if a["default"]), audio[0] if audio else None)
     if default:
         text = _set_key(text, "microphone", "device", _toml_str(default["name"]),
-                        f"input {default['index']}, {default['channels']} ch; others: `hopperlab init-bench` lists them")
+                        f"input {default['index']}, {default['channels']} ch (init-bench lists the others)")
     else:
         text = _set_key(text, "microphone", "device", '""', "no audio input found: the system default is used")
-    head = ["# Written by `hopperlab init-bench` from data_samples/bench.toml, with the devices found on",
-            f"# {time.strftime('%Y-%m-%d %H:%M')}. Set [metadata] to your hopper, then: hopperlab check --config bench.toml",
+    head = [f"# Written by `hopperlab init-bench` on {time.strftime('%Y-%m-%d %H:%M')} from data_samples/bench.toml,",
+            "# with the devices it found. Set [metadata] to your hopper, then: hopperlab check --config bench.toml",
             ""]
     return "\n".join(head) + text
 
@@ -364,17 +366,27 @@ def audio_level_dbfs(samples):
     return (20 * math.log10(rms) if rms > 0 else -math.inf), (20 * math.log10(peak) if peak > 0 else -math.inf)
 
 
+def _open_device(device, port, opener, hint):
+    """(driver, None) when ``opener()`` opened the device, else (None, the failed :class:`CheckResult`)."""
+    from hopperlab.errors import DeviceError
+
+    if not port:
+        return None, CheckResult(device, "not configured", False,
+                                 f"no [{device}] port in the config: set it (hopperlab init-bench finds it)")
+    try:
+        return opener(), None
+    except DeviceError as exc:
+        return None, CheckResult(device, port, False, f"{exc}. {hint}")
+
+
 def _check_hammer(config, devices, fire):
     from hopperlab.errors import DeviceError
 
     c = config.hammer
-    if not c["port"]:
-        return CheckResult("hammer", "not configured", False, "no [hammer] port in the config: set it (hopperlab init-bench finds it)")
-    try:
-        hammer = devices.open_hammer()
-    except DeviceError as exc:
-        return CheckResult("hammer", c["port"], False, f"{exc}. Is the board plugged in and flashed with "
-                           "acquisition/firmware/hammer (PING must answer PONG hopperlab-hammer 1)?")
+    hammer, failed = _open_device("hammer", c["port"], devices.open_hammer, "Is the board plugged in and flashed "
+                                  "with acquisition/firmware/hammer (PING must answer PONG hopperlab-hammer 1)?")
+    if failed:
+        return failed
     try:
         t0 = time.monotonic()
         banner = hammer.ping()
@@ -400,12 +412,10 @@ def _check_balance(config, devices, timeout_s):
     from hopperlab.errors import DeviceError
 
     c = config.balance
-    if not c["port"]:
-        return CheckResult("balance", "not configured", False, "no [balance] port in the config: set it (hopperlab init-bench finds it)")
-    try:
-        bal = devices.open_balance()
-    except DeviceError as exc:
-        return CheckResult("balance", c["port"], False, f"{exc}. Is the cable in and the balance switched on?")
+    bal, failed = _open_device("balance", c["port"], devices.open_balance,
+                               "Is the cable in and the balance switched on?")
+    if failed:
+        return failed
     try:
         t0 = time.monotonic()
         reading = bal.read_stable(timeout_s)
