@@ -32,7 +32,6 @@ __all__ = ["register", "list_serial_ports", "list_audio_inputs", "probe_port", "
 
 CLIPPING_DBFS = -1.0  # a peak above this: the input gain is too high (the strike transient clips)
 SILENT_DBFS = -60.0  # an RMS below this: no live microphone (a muted or unplugged input)
-_SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
 
 
 # -- what this computer has ---------------------------------------------------------------
@@ -173,7 +172,9 @@ def _stable_name(port, ports):
 
 
 def _bench_toml(found, ports, audio):
-    text = (_SAMPLES / "bench.toml").read_text()
+    from hopperlab.demo import DATA_SAMPLES
+
+    text = (DATA_SAMPLES / "bench.toml").read_text()
     hammer = next((f for f in found if f["kind"] == "hammer"), None)
     balance = next((f for f in found if f["kind"] == "balance"), None)
     if hammer:
@@ -204,7 +205,9 @@ def _bench_toml(found, ports, audio):
 
 
 def _rig_toml(found, ports, cameras):
-    text = (_SAMPLES / "rig" / "rig.toml").read_text()
+    from hopperlab.demo import DATA_SAMPLES
+
+    text = (DATA_SAMPLES / "rig" / "rig.toml").read_text()
     stage = next((f for f in found if f["kind"] in ("stage", "zaber")), None)
     if stage is None:
         text = _set_key(text, "stage", "port", '"/dev/ttyACM1"',
