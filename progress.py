@@ -195,7 +195,7 @@ def _is_tty(stream):
 
 
 def progress(total=None, *, desc="", unit="it", initial=0, enabled=True, unit_scale=False, leave=True,
-             file=None, interval_s=INTERVAL_S, **tqdm_kwargs):
+             file=None, interval_s=INTERVAL_S, heartbeat=True, **tqdm_kwargs):
     """The progress object of one long loop: a tqdm bar on a terminal, else a :class:`PlainProgress`.
 
     Parameters
@@ -210,6 +210,8 @@ def progress(total=None, *, desc="", unit="it", initial=0, enabled=True, unit_sc
         Default ``sys.stderr`` (looked up at call time, so a redirected stderr is honoured).
     interval_s : float
         Longest silence of the plain lines, seconds.
+    heartbeat : bool
+        Plain lines also while no step finishes (a background thread); False: only on updates.
     **tqdm_kwargs
         More tqdm options for the bar (``dynamic_ncols``...); ignored by the plain lines.
     """
@@ -222,14 +224,18 @@ def progress(total=None, *, desc="", unit="it", initial=0, enabled=True, unit_sc
         return tqdm(total=total, desc=desc or None, unit=unit, initial=initial, unit_scale=unit_scale, leave=leave,
                     file=file, **tqdm_kwargs)
     return PlainProgress(total, desc=desc, unit=unit, initial=initial, unit_scale=unit_scale, file=file,
-                         interval_s=interval_s)
+                         interval_s=interval_s, heartbeat=heartbeat)
 
 
 def track(iterable, total=None, **kwargs):
-    """Iterate over ``iterable`` with :func:`progress` (``total`` from ``len()`` when it has one)."""
+    """Iterate over ``iterable`` with :func:`progress` (``total`` from ``len()`` when it has one).
+
+    For loops of short items: the plain lines come on updates only (no heartbeat thread, which
+    would outlive a loop left by an exception for as long as its traceback holds the generator).
+    """
     if total is None and hasattr(iterable, "__len__"):
         total = len(iterable)
-    with progress(total, **kwargs) as bar:
+    with progress(total, heartbeat=False, **kwargs) as bar:
         for item in iterable:
             yield item
             bar.update(1)
