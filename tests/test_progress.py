@@ -4,6 +4,7 @@ import io
 import os
 import pty
 import re
+import select
 import time
 
 from hopperlab.progress import PlainProgress, format_duration, progress, track
@@ -106,7 +107,10 @@ def test_progress_picks_plain_lines_off_a_terminal_and_a_bar_on_one():
                 bar.update(1)
             bar.close()
             tty_file.flush()
-        drawn = os.read(master, 65536).decode()
+        drawn = b""
+        while select.select([master], [], [], 0.5)[0]:  # everything the bar wrote, however it was chunked
+            drawn += os.read(master, 65536)
+        drawn = drawn.decode()
     finally:
         os.close(master)
         os.close(slave)
