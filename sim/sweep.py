@@ -45,7 +45,6 @@ import itertools
 import json
 import math
 import os
-import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -417,8 +416,9 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
     point's replicas are merged (:func:`merge_points`). With ``wall_time_s`` every replica stops,
     checkpointed, that long after the call (continue with the same command).
     """
+    from hopperlab.progress import progress as progress_bar
+
     deadline = None if wall_time_s is None else time.time() + wall_time_s
-    from tqdm import tqdm
 
     tasks = expand_sweep(sweep)
     out = Path(out)
@@ -448,8 +448,8 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
             futures = {ex.submit(run_replica, t, str(out), deadline): t for t in todo}
             from concurrent.futures import as_completed
 
-            bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="replica", file=sys.stderr,
-                       disable=not progress, dynamic_ncols=True)
+            bar = progress_bar(len(tasks), initial=len(tasks) - len(todo), desc="sweep", unit="replica",
+                               enabled=progress, dynamic_ncols=True)
             try:
                 for fut in as_completed(futures):
                     r = fut.result()
