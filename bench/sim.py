@@ -5,6 +5,8 @@
     python bench/sim.py reference  RUN [--config ref.toml --minutes 60]
     python bench/sim.py beverloo   [--outlets 4 5 6 7] [--grains 2000]
     python bench/sim.py ranks      [--grains 6000] [--steps 5000] [--ranks 2]
+    python bench/sim.py walls      [--grains 1500] [--radius 6.5] [--steps 6000] [--repeats 3]
+    python bench/sim.py contacts   [--speeds 0.3 1.0]
 
 ratio      The same deck (settled closed hopper, reference point) for a fixed number of steps
            through ``hopperlab`` (liblammps in-process) and through the wheel's ``lmp`` binary:
@@ -21,6 +23,15 @@ beverloo   Steady flow rate W through outlets that do not clog; fit W = C (a - k
 ranks      One run on several MPI ranks (``mpiexec -n K hopperlab sim run``): the clog/release loop
            from one flowing state on 1 rank and on K ranks (MPICH's ``mpiexec``, interleaved repeats):
            ratio of atom-steps/s (ideal: K; the machine must have K free cores).
+walls      The clog/release loop from one flowing state (reference, a = 3 d, soft contacts) with the
+           twin's deck (classic ``gran/hertz/history`` pair, analytic cylinder) against the
+           straightforward deck with the same contact law (``granular`` pair, one
+           ``wall/gran/region`` per surface testing every grain every step), and the step between
+           (classic pair, region walls): ratios of atom-steps per CPU-second (target >= 1.4),
+           interleaved repeats, best of each, with LAMMPS's own timer shares of the default deck.
+contacts   Not a speed benchmark: one collision against every surface (grain, floor, cone, cylinder,
+           sphere, rod tip) with the soft and the paper contacts: restitution e, contact time and
+           the largest pull, next to the grain–grain values (docs/decisions/0008).
 The other benchmarks use one rank and one thread.
 """
 
@@ -206,6 +217,84 @@ def bench_ranks(grains, steps, ranks, repeats=2):
     return a / b
 
 
+#: The decks ``walls`` compares (deck options of :class:`hopperlab.sim.hopper.HopperSim`).
+WALL_DECKS = {"straightforward (granular pair, region walls)": {"walls": "regions", "pair": "granular"},
+              "classic pair, region walls": {"walls": "regions", "pair": "classic"},
+              "twin (classic pair, analytic cylinder)": {}}
+
+
+def _soft_cfg(grains, radius):
+    from hopperlab.sim.config import validate_config
+
+    return validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": radius}, "grains": {"count": grains},
+                            "contacts": {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0,
+                                         "gamma_n_per_s": 1.13e5, "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5},
+                            "protocol": {"release_height_d": 9.6, "settle_tau": 1.0}})
+
+
+def bench_walls(grains, radius, steps, repeats=3):
+    """The loop's atom-steps per CPU-second with each deck of :data:`WALL_DECKS`, same start."""
+    from hopperlab.sim.hopper import HopperSim
+
+    cfg = _soft_cfg(grains, radius)
+    rates = {name: [] for name in WALL_DECKS}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        _flowing_checkpoint(cfg, tmp / "ckpt")
+        for _ in range(repeats):  # interleaved repeats, best of each: the machine is shared
+            for name, deck in WALL_DECKS.items():
+                sim, _ = HopperSim.from_checkpoint(cfg, tmp / "ckpt", deck=deck)
+                sim._run(1)
+                c0, s0 = time.process_time(), sim.step
+                while sim.step - s0 < steps:
+                    if sim.advance():
+                        sim.release()
+                rates[name].append((sim.step - s0) * sim.grain_count() / (time.process_time() - c0))
+                sim.close()
+        shares = _timer_shares(cfg, tmp / "ckpt", min(steps, 3000))
+    base = max(rates[next(iter(WALL_DECKS))])
+    for name, r in rates.items():
+        print(f"walls: {name}: {max(r):.3g} atom-steps per CPU-s, ratio {max(r) / base:.2f}")
+    print(f"walls: N = {grains}, R = {radius} d, {steps} steps of the loop, best of {repeats}; the twin's deck "
+          "in LAMMPS's timer: " + ", ".join(f"{k} {v:.0f} %" for k, v in shares.items()))
+    return max(rates[list(WALL_DECKS)[-1]]) / base
+
+
+def _timer_shares(cfg, ckpt, steps):
+    """LAMMPS's own breakdown (``post yes``) of ``steps`` plain steps of the twin's deck [% of the loop]."""
+    from hopperlab.sim.hopper import HopperSim
+
+    log = Path(ckpt).parent / "timer.log"
+    sim, _ = HopperSim.from_checkpoint(cfg, ckpt, log_path=log)
+    sim._log(True)
+    sim.lmp.command("thermo_modify lost ignore")  # nobody re-inserts the grains that leave here
+    sim.lmp.command(f"run {steps} post yes")
+    sim.close()
+    text = log.read_text()
+    section = text[text.rfind("MPI task timing breakdown"):]
+    return {k: float(v) for k, v in re.findall(r"^(\w+)\s*\|.*\|\s*([0-9.]+)\s*$", section, flags=re.M)}
+
+
+def bench_contacts(speeds):
+    from hopperlab.sim.collisions import SURFACES, collision
+    from hopperlab.sim.config import validate_config
+
+    soft = {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_n_per_s": 1.13e5,
+            "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5}
+    sphere = {"obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": 3.2}
+    rod = {"obstacle": "rod", "obstacle_diameter_d": 1.0, "obstacle_height_d": 2.0}
+    for name, contacts in (("soft", soft), ("paper", {"preset": "paper"})):
+        for speed in speeds:
+            cells = []
+            for surface, obstacle in [(s, sphere) for s in SURFACES] + [("obstacle", rod)]:
+                cfg = validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0, **obstacle},
+                                       "grains": {"count": 2}, "contacts": contacts})
+                r = collision(cfg, surface, speed)
+                label = {"obstacle": obstacle["obstacle"]}.get(surface, surface)
+                cells.append(f"{label} e={r['e']:.3f} t={r['contact_tau']:.4f} pull={r['max_pull']:.2g}")
+            print(f"contacts: {name}, v = {speed} sqrt(gd): " + "; ".join(cells), flush=True)
+
+
 def bench_reference(run, config=None, minutes=None):
     from hopperlab.analysis.rundir import load_run
     from hopperlab.analysis.stats import exponential_mean, usable_discharges
@@ -280,6 +369,13 @@ def main(argv=None):
     rk.add_argument("--grains", type=int, default=6000)
     rk.add_argument("--steps", type=int, default=5000)
     rk.add_argument("--ranks", type=int, default=2)
+    wa = sub.add_parser("walls")
+    wa.add_argument("--grains", type=int, default=1500)
+    wa.add_argument("--radius", type=float, default=6.5)
+    wa.add_argument("--steps", type=int, default=6000)
+    wa.add_argument("--repeats", type=int, default=3)
+    co = sub.add_parser("contacts")
+    co.add_argument("--speeds", type=float, nargs="+", default=[0.3, 1.0])
     lr = sub.add_parser("loop-rate")  # internal: one measurement, run by 'ranks' under mpiexec
     lr.add_argument("cfg_json")
     lr.add_argument("ckpt")
@@ -289,6 +385,10 @@ def main(argv=None):
         bench_ranks(args.grains, args.steps, args.ranks)
     elif args.what == "loop-rate":
         _loop_rate(args.cfg_json, args.ckpt, args.steps)
+    elif args.what == "contacts":
+        bench_contacts(args.speeds)
+    elif args.what == "walls":
+        bench_walls(args.grains, args.radius, args.steps, args.repeats)
     elif args.what == "ratio":
         bench_ratio(args.grains, args.steps, args.repeats)
     elif args.what == "loop":

@@ -55,9 +55,12 @@ class HopperSim:
     ranks : hopperlab.sim.ranks.Ranks, optional
         The ranks this simulation runs on (default :func:`hopperlab.sim.ranks.world`: all the
         processes an MPI launcher started, else one).
+    deck : dict, optional
+        ``walls`` and ``pair`` of :func:`hopperlab.sim.deck.deck_commands` (the same physics laid
+        out another way: the speed benchmark's baseline).
     """
 
-    def __init__(self, cfg, log_path=None, ranks=None):
+    def __init__(self, cfg, log_path=None, ranks=None, deck=None):
         self.cfg = cfg
         self.units = reduced_units(cfg)
         self.geom = hopper_geometry(cfg)
@@ -65,6 +68,7 @@ class HopperSim:
         self.ranks = ranks if ranks is not None else world()
         self.lmp = open_lammps(log_path, self.ranks.comm)
         self.rng = np.random.default_rng(cfg["protocol"]["seed"])
+        self.deck = dict(deck or {})
         proto = cfg["protocol"]
         self.dt = self.units["dt"]
         self.chunk = max(1, round(proto["check_interval_tau"] / self.dt))
@@ -78,7 +82,7 @@ class HopperSim:
     def build(self):
         """Create the hopper and grains, closed outlet, and let the bed settle (then still closed)."""
         lmp = self.lmp
-        for c in deck_commands(self.cfg, self.units, self.geom):
+        for c in deck_commands(self.cfg, self.units, self.geom, **self.deck):
             lmp.command(c)
         pos = initial_positions(self.cfg, self.geom, self.rng)
         n = len(pos)
@@ -365,20 +369,20 @@ class HopperSim:
         self.ranks.barrier()
 
     @classmethod
-    def from_checkpoint(cls, cfg, directory, log_path=None, ranks=None):
+    def from_checkpoint(cls, cfg, directory, log_path=None, ranks=None, deck=None):
         """Rebuild a :class:`HopperSim` from :meth:`checkpoint`'s files; returns (sim, extra state).
 
         The restart may be read on another number of ranks than the one that wrote it.
         """
         directory = Path(directory)
         state = json.loads((directory / "state.json").read_text(encoding="utf-8"))
-        sim = cls(cfg, log_path, ranks)
+        sim = cls(cfg, log_path, ranks, deck)
         sim.lmp.command(DECOMPOSITION)
         sim.lmp.command(f"read_restart {directory / 'restart.lmp'}")
         # The pair style is given again rather than taken from the restart (the config is the one
         # source of the constants; LAMMPS's ``granular`` pair restart was seen to come back with a
         # neighbour cutoff it could not bin).
-        for c in deck_commands(cfg, sim.units, sim.geom, create_box=False):
+        for c in deck_commands(cfg, sim.units, sim.geom, create_box=False, **sim.deck):
             sim.lmp.command(c)
         # One set-up now lets the fixes take back their per-atom restart data (wall contact
         # histories); until then LAMMPS refuses to migrate atoms, which re-insertion may need.

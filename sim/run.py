@@ -48,8 +48,13 @@ def _meta(cfg, units, perf=None, lammps_version=None):
                 "cylinder_radius_d": geo["cylinder_radius_d"]}
     grain = {"diameter_mm": grains["diameter_mm"], "density_kg_m3": grains["density_kg_m3"],
              "material": grains["material"]}
+    contacts = cfg["contacts"]
+    # What a reader compares runs by, at the top: the preset only when its constants are used
+    # unchanged ("custom" otherwise, sim.config), and the one release height of the protocol.
+    protocol = {"contacts_preset": contacts["preset"], "release_height_d": cfg["protocol"]["release_height_d"],
+                "contact_law": "hertz + viscoelastic damping + mindlin/classic history, limit_damping, on every surface"}
     return new_run_meta("sim", geometry, grain, config=cfg, units=dict(units, system="lj: d=1, m(d)=1, g=1"),
-                        lammps={"version": lammps_version}, performance=perf or {})
+                        protocol=protocol, lammps={"version": lammps_version}, performance=perf or {})
 
 
 def run_sim(config, out, *, resume=False, progress=True, stop=None):

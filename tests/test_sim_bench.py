@@ -39,3 +39,16 @@ def test_bench_ranks_prints_the_ratio_of_two_ranks_to_one():
     assert m, done.stdout
     one, two, ratio = map(float, m.groups())
     assert one > 0 and two > 0 and abs(ratio - two / one) < 0.01
+
+
+def test_bench_walls_prints_each_deck_against_the_straightforward_one():
+    done = bench("walls", "--grains", 200, "--radius", 4.0, "--steps", 300, "--repeats", 1)
+    assert done.returncode == 0, done.stderr
+    rows = re.findall(r"walls: (.+?): ([0-9.e+]+) atom-steps per CPU-s, ratio ([0-9.]+)", done.stdout)
+    assert [r[0] for r in rows] == ["straightforward (granular pair, region walls)", "classic pair, region walls",
+                                    "twin (classic pair, analytic cylinder)"]
+    base = float(rows[0][1])
+    for _, rate, ratio in rows:
+        assert abs(float(ratio) - float(rate) / base) < 0.01
+    shares = dict((k, float(v)) for k, v in re.findall(r"(Pair|Neigh|Comm|Output|Modify|Other) ([0-9.]+) %", done.stdout))
+    assert set(shares) >= {"Pair", "Neigh", "Modify"} and abs(sum(shares.values()) - 100) < 1.5

@@ -104,3 +104,57 @@ def test_readme_config_example_is_valid(tmp_path):
     cfg = load_config(write(tmp_path, block))
     assert cfg["geometry"]["obstacle"] == "sphere" and cfg["protocol"]["release_height_d"] == 7.0
     assert cfg["contacts"]["kn_N_m"] == 7e4
+
+
+def test_preset_is_named_only_when_used_unchanged():
+    from hopperlab.sim.config import PRESETS
+
+    paper = validate_config({})
+    assert paper["contacts"]["preset"] == "paper"
+    same = validate_config({"contacts": {"kn_N_m": PRESETS["paper"]["kn_N_m"]}})
+    assert same["contacts"]["preset"] == "paper"
+    soft = validate_config({"contacts": {"kn_N_m": 1400.0}})
+    assert soft["contacts"]["preset"] == "custom"
+    assert soft["contacts"]["kn_N_m"] == 1400.0 and soft["contacts"]["kt_N_m"] == PRESETS["paper"]["kt_N_m"]
+    # run.json's stored contacts ("custom" with every constant) read back as the same contacts
+    assert validate_config({"contacts": soft["contacts"]})["contacts"] == soft["contacts"]
+    with pytest.raises(ConfigError, match="custom.*needs contacts.kn_N_m"):
+        validate_config({"contacts": {"preset": "custom"}})
+
+
+def test_run_json_names_preset_and_release_height():
+    from hopperlab.sim.config import reduced_units
+    from hopperlab.sim.run import _meta
+
+    cfg = validate_config({"contacts": {"timestep_s": 1e-6}, "protocol": {"release_height_d": 7.5}})
+    meta = _meta(cfg, reduced_units(cfg))
+    assert meta["protocol"]["contacts_preset"] == "custom"
+    assert meta["protocol"]["release_height_d"] == 7.5
+
+
+def _sweep(tmp_path, body):
+    from hopperlab.sim.sweep import load_sweep
+
+    path = tmp_path / "sweep.toml"
+    path.write_text(body)
+    return load_sweep(path)
+
+
+def test_a_sweep_releases_every_point_from_one_height(tmp_path):
+    from hopperlab.sim.sweep import expand_sweep
+
+    body = ('discharges_per_point = 2\n[axes]\n"geometry.obstacle_height_d" = [2.0, 4.0]\n'
+            '[config.geometry]\nobstacle = "sphere"\nobstacle_diameter_d = 2.0\n'
+            '[[points]]\nname = "reference"\n"geometry.obstacle" = "none"\n')
+    sweep = _sweep(tmp_path, body)
+    tasks = expand_sweep(sweep)
+    # The highest sphere (h = 4 d, top at 5 d) needs 5 + 2 = 7 d; the reference and h = 2 d get it too.
+    assert sweep["release_height_d"] == pytest.approx(7.0)
+    assert {t["config"]["protocol"]["release_height_d"] for t in tasks} == {7.0}
+    assert [t["point"] for t in tasks][-1] == "p002_reference"
+    fixed = _sweep(tmp_path, body + '[config.protocol]\nrelease_height_d = 8.0\n')
+    assert {t["config"]["protocol"]["release_height_d"] for t in expand_sweep(fixed)} == {8.0}
+    with pytest.raises(ConfigError, match="must clear the sphere"):
+        _sweep(tmp_path, body + '[config.protocol]\nrelease_height_d = 5.5\n')
+    with pytest.raises(ConfigError, match="one release height for every point"):
+        _sweep(tmp_path, body + '[[points]]\n"protocol.release_height_d" = 9.0\n')
