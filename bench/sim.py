@@ -51,6 +51,11 @@ REF = {"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0}, "grains": {"coun
        "contacts": {"preset": "paper", "mu": 0.5, "mu_wall": 0.5}}
 
 
+#: The soft contacts the preset study tries (bench/studies/fast_preset.toml), SI like the paper's.
+SOFT_CONTACTS = {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_n_per_s": 1.13e5,
+                 "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5}
+
+
 def _cfg(grains, **geometry):
     raw = json.loads(json.dumps(REF))
     raw["grains"]["count"] = grains
@@ -227,8 +232,7 @@ def _soft_cfg(grains, radius):
     from hopperlab.sim.config import validate_config
 
     return validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": radius}, "grains": {"count": grains},
-                            "contacts": {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0,
-                                         "gamma_n_per_s": 1.13e5, "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5},
+                            "contacts": dict(SOFT_CONTACTS),
                             "protocol": {"release_height_d": 9.6, "settle_tau": 1.0}})
 
 
@@ -279,8 +283,7 @@ def bench_contacts(speeds):
     from hopperlab.sim.collisions import SURFACES, collision
     from hopperlab.sim.config import validate_config
 
-    soft = {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_n_per_s": 1.13e5,
-            "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5}
+    soft = SOFT_CONTACTS
     sphere = {"obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": 3.2}
     rod = {"obstacle": "rod", "obstacle_diameter_d": 1.0, "obstacle_height_d": 2.0}
     for name, contacts in (("soft", soft), ("paper", {"preset": "paper"})):
@@ -322,7 +325,7 @@ def bench_reference(run, config=None, minutes=None):
     return est
 
 
-def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau):
+def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau, contacts="paper"):
     """Print one ``beverloo: a = A d: W = W grains/tau`` line per outlet (``compare --beverloo`` reads
     them) and the fit of :func:`hopperlab.analysis.beverloo.beverloo_fit`."""
     from hopperlab.analysis.beverloo import beverloo_fit
@@ -331,13 +334,16 @@ def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau):
     rates = []
     for a in outlets:
         cfg = _cfg(grains, outlet_d=float(a), cylinder_radius_d=radius)
+        if contacts == "soft":
+            cfg = validate_config({**{k: v for k, v in cfg.items() if k != "contacts"},
+                                   "contacts": {**SOFT_CONTACTS, "mu": 0.5, "mu_wall": 0.5}})
         sim = HopperSim(cfg)
         sim.build()
         sim.open()
         w = sim.flow_rate(warmup_tau, measure_tau)
         sim.close()
         rates.append(w)
-        print(f"beverloo: a = {a} d: W = {w:.2f} grains/tau", flush=True)
+        print(f"beverloo: a = {a} d: W = {w:.2f} grains/tau ({contacts} contacts)", flush=True)
     fit = beverloo_fit(outlets, rates)
     k = fit["k_d"]
     print(f"beverloo: W = C (a - k d)^(5/2) with k = {k:.2f} d, C = {fit['C']:.3f} grains/tau/d^(5/2) "
@@ -365,6 +371,8 @@ def main(argv=None):
     bev.add_argument("--radius", type=float, default=6.0)
     bev.add_argument("--warmup-tau", type=float, default=3.0)
     bev.add_argument("--measure-tau", type=float, default=10.0)
+    bev.add_argument("--contacts", choices=("paper", "soft"), default="paper",
+                     help="the paper preset or the soft contacts of the preset study")
     rk = sub.add_parser("ranks")
     rk.add_argument("--grains", type=int, default=6000)
     rk.add_argument("--steps", type=int, default=5000)
@@ -396,7 +404,7 @@ def main(argv=None):
     elif args.what == "reference":
         bench_reference(args.run, args.config, args.minutes)
     else:
-        bench_beverloo(args.outlets, args.grains, args.radius, args.warmup_tau, args.measure_tau)
+        bench_beverloo(args.outlets, args.grains, args.radius, args.warmup_tau, args.measure_tau, args.contacts)
     return 0
 
 
