@@ -48,7 +48,7 @@ from hopperlab.analysis.rundir import run_param
 from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_discharges, weibull_shape
 from hopperlab.errors import InputError
 
-__all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "reference_key", "match_reference", "scan_table",
+__all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "mean_ratio", "reference_key", "match_reference", "scan_table",
            "locate_peak", "peak_resolution", "secondary_maximum", "peak_table", "h_model_table",
            "describe_differences"]
 
@@ -184,7 +184,11 @@ def _means(table):
     return out
 
 
-def _ratio(a, b, z):
+def mean_ratio(a, b, z):
+    """Ratio of two censored-exponential means with its interval r·exp(±z·√(1/d_a + 1/d_b)).
+
+    ``a`` and ``b`` are (mean, number of clogs d); returns (r, low, high), all None when undefined.
+    """
     (va, da), (vb, db) = a, b
     if va is None or vb is None or vb == 0 or da == 0 or db == 0:
         return None, None, None
@@ -283,7 +287,7 @@ def scan_table(runs, references, by, confidence=0.95, *, explicit=None):
                "flow_rate_g_per_s": mine["flow"][0], "reference": str(ref.path),
                "reference_mismatch": describe_differences(diffs)}
         for q, name in (("mass", "m_norm"), ("duration", "tau_norm")):
-            r, lo, hi = _ratio(mine[q], refm[q], z)
+            r, lo, hi = mean_ratio(mine[q], refm[q], z)
             row.update({name: r, f"{name}_low": lo, f"{name}_high": hi})
         qa, sa = mine["flow"]
         qb, sb = refm["flow"]

@@ -60,7 +60,7 @@ from copy import deepcopy
 from hopperlab.errors import ConfigError
 from hopperlab.fileio import load_toml
 
-__all__ = ["DEFAULTS", "PRESETS", "CONTACT_KEYS", "CUSTOM", "G_M_S2", "load_config", "validate_config", "default_release_height",
+__all__ = ["DEFAULTS", "PRESETS", "PRESET_KEYS", "CUSTOM", "G_M_S2", "load_config", "validate_config", "default_release_height",
            "reduced_units"]
 
 G_M_S2 = 9.80665
@@ -71,7 +71,7 @@ PRESETS = {
               "timestep_s": 3.2e-6},
 }
 #: The contact constants a preset sets (SI).
-CONTACT_KEYS = tuple(PRESETS["paper"])
+PRESET_KEYS = tuple(PRESETS["paper"])
 #: ``contacts.preset`` of a config whose constants are not one preset's, unchanged: run.json
 #: then names no preset, and every constant is in the config.
 CUSTOM = "custom"
@@ -249,14 +249,14 @@ def _resolve_preset(contacts, where):
     """Fill the contact constants from the preset and name what was used: the preset's name only
     when its values are used unchanged, ``custom`` otherwise (every constant is then in the config)."""
     if contacts["preset"] == CUSTOM:
-        missing = [k for k in CONTACT_KEYS if contacts[k] is None]
+        missing = [k for k in PRESET_KEYS if contacts[k] is None]
         if missing:
             raise ConfigError(f"{where}: contacts.preset = 'custom' needs contacts.{missing[0]} "
-                              f"(and every one of {', '.join(CONTACT_KEYS)})")
+                              f"(and every one of {', '.join(PRESET_KEYS)})")
         return
     preset = PRESETS[contacts["preset"]]
-    overridden = [k for k in CONTACT_KEYS if contacts[k] is not None and contacts[k] != preset[k]]
-    for key in CONTACT_KEYS:
+    overridden = [k for k in PRESET_KEYS if contacts[k] is not None and contacts[k] != preset[k]]
+    for key in PRESET_KEYS:
         if contacts[key] is None:
             contacts[key] = preset[key]
     if overridden:

@@ -1,0 +1,76 @@
+"""The preset study's table (docs/decisions/0009) from the sweeps of ``bench/studies``.
+
+    python bench/studies/convergence.py STUDY_OUT [RELEASE_OUT]
+
+For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
+⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), CPU-hours and
+discharges per CPU-hour; then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
+(var ln⟨m⟩ = 1/d) and the smallest difference the data exclude at 95 %: every ratio outside
+[low, high] is excluded, so any difference of more than max(high, 1/low) − 1 either way.
+Replicas still running count with what they have written (their censored tail excluded).
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hopperlab.analysis.rundir import read_discharges, read_run_json
+from hopperlab.analysis.scan import mean_ratio
+from hopperlab.analysis.stats import exponential_mean, usable_discharges
+
+PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
+         ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
+         ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref")]
+
+
+def arm_table(*outs):
+    rows = {}
+    for out in outs:
+        for point_dir in sorted((Path(out) / "points").glob("p*")):
+            arm = point_dir.name.split("_", 1)[1]
+            tables, cpu, tau_s, n_grains = [], 0.0, None, None
+            for rep in sorted(point_dir.glob("r[0-9]*")):
+                if not (rep / "discharges.csv").exists():
+                    continue
+                t = usable_discharges(read_discharges(rep))
+                tables.append(t)
+                meta = read_run_json(rep)
+                cpu += meta.get("performance", {}).get("cpu_seconds") or 0.0
+                tau_s = meta["units"]["tau_s"]
+                n_grains = meta["config"]["grains"]["count"]
+            if not tables:
+                continue
+            t = pd.concat(tables, ignore_index=True)
+            clogged = t["clogged"].to_numpy(bool)
+            m = exponential_mean(t["grains"].to_numpy(float), clogged)
+            tau = exponential_mean(t["duration_s"].to_numpy(float) / tau_s, clogged)
+            d = int(clogged.sum())
+            rows[arm] = {"arm": arm, "N": n_grains, "clogs": d, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
+                         "tau": tau.value, "cpu_h": cpu / 3600, "per_cpu_h": d / (cpu / 3600) if cpu else np.nan}
+    return rows
+
+
+def main(argv):
+    rows = arm_table(*argv)
+    print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,discharges/CPU-h")
+    for r in rows.values():
+        ci = f"{r['m_low']:.0f}-{r['m_high']:.0f}" if r["m_low"] is not None else "-"
+        m = f"{r['m']:.0f}" if r["m"] is not None else "-"
+        tau = f"{r['tau']:.1f}" if r["tau"] is not None else "-"
+        print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{r['per_cpu_h']:.1f}")
+    print("\npair,ratio of <m>,95% CI,smallest difference excluded")
+    for label, a, b in PAIRS:
+        if a not in rows or b not in rows:
+            continue
+        r, lo, hi = mean_ratio((rows[a]["m"], rows[a]["clogs"]), (rows[b]["m"], rows[b]["clogs"]), 1.959964)
+        if r is None:
+            print(f"{label},-,-,-")
+            continue
+        print(f"{label},{r:.2f},{lo:.2f}-{hi:.2f},{100 * (max(hi, 1 / lo) - 1):.0f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
