@@ -56,10 +56,12 @@ SOFT_CONTACTS = {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_
                  "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5}
 
 
-def _cfg(grains, **geometry):
+def _cfg(grains, contacts=None, **geometry):
+    """The reference point's config at ``grains`` grains (``contacts``: overrides, e.g. SOFT_CONTACTS)."""
     raw = json.loads(json.dumps(REF))
     raw["grains"]["count"] = grains
     raw["geometry"].update(geometry)
+    raw["contacts"].update(contacts or {})
     return validate_config(raw)
 
 
@@ -333,10 +335,7 @@ def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau, contacts="p
 
     rates = []
     for a in outlets:
-        cfg = _cfg(grains, outlet_d=float(a), cylinder_radius_d=radius)
-        if contacts == "soft":
-            cfg = validate_config({**{k: v for k, v in cfg.items() if k != "contacts"},
-                                   "contacts": {**SOFT_CONTACTS, "mu": 0.5, "mu_wall": 0.5}})
+        cfg = _cfg(grains, SOFT_CONTACTS if contacts == "soft" else None, outlet_d=float(a), cylinder_radius_d=radius)
         sim = HopperSim(cfg)
         sim.build()
         sim.open()
