@@ -230,6 +230,13 @@ def _check_consistency(cfg, where):
             raise ConfigError(f"{where}: geometry.obstacle_diameter_d leaves no room to the wall")
         if geo["obstacle_height_d"] <= 0:
             raise ConfigError(f"{where}: geometry.obstacle_height_d must be > 0 (above the outlet)")
+        z_cone = math.sqrt(3.0) * (big_r - a / 2)
+        top = geo["obstacle_height_d"] + geo["obstacle_diameter_d"] / 2
+        if geo["obstacle"] == "sphere" and top + 1.0 > z_cone:
+            # The paper's sphere sits in the cone: its gap to the wall, s(h), is measured to the cone.
+            raise ConfigError(f"{where}: the sphere (top at {top:g} d) must stay a grain below the cone's junction "
+                              f"with the cylinder at z = {z_cone:.3g} d: raise geometry.cylinder_radius_d to at least "
+                              f"{a / 2 + (top + 1.0) / math.sqrt(3.0):.3g}")
     if cfg["protocol"]["clog_patience_tau"] < cfg["protocol"]["clog_quiet_tau"]:
         raise ConfigError(f"{where}: protocol.clog_patience_tau must be >= protocol.clog_quiet_tau")
     if cfg["grains"]["polydispersity"] >= 0.5:

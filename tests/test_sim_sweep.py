@@ -70,11 +70,18 @@ def _snapshot(out):
     return {p: p.stat().st_mtime_ns for p in Path(out).rglob("*") if p.is_file() and p.name != "index.csv"}
 
 
-def test_shipped_sweep_file_expands(data_samples):
-    tasks = expand_sweep(load_sweep(data_samples / "twin" / "sweep.toml"))
-    assert len(tasks) == 14 and {t["target"] for t in tasks} == {20}
+def test_shipped_scan_record_is_refused_now(data_samples):
+    """The shipped scan's sweep file is kept as the record of what ran; its spheres at h >= 4.6 d
+    reach the cone's junction with the R = 5 d cylinder, which the twin now refuses, naming the
+    radius that would do; the shipped index holds every replica of the record complete."""
+    import json
+
+    record = data_samples / "twin" / "scan" / "sweep.toml"
+    with pytest.raises(ConfigError, match="junction with the cylinder at z = 6.06 d: raise geometry.cylinder_radius_d"):
+        load_sweep(record)
     shipped = pd.read_csv(data_samples / "twin" / "scan" / "index.csv")
-    assert sorted(shipped["point"].unique()) == sorted({t["point"] for t in tasks})
+    provenance = json.loads((data_samples / "twin" / "scan" / "provenance.json").read_text())
+    assert len(shipped) == provenance["replicas"] and shipped["point"].nunique() == provenance["points"]
     assert (shipped["state"] == "complete").all()
 
 

@@ -1,4 +1,5 @@
-"""Copy a finished ``hopperlab sim sweep`` of ``sweep.toml`` into ``data_samples/twin/scan``.
+"""Copy a finished ``hopperlab sim sweep`` into ``data_samples/twin/scan`` (the shipped scan was made from
+``scan/sweep.toml``, kept there as its record).
 
 Only what the analysis reads is shipped: each point's merged ``run.json`` + ``discharges.csv``
 (the replicas' checkpoints, snapshots and LAMMPS logs stay behind), the sweep's ``index.csv``
