@@ -27,6 +27,9 @@ def register(subparsers):
     sw.add_argument("--workers", type=int, default=None, help="local processes or LocalCluster workers")
     sw.add_argument("--scheduler", metavar="ADDR", help="address of a running dask scheduler (tcp://host:port)")
     sw.add_argument("--no-progress", action="store_true")
+    sw.add_argument("--dry-run", action="store_true",
+                    help="print the plan (points, replicas, estimated CPU-hours and wall time, Slurm jobs and "
+                         "their script) and exit without running or submitting anything")
     sw.set_defaults(func=cmd_sweep)
     an = sub.add_parser("analyze", help="clog structure from snapshots: rho(r,z), clog location, wall layers")
     an.add_argument("run", metavar="RUN", help="run directory written by 'sim run'")
@@ -53,19 +56,28 @@ def cmd_run(args):
 
 
 def cmd_sweep(args):
-    from hopperlab.sim.sweep import load_sweep, run_sweep
+    from pathlib import Path
+
+    from hopperlab.sim.sweep import format_plan, load_sweep, plan_sweep, run_sweep
 
     sweep = load_sweep(args.sweep)
     defaults = sweep.get("executor") or {}
     executor = args.executor or defaults.get("kind", "local")
     workers = args.workers if args.workers is not None else defaults.get("workers")
     scheduler = args.scheduler or defaults.get("scheduler")
+    if args.dry_run:
+        out = Path(args.out) if Path(args.out).is_dir() else None
+        print(format_plan(plan_sweep(sweep, out, executor=executor, workers=workers)))
+        return 0
     index = run_sweep(sweep, args.out, executor=executor, workers=workers, scheduler=scheduler,
                       progress=not args.no_progress)
     done = sum(r["state"] == "complete" for r in index)
     cpu = sum(r.get("cpu_s") or 0.0 for r in index)
     print(json.dumps({"out": str(args.out), "replicas": len(index), "complete": done, "cpu_s": round(cpu, 1),
                       "index": f"{args.out}/index.csv"}))
+    if done < len(index):
+        print(f"hopperlab: {len(index) - done} of {len(index)} replicas not complete (see {args.out}/index.csv); "
+              "run the same command again to continue them", file=sys.stderr)
     return 0 if done == len(index) else 1
 
 

@@ -24,16 +24,27 @@ Sweep file::
     replicas = 2                    # independent seeds per point
     discharges_per_point = 40       # split over the replicas
     seed = 1
+    cpu_hours_per_discharge = 0.3   # optional: measured cost of one discharge (--dry-run's estimate)
     [config]                        # overrides of the base, same sections as a sim config
     grains.count = 1500
     [axes]                          # "section.key" = list, or {start, stop, num} (linspace)
     "geometry.obstacle_height_d" = [1.5, 2.0, 2.5]
     [[points]]                      # extra points, e.g. the reference without obstacle
     "geometry.obstacle" = "none"
+    [[points]]                      # a list value makes a block: the product of its lists
+    "geometry.obstacle_diameter_d" = 1.0
+    "geometry.obstacle_height_d" = [1.4, 2.0, 2.6]
     [executor]                      # defaults for the command line
     kind = "local"
     workers = 2
     [executor.slurm]                # dask-jobqueue SLURMCluster arguments, plus jobs = N
+                                    # and resubmit = K (lost jobs replaced; default 2 per replica)
+
+On Slurm the sweep keeps ``jobs`` jobs alive while replicas remain: a job that ends early
+(``scancel``, its ``-t`` time limit, a node failure) is seen in ``squeue`` and replaced, and dask
+moves the replica it held to another worker, where it resumes from its last checkpoint. A
+replica whose workers kept dying (dask's ``KilledWorker``), or one left when no job is alive and
+the ``resubmit`` budget is spent, is left ``partial``: the same command run again continues it.
 """
 
 import copy
@@ -55,10 +66,11 @@ from hopperlab.errors import ConfigError, InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, load_toml
 
 __all__ = ["load_sweep", "expand_sweep", "replica_state", "run_replica", "open_executor", "run_sweep",
-           "merge_points", "EXECUTORS"]
+           "merge_points", "plan_sweep", "format_plan", "EXECUTORS"]
 
 EXECUTORS = ("local", "dask", "mpi")
-_TOP_KEYS = {"base", "replicas", "discharges_per_point", "seed", "config", "axes", "points", "executor"}
+_TOP_KEYS = {"base", "replicas", "discharges_per_point", "seed", "config", "axes", "points", "executor",
+             "cpu_hours_per_discharge"}
 DONE_FILE = "replica.json"
 
 
@@ -109,10 +121,13 @@ def load_sweep(path):
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ConfigError(f"{path}: {key} must be a positive integer, got {value!r}")
         raw[key] = value
+    cost = raw.get("cpu_hours_per_discharge")
+    if cost is not None and (not isinstance(cost, (int, float)) or isinstance(cost, bool) or not cost > 0):
+        raise ConfigError(f"{path}: cpu_hours_per_discharge must be a positive number, got {cost!r}")
     sweep = {"file": str(path), "base": base, "config": raw.get("config", {}), "axes": raw.get("axes", {}),
              "points": raw.get("points", []), "replicas": raw["replicas"],
              "discharges_per_point": raw["discharges_per_point"], "seed": raw["seed"],
-             "executor": raw.get("executor", {})}
+             "executor": raw.get("executor", {}), "cpu_hours_per_discharge": cost}
     if not sweep["axes"] and not sweep["points"]:
         raise ConfigError(f"{path}: a sweep needs [axes] or [[points]]")
     expand_sweep(sweep)  # validates every point's config now, before any work starts
@@ -158,7 +173,12 @@ def expand_sweep(sweep):
     for extra in sweep["points"]:
         if not isinstance(extra, dict):
             raise ConfigError(f"{where}: each [[points]] entry must be a table")
-        combos.append(dict(extra))
+        lists = {k: v for k, v in extra.items() if isinstance(v, list)}
+        for k, v in lists.items():
+            if not v:
+                raise ConfigError(f"{where}: [[points]] {k} is an empty list")
+        for values in itertools.product(*lists.values()):  # a block: the product of its list values
+            combos.append({k: (dict(zip(lists, values))[k] if k in lists else v) for k, v in extra.items()})
     replicas = sweep["replicas"]
     per_replica = math.ceil(sweep["discharges_per_point"] / replicas)
     tasks = []
@@ -235,7 +255,8 @@ def run_replica(task, out):
     Returns
     -------
     dict
-        ``point``, ``replica``, ``state``, ``discharges``, ``cpu_s``, ``host``, ``pid``.
+        ``point``, ``replica``, ``state``, ``discharges``, ``cpu_s``, ``host``, ``pid``, ``slurm_job``
+        (the Slurm job the worker ran in, None outside Slurm).
     """
     from hopperlab.analysis.rundir import read_discharges, read_run_json
     from hopperlab.sim.run import counted_discharges, run_sim
@@ -258,7 +279,7 @@ def run_replica(task, out):
                 state = "partial"
         cpu = read_run_json(run_dir).get("performance", {}).get("cpu_seconds")
     return {"point": task["point"], "replica": task["replica"], "state": state, "discharges": n, "cpu_s": cpu,
-            "host": os.uname().nodename, "pid": os.getpid()}
+            "host": os.uname().nodename, "pid": os.getpid(), "slurm_job": os.environ.get("SLURM_JOB_ID")}
 
 
 def _discard(run_dir):
@@ -267,6 +288,101 @@ def _discard(run_dir):
     while (aside := run_dir.with_name(f"{run_dir.name}.abandoned{k}")).exists():
         k += 1
     run_dir.rename(aside)
+
+
+#: Slurm job states in which a job still is, or will be, a worker (``squeue -t all``'s %T).
+_LIVE_JOB_STATES = {"PENDING", "CONFIGURING", "RUNNING", "RESIZING", "SUSPENDED", "REQUEUED", "REQUEUE_HOLD",
+                    "REQUEUE_FED", "SIGNALING", "STAGE_OUT"}
+#: Keys of ``[executor.slurm]`` that the sweep reads itself (the rest go to ``SLURMCluster``).
+_SWEEP_SLURM_KEYS = ("jobs", "resubmit")
+#: ``SLURMCluster`` keywords that belong to the cluster, not to its job script (left out of --dry-run's).
+_CLUSTER_ONLY_KEYS = {"n_workers", "scheduler_options", "silence_logs", "asynchronous", "security", "dashboard_address",
+                      "host", "loop", "shared_temp_directory", "scheduler_cls", "name"}
+
+
+class _SlurmJobs:
+    """Keeps a dask-jobqueue ``SLURMCluster``'s jobs alive while replicas remain.
+
+    ``SpecCluster`` forgets nothing by itself: a job that ``scancel``, its time limit or a node
+    failure ended stays in ``cluster.worker_spec``, so the cluster neither replaces it nor notices
+    when no job is left (the sweep would wait for ever). :meth:`check` asks ``squeue`` for the
+    cluster's jobs every ``interval_s``, drops the ended ones and submits replacements, at most
+    ``resubmit`` in all; with the budget spent and no job alive it gives up.
+    """
+
+    def __init__(self, cluster, jobs, resubmit, interval_s=5.0):
+        self.cluster, self.jobs, self.resubmit, self.interval_s = cluster, jobs, resubmit, interval_s
+        self.replaced = 0
+        self._last = time.monotonic()
+
+    def _states(self, job_ids):
+        """``{job_id: (state, reason)}`` from squeue; None when squeue could not answer."""
+        import subprocess
+
+        try:
+            done = subprocess.run(["squeue", "-h", "-t", "all", "-j", ",".join(job_ids), "-o", "%i %T %r"],
+                                  capture_output=True, text=True, timeout=60)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        if done.returncode != 0:
+            # slurmctld forgets ended jobs after MinJobAge: then none of ours is known any more
+            return {} if "Invalid job id" in done.stderr else None
+        states = {}
+        for line in done.stdout.splitlines():
+            parts = line.split(None, 2)
+            if len(parts) >= 2:
+                states[parts[0]] = (parts[1], parts[2] if len(parts) > 2 else "")
+        return states
+
+    async def _forget(self, names):
+        for name in names:
+            self.cluster.worker_spec.pop(name, None)
+            self.cluster.workers.pop(name, None)
+
+    def check(self, unfinished, say):
+        """Replace ended jobs; returns False when no job is alive and none may be submitted."""
+        now = time.monotonic()
+        if now - self._last < self.interval_s:
+            return True
+        self._last = now
+        submitted = {name: str(job.job_id) for name, job in list(self.cluster.workers.items())
+                     if getattr(job, "job_id", None)}
+        if not submitted:
+            return True  # still submitting
+        states = self._states(list(submitted.values()))
+        if states is None:
+            return True  # squeue did not answer: ask again later
+        ended = {name: jid for name, jid in submitted.items() if states.get(jid, ("GONE",))[0] not in _LIVE_JOB_STATES}
+        if ended:
+            for jid in ended.values():
+                state, reason = states.get(jid, ("GONE", "no longer listed"))
+                say(f"hopperlab: Slurm job {jid} ended ({state}{', ' + reason if reason and reason != 'None' else ''}) "
+                    f"with {unfinished} replica(s) unfinished")
+            self.cluster.sync(self._forget, list(ended))
+        alive = len(self.cluster.worker_spec)  # jobs running, queued or being submitted
+        wanted = min(self.jobs, unfinished)
+        if alive < wanted:
+            n = min(wanted - alive, self.resubmit - self.replaced)
+            if n > 0:
+                self.replaced += n
+                self.cluster.scale(jobs=alive + n)
+                say(f"hopperlab: submitted {n} replacement Slurm job(s) ({self.replaced} of at most {self.resubmit})")
+            elif alive == 0:
+                say(f"hopperlab: no Slurm job left and {self.resubmit} replacements spent; "
+                    f"leaving {unfinished} replica(s) partial")
+                return False
+        return True
+
+
+def _slurm_args(slurm, where="[executor.slurm]"):
+    """``(SLURMCluster kwargs, jobs, resubmit or None)`` from an ``[executor.slurm]`` table."""
+    args = dict(slurm)
+    jobs = args.pop("jobs", 1)
+    resubmit = args.pop("resubmit", None)
+    for key, value, low in (("jobs", jobs, 1), ("resubmit", resubmit, 0)):
+        if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < low):
+            raise ConfigError(f"{where}: {key} must be an integer >= {low}, got {value!r}")
+    return args, jobs, resubmit
 
 
 @contextmanager
@@ -281,7 +397,18 @@ def open_executor(kind="local", workers=None, scheduler=None, slurm=None):
     scheduler : str, optional
         ``tcp://host:port`` of a running dask scheduler.
     slurm : dict, optional
-        ``dask_jobqueue.SLURMCluster`` keyword arguments plus ``jobs`` (how many to start).
+        ``dask_jobqueue.SLURMCluster`` keyword arguments plus ``jobs`` (how many to start) and
+        ``resubmit`` (how many ended jobs may be replaced).
+    """
+    with _open_engine(kind, workers, scheduler, slurm) as (ex, _):
+        yield ex
+
+
+@contextmanager
+def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replicas=None):
+    """:func:`open_executor` plus its keeper (``check(unfinished, say) -> bool`` or None).
+
+    ``replicas`` (the number to run) caps the Slurm jobs started and sets the default ``resubmit``.
     """
     if kind not in EXECUTORS:
         raise ConfigError(f"executor must be one of {', '.join(EXECUTORS)}, got {kind!r}")
@@ -294,12 +421,13 @@ def open_executor(kind="local", workers=None, scheduler=None, slurm=None):
         # spawn: every worker gets a fresh interpreter (LAMMPS and MPI state are per process)
         with ProcessPoolExecutor(max_workers=workers or os.cpu_count(),
                                  mp_context=multiprocessing.get_context("spawn")) as ex:
-            yield ex
+            yield ex, None
     elif kind == "dask":
         try:
             from distributed import Client, LocalCluster
         except ImportError:
             raise ConfigError("the dask executor needs dask.distributed: pip install 'hopperlab[cluster]'") from None
+        keeper = None
         if scheduler:
             client = Client(scheduler, timeout="20s")
             cluster = None
@@ -308,20 +436,22 @@ def open_executor(kind="local", workers=None, scheduler=None, slurm=None):
                 from dask_jobqueue import SLURMCluster
             except ImportError:
                 raise ConfigError("a Slurm cluster needs dask-jobqueue: pip install 'hopperlab[cluster]'") from None
-            args = dict(slurm)
-            jobs = args.pop("jobs", 1)
+            args, jobs, resubmit = _slurm_args(slurm)
+            if replicas is not None:
+                jobs = max(1, min(jobs, replicas))  # no job without a replica to run
             try:
                 cluster = SLURMCluster(**args)
             except (TypeError, ValueError) as exc:
                 raise ConfigError(f"[executor.slurm]: {exc}") from None
             cluster.scale(jobs=jobs)
             client = Client(cluster)
+            keeper = _SlurmJobs(cluster, jobs, 2 * (replicas or jobs) if resubmit is None else resubmit).check
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
                                    dashboard_address=None)
             client = Client(cluster)
         try:
-            yield client.get_executor(pure=False)
+            yield client.get_executor(pure=False), keeper
         finally:
             client.close()
             if cluster is not None:
@@ -332,19 +462,120 @@ def open_executor(kind="local", workers=None, scheduler=None, slurm=None):
         except ImportError:
             raise ConfigError("the mpi executor needs mpi4py: pip install 'hopperlab[cluster]'") from None
         with MPIPoolExecutor(max_workers=workers) as ex:
-            yield ex
+            yield ex, None
+
+
+def _lost_worker(exc):
+    """True for the errors by which an engine says a replica's worker died (not the replica's own)."""
+    try:
+        from distributed.scheduler import KilledWorker
+    except ImportError:
+        return False
+    return isinstance(exc, KilledWorker)
+
+
+def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256)):
+    """What running the sweep into ``out`` would take, without running or submitting anything.
+
+    Parameters
+    ----------
+    sweep : dict
+        From :func:`load_sweep`.
+    out : path, optional
+        An existing sweep directory: its complete replicas and the discharges of its partial
+        ones are subtracted.
+    executor, workers : optional
+        As for :func:`run_sweep` (default: the sweep file's ``[executor]``).
+    cores : sequence of int
+        Further numbers of concurrent replicas to estimate the wall time for.
+
+    Returns
+    -------
+    dict
+        ``points``, ``replicas``, ``discharges`` (the whole sweep), ``todo_replicas``,
+        ``todo_discharges``, ``cpu_hours_per_discharge`` (None when the file gives none),
+        ``cpu_hours`` (of what is left to do), ``wall_hours`` ({slots: hours}, each slot running
+        one replica at a time, the replicas in waves), ``executor`` (kind, slots, and for Slurm
+        ``jobs``, ``resubmit``, ``job_script``).
+    """
+    tasks = expand_sweep(sweep)
+    defaults = sweep.get("executor") or {}
+    kind = executor or defaults.get("kind", "local")
+    todo = {}
+    for t in tasks:
+        state, n = replica_state(replica_dir(out, t), t["target"]) if out is not None else ("pending", 0)
+        if state != "complete":
+            todo[(t["point"], t["replica"])] = max(0, t["target"] - n)
+    cost = sweep.get("cpu_hours_per_discharge")
+    info = {"kind": kind}
+    slurm = defaults.get("slurm")
+    if kind == "dask" and slurm and not defaults.get("scheduler"):
+        args, jobs, resubmit = _slurm_args(slurm)
+        jobs = max(1, min(jobs, len(todo) or 1))
+        info.update(jobs=jobs, resubmit=2 * len(todo) if resubmit is None else resubmit,
+                    slots=jobs * int(args.get("cores", 1)), job_script=_job_script(args))
+    elif kind in ("local", "dask"):
+        info["slots"] = workers or defaults.get("workers") or os.cpu_count()
+    else:
+        info["slots"] = None  # the mpi pool's size is mpiexec's -n minus one
+    slots = sorted({c for c in (info["slots"], *cores) if c})
+    longest = max(todo.values(), default=0)
+    return {"file": sweep.get("file"), "points": len({t["point"] for t in tasks}), "replicas": len(tasks),
+            "replicas_per_point": sweep["replicas"], "discharges_per_replica": tasks[0]["target"],
+            "discharges": sum(t["target"] for t in tasks), "todo_replicas": len(todo),
+            "todo_discharges": sum(todo.values()), "cpu_hours_per_discharge": cost,
+            "cpu_hours": None if cost is None else cost * sum(todo.values()),
+            "wall_hours": {} if cost is None else {c: math.ceil(len(todo) / c) * longest * cost for c in slots},
+            "executor": info}
+
+
+def _job_script(args):
+    """The batch script dask-jobqueue would submit for ``[executor.slurm]`` (nothing is started)."""
+    try:
+        from dask_jobqueue.slurm import SLURMJob
+    except ImportError:
+        raise ConfigError("a Slurm cluster needs dask-jobqueue: pip install 'hopperlab[cluster]'") from None
+    job_args = {k: v for k, v in args.items() if k not in _CLUSTER_ONLY_KEYS}
+    try:
+        return SLURMJob(scheduler="tcp://SCHEDULER:PORT", name="WORKER", **job_args).job_script()
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"[executor.slurm]: {exc}") from None
+
+
+def format_plan(plan):
+    """:func:`plan_sweep`'s result as the lines ``hopperlab sim sweep --dry-run`` prints."""
+    ex = plan["executor"]
+    lines = [f"sweep {plan['file']}: {plan['points']} points x {plan['replicas_per_point']} replicas = "
+             f"{plan['replicas']} replicas of {plan['discharges_per_replica']} discharges "
+             f"({plan['discharges']} discharges)",
+             f"to run: {plan['todo_replicas']} replicas, {plan['todo_discharges']} discharges"]
+    if plan["cpu_hours"] is None:
+        lines.append("estimate: none (the sweep file gives no cpu_hours_per_discharge)")
+    else:
+        lines.append(f"estimate: {plan['cpu_hours_per_discharge']:g} CPU-hours a discharge -> "
+                     f"{plan['cpu_hours']:,.0f} CPU-hours")
+        walls = ", ".join(f"{h:,.0f} h ({h / 24:.1f} days) on {c} slots" for c, h in plan["wall_hours"].items())
+        lines.append(f"wall time (one replica a slot at a time, in waves): {walls}")
+    if "jobs" in ex:
+        lines.append(f"executor: dask on Slurm: {ex['jobs']} jobs, {ex['slots']} slots; ended jobs replaced up to "
+                     f"{ex['resubmit']} times; each job's script:")
+        lines += ["    " + line for line in ex["job_script"].strip().splitlines() if line.strip()]
+    else:
+        lines.append(f"executor: {ex['kind']}" + (f", {ex['slots']} slots" if ex["slots"] else ""))
+    return "\n".join(lines)
 
 
 def _write_index(out, tasks, results):
     names = sorted({k for t in tasks for k in t["params"]})
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["point", "replica", *names, "state", "discharges", "target", "cpu_s", "worker", "dir"])
+    w.writerow(["point", "replica", *names, "state", "discharges", "target", "cpu_s", "worker", "slurm_job", "dir"])
     for t in tasks:
         r = results[(t["point"], t["replica"])]
         w.writerow([t["point"], t["replica"], *[t["params"].get(n, "") for n in names], r["state"],
                     r["discharges"], t["target"], "" if r.get("cpu_s") is None else f"{r['cpu_s']:.1f}",
-                    f"{r['host']}:{r['pid']}" if r.get("pid") else "", str(replica_dir("", t))])
+                    f"{r['host']}:{r['pid']}" if r.get("pid") else "", r.get("slurm_job") or "",
+                    str(replica_dir("", t))])
     atomic_write(Path(out) / "index.csv", buf.getvalue())
 
 
@@ -372,31 +603,60 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
     results = {}
     todo = []
     for t in tasks:
-        state, n = replica_state(replica_dir(out, t), t["target"])
-        results[(t["point"], t["replica"])] = {"state": state, "discharges": n, "cpu_s": _cpu(replica_dir(out, t))}
-        if state != "complete":
+        results[(t["point"], t["replica"])] = r = _from_disk(out, t)
+        if r["state"] != "complete":
             todo.append(t)
     _write_index(out, tasks, results)
     if todo:
-        t0 = time.monotonic()
-        with open_executor(executor, workers, scheduler, (sweep.get("executor") or {}).get("slurm")) as ex:
-            futures = {ex.submit(run_replica, t, str(out)): t for t in todo}
-            from concurrent.futures import as_completed
+        from concurrent.futures import FIRST_COMPLETED, wait
 
+        t0 = time.monotonic()
+        slurm = (sweep.get("executor") or {}).get("slurm")
+        with _open_engine(executor, workers, scheduler, slurm, replicas=len(todo)) as (ex, keeper):
+            futures = {ex.submit(run_replica, t, str(out)): t for t in todo}
             bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="replica", file=sys.stderr,
                        disable=not progress, dynamic_ncols=True)
+            pending = set(futures)
+
+            def say(message):
+                bar.write(message, file=sys.stderr)
+
             try:
-                for fut in as_completed(futures):
-                    r = fut.result()
-                    results[(r["point"], r["replica"])] = r
-                    _write_index(out, tasks, results)
-                    bar.update(1)
-                    bar.set_postfix(elapsed_s=f"{time.monotonic() - t0:.0f}")
+                while pending:
+                    done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        t = futures[fut]
+                        try:
+                            r = fut.result()
+                        except Exception as exc:
+                            if not _lost_worker(exc):
+                                raise
+                            r = _from_disk(out, t)
+                            say(f"hopperlab: replica {t['point']}/r{t['replica']} lost its worker too often "
+                                f"({type(exc).__name__}); left {r['state']}")
+                        results[(r["point"], r["replica"])] = r
+                        _write_index(out, tasks, results)
+                        bar.update(1)
+                        bar.set_postfix(elapsed_s=f"{time.monotonic() - t0:.0f}")
+                    if pending and keeper is not None and not keeper(len(pending), say):
+                        for fut in pending:
+                            fut.cancel()
+                            t = futures[fut]
+                            results[(t["point"], t["replica"])] = _from_disk(out, t)
+                        _write_index(out, tasks, results)
+                        break
             finally:
                 bar.close()
     merge_points(out, tasks)
     return [dict(t, **{k: v for k, v in results[(t["point"], t["replica"])].items() if k != "point"})
             for t in tasks]
+
+
+def _from_disk(out, task):
+    """The index entry of a replica as its directory says (no worker known)."""
+    state, n = replica_state(replica_dir(out, task), task["target"])
+    return {"point": task["point"], "replica": task["replica"], "state": state, "discharges": n,
+            "cpu_s": _cpu(replica_dir(out, task))}
 
 
 def _canonical(tasks):

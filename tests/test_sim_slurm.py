@@ -1,0 +1,230 @@
+"""Sweeps and multi-rank runs against a real one-node Slurm (``slurm_cluster.SlurmCluster``).
+
+The cluster is Debian's slurmctld + slurmd + munge, started by the module's fixture; the sweeps
+are ``hopperlab sim sweep`` processes as a user runs them, whose ``[executor.slurm]`` makes a
+dask-jobqueue ``SLURMCluster``: real ``sbatch`` job scripts, real job ids, ``scancel`` and time
+limits enforced by slurmctld. The twin is the tiny 250-grain hopper (``data_samples/twin/tiny.toml``).
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from hopperlab.analysis.rundir import load_run, read_discharges
+
+from slurm_cluster import SlurmCluster, missing_slurm
+
+TWIN = Path(__file__).resolve().parent.parent / "data_samples" / "twin"
+
+
+@pytest.fixture(scope="module")
+def slurm(tmp_path_factory):
+    reason = missing_slurm()
+    if reason:
+        pytest.skip(reason)
+    cluster = SlurmCluster(tmp_path_factory.mktemp("slurm"))
+    try:
+        yield cluster.start()
+    finally:
+        cluster.stop()
+
+
+def write_sweep(tmp_path, body, slurm, *, jobs=2, walltime="00:10:00", extra=""):
+    """A sweep of the tiny twin whose [executor.slurm] submits to the test cluster."""
+    (tmp_path / "tiny.toml").write_text((TWIN / "tiny.toml").read_text())
+    path = tmp_path / "sweep.toml"
+    path.write_text(f"""base = "tiny.toml"
+{body}
+[executor]
+kind = "dask"
+[executor.slurm]
+jobs = {jobs}
+cores = 1
+processes = 1
+memory = "1GiB"
+walltime = "{walltime}"
+queue = "{slurm.partition}"
+interface = "lo"          # scheduler and workers talk over the loopback only
+log_directory = "{tmp_path / 'joblogs'}"
+{extra}
+""")
+    return path
+
+
+def sweep_cmd(path, out, *more):
+    return [sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out), "--no-progress", *more]
+
+
+def run_sweep_cli(slurm, path, out, *more, timeout=300):
+    return subprocess.run(sweep_cmd(path, out, *more), capture_output=True, text=True, timeout=timeout,
+                          env=slurm.env, cwd=path.parent)
+
+
+def holder(lock):
+    """``(pid, slurm job id)`` of the process holding a replica's lock file open, or None."""
+    lock = str(lock)
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fds = list((d / "fd").iterdir())
+            if not any(os.readlink(fd) == lock for fd in fds):
+                continue
+            env = (d / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        jobs = [e.split(b"=", 1)[1].decode() for e in env if e.startswith(b"SLURM_JOB_ID=")]
+        return int(d.name), (int(jobs[0]) if jobs else None)
+    return None
+
+
+def wait_for_rows(table, rows, proc, timeout=240):
+    """Wait until ``table`` (a replica's discharges.csv) holds ``rows`` rows; returns the table."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        if table.exists() and len(table.read_text().splitlines()) > rows:
+            return read_discharges(table)
+        time.sleep(0.1)
+    raise AssertionError(f"{table} never reached {rows} rows")
+
+
+def check_replica(run, seen):
+    """A resumed replica: every row once, in order, and what was checkpointed before the kill kept."""
+    final = read_discharges(run)
+    assert list(final["index"]) == list(range(len(final)))
+    keep = len(seen) - 1  # the last row seen may have preceded its checkpoint: then it is simulated again
+    assert final.iloc[:keep].equals(seen.iloc[:keep])
+    return final
+
+
+def files(out):
+    return {p: p.stat().st_mtime_ns for p in Path(out).rglob("*") if p.is_file() and p.name != "index.csv"}
+
+
+def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli):
+    """Two Slurm jobs, each a dask worker; the four replicas spread over both, every discharge
+    table identical to the local process pool's for the same seeds."""
+    body = 'replicas = 2\ndischarges_per_point = 4\n[axes]\n"geometry.outlet_d" = [2.5, 2.7]\n'
+    path = write_sweep(tmp_path, body, slurm)
+    r = run_sweep_cli(slurm, path, tmp_path / "out")
+    assert r.returncode == 0, r.stderr[-3000:]
+    table = pd.read_csv(tmp_path / "out" / "index.csv")
+    assert list(table["state"]) == ["complete"] * 4 and (table["discharges"] == 2).all()
+    jobs = set(table["slurm_job"])
+    assert len(jobs) == 2, table  # both jobs ran replicas
+    for job in jobs:  # slurmctld's record of each job: what [executor.slurm] asked for
+        info = slurm.job_info(job)
+        assert info["Partition"] == slurm.partition and info["TimeLimit"] == "00:10:00"
+        assert info["NumCPUs"] == "1" and info["MinMemoryNode"] == "1G"
+        assert info["JobState"] == "CANCELLED"  # dask-jobqueue ends its jobs with the sweep
+        script = slurm.run("scontrol", "write", "batch_script", job, "-").stdout  # as slurmctld keeps it
+        assert f"{sys.executable} -m distributed.cli.dask_worker tcp://127.0.0.1:" in script
+    assert not slurm.run("squeue", "-h").stdout.strip()  # nothing left queued or running
+
+    local = tmp_path / "local"
+    r = cli("sim", "sweep", path, "--out", local, "--executor", "local", "--workers", "2", "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    for point, k in zip(table["point"], table["replica"]):
+        a = read_discharges(tmp_path / "out" / "points" / point / f"r{k}")
+        b = read_discharges(local / "points" / point / f"r{k}")
+        assert len(a) == 3 and a.equals(b), (point, k)
+        merged = load_run(tmp_path / "out" / "points" / point / "merged")
+        assert merged.discharges.equals(load_run(local / "points" / point / "merged").discharges)
+
+
+def test_scancel_of_a_job_holding_a_replica(tmp_path, slurm):
+    """scancel a job mid-replica: the sweep sees the job end, dask moves the replica to a worker
+    that resumes it from its checkpoint; the same command again finds nothing to do."""
+    path = write_sweep(tmp_path, 'replicas = 2\ndischarges_per_point = 12\n[axes]\n"geometry.outlet_d" = [2.5]\n',
+                       slurm)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(sweep_cmd(path, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=slurm.env, cwd=tmp_path)
+    try:
+        run = out / "points" / "p000_outlet2.5" / "r0"
+        seen = wait_for_rows(run / "discharges.csv", 3, proc)  # start-up row + 2 discharges, checkpointed
+        pid, job = holder(run.with_name("r0.lock"))
+        assert job is not None  # the replica runs inside a Slurm job
+        slurm.run("scancel", job)
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    assert f"Slurm job {job} ended (CANCELLED" in stderr  # the sweep noticed
+    assert slurm.job_info(job)["JobState"] == "CANCELLED"
+    table = pd.read_csv(out / "index.csv")
+    assert list(table["state"]) == ["complete", "complete"] and (table["discharges"] == 6).all()
+    assert table.loc[0, "slurm_job"] != job  # finished elsewhere
+    final = check_replica(run, seen)
+    assert int((~final["excluded"] & final["clogged"]).sum()) == 6
+    before = files(out)
+    again = run_sweep_cli(slurm, path, out)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert not slurm.run("squeue", "-h").stdout.strip()
+    assert [p for p, t in files(out).items() if before.get(p) != t and "merged" not in p.parts] == []
+
+
+def test_job_hitting_its_time_limit_leaves_the_replica_partial_and_a_rerun_completes_it(tmp_path, slurm):
+    """A job with -t 1 is killed by slurmctld mid-replica. With resubmit = 0 the sweep, seeing no
+    job left, stops and leaves the replica partial (exit 1); the same command again completes it.
+
+    The replica's worker is paused (SIGSTOP) after two discharges, so that the job reaches its
+    one-minute limit mid-replica without keeping a core busy for that minute; Slurm's time-limit
+    kill (SIGCONT, SIGTERM, SIGKILL after KillWait) ends it like any running job.
+    """
+    path = write_sweep(tmp_path, 'replicas = 1\ndischarges_per_point = 5\n[axes]\n"geometry.outlet_d" = [2.5]\n',
+                       slurm, jobs=1, walltime="00:01:00", extra="resubmit = 0")
+    out = tmp_path / "out"
+    proc = subprocess.Popen(sweep_cmd(path, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=slurm.env, cwd=tmp_path)
+    try:
+        run = out / "points" / "p000_outlet2.5" / "r0"
+        seen = wait_for_rows(run / "discharges.csv", 3, proc)
+        pid, job = holder(run.with_name("r0.lock"))
+        os.kill(pid, signal.SIGSTOP)
+        stdout, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    info = slurm.job_info(job)
+    assert info["JobState"] == "TIMEOUT" and info["TimeLimit"] == "00:01:00"
+    assert proc.returncode == 1, stderr[-3000:]
+    assert f"Slurm job {job} ended (TIMEOUT" in stderr and "leaving 1 replica(s) partial" in stderr
+    assert "run the same command again" in stderr and "Traceback" not in stderr
+    table = pd.read_csv(out / "index.csv")
+    assert list(table["state"]) == ["partial"]
+    again = run_sweep_cli(slurm, path, out)
+    assert again.returncode == 0, again.stderr[-3000:]
+    table = pd.read_csv(out / "index.csv")
+    assert list(table["state"]) == ["complete"] and table.loc[0, "slurm_job"] != job
+    final = check_replica(run, seen)
+    assert int((~final["excluded"] & final["clogged"]).sum()) == 5
+
+
+def test_twin_on_two_ranks_under_srun(tmp_path, slurm):
+    """``srun --mpi=pmi2 -n 2``: Slurm's PMI2 wires up MPICH (from the mpich wheel) for one twin run
+    on two ranks, which writes what ``mpiexec -n 2`` (MPICH's Hydra) writes."""
+    config = tmp_path / "tiny.toml"
+    config.write_text((TWIN / "tiny.toml").read_text().replace("[protocol]", "[protocol]\ndischarges = 3"))
+    cmd = [sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--no-progress", "--out"]
+    r = slurm.run("srun", "--mpi=pmi2", "-n", "2", "-t", "5", "-J", "twin2", *cmd, tmp_path / "srun", timeout=300)
+    assert len(r.stdout.splitlines()) == 1  # rank 0 reports, once
+    run = load_run(tmp_path / "srun")
+    assert run.meta["performance"]["ranks"] == 2 and run.meta["performance"]["grains"] == 250
+    assert "2 by 1 by 1 MPI processor grid" in (tmp_path / "srun" / "log.lammps").read_text()
+    jobs = slurm.run("squeue", "-h", "-t", "all", "-n", "twin2", "-o", "%i").stdout.split()
+    info = slurm.job_info(jobs[-1])
+    assert info["JobState"] == "COMPLETED" and info["NumTasks"] == "2"
+    hydra = subprocess.run([str(Path(sys.executable).with_name("mpiexec")), "-n", "2", *cmd, str(tmp_path / "hydra")],
+                           capture_output=True, text=True, timeout=300)
+    assert hydra.returncode == 0, hydra.stderr[-3000:]
+    a, b = read_discharges(tmp_path / "srun"), read_discharges(tmp_path / "hydra")
+    assert len(a) == 4 and a.equals(b)
