@@ -16,6 +16,7 @@ reference  Discharges per CPU-hour at the reference point (a = 3 d, no obstacle,
            mu = 0.5, ``paper`` contacts) with the share of steps flowing / detecting / resettling,
            steps per discharge, and <m> at a = 3 d with its 95 % CI (``analysis.stats``). Reads
            RUN (a finished or running ``sim run``); with ``--config`` it first runs it for ``--minutes``.
+           Also for a run too short to clog: atom-steps per CPU-second and the flow rate while flowing.
 beverloo   Steady flow rate W through outlets that do not clog; fit W = C (a - k d)^(5/2) (linear
            fit of W^(2/5) against a) and print k (expected in [1, 2]).
 ranks      One run on several MPI ranks (``mpiexec -n K hopperlab sim run``): the clog/release loop
@@ -223,15 +224,27 @@ def bench_reference(run, config=None, minutes=None):
     perf = r.meta["performance"]
     table = usable_discharges(r.discharges)
     clogged = table[table["clogged"]]
-    est = exponential_mean(table["grains"].to_numpy(float), table["clogged"].to_numpy(bool))
     n_steps = perf["steps"]
     cpu_h = perf["cpu_seconds"] / 3600.0
+    grains = perf["grains"]
+    # What even a short run measures (no clog needed): LAMMPS speed per CPU-second, and the flow rate
+    # while flowing, from every row (the start-up discharge included: it flows like the others).
+    flowed_tau = float(r.discharges["duration_tau"].sum())
+    rate = f"{r.discharges['grains'].sum() / flowed_tau:.2f} grains/tau" if flowed_tau > 0 else "n/a"
+    print(f"reference: N = {grains}, {n_steps} steps in {perf['cpu_seconds'] / 60:.1f} CPU-min: "
+          f"{n_steps * grains / perf['cpu_seconds']:.3g} atom-steps per CPU-second; flow rate {rate} "
+          f"over {flowed_tau:.1f} tau of flow; timestep {perf['timestep_tau']:.3g} tau")
+    per = f"{n_steps / len(table):.3g}" if len(table) else "n/a (no discharge after the start-up one yet)"
+    print(f"reference: {len(clogged)} genuine clogs, {len(clogged) / cpu_h:.1f} discharges per CPU-hour, "
+          f"steps per discharge {per}")
     shares = perf["share_by_phase"]
-    print(f"reference: {len(clogged)} genuine clogs in {perf['cpu_seconds'] / 60:.1f} CPU-min, "
-          f"{len(clogged) / cpu_h:.1f} discharges per CPU-hour, {n_steps / max(1, len(table)):.3g} steps per discharge")
-    print("reference: share of steps: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in shares.items()))
-    print(f"reference: <m> at a = 3 d: {est.value:.1f} grains (95 % CI {est.ci_low:.1f} .. {est.ci_high:.1f}), "
-          f"{len(clogged)} clogs; LAMMPS atom-steps/s in the loop {perf['atom_steps_per_s_in_loop']:.3g}")
+    if all(v is not None for v in shares.values()):
+        print("reference: share of steps: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in shares.items()))
+    est = exponential_mean(table["grains"].to_numpy(float), table["clogged"].to_numpy(bool))
+    if est.value is not None:
+        print(f"reference: <m> at a = {r.geometry['outlet_d']:g} d: {est.value:.1f} grains "
+              f"(95 % CI {est.ci_low:.1f} .. {est.ci_high:.1f}), {len(clogged)} clogs; LAMMPS atom-steps/s "
+              f"in the loop {perf['atom_steps_per_s_in_loop']:.3g}")
     return est
 
 

@@ -535,11 +535,18 @@ def _job_script(args):
         from dask_jobqueue.slurm import SLURMJob
     except ImportError:
         raise ConfigError("a Slurm cluster needs dask-jobqueue: pip install 'hopperlab[cluster]'") from None
+    import tempfile
+
     job_args = {k: v for k, v in args.items() if k not in _CLUSTER_ONLY_KEYS}
-    try:
-        return SLURMJob(scheduler="tcp://SCHEDULER:PORT", name="WORKER", **job_args).job_script()
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"[executor.slurm]: {exc}") from None
+    logs = job_args.get("log_directory")
+    with tempfile.TemporaryDirectory() as tmp:  # dask-jobqueue creates the log directory: not here
+        if logs is not None:
+            job_args["log_directory"] = tmp
+        try:
+            script = SLURMJob(scheduler="tcp://SCHEDULER:PORT", name="WORKER", **job_args).job_script()
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"[executor.slurm]: {exc}") from None
+    return script if logs is None else script.replace(tmp, str(logs))
 
 
 def format_plan(plan):

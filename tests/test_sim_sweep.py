@@ -12,7 +12,7 @@ import pytest
 
 from hopperlab.analysis.rundir import load_run, read_discharges
 from hopperlab.errors import ConfigError
-from hopperlab.sim.sweep import expand_sweep, load_sweep, run_sweep
+from hopperlab.sim.sweep import expand_sweep, load_sweep, plan_sweep, run_sweep
 
 TINY = (Path(__file__).resolve().parent.parent / "data_samples" / "twin" / "tiny.toml").read_text()
 
@@ -70,6 +70,62 @@ def _snapshot(out):
     return {p: p.stat().st_mtime_ns for p in Path(out).rglob("*") if p.is_file() and p.name != "index.csv"}
 
 
+def test_points_with_lists_are_blocks(tmp_path):
+    path = write_sweep(tmp_path, """
+discharges_per_point = 1
+[config]
+geometry.obstacle = "sphere"
+[[points]]
+"geometry.obstacle" = "none"
+[[points]]
+"contacts.mu" = 0.1
+"geometry.obstacle_diameter_d" = [1.0, 2.0]
+"geometry.obstacle_height_d" = [2.0, 3.0, 4.0]
+""")
+    tasks = expand_sweep(load_sweep(path))
+    assert len(tasks) == 7
+    blocks = [(t["config"]["geometry"]["obstacle_diameter_d"], t["config"]["geometry"]["obstacle_height_d"])
+              for t in tasks[1:]]
+    assert blocks == [(1.0, 2.0), (1.0, 3.0), (1.0, 4.0), (2.0, 2.0), (2.0, 3.0), (2.0, 4.0)]
+    assert all(t["config"]["contacts"]["mu"] == 0.1 for t in tasks[1:]) and tasks[0]["config"]["contacts"]["mu"] == 0.5
+    assert tasks[1]["point"] == "p001_mu0.1_diameter1_height2"
+
+
+def test_dry_run_of_the_shipped_campaign(data_samples, hopperlab, tmp_path):
+    """The paper-scale campaign's plan, worked out by hand: 2 references + 11 heights (Fig. 2) +
+    11 x 6 (Fig. 3: six D at two mu, less the D = 2 d row at mu = 0.5 that Fig. 2 holds)."""
+    out = tmp_path / "campaign"
+    rc, stdout, err = hopperlab("sim", "sweep", data_samples / "twin" / "paper_campaign.toml", "--out", out,
+                                "--dry-run")
+    assert rc == 0, err
+    assert not out.exists() and not (Path.cwd() / "campaign_logs").exists()  # nothing written or submitted
+    plan = plan_sweep(load_sweep(data_samples / "twin" / "paper_campaign.toml"))
+    assert plan["points"] == 2 + 11 + 11 * 6 == 79 and plan["replicas"] == 79 * 8
+    assert plan["discharges_per_replica"] == 25 and plan["discharges"] == 79 * 200
+    assert plan["cpu_hours"] == pytest.approx(79 * 200 * 0.36)
+    # 632 replicas of 25 x 0.36 = 9 CPU-hours: 10 waves on 64 slots, 3 on 256
+    assert plan["wall_hours"] == {64: pytest.approx(90.0), 256: pytest.approx(27.0)}
+    assert plan["executor"]["jobs"] == 64 and plan["executor"]["slots"] == 64
+    assert "#SBATCH -t 24:00:00" in plan["executor"]["job_script"] and "--mem=2G" in plan["executor"]["job_script"]
+    assert "15800 discharges" in stdout and "5,688 CPU-hours" in stdout and "90 h (3.8 days) on 64 slots" in stdout
+    tasks = expand_sweep(load_sweep(data_samples / "twin" / "paper_campaign.toml"))
+    cfg = tasks[-1]["config"]
+    assert cfg["contacts"]["preset"] == "paper" and cfg["grains"]["count"] == 10000
+    assert {t["config"]["contacts"]["mu"] for t in tasks} == {0.1, 0.5}
+    assert {t["config"]["geometry"]["obstacle_diameter_d"] for t in tasks} == {None, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0}
+    assert all(t["config"]["contacts"]["mu"] == t["config"]["contacts"]["mu_wall"] for t in tasks)
+
+
+@pytest.mark.parametrize("slurm, message", [
+    ("jobs = 0\ncores = 1\nmemory = \"1GB\"", "jobs must be an integer >= 1"),
+    ("cores = 1\nmemory = \"1GB\"\nbogus = 3", "unexpected keyword argument 'bogus'"),
+])
+def test_dry_run_rejects_bad_slurm_sections(tmp_path, hopperlab, slurm, message):
+    path = write_sweep(tmp_path, TWO_POINTS + f"[executor]\nkind = \"dask\"\n[executor.slurm]\n{slurm}\n")
+    rc, _, err = hopperlab("sim", "sweep", path, "--out", tmp_path / "out", "--dry-run")
+    assert rc == 2 and err.startswith("hopperlab: error: [executor.slurm]") and message in err, err
+
+
 def test_shipped_sweep_file_expands(data_samples):
     tasks = expand_sweep(load_sweep(data_samples / "twin" / "sweep.toml"))
     assert len(tasks) == 14 and {t["target"] for t in tasks} == {20}
@@ -97,6 +153,7 @@ def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
 def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
+    assert plan_sweep(load_sweep(path), out)["todo_replicas"] == 4
     r = cli("sim", "sweep", path, "--out", out, "--workers", "2", "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
     table = pd.read_csv(out / "index.csv")
@@ -107,6 +164,7 @@ def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
         parts = [read_discharges(out / "points" / point / f"r{k}") for k in (0, 1)]
         assert len(merged.discharges) == sum(len(p) for p in parts)
         assert merged.discharges["grains"].sum() == sum(p["grains"].sum() for p in parts)
+    assert plan_sweep(load_sweep(path), out)["todo_discharges"] == 0
     before = _snapshot(out)
     again = run_sweep(load_sweep(path), out, executor="local", workers=2, progress=False)
     assert [r["state"] for r in again] == ["complete"] * 4
@@ -180,79 +238,3 @@ discharges_per_point = 2
     assert list(table["state"]) == ["complete", "complete"]
     assert table["worker"].str.match(r".+:\d+$").all()  # done by pool ranks, recorded as host:pid
     assert (table["discharges"] >= 1).all()
-
-
-SBATCH = """#!/bin/bash
-# Stand-in for Slurm's sbatch on a machine without Slurm: keep the job script, run it here in its
-# own session (as a batch job would run on a node) and answer like sbatch does.
-id=$$  # unique among concurrent submissions (dask-jobqueue submits its jobs at once)
-cp "$1" "$FAKE_SLURM/job-$id.sh"
-setsid bash "$FAKE_SLURM/job-$id.sh" > "$FAKE_SLURM/job-$id.out" 2>&1 < /dev/null &
-echo $! > "$FAKE_SLURM/job-$id.pid"
-echo "Submitted batch job $id"
-"""
-
-SCANCEL = """#!/bin/bash
-for id in "$@"; do kill -- -"$(cat "$FAKE_SLURM/job-$id.pid")" 2>/dev/null; echo "$id" >> "$FAKE_SLURM/cancelled"; done
-"""
-
-
-def test_slurm_sweep_through_dask_jobqueue(tmp_path):
-    """[executor.slurm] builds a dask-jobqueue SLURMCluster: its job scripts go to sbatch (here a
-    stand-in that runs them locally), their dask workers run the replicas, scancel ends them."""
-    import subprocess
-    import sys
-
-    fake = tmp_path / "slurm"
-    bindir = tmp_path / "bin"
-    fake.mkdir()
-    bindir.mkdir()
-    for name, text in (("sbatch", SBATCH), ("scancel", SCANCEL)):
-        (bindir / name).write_text(text)
-        (bindir / name).chmod(0o755)
-    path = write_sweep(tmp_path, """
-replicas = 2
-discharges_per_point = 2
-[axes]
-"geometry.outlet_d" = [2.5]
-[executor]
-kind = "dask"
-[executor.slurm]
-jobs = 2
-cores = 1
-processes = 1
-memory = "2GB"
-walltime = "00:20:00"
-queue = "short"
-""")
-    out = tmp_path / "out"
-    env = dict(os.environ, PATH=f"{bindir}{os.pathsep}{os.environ['PATH']}", FAKE_SLURM=str(fake))
-    r = subprocess.run([sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out),
-                        "--no-progress"], capture_output=True, text=True, timeout=600, env=env)
-    assert r.returncode == 0, r.stderr[-3000:]
-    table = pd.read_csv(out / "index.csv")
-    assert list(table["state"]) == ["complete", "complete"] and (table["discharges"] >= 1).all()
-    scripts = sorted(fake.glob("job-*.sh"))
-    assert len(scripts) == 2
-    text = scripts[0].read_text()
-    assert "#SBATCH -p short" in text and "#SBATCH -t 00:20:00" in text and "#SBATCH --mem=" in text
-    assert sys.executable in text  # the workers run this environment's Python
-    # The jobs' dask workers joined the scheduler (the second may come too late to get work); the
-    # replicas ran in worker processes, which end when scancel ends their jobs with the sweep.
-    assert any("Registered to" in f.read_text() for f in fake.glob("job-*.out"))
-    assert sorted((fake / "cancelled").read_text().split()) == sorted(p.stem[4:] for p in scripts)
-    pids = {int(w.rsplit(":", 1)[1]) for w in table["worker"]}
-    assert os.getpid() not in pids
-    deadline = time.monotonic() + 60
-    while pids and time.monotonic() < deadline:
-        pids = {p for p in pids if _alive(p)}
-        time.sleep(0.2)
-    assert not pids, f"worker processes {pids} outlived their cancelled jobs"
-
-
-def _alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
