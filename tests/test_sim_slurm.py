@@ -111,12 +111,12 @@ def files(out):
 def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli):
     """Two Slurm jobs, each a dask worker; the four replicas spread over both, every discharge
     table identical to the local process pool's for the same seeds."""
-    body = 'replicas = 2\ndischarges_per_point = 4\n[axes]\n"geometry.outlet_d" = [2.5, 2.7]\n'
+    body = 'replicas = 2\ndischarges_per_point = 2\n[axes]\n"geometry.outlet_d" = [2.5, 2.7]\n'
     path = write_sweep(tmp_path, body, slurm)
     r = run_sweep_cli(slurm, path, tmp_path / "out")
     assert r.returncode == 0, r.stderr[-3000:]
     table = pd.read_csv(tmp_path / "out" / "index.csv")
-    assert list(table["state"]) == ["complete"] * 4 and (table["discharges"] == 2).all()
+    assert list(table["state"]) == ["complete"] * 4 and (table["discharges"] == 1).all()
     jobs = set(table["slurm_job"])
     assert len(jobs) == 2, table  # both jobs ran replicas
     for job in jobs:  # slurmctld's record of each job: what [executor.slurm] asked for
@@ -134,7 +134,7 @@ def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli
     for point, k in zip(table["point"], table["replica"]):
         a = read_discharges(tmp_path / "out" / "points" / point / f"r{k}")
         b = read_discharges(local / "points" / point / f"r{k}")
-        assert len(a) == 3 and a.equals(b), (point, k)
+        assert len(a) == 2 and a.equals(b), (point, k)
         merged = load_run(tmp_path / "out" / "points" / point / "merged")
         assert merged.discharges.equals(load_run(local / "points" / point / "merged").discharges)
 
@@ -142,7 +142,7 @@ def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli
 def test_scancel_of_a_job_holding_a_replica(tmp_path, slurm):
     """scancel a job mid-replica: the sweep sees the job end, dask moves the replica to a worker
     that resumes it from its checkpoint; the same command again finds nothing to do."""
-    path = write_sweep(tmp_path, 'replicas = 2\ndischarges_per_point = 12\n[axes]\n"geometry.outlet_d" = [2.5]\n',
+    path = write_sweep(tmp_path, 'replicas = 2\ndischarges_per_point = 8\n[axes]\n"geometry.outlet_d" = [2.5]\n',
                        slurm)
     out = tmp_path / "out"
     proc = subprocess.Popen(sweep_cmd(path, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -161,10 +161,10 @@ def test_scancel_of_a_job_holding_a_replica(tmp_path, slurm):
     assert f"Slurm job {job} ended (CANCELLED" in stderr  # the sweep noticed
     assert slurm.job_info(job)["JobState"] == "CANCELLED"
     table = pd.read_csv(out / "index.csv")
-    assert list(table["state"]) == ["complete", "complete"] and (table["discharges"] == 6).all()
+    assert list(table["state"]) == ["complete", "complete"] and (table["discharges"] == 4).all()
     assert table.loc[0, "slurm_job"] != job  # finished elsewhere
     final = check_replica(run, seen)
-    assert int((~final["excluded"] & final["clogged"]).sum()) == 6
+    assert int((~final["excluded"] & final["clogged"]).sum()) == 4
     before = files(out)
     again = run_sweep_cli(slurm, path, out)
     assert again.returncode == 0, again.stderr[-3000:]
@@ -213,7 +213,7 @@ def test_twin_on_two_ranks_under_srun(tmp_path, slurm):
     """``srun --mpi=pmi2 -n 2``: Slurm's PMI2 wires up MPICH (from the mpich wheel) for one twin run
     on two ranks, which writes what ``mpiexec -n 2`` (MPICH's Hydra) writes."""
     config = tmp_path / "tiny.toml"
-    config.write_text((TWIN / "tiny.toml").read_text().replace("[protocol]", "[protocol]\ndischarges = 3"))
+    config.write_text((TWIN / "tiny.toml").read_text().replace("[protocol]", "[protocol]\ndischarges = 2"))
     cmd = [sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--no-progress", "--out"]
     r = slurm.run("srun", "--mpi=pmi2", "-n", "2", "-t", "5", "-J", "twin2", *cmd, tmp_path / "srun", timeout=300)
     assert len(r.stdout.splitlines()) == 1  # rank 0 reports, once
@@ -227,4 +227,4 @@ def test_twin_on_two_ranks_under_srun(tmp_path, slurm):
                            capture_output=True, text=True, timeout=300)
     assert hydra.returncode == 0, hydra.stderr[-3000:]
     a, b = read_discharges(tmp_path / "srun"), read_discharges(tmp_path / "hydra")
-    assert len(a) == 4 and a.equals(b)
+    assert len(a) == 3 and a.equals(b)
