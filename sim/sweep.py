@@ -14,7 +14,8 @@ scheduler, a ``LocalCluster``, or a Slurm cluster via ``dask-jobqueue``) and ``m
 Layout of ``--out DIR``::
 
     sweep.json              the expanded plan (every replica's full config)
-    index.csv               per replica: point, axes, state, discharges so far, CPU seconds
+    index.csv               per replica: point, axes, state, discharges so far, CPU seconds, worker
+                            (host:pid) and the Slurm job it ran in
     points/<point>/r<k>/    replica run directories
     points/<point>/merged/  the point's replicas merged into one run for the analysis
 
