@@ -340,34 +340,57 @@ class _SlurmJobs:
             self.cluster.worker_spec.pop(name, None)
             self.cluster.workers.pop(name, None)
 
+    async def _grow(self, n):
+        # SpecCluster.scale would submit from a loop callback, where a refused sbatch only logs a
+        # traceback; awaiting the cluster's own state correction here raises it instead.
+        for _ in range(n):
+            self.cluster.worker_spec.update(self.cluster.new_worker_spec())
+        await self.cluster._correct_state()
+
+    def submit(self, n):
+        """Submit ``n`` more jobs now; raises ConfigError with sbatch's words when it refuses them."""
+        try:
+            self.cluster.sync(self._grow, n)
+        except RuntimeError as exc:
+            from distributed.core import Status
+
+            # a refused job never ran: forget it, marked failed (closing the cluster checks every job's state)
+            refused = [name for name, job in self.cluster.workers.items() if getattr(job, "job_id", None) is None]
+            for name in refused:
+                self.cluster.workers[name].status = Status.failed
+            self.cluster.sync(self._forget, refused)
+            said = [line.split("error:", 1)[1].strip() for line in str(exc).splitlines() if "error:" in line]
+            raise ConfigError(f"[executor.slurm]: sbatch refused the job: {said[-1] if said else exc}") from None
+
     def check(self, unfinished, say):
         """Replace ended jobs; returns False when no job is alive and none may be submitted."""
         now = time.monotonic()
         if now - self._last < self.interval_s:
             return True
         self._last = now
-        submitted = {name: str(job.job_id) for name, job in list(self.cluster.workers.items())
-                     if getattr(job, "job_id", None)}
-        if not submitted:
-            return True  # still submitting
-        states = self._states(list(submitted.values()))
+        submitted = {name: str(job.job_id) for name, job in dict(self.cluster.workers).items()}
+        states = self._states(list(submitted.values())) if submitted else {}
         if states is None:
             return True  # squeue did not answer: ask again later
-        ended = {name: jid for name, jid in submitted.items() if states.get(jid, ("GONE",))[0] not in _LIVE_JOB_STATES}
+        ended = [name for name, jid in submitted.items() if states.get(jid, ("GONE",))[0] not in _LIVE_JOB_STATES]
+        for name in ended:
+            state, reason = states.get(submitted[name], ("GONE", "no longer listed"))
+            say(f"hopperlab: Slurm job {submitted[name]} ended ({state}"
+                f"{', ' + reason if reason and reason != 'None' else ''}) with {unfinished} replica(s) unfinished")
         if ended:
-            for jid in ended.values():
-                state, reason = states.get(jid, ("GONE", "no longer listed"))
-                say(f"hopperlab: Slurm job {jid} ended ({state}{', ' + reason if reason and reason != 'None' else ''}) "
-                    f"with {unfinished} replica(s) unfinished")
-            self.cluster.sync(self._forget, list(ended))
-        alive = len(self.cluster.worker_spec)  # jobs running, queued or being submitted
+            self.cluster.sync(self._forget, ended)
+        alive = len(self.cluster.worker_spec)  # jobs running or queued
         wanted = min(self.jobs, unfinished)
         if alive < wanted:
             n = min(wanted - alive, self.resubmit - self.replaced)
             if n > 0:
                 self.replaced += n
-                self.cluster.scale(jobs=alive + n)
-                say(f"hopperlab: submitted {n} replacement Slurm job(s) ({self.replaced} of at most {self.resubmit})")
+                try:
+                    self.submit(n)
+                    say(f"hopperlab: submitted {n} replacement Slurm job(s) ({self.replaced} of at most "
+                        f"{self.resubmit})")
+                except ConfigError as exc:
+                    say(f"hopperlab: {exc}")
             elif alive == 0:
                 say(f"hopperlab: no Slurm job left and {self.resubmit} replacements spent; "
                     f"leaving {unfinished} replica(s) partial")
@@ -444,9 +467,14 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
                 cluster = SLURMCluster(**args)
             except (TypeError, ValueError) as exc:
                 raise ConfigError(f"[executor.slurm]: {exc}") from None
-            cluster.scale(jobs=jobs)
+            keeper = _SlurmJobs(cluster, jobs, 2 * (replicas or jobs) if resubmit is None else resubmit)
+            try:
+                keeper.submit(jobs)
+            except ConfigError:
+                cluster.close()
+                raise
             client = Client(cluster)
-            keeper = _SlurmJobs(cluster, jobs, 2 * (replicas or jobs) if resubmit is None else resubmit).check
+            keeper = keeper.check
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
                                    dashboard_address=None)

@@ -209,6 +209,17 @@ def test_job_hitting_its_time_limit_leaves_the_replica_partial_and_a_rerun_compl
     assert int((~final["excluded"] & final["clogged"]).sum()) == 5
 
 
+def test_a_job_sbatch_refuses_is_one_line(tmp_path, slurm):
+    path = write_sweep(tmp_path, 'discharges_per_point = 1\n[axes]\n"geometry.outlet_d" = [2.5]\n', slurm,
+                       jobs=1)
+    path.write_text(path.read_text().replace(f'queue = "{slurm.partition}"', 'queue = "nosuch"'))
+    r = run_sweep_cli(slurm, path, tmp_path / "out", timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr[-3000:]
+    assert r.stderr.strip() == ("hopperlab: error: [executor.slurm]: sbatch refused the job: "
+                                "Batch job submission failed: Invalid partition name specified")
+    assert not slurm.run("squeue", "-h").stdout.strip()
+
+
 def test_twin_on_two_ranks_under_srun(tmp_path, slurm):
     """``srun --mpi=pmi2 -n 2``: Slurm's PMI2 wires up MPICH (from the mpich wheel) for one twin run
     on two ranks, which writes what ``mpiexec -n 2`` (MPICH's Hydra) writes."""
