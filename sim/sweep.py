@@ -294,8 +294,6 @@ def _discard(run_dir):
 #: Slurm job states in which a job still is, or will be, a worker (``squeue -t all``'s %T).
 _LIVE_JOB_STATES = {"PENDING", "CONFIGURING", "RUNNING", "RESIZING", "SUSPENDED", "REQUEUED", "REQUEUE_HOLD",
                     "REQUEUE_FED", "SIGNALING", "STAGE_OUT"}
-#: Keys of ``[executor.slurm]`` that the sweep reads itself (the rest go to ``SLURMCluster``).
-_SWEEP_SLURM_KEYS = ("jobs", "resubmit")
 #: ``SLURMCluster`` keywords that belong to the cluster, not to its job script (left out of --dry-run's).
 _CLUSTER_ONLY_KEYS = {"n_workers", "scheduler_options", "silence_logs", "asynchronous", "security", "dashboard_address",
                       "host", "loop", "shared_temp_directory", "scheduler_cls", "name"}
