@@ -140,10 +140,11 @@ def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli
 
 
 def test_scancel_of_a_job_holding_a_replica(tmp_path, slurm):
-    """scancel a job mid-replica: the sweep sees the job end, dask moves the replica to a worker
-    that resumes it from its checkpoint; the same command again finds nothing to do."""
-    path = write_sweep(tmp_path, 'replicas = 2\ndischarges_per_point = 8\n[axes]\n"geometry.outlet_d" = [2.5]\n',
-                       slurm)
+    """scancel the job running a replica: the sweep sees the job end in squeue, submits a
+    replacement, and the replica resumes there from its checkpoint; the same command again finds
+    nothing to do."""
+    path = write_sweep(tmp_path, 'replicas = 1\ndischarges_per_point = 4\n[axes]\n"geometry.outlet_d" = [2.5]\n',
+                       slurm, jobs=1)
     out = tmp_path / "out"
     proc = subprocess.Popen(sweep_cmd(path, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=slurm.env, cwd=tmp_path)
@@ -158,11 +159,12 @@ def test_scancel_of_a_job_holding_a_replica(tmp_path, slurm):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr[-3000:]
-    assert f"Slurm job {job} ended (CANCELLED" in stderr  # the sweep noticed
+    assert f"Slurm job {job} ended (CANCELLED) with 1 replica(s) unfinished" in stderr  # the sweep noticed
+    assert "submitted 1 replacement Slurm job(s) (1 of at most 2)" in stderr
     assert slurm.job_info(job)["JobState"] == "CANCELLED"
     table = pd.read_csv(out / "index.csv")
-    assert list(table["state"]) == ["complete", "complete"] and (table["discharges"] == 4).all()
-    assert table.loc[0, "slurm_job"] != job  # finished elsewhere
+    assert list(table["state"]) == ["complete"] and table.loc[0, "discharges"] == 4
+    assert table.loc[0, "slurm_job"] > job  # finished in the replacement
     final = check_replica(run, seen)
     assert int((~final["excluded"] & final["clogged"]).sum()) == 4
     before = files(out)
