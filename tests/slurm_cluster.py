@@ -41,10 +41,16 @@ def _which(name):
     return found if found else str(Path("/usr/sbin", name))
 
 
-def _free_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _free_ports(n):
+    """``n`` distinct TCP ports free on 127.0.0.1 (all held open while they are picked)."""
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
 
 
 def _memory_mb():
@@ -77,11 +83,12 @@ class SlurmCluster:
     def _write_conf(self):
         r = self.root
         user = pwd.getpwuid(os.geteuid()).pw_name
+        ctld_port, slurmd_port = _free_ports(2)
         lines = {
             "ClusterName": f"hl{os.getpid()}",
             "SlurmctldHost": f"{self.node}(127.0.0.1)",
-            "SlurmctldPort": _free_port(),
-            "SlurmdPort": _free_port(),
+            "SlurmctldPort": ctld_port,
+            "SlurmdPort": slurmd_port,
             "SlurmUser": user,
             "SlurmdUser": user,
             "AuthType": "auth/munge",
