@@ -229,7 +229,9 @@ def bench_reference(run, config=None, minutes=None):
     grains = perf["grains"]
     # What even a short run measures (no clog needed): LAMMPS speed per CPU-second, and the flow rate
     # while flowing, from every row (the start-up discharge included: it flows like the others).
-    flowed_tau = float(r.discharges["duration_tau"].sum())
+    import pandas as pd
+
+    flowed_tau = float(pd.to_numeric(r.discharges["duration_tau"], errors="coerce").sum())
     rate = f"{r.discharges['grains'].sum() / flowed_tau:.2f} grains/tau" if flowed_tau > 0 else "n/a"
     print(f"reference: N = {grains}, {n_steps} steps in {perf['cpu_seconds'] / 60:.1f} CPU-min: "
           f"{n_steps * grains / perf['cpu_seconds']:.3g} atom-steps per CPU-second; flow rate {rate} "
@@ -242,7 +244,7 @@ def bench_reference(run, config=None, minutes=None):
         print("reference: share of steps: " + ", ".join(f"{k} {100 * v:.1f} %" for k, v in shares.items()))
     est = exponential_mean(table["grains"].to_numpy(float), table["clogged"].to_numpy(bool))
     if est.value is not None:
-        print(f"reference: <m> at a = {r.geometry['outlet_d']:g} d: {est.value:.1f} grains "
+        print(f"reference: <m> at a = 3 d: {est.value:.1f} grains "
               f"(95 % CI {est.ci_low:.1f} .. {est.ci_high:.1f}), {len(clogged)} clogs; LAMMPS atom-steps/s "
               f"in the loop {perf['atom_steps_per_s_in_loop']:.3g}")
     return est
