@@ -221,6 +221,44 @@ def test_dask_sweep_survives_a_killed_worker(tmp_path):
         assert int((~t["excluded"] & t["clogged"]).sum()) == r["discharges"] >= 1
 
 
+def test_dask_sweep_leaves_a_replica_partial_when_its_worker_dies_too_often(tmp_path):
+    """With allowed-failures = 0 one lost worker makes its replicas dask KilledWorkers: the sweep
+    records them from their directories (not complete), finishes the others without a traceback,
+    and the same sweep run again completes them."""
+    import dask
+
+    path = write_sweep(tmp_path, TWO_POINTS)
+    out = tmp_path / "out"
+    sweep = load_sweep(path)
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        pids = client.run(os.getpid)
+        result = {}
+        th = threading.Thread(target=lambda: result.update(index=run_sweep(
+            sweep, out, executor="dask", scheduler=cluster.scheduler_address, progress=False)))
+        th.start()
+        deadline = time.monotonic() + 300
+        busy = []
+        while time.monotonic() < deadline:
+            busy = [addr for addr, tasks in client.processing().items() if tasks]
+            if busy and list(out.glob("points/*/r*/discharges.csv")):
+                break
+            time.sleep(0.2)
+        assert busy, "no replica started"
+        os.kill(pids[busy[0]], signal.SIGKILL)
+        th.join(timeout=600)
+    assert not th.is_alive()
+    states = [r["state"] for r in result["index"]]
+    # the replica it ran, and any queued on it, are lost; the other worker completed the rest
+    assert 1 <= states.count("complete") <= 3 and set(states) <= {"complete", "partial", "pending"}, states
+    again = run_sweep(sweep, out, executor="local", workers=2, progress=False)
+    assert [r["state"] for r in again] == ["complete"] * 4
+    for r in again:
+        t = read_discharges(out / "points" / r["point"] / f"r{r['replica']}")
+        assert list(t["index"]) == list(range(len(t))) and int((~t["excluded"] & t["clogged"]).sum()) == 1
+
+
 def test_mpi_sweep_under_mpiexec(tmp_path):
     import subprocess
     import sys
