@@ -189,7 +189,11 @@ def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
         run_sweep(load_sweep(path), out, executor="local", workers=2, progress=False)
 
 
-def test_dask_sweep_survives_a_killed_worker(tmp_path):
+def sweep_killing_a_worker(tmp_path):
+    """Run the two-point sweep on a 2-worker LocalCluster, SIGKILL a worker mid-replica.
+
+    Returns ``(sweep, out, index)``; asserts that the killed worker really died.
+    """
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
     sweep = load_sweep(path)
@@ -213,7 +217,11 @@ def test_dask_sweep_survives_a_killed_worker(tmp_path):
         th.join(timeout=600)
         assert pids[busy[0]] not in client.run(os.getpid).values()  # that worker really died
     assert not th.is_alive()
-    index = result["index"]
+    return sweep, out, result["index"]
+
+
+def test_dask_sweep_survives_a_killed_worker(tmp_path):
+    sweep, out, index = sweep_killing_a_worker(tmp_path)
     assert [r["state"] for r in index] == ["complete"] * 4
     for r in index:
         t = read_discharges(out / "points" / r["point"] / f"r{r['replica']}")
@@ -227,29 +235,9 @@ def test_dask_sweep_leaves_a_replica_partial_when_its_worker_dies_too_often(tmp_
     and the same sweep run again completes them."""
     import dask
 
-    path = write_sweep(tmp_path, TWO_POINTS)
-    out = tmp_path / "out"
-    sweep = load_sweep(path)
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
-        pids = client.run(os.getpid)
-        result = {}
-        th = threading.Thread(target=lambda: result.update(index=run_sweep(
-            sweep, out, executor="dask", scheduler=cluster.scheduler_address, progress=False)))
-        th.start()
-        deadline = time.monotonic() + 300
-        busy = []
-        while time.monotonic() < deadline:
-            busy = [addr for addr, tasks in client.processing().items() if tasks]
-            if busy and list(out.glob("points/*/r*/discharges.csv")):
-                break
-            time.sleep(0.2)
-        assert busy, "no replica started"
-        os.kill(pids[busy[0]], signal.SIGKILL)
-        th.join(timeout=600)
-    assert not th.is_alive()
-    states = [r["state"] for r in result["index"]]
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        sweep, out, index = sweep_killing_a_worker(tmp_path)
+    states = [r["state"] for r in index]
     # the replica it ran, and any queued on it, are lost; the other worker completed the rest
     assert 1 <= states.count("complete") <= 3 and set(states) <= {"complete", "partial", "pending"}, states
     again = run_sweep(sweep, out, executor="local", workers=2, progress=False)
