@@ -33,6 +33,14 @@ def missing_slurm():
                 "the Debian packages slurmctld slurmd slurm-client munge (make setup installs them)")
     if os.geteuid() != 0:
         return "a one-node Slurm in the tests runs its daemons as root (slurmd starts jobs as their user)"
+    node = socket.gethostname().split(".")[0]
+    try:
+        address = socket.gethostbyname(node)
+    except OSError:
+        address = None
+    if address is None or not address.startswith("127."):
+        # srun and slurmstepd reach each other at the node's name: keep that traffic on the loopback
+        return f"this machine's name {node!r} resolves to {address}, not to a loopback address"
     return None
 
 
