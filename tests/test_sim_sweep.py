@@ -60,6 +60,9 @@ geometry.obstacle_diameter_d = 1.0
     ("discharges_per_point = 0\n[axes]\n\"geometry.outlet_d\" = [3]\n", "discharges_per_point must be a positive"),
     ("discharges_per_point = 2\n", "needs \\[axes\\] or \\[\\[points\\]\\]"),
     ("discharges_per_point = 2\n[axes]\n\"geometry.outlet_d\" = []\n", "axes.geometry.outlet_d is empty"),
+    ("discharges_per_point = 2\n[[points]]\n\"geometry.outlet_d\" = []\n", "geometry.outlet_d is an empty list"),
+    ("discharges_per_point = 2\ncpu_hours_per_discharge = 0\n[axes]\n\"geometry.outlet_d\" = [3]\n",
+     "cpu_hours_per_discharge must be a positive number"),
 ])
 def test_bad_sweep_files(tmp_path, body, message):
     with pytest.raises(ConfigError, match=message):
