@@ -57,6 +57,10 @@ class _Null:
     def set_postfix(self, **kw):
         pass
 
+    def write(self, message):
+        """A message line on stderr (tqdm's ``write``: not mixed into a bar)."""
+        print(message, file=sys.stderr, flush=True)
+
     def close(self):
         pass
 
@@ -158,6 +162,11 @@ class PlainProgress:
     def set_postfix(self, **kw):
         with self._lock:
             self.postfix = ", ".join(f"{k}={v}" for k, v in kw.items())
+
+    def write(self, message):
+        """A message line on the progress stream between the progress lines (tqdm's ``write``)."""
+        with self._lock:
+            print(message, file=self.file, flush=True)
 
     def tick(self):
         """Print a line if none was printed for ``interval_s`` (what the heartbeat calls)."""

@@ -31,6 +31,9 @@ def register(subparsers):
     sw.add_argument("--no-progress", action="store_true")
     sw.add_argument("--wall-time", type=float, metavar="SECONDS", default=None,
                     help="stop every replica, checkpointed, this long from now (continue with the same command)")
+    sw.add_argument("--dry-run", action="store_true",
+                    help="print the plan (points, replicas, estimated CPU-hours and wall time, Slurm jobs and "
+                         "their script) and exit without running or submitting anything")
     sw.set_defaults(func=cmd_sweep)
     an = sub.add_parser("analyze", help="clog structure from snapshots: rho(r,z), clog location, wall layers")
     an.add_argument("run", metavar="RUN", help="run directory written by 'sim run'")
@@ -57,7 +60,9 @@ def cmd_run(args):
 
 
 def cmd_sweep(args):
-    from hopperlab.sim.sweep import load_sweep, run_sweep
+    from pathlib import Path
+
+    from hopperlab.sim.sweep import format_plan, load_sweep, plan_sweep, run_sweep
 
     if args.wall_time is not None and not args.wall_time > 0:
         raise InputError(f"--wall-time must be a positive number of seconds, got {args.wall_time!r}")
@@ -66,13 +71,20 @@ def cmd_sweep(args):
     executor = args.executor or defaults.get("kind", "local")
     workers = args.workers if args.workers is not None else defaults.get("workers")
     scheduler = args.scheduler or defaults.get("scheduler")
-    print(f"hopperlab: sweep: one release height for every point: {sweep['release_height_d']:g} d", file=sys.stderr)
+    if args.dry_run:
+        out = Path(args.out) if Path(args.out).is_dir() else None
+        print(format_plan(plan_sweep(sweep, out, executor=executor, workers=workers)))
+        return 0
     index = run_sweep(sweep, args.out, executor=executor, workers=workers, scheduler=scheduler,
                       progress=not args.no_progress, wall_time_s=args.wall_time)
     done = sum(r["state"] == "complete" for r in index)
     cpu = sum(r.get("cpu_s") or 0.0 for r in index)
     print(json.dumps({"out": str(args.out), "replicas": len(index), "complete": done, "cpu_s": round(cpu, 1),
+                      "release_height_d": sweep["release_height_d"],
                       "index": f"{args.out}/index.csv"}))
+    if done < len(index):
+        print(f"hopperlab: {len(index) - done} of {len(index)} replicas not complete (see {args.out}/index.csv); "
+              "run the same command again to continue them", file=sys.stderr)
     return 0 if done == len(index) else 1
 
 

@@ -80,7 +80,7 @@ def _inside(sim, tol=0.05):
 
 
 @pytest.mark.parametrize("geometry", [
-    {"outlet_d": 3.5, "obstacle": "sphere", "obstacle_diameter_d": 1.0, "obstacle_height_d": 2.5},
+    {"outlet_d": 3.5, "cylinder_radius_d": 4.2, "obstacle": "sphere", "obstacle_diameter_d": 1.0, "obstacle_height_d": 2.5},
     {"outlet_d": 3.5, "obstacle": "rod", "obstacle_diameter_d": 0.6, "obstacle_height_d": 1.5},
 ])
 def test_geometry_holds_grains(geometry):
