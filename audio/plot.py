@@ -26,9 +26,10 @@ def _minmax(t, y, n=_MAX_POINTS):
     """Per-column min and max so a long trace draws fast and keeps its peaks."""
     if len(y) <= 2 * n:
         return t, y, y
-    k = -(-len(y) // n)
-    pad = k * n - len(y)
-    y = np.concatenate([y, np.full(pad, y[-1], y.dtype)]).reshape(n, k)
+    k = -(-len(y) // n)  # samples per column
+    cols = -(-len(y) // k)  # columns needed (<= n): one time per column, so x and y agree in size
+    pad = k * cols - len(y)
+    y = np.concatenate([y, np.full(pad, y[-1], y.dtype)]).reshape(cols, k)
     return t[::k], y.min(1), y.max(1)
 
 
