@@ -34,14 +34,15 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.audio.envelope import EnvelopeStream, estimate_levels, smooth_db
+from hopperlab.audio.envelope import SILENCE_DB, EnvelopeStream, estimate_levels, smooth_db
+from hopperlab.audio.granular import GRANULAR_DEFAULTS, window_features
 from hopperlab.audio.reader import check_channel, full_scale, probe_all, segment_blocks, stream_dtype, to_mono
 from hopperlab.errors import InputError
 from hopperlab.fileio import read_text
 
 __all__ = ["AvalancheResult", "detect_avalanches", "read_strikes", "EVENT_COLUMNS"]
 
-EVENT_COLUMNS = ["start_s", "end_s", "duration_s", "clogged"]
+EVENT_COLUMNS = ["start_s", "end_s", "duration_s", "clogged", "kind", "level_db", "contrast_db", "granular_share"]
 STRIKE_EARLY_S = 0.05  # a pulse may start this much before its strike (clock jitter, smoothing)
 
 
@@ -66,6 +67,15 @@ class AvalancheResult:
     frame_s : float
         Frame period [s]; frame k covers [k, k + 1) * frame_s.
     strikes_s : ndarray or None
+    noise : list of dict
+        Loud sound that is not granular flow (speech, a fan starting, a door...): ``start_s``,
+        ``end_s``, ``duration_s``, ``level_db``, ``granular_share``. Never a discharge.
+    quality : dict
+        The recording's quality figure (see :func:`_recording_quality`): ``verdict``
+        (good/fair/poor/no flow), ``contrast_db``, ``non_granular_share``...
+    granular_windows : ndarray of bool
+        Per window of ``window_frames`` frames: classified as granular.
+    window_frames : int
     """
 
     events: list
@@ -75,11 +85,16 @@ class AvalancheResult:
     envelope_db: np.ndarray = field(repr=False)
     frame_s: float = 0.001
     strikes_s: np.ndarray = None
+    noise: list = field(default_factory=list)
+    quality: dict = field(default_factory=dict)
+    granular_windows: np.ndarray = field(default=None, repr=False)
+    window_frames: int = 16
 
     def to_dict(self):
-        """The JSON document of DESIGN §4 (``events``, ``params``, ``sample_rate``, ``duration_s``)."""
-        return {"events": self.events, "params": self.params, "sample_rate": self.sample_rate,
-                "duration_s": self.duration_s}
+        """The JSON document of DESIGN §4 (``events``, ``params``, ``sample_rate``, ``duration_s``),
+        with ``noise`` (loud sound that is not flow) and ``quality`` (the recording's figure)."""
+        return {"events": self.events, "noise": self.noise, "quality": self.quality, "params": self.params,
+                "sample_rate": self.sample_rate, "duration_s": self.duration_s}
 
     @property
     def columns(self):
@@ -144,23 +159,25 @@ def _strike_times(strikes):
 
 
 def _envelope_frames(infos, channel, stream, dtype, blocksize, progress):
-    """Run stage 1 over all segments; return the frame array (float32)."""
+    """Run stage 1 over all segments; return the frames' mean |F| and mean F^2 (float32)."""
     from tqdm import tqdm
 
     total = sum(i.frames for i in infos)
     out = np.empty(total // stream.hop + 1, np.float32)  # filled in place: no list of chunks to join
+    power = np.empty(total // stream.hop + 1, np.float32)
     with tqdm(total=total, unit="frame", unit_scale=True, desc="audio", disable=not progress, leave=False) as bar:
         for info in infos:
             seg_frames0 = stream.frames_out
             for block in segment_blocks(info, dtype, blocksize):
-                frames = stream.push(to_mono(block, channel))
+                frames, sq = stream.push_power(to_mono(block, channel))
                 if dtype.kind == "f" and len(frames) and not np.isfinite(frames).all():
                     k = stream.frames_out - len(frames) + int(np.argmin(np.isfinite(frames)))
                     t = (k - seg_frames0) * stream.frame_s
                     raise InputError(f"{info.path}: NaN or infinite sample near t = {t:.3f} s of this file")
                 out[stream.frames_out - len(frames) : stream.frames_out] = frames
+                power[stream.frames_out - len(frames) : stream.frames_out] = sq
                 bar.update(len(block))
-    return out[: stream.frames_out]
+    return out[: stream.frames_out], power[: stream.frames_out]
 
 
 def _runs(mask):
@@ -238,6 +255,11 @@ def detect_avalanches(
     ring_max_s=1.0,
     ring_tol_db=4.0,
     attach_s=1.0,
+    granular=True,
+    r_min=GRANULAR_DEFAULTS["r_min"],
+    r_max=GRANULAR_DEFAULTS["r_max"],
+    p_max=GRANULAR_DEFAULTS["p_max"],
+    step_db=10.0,
     blocksize=1 << 16,
     progress=False,
 ):
@@ -270,7 +292,18 @@ def detect_avalanches(
         Ring test: peak within ``ring_peak_s`` [s] of the onset, pulse shorter than
         ``ring_max_s`` [s], never more than ``ring_tol_db`` [dB] above its decay line.
     attach_s : float
-        A pulse starting up to this long [s] after a strike belongs to that strike.
+        A pulse starting up to this long [s] after a strike belongs to that strike (the
+        physical delay from strike to flow; shorter is stricter).
+    granular : bool
+        Keep only sound that is granular flow (see :mod:`hopperlab.audio.granular`): a loud
+        pulse is flow where its windows are impulsive (``r_min < r < r_max``) and not periodic
+        (``p < p_max``) over at least three windows; other loud sound is reported in
+        :attr:`AvalancheResult.noise`. False: every loud pulse that is not a ring is flow.
+    r_min, r_max, p_max : float
+        Bounds of the granular window test.
+    step_db : float
+        A flow is split where its level steps by more than this [dB] within 0.1 s (it ended
+        and a quieter granular source goes on, or the reverse).
     blocksize : int
         Frames read per block (memory O(blocksize); the result does not depend on it).
     progress : bool
@@ -290,7 +323,8 @@ def detect_avalanches(
             raise InputError(f"{name} must be a number >= 0 s, got {value!r}")
     for name, value in (("on_db", on_db), ("off_db", off_db), ("on_margin_db", on_margin_db),
                         ("off_margin_db", off_margin_db), ("min_contrast_db", min_contrast_db),
-                        ("ring_tol_db", ring_tol_db)):
+                        ("ring_tol_db", ring_tol_db), ("step_db", step_db), ("r_min", r_min), ("r_max", r_max),
+                        ("p_max", p_max)):
         if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value)):
             raise InputError(f"{name} must be a finite number of dB, got {value!r}")
     if not 0 < off_margin_db <= on_margin_db:
@@ -303,7 +337,7 @@ def detect_avalanches(
     mix = infos[0].channels if channel == "mix" else 1
     stream = EnvelopeStream(infos[0].sample_rate, centre_hz, hop_s, integer=dtype.kind == "i",
                             input_scale=full_scale(dtype) / mix)
-    frames = _envelope_frames(infos, channel, stream, dtype, int(blocksize), progress)
+    frames, power = _envelope_frames(infos, channel, stream, dtype, int(blocksize), progress)
     fs = stream.frame_s
     width = 2 * int(round(smooth_s / fs / 2)) + 1
     total_frames = sum(i.frames for i in infos)
@@ -326,29 +360,61 @@ def detect_avalanches(
         raise InputError(f"off level {off:g} dB must not be above the on level {on:g} dB")
     floor_db = levels["noise_floor_db"] if levels["noise_floor_db"] is not None else (off if off is not None else 0.0)
 
-    pulses = []
+    floor_lin = 10.0 ** (floor_db / 20)
+    hop_w = max(1, int(round(WINDOW_HOP_S / fs)))
+    gran = np.zeros(len(frames) // hop_w, bool)
+    r_win = p_win = None
+    pulses, flows, noise = [], [], []
     if on is not None:
         starts, ends = _hysteresis(db, on, off)
         starts, ends = _merge(starts, ends, int(round(min_gap_s / fs)))
         pk, mx = int(round(ring_peak_s / fs)), int(round(ring_max_s / fs))
-        floor_lin = 10.0 ** (floor_db / 20)
+        centres = np.arange(len(gran)) * hop_w + hop_w // 2
+        loud = db[np.minimum(centres, len(db) - 1)] > off
+        r_win, p_win = window_features(frames, power, fs, hop_frames=hop_w, span_r=int(round(0.032 / fs)),
+                                       span_p=int(round(0.064 / fs)), candidates=loud)
+        if granular:
+            with np.errstate(invalid="ignore"):
+                gran = (r_win > r_min) & (r_win < r_max) & (p_win < p_max)
+        else:
+            gran = loud.copy()  # level only: every loud window counts as flow (the old detector)
+        seg = _Segmenter(db, linear, gran, p_win if granular else None, p_max, hop_w, floor_lin, width, pk,
+                         min_gap_s / fs, step_db, int(round(min_duration_s / fs)), levels["flow_db"])
         for a, b in zip(starts.tolist(), ends.tolist()):
-            ring = _is_ring(db, a, b, off, pk, mx, ring_tol_db)
-            a2, b2 = _refine(linear, floor_lin, a, b, width)
-            pulses.append((a2, b2, ring))
+            if _is_ring(db, a, b, off, pk, mx, ring_tol_db):
+                a2, b2 = _refine(linear, floor_lin, a, b, width)
+                pulses.append((a2, b2, True))
+                continue
+            f, n = seg.split(a, b)
+            flows += f
+            noise += n
+        if granular:
+            flows, faint = _stand_out(flows, db, fs, floor_db, min_contrast_db)
+            noise = sorted(noise + faint)
+        pulses += [(a, b, False) for a, b, _ in flows]
+        pulses.sort()
+    share = {(a, b): g for a, b, g in flows}
 
     min_len = int(round(min_duration_s / fs))
     if strike_t is None:
         events = [
-            _event(a * fs, b * fs, clogged=b < len(db))
+            _event(a * fs, b * fs, clogged=b < len(db), kind="flow")
             for a, b, ring in pulses
             if not ring and b - a >= min_len
         ]
     else:
         events = _attribute(pulses, strike_t, fs, len(db), duration, attach_s, min_len)
+    flow_mask = np.zeros(len(db), bool)
+    for ev in events:
+        if ev["duration_s"] > 0:
+            flow_mask[int(round(ev["start_s"] / fs)) : int(round(ev["end_s"] / fs))] = True
+    for ev in events:
+        _event_quality(ev, db, fs, flow_mask, floor_db, share)
+    noise_events = [_noise_event(a, b, g, db, fs) for a, b, g in noise if b - a >= min_len]
+    quality = _recording_quality(events, noise_events, db, flow_mask, duration, floor_db, on)
 
     params = {
-        "method": "bandpass-rectify-mean envelope, Otsu levels, hysteresis, ring test",
+        "method": "bandpass-rectify-mean envelope, Otsu levels, hysteresis, ring test, granular windows",
         "files": [str(i.path) for i in infos],
         "segments": [{"file": str(i.path), "frames": i.frames, "subtype": i.subtype,
                       "recovered_header": i.raw is not None} for i in infos],
@@ -382,19 +448,289 @@ def detect_avalanches(
         "ring_tol_db": ring_tol_db,
         "rings_rejected": sum(1 for p in pulses if p[2]),
         "attach_s": attach_s,
+        "granular": bool(granular),
+        "r_min": r_min,
+        "r_max": r_max,
+        "p_max": p_max,
+        "step_db": step_db,
+        "window_hop_s": hop_w * fs,
+        "min_run_windows": MIN_RUN_WINDOWS,
         "strike_early_s": STRIKE_EARLY_S,
         "strikes": strike_source,
         "strike_times_s": None if strike_t is None else strike_t.tolist(),
         "strikes_outside_recording": None if strike_t is None else int(np.sum(strike_t >= duration)),
         "blocksize": int(blocksize),
     }
-    return AvalancheResult(events, params, infos[0].sample_rate, duration, db, fs, strike_t)
+    return AvalancheResult(events, params, infos[0].sample_rate, duration, db, fs, strike_t, noise_events, quality,
+                           gran, hop_w)
 
 
-def _event(start, end, *, clogged, strike_index=None, with_strike=False):
+WINDOW_HOP_S = 0.016  # hop of the granular-feature windows [s]
+STEP_WINDOWS = 6  # windows either side of a level step (about 0.1 s)
+MIN_RUN_WINDOWS = 10  # a flow holds this many granular windows in a row (0.16 s: continuity)
+BRIDGE_WINDOWS = 2  # non-granular windows inside a granular run that do not break it
+MIN_RUN_SHARE = 0.7  # share of granular windows in a run
+RUN_P_MEDIAN = 0.3  # a run's median periodicity (shot noise: 0.15-0.22; voiced speech 0.5-0.8)
+
+
+class _Segmenter:
+    """Split one loud pulse into flow segments (granular) and other sound (noise), by windows.
+
+    A pulse that begins with a ring (a peak >= 10 dB above the rest of the pulse within
+    ``peak_frames`` of its onset, and above the recording's flow level) is judged on what follows the ring; a flow starting under
+    the ring starts at the pulse onset. Runs of granular windows closer than ``gap_frames`` are
+    one run; a run shorter than :data:`MIN_RUN_WINDOWS` is not flow. A flow run is split where
+    its level steps by more than ``step_db`` (one flow ends while another source, e.g. a
+    second hopper 20 dB down, goes on). Edges at the pulse's ends move to the half-level
+    crossing (as :func:`_refine`); inner edges to the crossing halfway between the levels on
+    either side.
+    """
+
+    def __init__(self, db, linear, gran, p, p_max, hop, floor_lin, width, peak_frames, gap_frames, step_db, min_len,
+                 loud_db=None):
+        self.db, self.linear, self.gran, self.hop = db, linear, gran, hop
+        self.loud_db = loud_db  # a ring head peaks above this (the recording's flow level)
+        self.p, self.p_max = (np.zeros(len(gran)) if p is None else p), (np.inf if p is None else p_max)
+        self.floor_lin, self.width, self.peak, self.step_db = floor_lin, width, peak_frames, step_db
+        self.gap_w = max(1, int(round(gap_frames / hop)))
+        self.min_len = min_len
+
+    def _head_end(self, a, b):
+        db = self.db
+        pk = a + int(np.argmax(db[a : min(b, a + self.peak)]))
+        rest = db[min(b, pk + self.peak) : b]
+        if len(rest) < self.hop:
+            return a, False
+        tail = float(np.median(rest))
+        if db[pk] < tail + 10.0 or (self.loud_db is not None and db[pk] < self.loud_db):
+            return a, False
+        below = np.flatnonzero(db[pk:b] <= tail + 3.0)
+        return (pk + int(below[0]) if len(below) else b), True
+
+    def split(self, a, b):
+        """Flow segments ``[(a, b, granular_share)]`` and noise segments of pulse [a, b)."""
+        hop = self.hop
+        head, ringed = self._head_end(a, b)
+        j_lo = max(0, -(-(head - hop // 2) // hop))
+        j_hi = min(len(self.gran), max(0, -(-(b - hop // 2) // hop)))
+        g = self.gran[j_lo:j_hi]
+        if ringed and j_hi - j_lo < 2 * MIN_RUN_WINDOWS and (j_hi - j_lo < MIN_RUN_WINDOWS or g.mean() >= 0.5):
+            # short after the ring: a ring with sound behind it (the ring test said so: the level
+            # does not follow the ring's decay) that is granular or too short to judge is a flow
+            a2, b2 = _refine(self.linear, self.floor_lin, a, b, self.width)
+            return [(a2, b2, float(g.mean()) if len(g) else None)], []
+        pieces = []
+        for r0, r1 in _bridged_runs(self.gran[j_lo:j_hi], BRIDGE_WINDOWS, MIN_RUN_WINDOWS, MIN_RUN_SHARE):
+            pieces += [q for q in self._level_steps(j_lo + r0, j_lo + r1) if self._is_flow_run(*q)]
+        pieces = self._merge_close(pieces)
+        flows, noise, cursor = [], [], a
+        for k, (s0, s1) in enumerate(pieces):
+            first, last = k == 0, k == len(pieces) - 1
+            at_start = first and s0 * hop - head <= self.gap_w * hop
+            at_end = last and b - s1 * hop <= self.gap_w * hop
+            start = max(cursor, self._edge(s0, s1, a, b, rising=True, outer=at_start))
+            end = max(start + 1, self._edge(s0, s1, max(a, start), b, rising=False, outer=at_end))
+            if start - cursor >= self.min_len:
+                noise.append((cursor, start, self._share(cursor, start)))
+            flows.append((start, end, self._share(max(start, head), end)))
+            cursor = end
+        if b - cursor >= self.min_len:
+            noise.append((cursor, b, self._share(cursor, b)))
+        return flows, noise
+
+    def _is_flow_run(self, j0, j1):
+        """Enough granular windows, and a typical periodicity below the limit (not voiced)."""
+        g = self.gran[j0:j1]
+        if g.sum() < MIN_RUN_WINDOWS or g.mean() < MIN_RUN_SHARE:
+            return False
+        p = self.p[j0:j1]
+        p = p[np.isfinite(p)]
+        return bool(len(p) and np.median(p) < min(self.p_max, RUN_P_MEDIAN))
+
+    def _merge_close(self, pieces):
+        """Join flow pieces closer than the merge gap whose levels agree within step_db."""
+        out = []
+        for q in pieces:
+            if out and q[0] - out[-1][1] <= self.gap_w:
+                lv0, lv1 = self._win_level(*out[-1]), self._win_level(*q)
+                if abs(lv0 - lv1) <= self.step_db:
+                    out[-1] = (out[-1][0], q[1])
+                    continue
+            out.append(q)
+        return out
+
+    def _win_level(self, j0, j1):
+        idx = np.minimum(np.arange(j0, j1) * self.hop + self.hop // 2, len(self.db) - 1)
+        return float(np.median(self.db[idx]))
+
+    def _edge(self, s0, s1, a, b, *, rising, outer):
+        """Start (rising) or end of the flow held by windows [s0, s1) of pulse [a, b), in frames.
+
+        The crossing, nearest the run's coarse edge, of the level halfway (linear) between the
+        flow's own level near that edge (median over windows 2-8 inside the run) and what
+        lies beyond: the floor at a pulse's outer edge (a ring before a flow then counts as the
+        flow's start, as in :func:`_refine`), else the median level just outside.
+        """
+        lin, h = self.linear, self.hop
+        c = s0 * h if rising else min(b, s1 * h)
+        # the flow's level: windows 2-8 inside the run (its edge windows may hold other sound)
+        n_in = (s1 - s0) * h
+        skip = min(2 * h, n_in // 4)
+        if rising:
+            inner = lin[c + skip : min(b, c + skip + min(6 * h, n_in // 2))]
+        else:
+            inner = lin[max(a, c - skip - min(6 * h, n_in // 2)) : max(a, c - skip)]
+        if not len(inner):
+            return c
+        lv = float(np.median(inner))
+        if rising:
+            lo, hi = (a if outer else max(a, c - 3 * h)), min(b, c + 4 * h)
+            beyond = lin[max(a, lo - 3 * h) : lo]
+        else:
+            lo, hi = max(a, c - 4 * h), (b if outer else min(b, c + 3 * h))
+            beyond = lin[hi : min(len(lin), hi + 3 * h)]
+        bg = self.floor_lin if outer or not len(beyond) else float(np.median(beyond))
+        if bg >= lv or hi <= lo:
+            return c
+        thr = 0.5 * (lv + bg)
+        if outer:  # quiet beyond: the outermost crossing (as _refine)
+            above = np.flatnonzero(lin[lo:hi] >= thr)
+            if not len(above):
+                return c
+            return lo + int(above[0]) if rising else lo + int(above[-1]) + 1
+        # other sound beyond: the crossing nearest the flow's inside (the sound beyond may peak above)
+        if rising:
+            below = np.flatnonzero(lin[lo : min(hi, c + 1)] < thr)
+            return lo + int(below[-1]) + 1 if len(below) else lo
+        below = np.flatnonzero(lin[max(lo, c - 1) : hi] < thr)
+        return max(lo, c - 1) + int(below[0]) if len(below) else hi
+
+    def _share(self, a, b):
+        hop = self.hop
+        g = self.gran[max(0, -(-(a - hop // 2) // hop)) : min(len(self.gran), -(-(b - hop // 2) // hop))]
+        return float(g.mean()) if len(g) else None
+
+    def _level_steps(self, j0, j1):
+        """Split windows [j0, j1) where the median level changes by more than step_db."""
+        k = STEP_WINDOWS
+        if j1 - j0 < 2 * k:
+            return [(j0, j1)]
+        lv = self.db[np.minimum(np.arange(j0, j1) * self.hop + self.hop // 2, len(self.db) - 1)]
+        med = np.median(np.lib.stride_tricks.sliding_window_view(lv, k), axis=1)
+        d = np.abs(med[k:] - med[:-k])  # d[i]: after (i+k .. i+2k) vs before (i .. i+k)
+        i = int(np.argmax(d))
+        if d[i] <= self.step_db:
+            return [(j0, j1)]
+        cut = j0 + i + k
+        return self._level_steps(j0, cut) + self._level_steps(cut, j1)
+
+
+def _surroundings_db(db, a, b, fs, mask, floor_db):
+    """Median level [dB] of the frames within 1 s either side of [a, b) outside ``mask``
+    (50 ms next to the edges left out: the smoothing), or ``floor_db`` when there are none."""
+    span, gap = int(round(1.0 / fs)), int(round(0.05 / fs))
+    idx = np.r_[max(0, a - span) : max(0, a - gap), min(len(db), b + gap) : min(len(db), b + span)]
+    idx = idx[~mask[idx]]
+    around = db[idx][db[idx] > SILENCE_DB]
+    return float(np.median(around)) if len(around) else floor_db
+
+
+def _stand_out(flows, db, fs, floor_db, min_contrast_db):
+    """Flows that stand ``min_contrast_db`` above the sound around them; the others (granular
+    fragments inside speech or other noise, not trusted as flow) as noise."""
+    mask = np.zeros(len(db), bool)
+    for a, b, _ in flows:
+        mask[a:b] = True
+    keep, faint = [], []
+    for a, b, g in flows:
+        level = _level(db, a, b)
+        bg = _surroundings_db(db, a, b, fs, mask, floor_db)
+        (keep if level is not None and bg is not None and level - bg >= min_contrast_db else faint).append((a, b, g))
+    return keep, faint
+
+
+def _bridged_runs(g, gap, min_run, min_share):
+    """Runs of True in g (window indices [r0, r1)) with gaps <= gap bridged; a run is kept when
+    it holds >= min_run True windows and a share >= min_share of them."""
+    g = np.asarray(g, bool)
+    starts, ends = _runs(g)
+    starts, ends = _merge(starts, ends, gap + 1)
+    c = np.concatenate([[0], np.cumsum(g)])
+    n_true = c[ends] - c[starts]
+    keep = (n_true >= min_run) & (n_true >= min_share * (ends - starts))
+    return list(zip(starts[keep].tolist(), ends[keep].tolist()))
+
+
+def _level(db, a, b):
+    seg = db[a:b]
+    seg = seg[seg > SILENCE_DB]
+    return float(np.median(seg)) if len(seg) else None
+
+
+def _event_quality(ev, db, fs, flow_mask, floor_db, share):
+    """Add ``level_db``, ``contrast_db`` (re the sound within 1 s around it) and ``granular_share``."""
+    a, b = int(round(ev["start_s"] / fs)), int(round(ev["end_s"] / fs))
+    if b <= a:
+        ev.update(level_db=None, contrast_db=None, granular_share=None)
+        return
+    level = _level(db, a, b)
+    bg = _surroundings_db(db, a, b, fs, flow_mask, floor_db)
+    ev["level_db"] = None if level is None else round(level, 2)
+    ev["contrast_db"] = None if level is None or bg is None else round(level - bg, 2)
+    g = share.get((a, b))
+    if g is None:  # the event was cut by a strike: share of the nearest flow segment
+        g = next((v for (fa, fb), v in share.items() if fa <= b and fb >= a), None)
+    ev["granular_share"] = None if g is None else round(g, 3)
+
+
+def _noise_event(a, b, g, db, fs):
+    level = _level(db, a, b)
+    return {"start_s": round(a * fs, 6), "end_s": round(b * fs, 6), "duration_s": round((b - a) * fs, 6),
+            "level_db": None if level is None else round(level, 2),
+            "granular_share": None if g is None else round(g, 3)}
+
+
+QUALITY_GOOD_DB = 12.0  # contrast above which a recording is "good"
+QUALITY_POOR_DB = 6.0  # contrast below which a recording is "poor"
+QUALITY_NOISE_SHARE = 0.25  # share of the time with loud non-granular sound above which "good" becomes "fair"
+
+
+def _recording_quality(events, noise_events, db, flow_mask, duration, floor_db, on):
+    """Flow-to-background contrast and the share of loud non-granular sound, with a verdict.
+
+    ``contrast_db``: median level of the flows minus the 90th percentile of the level outside
+    them (the loud part of everything else: speech, a fan, a neighbour, or the floor);
+    ``non_granular_share``: share of the recording's time classified as loud sound that is not
+    granular flow. Verdict: ``good`` (contrast >= 12 dB and share < 0.25), ``poor`` (contrast
+    < 6 dB, or no flow found while loud sound is present), else ``fair``.
+    """
+    levels = [e["level_db"] for e in events if e.get("level_db") is not None and e["duration_s"] > 0]
+    outside = db[~flow_mask]
+    outside = outside[outside > SILENCE_DB]
+    bg = float(np.percentile(outside, 90)) if len(outside) else floor_db
+    flow = float(np.median(levels)) if levels else None
+    contrast = None if flow is None or bg is None else flow - bg
+    share = sum(n["duration_s"] for n in noise_events) / duration if duration > 0 else 0.0
+    if contrast is None:
+        verdict = "poor" if share > 0 else "no flow"
+    elif contrast < QUALITY_POOR_DB:
+        verdict = "poor"
+    elif contrast >= QUALITY_GOOD_DB and share < QUALITY_NOISE_SHARE:
+        verdict = "good"
+    else:
+        verdict = "fair"
+    shares = [e["granular_share"] for e in events if e.get("granular_share") is not None]
+    return {"verdict": verdict, "contrast_db": None if contrast is None else round(contrast, 2),
+            "flow_db": None if flow is None else round(flow, 2), "background_db": None if bg is None else round(bg, 2),
+            "non_granular_share": round(share, 4),
+            "granular_share_median": round(float(np.median(shares)), 3) if shares else None,
+            "n_noise_segments": len(noise_events)}
+
+
+def _event(start, end, *, clogged, kind, strike_index=None, with_strike=False):
     start, end = float(start), float(end)
     ev = {"start_s": round(start, 6), "end_s": round(end, 6), "duration_s": round(end - start, 6),
-          "clogged": bool(clogged)}
+          "clogged": bool(clogged), "kind": kind}
     if with_strike:
         ev["strike_index"] = strike_index
     return ev
@@ -421,13 +757,14 @@ def _attribute(pulses, strike_t, fs, n_frames, duration, attach_s, min_len):
         ends = [b_s[j] for j in mine if not ring[j]]
         end = max(ends) if ends else t
         if end <= t:
-            events.append(_event(t, t, clogged=True, strike_index=k, with_strike=True))
+            events.append(_event(t, t, clogged=True, kind="discharge", strike_index=k, with_strike=True))
         else:
             cut = end >= t_next - fs / 2 or (k + 1 == len(inside) and end >= duration - fs)
-            events.append(_event(t, min(end, t_next), clogged=not cut, strike_index=k, with_strike=True))
+            events.append(_event(t, min(end, t_next), clogged=not cut, kind="discharge", strike_index=k,
+                                 with_strike=True))
     for j, (a, b, is_ring) in enumerate(pulses):
         if not (used[j] or is_ring or b - a < min_len):
             # a flow no strike released (a spontaneous unclogging)
-            events.append(_event(a_s[j], b_s[j], clogged=b < n_frames, with_strike=True))
+            events.append(_event(a_s[j], b_s[j], clogged=b < n_frames, kind="spontaneous", with_strike=True))
     events.sort(key=lambda e: (e["start_s"], -1 if e["strike_index"] is None else e["strike_index"]))
     return events

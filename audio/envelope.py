@@ -135,20 +135,42 @@ class EnvelopeStream:
 
     def push(self, x):
         """Feed the next samples; return the frames completed, float32 mean ``|F|`` [full scale]."""
+        return self._push(x, False)
+
+    def push_power(self, x):
+        """Like :meth:`push`, also the frames' mean ``F^2`` [full scale^2] (float32).
+
+        The pair gives the impulsiveness ``mean|F| / rms(F)`` of any span of frames
+        (:mod:`hopperlab.audio.granular`). Integer input squares in int64 (exact).
+        """
+        return self._push(x, True)
+
+    def _push(self, x, power):
         y = self.filter(x)
-        y = np.abs(y, out=y)
         if len(self._hop_rest):
             y = np.concatenate([self._hop_rest, y])
         n = len(y) // self.hop_d * self.hop_d
         self._hop_rest = y[n:].copy()
         if n == 0:
-            return np.zeros(0, np.float32)
+            empty = np.zeros(0, np.float32)
+            return (empty, empty.copy()) if power else empty
         rows = y[:n].reshape(-1, self.hop_d)
+        sq = None
+        if power:
+            if self._acc.kind == "i":
+                wide = rows.astype(np.int64)
+                sq = np.einsum("ij,ij->i", wide, wide).astype(np.float64)
+            else:
+                sq = _row_sums(rows * rows).astype(np.float64)
+        rows = np.abs(rows, out=rows)
         # integers add exactly in any order (einsum: 5x faster than a sum over a short axis);
         # floats left to right, the same whatever block a row came from
         frames = (np.einsum("ij->i", rows) if self._acc.kind == "i" else _row_sums(rows)).astype(np.float32)
         frames *= self._scale
         self.frames_out += len(frames)
+        if power:
+            sq *= (self.output_scale / self.decimation) ** 2 / self.hop_d
+            return frames, sq.astype(np.float32)
         return frames
 
 
