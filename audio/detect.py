@@ -470,6 +470,9 @@ STEP_WINDOWS = 6  # windows either side of a level step (about 0.1 s)
 MIN_RUN_WINDOWS = 10  # a flow holds this many granular windows in a row (0.16 s: continuity)
 BRIDGE_WINDOWS = 2  # non-granular windows inside a granular run that do not break it
 MIN_RUN_SHARE = 0.7  # share of granular windows in a run
+RING_HEAD_S = 0.15  # a ring masks the flow behind it for at most this long [s]
+HOLD_GAP_S = 0.5  # longest stretch inside one flow that may fail the window test at the flow's level
+HOLD_DB = 6.0  # "at the flow's level": within this [dB] (its 10th percentile)
 RUN_P_MEDIAN = 0.3  # a run's median periodicity (shot noise: 0.15-0.22; voiced speech 0.5-0.8)
 
 
@@ -490,9 +493,11 @@ class _Segmenter:
                  loud_db=None):
         self.db, self.linear, self.gran, self.hop = db, linear, gran, hop
         self.loud_db = loud_db  # a ring head peaks above this (the recording's flow level)
+        self.head_max = int(round(RING_HEAD_S / WINDOW_HOP_S * hop))  # frames
         self.p, self.p_max = (np.zeros(len(gran)) if p is None else p), (np.inf if p is None else p_max)
         self.floor_lin, self.width, self.peak, self.step_db = floor_lin, width, peak_frames, step_db
         self.gap_w = max(1, int(round(gap_frames / hop)))
+        self.hold_w = int(round(HOLD_GAP_S / (WINDOW_HOP_S)))
         self.min_len = min_len
 
     def _head_end(self, a, b):
@@ -505,7 +510,8 @@ class _Segmenter:
         if db[pk] < tail + 10.0 or (self.loud_db is not None and db[pk] < self.loud_db):
             return a, False
         below = np.flatnonzero(db[pk:b] <= tail + 3.0)
-        return (pk + int(below[0]) if len(below) else b), True
+        end = pk + int(below[0]) if len(below) else b
+        return min(end, pk + self.head_max), True
 
     def split(self, a, b):
         """Flow segments ``[(a, b, granular_share)]`` and noise segments of pulse [a, b)."""
@@ -548,28 +554,36 @@ class _Segmenter:
         return bool(len(p) and np.median(p) < min(self.p_max, RUN_P_MEDIAN))
 
     def _merge_close(self, pieces):
-        """Join flow pieces closer than the merge gap whose levels agree within step_db."""
+        """Join flow pieces closer than the merge gap whose levels agree within step_db, and
+        pieces up to :data:`HOLD_GAP_S` apart when the sound between them holds the flow's level
+        within :data:`HOLD_DB` (a stretch the window test missed, e.g. clipped, in one flow)."""
         out = []
         for q in pieces:
-            if out and q[0] - out[-1][1] <= self.gap_w:
+            if out:
+                gap = q[0] - out[-1][1]
                 lv0, lv1 = self._win_level(*out[-1]), self._win_level(*q)
-                if abs(lv0 - lv1) <= self.step_db:
+                close = gap <= self.gap_w and abs(lv0 - lv1) <= self.step_db
+                held = gap <= self.hold_w and abs(lv0 - lv1) <= HOLD_DB and \
+                    self._win_level(out[-1][1], q[0], q=0.1) >= min(lv0, lv1) - HOLD_DB
+                if close or held:
                     out[-1] = (out[-1][0], q[1])
                     continue
             out.append(q)
         return out
 
-    def _win_level(self, j0, j1):
+    def _win_level(self, j0, j1, q=0.5):
+        """Quantile ``q`` of the level [dB] at the centres of windows [j0, j1)."""
         idx = np.minimum(np.arange(j0, j1) * self.hop + self.hop // 2, len(self.db) - 1)
-        return float(np.median(self.db[idx]))
+        return float(np.quantile(self.db[idx], q))
 
     def _edge(self, s0, s1, a, b, *, rising, outer):
         """Start (rising) or end of the flow held by windows [s0, s1) of pulse [a, b), in frames.
 
-        The crossing, nearest the run's coarse edge, of the level halfway (linear) between the
-        flow's own level near that edge (median over windows 2-8 inside the run) and what
-        lies beyond: the floor at a pulse's outer edge (a ring before a flow then counts as the
-        flow's start, as in :func:`_refine`), else the median level just outside.
+        At a pulse's outer edge (quiet beyond): the outermost crossing of the level halfway
+        (linear) between the flow's own level near that edge (median over windows 2-8 inside
+        the run) and the floor; a ring before a flow then counts as the flow's start, as in
+        :func:`_refine`. Inside a pulse (other sound beyond): the least-squares change point
+        between two levels [dB] near the coarse edge.
         """
         lin, h = self.linear, self.hop
         c = s0 * h if rising else min(b, s1 * h)
@@ -583,11 +597,11 @@ class _Segmenter:
         if not len(inner):
             return c
         lv = float(np.median(inner))
-        if rising:
-            lo, hi = (a if outer else max(a, c - 3 * h)), min(b, c + 4 * h)
+        if rising:  # the coarse edge may be a few windows off either way
+            lo, hi = (a if outer else max(a, c - 8 * h)), min(b, c + 4 * h)
             beyond = lin[max(a, lo - 3 * h) : lo]
         else:
-            lo, hi = max(a, c - 4 * h), (b if outer else min(b, c + 3 * h))
+            lo, hi = max(a, c - 4 * h), (b if outer else min(b, c + 8 * h))
             beyond = lin[hi : min(len(lin), hi + 3 * h)]
         bg = self.floor_lin if outer or not len(beyond) else float(np.median(beyond))
         if bg >= lv or hi <= lo:
@@ -598,12 +612,24 @@ class _Segmenter:
             if not len(above):
                 return c
             return lo + int(above[0]) if rising else lo + int(above[-1]) + 1
-        # other sound beyond: the crossing nearest the flow's inside (the sound beyond may peak above)
-        if rising:
-            below = np.flatnonzero(lin[lo : min(hi, c + 1)] < thr)
-            return lo + int(below[-1]) + 1 if len(below) else lo
-        below = np.flatnonzero(lin[max(lo, c - 1) : hi] < thr)
-        return max(lo, c - 1) + int(below[0]) if len(below) else hi
+        # other sound beyond: the change point of the level [dB] between the flow's side and
+        # the other side (least squares, two constant levels) in the searched span: a dip of
+        # the flow or a peak of the other sound moves it little
+        x = np.maximum(self.db[lo:hi].astype(np.float64), 20 * np.log10(self.floor_lin) - 20.0)  # digital silence
+        n = len(x)
+        m = max(2, self.width)
+        if n < 2 * m:
+            return c
+        c1 = np.concatenate([[0.0], np.cumsum(x)])
+        c2 = np.concatenate([[0.0], np.cumsum(x * x)])
+        i = np.arange(m, n - m + 1)
+        left = c2[i] - c1[i] ** 2 / i
+        right = (c2[n] - c2[i]) - (c1[n] - c1[i]) ** 2 / (n - i)
+        best = int(i[np.argmin(left + right)])
+        m_left, m_right = c1[best] / best, (c1[n] - c1[best]) / (n - best)
+        if (m_right > m_left) != rising:
+            return c
+        return lo + best
 
     def _share(self, a, b):
         hop = self.hop
@@ -623,6 +649,7 @@ class _Segmenter:
             return [(j0, j1)]
         cut = j0 + i + k
         return self._level_steps(j0, cut) + self._level_steps(cut, j1)
+
 
 
 def _surroundings_db(db, a, b, fs, mask, floor_db):

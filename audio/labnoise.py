@@ -263,7 +263,7 @@ VOICES = ("en-us", "en-gb+f3", "en-us+m3", "de+f2", "fr+m1", "en-gb-scotland+f1"
 
 def lab_session(*, speech_re_flow_db=None, fan_re_flow_db=None, footsteps=False, neighbour_re_flow_db=None,
                 gain_db=0.0, agc=False, seed=0, sample_rate=44100, n_flows=11, period_s=11.0,
-                flow_db=-30.0, cache_dir=None):
+                flow_db=-30.0, hopper=True, cache_dir=None):
     """A two-minute bench session (a strike every ``period_s``, one flow after each) in a noisy lab.
 
     Each strike releases a flow 5-30 ms later, 0.6-7 s long, at ``flow_db`` ± 2 dB RMS. The lab
@@ -271,6 +271,8 @@ def lab_session(*, speech_re_flow_db=None, fan_re_flow_db=None, footsteps=False,
     :data:`SENTENCES` in :data:`VOICES`, each at ``speech_re_flow_db`` ± 3 dB, about half the
     time), a fan, footsteps and a door, a second hopper (flows of its own, unrelated to the
     strikes), clipping (``gain_db``) and an automatic gain (``agc``). Levels re the flow [dB].
+    ``hopper=False`` renders the same lab without the hopper (no flows, no strikes): the
+    sounds are placed and levelled as with it.
 
     Returns
     -------
@@ -288,7 +290,10 @@ def lab_session(*, speech_re_flow_db=None, fan_re_flow_db=None, footsteps=False,
         flows.append((round(a, 4), round(a + rng.uniform(0.6, min(7.0, period_s - 2.5)), 4)))
     duration = strikes[-1] + period_s
     levels = flow_db + rng.uniform(-2.0, 2.0, n_flows)
-    scene = Scene(flows, strikes, sample_rate, seed=seed, duration_s=duration, flow_db=levels)
+    if hopper:
+        scene = Scene(flows, strikes, sample_rate, seed=seed, duration_s=duration, flow_db=levels)
+    else:
+        scene = Scene((), (), sample_rate, seed=seed, duration_s=duration, flow_db=flow_db)
     noise, parts = [], []
     if speech_re_flow_db is not None:
         if cache_dir is None:
@@ -326,5 +331,7 @@ def lab_session(*, speech_re_flow_db=None, fan_re_flow_db=None, footsteps=False,
             impact_kinds=kinds or None, neighbour=other,
             neighbour_re_flow_db=-20.0 if neighbour_re_flow_db is None else neighbour_re_flow_db,
             gain_db=gain_db, agc=({"target_db": -20.0} if agc else None))
+    if not hopper:
+        flows, strikes = [], []
     return {"samples": x, "sample_rate": sample_rate, "flows": flows, "strikes": strikes,
             "noise": sorted(noise), "neighbour_flows": other_flows}
