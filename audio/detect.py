@@ -372,7 +372,7 @@ def detect_avalanches(
         centres = np.arange(len(gran)) * hop_w + hop_w // 2
         loud = db[np.minimum(centres, len(db) - 1)] > off
         r_win, p_win = window_features(frames, power, fs, hop_frames=hop_w, span_r=int(round(0.032 / fs)),
-                                       span_p=int(round(0.064 / fs)), candidates=loud)
+                                       span_p=int(round(0.064 / fs)), candidates=loud, r_range=(r_min, r_max))
         if granular:
             with np.errstate(invalid="ignore"):
                 gran = (r_win > r_min) & (r_win < r_max) & (p_win < p_max)
@@ -598,10 +598,10 @@ class _Segmenter:
             return c
         lv = float(np.median(inner))
         if rising:  # the coarse edge may be a few windows off either way
-            lo, hi = (a if outer else max(a, c - 8 * h)), min(b, c + 4 * h)
+            lo, hi = (a if outer else max(a, c - 5 * h)), min(b, c + 5 * h)
             beyond = lin[max(a, lo - 3 * h) : lo]
         else:
-            lo, hi = max(a, c - 4 * h), (b if outer else min(b, c + 8 * h))
+            lo, hi = max(a, c - 5 * h), (b if outer else min(b, c + 5 * h))
             beyond = lin[hi : min(len(lin), hi + 3 * h)]
         bg = self.floor_lin if outer or not len(beyond) else float(np.median(beyond))
         if bg >= lv or hi <= lo:
@@ -732,7 +732,7 @@ def _recording_quality(events, noise_events, db, flow_mask, duration, floor_db, 
     < 6 dB, or no flow found while loud sound is present), else ``fair``.
     """
     levels = [e["level_db"] for e in events if e.get("level_db") is not None and e["duration_s"] > 0]
-    outside = db[~flow_mask]
+    outside = db[::8][~flow_mask[::8]]  # every 8th frame: enough for a percentile, and cheap
     outside = outside[outside > SILENCE_DB]
     bg = float(np.percentile(outside, 90)) if len(outside) else floor_db
     flow = float(np.median(levels)) if levels else None

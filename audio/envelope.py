@@ -141,7 +141,7 @@ class EnvelopeStream:
         """Like :meth:`push`, also the frames' mean ``F^2`` [full scale^2] (float32).
 
         The pair gives the impulsiveness ``mean|F| / rms(F)`` of any span of frames
-        (:mod:`hopperlab.audio.granular`). Integer input squares in int64 (exact).
+        (:mod:`hopperlab.audio.granular`). Computed in float64: exact for integer input.
         """
         return self._push(x, True)
 
@@ -157,11 +157,12 @@ class EnvelopeStream:
         rows = y[:n].reshape(-1, self.hop_d)
         sq = None
         if power:
+            wide = rows.astype(np.float64)
             if self._acc.kind == "i":
-                wide = rows.astype(np.int64)
-                sq = np.einsum("ij,ij->i", wide, wide).astype(np.float64)
-            else:
-                sq = _row_sums(rows * rows).astype(np.float64)
+                # |y| < 2^20: squares and their sums stay below 2^53, exact in float64 in any order
+                sq = np.einsum("ij,ij->i", wide, wide)
+            else:  # float32 squares are exact in float64; sum left to right (block-size independent)
+                sq = _row_sums(wide * wide)
         rows = np.abs(rows, out=rows)
         # integers add exactly in any order (einsum: 5x faster than a sum over a short axis);
         # floats left to right, the same whatever block a row came from

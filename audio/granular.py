@@ -29,7 +29,8 @@ PERIOD_LAGS_S = (0.003, 0.012)  # lag range of the periodicity test [s] (voice p
 _CHUNK = 8192  # windows per periodicity batch
 
 
-def window_features(mean_abs, mean_sq, frame_s, *, hop_frames=16, span_r=32, span_p=64, candidates=None):
+def window_features(mean_abs, mean_sq, frame_s, *, hop_frames=16, span_r=32, span_p=64, candidates=None,
+                    r_range=None):
     """Impulsiveness and periodicity of windows of envelope frames.
 
     Parameters
@@ -44,19 +45,20 @@ def window_features(mean_abs, mean_sq, frame_s, *, hop_frames=16, span_r=32, spa
         Frames over which ``r`` and ``p`` are computed (centred on the window).
     candidates : ndarray of bool, shape (m,), optional
         Windows whose periodicity is needed (others get ``p = nan``); default all.
+    r_range : (float, float), optional
+        Periodicity only where ``r_range[0] < r < r_range[1]`` (a window that fails the
+        impulsiveness test needs no periodicity: it is not granular anyway).
 
     Returns
     -------
     r, p : ndarray, float32, shape (m,) with ``m = n // hop_frames``
         Impulsiveness and periodicity per window (nan where undefined: silence).
     """
-    a = np.asarray(mean_abs, np.float64)
-    s = np.asarray(mean_sq, np.float64)
+    a = np.asarray(mean_abs)
     n = len(a)
     m = n // hop_frames
     centres = (np.arange(m) * hop_frames + hop_frames // 2).astype(np.int64)
-    ca = np.concatenate([[0.0], np.cumsum(a)])
-    cs = np.concatenate([[0.0], np.cumsum(s)])
+    ca, cs = _cumsum0(a), _cumsum0(mean_sq)
     lo = np.clip(centres - span_r // 2, 0, n)
     hi = np.clip(lo + span_r, 0, n)
     lo = np.maximum(0, hi - span_r)
@@ -69,8 +71,11 @@ def window_features(mean_abs, mean_sq, frame_s, *, hop_frames=16, span_r=32, spa
     lag1 = max(lag0, int(round(PERIOD_LAGS_S[1] / frame_s)))
     if n >= span_p and lag1 < span_p:
         want = np.ones(m, bool) if candidates is None else np.asarray(candidates, bool)
+        if r_range is not None:
+            with np.errstate(invalid="ignore"):
+                want = want & (r > r_range[0]) & (r < r_range[1])
         idx = np.flatnonzero(want)
-        view = np.lib.stride_tricks.sliding_window_view(a, span_p)
+        view = np.lib.stride_tricks.sliding_window_view(a.astype(np.float32, copy=False), span_p)
         for c0 in range(0, len(idx), _CHUNK):  # bounded memory: _CHUNK x span_p values at a time
             part = idx[c0 : c0 + _CHUNK]
             z = view[np.clip(centres[part] - span_p // 2, 0, n - span_p)]
@@ -82,3 +87,11 @@ def window_features(mean_abs, mean_sq, frame_s, *, hop_frames=16, span_r=32, spa
             with np.errstate(divide="ignore", invalid="ignore"):
                 p[part] = best / var
     return r.astype(np.float32), p.astype(np.float32)
+
+
+def _cumsum0(x):
+    """Cumulative sum in float64 with a leading 0 (window sums by differences), one array."""
+    out = np.empty(len(x) + 1, np.float64)
+    out[0] = 0.0
+    np.cumsum(x, dtype=np.float64, out=out[1:])
+    return out

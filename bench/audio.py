@@ -11,9 +11,15 @@ interpreter start and imports, are printed too):
 - a whole-signal baseline as a MATLAB port would do it (whole file in memory, zero-phase
   Butterworth band-pass, Hilbert envelope, moving average, fixed threshold) and the
   speed-up of the streaming run over it, with the baseline's peak RSS;
-- how many of the known avalanches each found (start and duration within 40 ms).
+- how many of the known avalanches each found (start and duration within 40 ms);
+- the noisy lab (issue 18): two-minute sessions with speech (espeak-ng), a fan, footsteps and
+  a door, a second hopper, clipping and an automatic gain (:func:`hopperlab.audio.labnoise.lab_session`),
+  and side by side on the same files our accuracy and that of a plain implementation of the
+  paper's method (Supplement, "Audio signal processing": moving filter F, |F(S1)|, upper peak
+  envelope, one threshold), its threshold set once for the rig on a clean session.
 
-Usage: ``python bench/audio.py [--minutes 60] [--repeats 3] [--workdir DIR] [--baseline-seconds S]``
+Usage: ``python bench/audio.py [--minutes 60] [--repeats 3] [--workdir DIR] [--baseline-seconds S]
+[--noisy-seeds N]``
 """
 
 import argparse
@@ -78,6 +84,120 @@ print(json.dumps({"time_s": dt, "rss_kb": resource.getrusage(resource.RUSAGE_SEL
 
 WALL = {}  # code -> list of whole-process wall times (interpreter start, imports, work)
 
+PAPER_SHORT = 3  # F: moving mean over 3 samples (smooths the hiss) ...
+PAPER_LONG = 45  # ... minus the moving mean over 45 samples (removes DC and hum): a moving band-pass
+PAPER_PEAK_S = (0.01, 0.02, 0.05)  # upper peak envelope: maxima this far apart, joined by straight lines
+PAPER_LEVEL = (0.3, 0.5, 0.7)  # the threshold's place between outside and inside medians, in dB
+PAPER_MIN_S = 0.05  # pulses of S_th shorter than this are not avalanches
+
+
+def paper_envelope(x, fs, peak_s):
+    """S2 = Env_upper(|F(S1)|) of the paper's Supplement, plainly: F = moving mean over 3
+    samples minus moving mean over 45 (a moving band-pass of about 1-10 kHz at 44.1 kHz),
+    rectified, and the upper envelope through the largest value of each ``peak_s`` block."""
+    from scipy.ndimage import uniform_filter1d
+
+    x = np.asarray(x, np.float64)
+    f = np.abs(uniform_filter1d(x, PAPER_SHORT) - uniform_filter1d(x, PAPER_LONG))
+    step = max(1, int(peak_s * fs))
+    n = len(f) // step * step
+    peaks = np.arange(0, n, step) + np.argmax(f[:n].reshape(-1, step), axis=1)
+    return np.interp(np.arange(len(f)), peaks, f[peaks])
+
+
+def paper_pulses(env, fs, threshold):
+    """S_th: the runs of S2 above one threshold, as (start_s, end_s), shorter ones dropped."""
+    on = env > threshold
+    d = np.diff(np.concatenate([[0], on.view(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    keep = (ends - starts) >= PAPER_MIN_S * fs
+    return [(a / fs, b / fs) for a, b in zip(starts[keep], ends[keep])]
+
+
+def paper_calibrate(clean):
+    """The rig's settings, chosen once on a clean session as a lab would by eye: the peak
+    spacing and the one threshold (between the envelope's medians outside and inside the
+    flows, in dB) that find the most flows with the fewest false pulses."""
+    fs, flows = clean["sample_rate"], clean["flows"]
+    best = None
+    for peak_s in PAPER_PEAK_S:
+        env = paper_envelope(clean["samples"], fs, peak_s)
+        inside = np.zeros(len(env), bool)
+        for a, b in flows:
+            inside[int(a * fs) : int(b * fs)] = True
+        lo, hi = np.log(np.median(env[~inside])), np.log(np.median(env[inside]))
+        for frac in PAPER_LEVEL:
+            thr = float(np.exp(lo + frac * (hi - lo)))
+            f, x = match(paper_pulses(env, fs, thr), flows)
+            if best is None or f - x > best[0]:
+                best = (f - x, peak_s, thr, frac)
+    return {"peak_s": best[1], "threshold": best[2], "level_frac": best[3]}
+
+
+NOISY_CASES = (
+    ("clean", {}),
+    ("speech -24 dB", {"speech_re_flow_db": -24}),
+    ("speech -18 dB", {"speech_re_flow_db": -18}),
+    ("speech -12 dB", {"speech_re_flow_db": -12}),
+    ("speech -6 dB", {"speech_re_flow_db": -6}),
+    ("speech 0 dB", {"speech_re_flow_db": 0}),
+    ("fan -12 dB", {"fan_re_flow_db": -12}),
+    ("fan -6 dB", {"fan_re_flow_db": -6}),
+    ("speech+fan -12 dB", {"speech_re_flow_db": -12, "fan_re_flow_db": -12}),
+    ("footsteps, door", {"footsteps": True}),
+    ("2nd hopper -20 dB", {"neighbour_re_flow_db": -20}),
+    ("clipped (+20 dB)", {"gain_db": 20}),
+    ("automatic gain", {"agc": True}),
+    ("AGC + speech -12", {"agc": True, "speech_re_flow_db": -12}),
+)
+
+
+def noisy_comparison(work, seeds):
+    """Accuracy on the noisy lab sessions: ours (without and with strikes) and the paper's method."""
+    import soundfile as sf
+
+    from hopperlab.audio import detect_avalanches
+    from hopperlab.audio.labnoise import lab_session
+
+    cache = work / "speech"
+    clean = lab_session(seed=0, cache_dir=cache)
+    fs = clean["sample_rate"]
+    rig = paper_calibrate(clean)
+    print(f"  paper's method set on a clean session: peak envelope over {rig['peak_s'] * 1000:.0f} ms, threshold "
+          f"{20 * np.log10(rig['threshold']):.1f} dBFS ({rig['level_frac']:.1f} of the way from background to flow, "
+          "in dB)")
+    rows = []
+    for name, kw in NOISY_CASES:
+        tot = {"n": 0, "ours": [0, 0], "strikes": [0, 0], "paper": [0, 0], "verdicts": []}
+        for seed in range(1, seeds + 1):
+            s = lab_session(seed=seed, cache_dir=cache, **kw)
+            path = work / "noisy.wav"
+            sf.write(str(path), s["samples"], fs, subtype="PCM_16")
+            res = detect_avalanches(path)
+            res_s = detect_avalanches(path, strikes=s["strikes"])
+            paper = paper_pulses(paper_envelope(s["samples"], fs, rig["peak_s"]), fs, rig["threshold"])
+            tot["n"] += len(s["flows"])
+            for key, events in (("ours", [(e["start_s"], e["end_s"]) for e in res.events]),
+                                ("paper", paper)):
+                f, x = match(events, s["flows"])
+                tot[key][0] += f
+                tot[key][1] += x
+            dis = [e for e in res_s.events if e["kind"] == "discharge"]
+            ok = sum(1 for e, (a, b) in zip(dis, s["flows"]) if abs(e["end_s"] - b) <= TOL_S)
+            tot["strikes"][0] += ok
+            tot["strikes"][1] += sum(1 for e in res_s.events if e["kind"] != "discharge") + len(dis) - len(s["flows"])
+            tot["verdicts"].append(f"{res.quality['verdict']} {res.quality['contrast_db']:.0f} dB "
+                                   f"{100 * res.quality['non_granular_share']:.0f}%")
+        rows.append((name, tot))
+        print(f"  {name:18s} ours {tot['ours'][0]:3d}/{tot['n']} found, {tot['ours'][1]:3d} false | "
+              f"ours+strikes {tot['strikes'][0]:3d}/{tot['n']} ends, {tot['strikes'][1]:3d} other | "
+              f"paper {tot['paper'][0]:3d}/{tot['n']} found, {tot['paper'][1]:3d} false | "
+              f"quality: {'; '.join(tot['verdicts'])}", flush=True)
+    path = work / "noisy.wav"
+    if path.exists():
+        path.unlink()
+    return rows, rig
+
 
 def run(code, *args):
     t = time.perf_counter()
@@ -118,6 +238,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--blocksize", type=int, default=1 << 16)
     ap.add_argument("--workdir", default=None, help="keep the generated files here (default: a temp dir)")
+    ap.add_argument("--noisy-seeds", type=int, default=2,
+                    help="two-minute noisy sessions per case (issue 18 comparison; 0 = skip)")
     ap.add_argument("--baseline-seconds", type=float, default=600.0,
                     help="run the whole-signal baseline on the first S seconds (0 = the whole file; it needs "
                          "~10 float64 copies of the signal: 13 GB for an hour) and scale its time linearly "
@@ -205,10 +327,16 @@ def main():
     w_read, w_ours = min(WALL[(READ, "float32")]), min(WALL[(OURS, True)])
     print(f"whole processes (python start + imports + work), best: read {w_read:.2f} s, durations {w_ours:.2f} s, "
           f"ratio {w_ours / w_read:.2f}x")
+    if args.noisy_seeds > 0:
+        print(f"noisy lab, {args.noisy_seeds} two-minute session(s) per case, 11 flows each; found = start and "
+              f"duration within {TOL_S * 1000:.0f} ms; with strikes: discharge ends within {TOL_S * 1000:.0f} ms, "
+              "other = events that are not a strike's discharge; paper = plain moving filter, |F|, upper peak "
+              "envelope, one threshold set on a clean session:")
+        noisy_comparison(work, args.noisy_seeds)
     if not args.workdir:
-        for p in work.iterdir():
-            p.unlink()
-        work.rmdir()
+        import shutil
+
+        shutil.rmtree(work)
 
 
 if __name__ == "__main__":
