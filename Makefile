@@ -4,7 +4,7 @@ VENV    := .venv
 VPY     := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed
 # Debian packages the project needs at run or test time (installed only when missing).
-APT_PKGS := libportaudio2 chromium g++ gcc-avr avr-libc arduino-core-avr
+APT_PKGS := libportaudio2 chromium g++ gcc-avr avr-libc arduino-core-avr espeak-ng
 
 .PHONY: demo test setup apt clean
 

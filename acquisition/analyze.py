@@ -255,6 +255,7 @@ def analyze_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         "n_no_flow": sum(r["duration_s"] == 0 for r in rows),
         "n_unattributed_events": unattributed,
         "sample_rate": sr, "audio_duration_s": total_s, "clock": clock,
+        "audio_quality": result.quality, "n_noise_segments": len(result.noise),
     }
     if write:
         write_discharges(run_dir, rows)
@@ -279,6 +280,11 @@ def format_report(summary):
         f"unattributed audio events: {summary['n_unattributed_events']}",
         f"<tau> = {fmt(tau, 's')}; <m> = {fmt(mass, 'g')} (censored exponential means, 95% CI)",
     ]
+    q = summary.get("audio_quality") or {}
+    if q:
+        contrast = "n/a" if q.get("contrast_db") is None else f"{q['contrast_db']:.1f} dB"
+        lines.append(f"audio quality: {q['verdict']} (flow-to-background contrast {contrast}, "
+                     f"{100 * q['non_granular_share']:.1f}% of the recording loud non-granular sound)")
     if c["offset_s"] is None:
         lines.append("clock check: no strike transient found in the audio")
     else:

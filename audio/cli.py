@@ -31,8 +31,11 @@ def register(subparsers):
         help="avalanche intervals (start, end, duration) of one recording or its segments",
         description=(
             "Detect avalanches in a recording: moving-filter band-pass, rectified 1 ms envelope, levels from the "
-            "recording (Otsu: noise floor, flow level), hysteresis, hammer-ring rejection. Several RECs "
-            "are segments played back to back (time counts from the first frame of the first)."
+            "recording (Otsu: noise floor, flow level), hysteresis, hammer-ring rejection, and a granular test "
+            "(impulsive, not voiced, lasting) that keeps speech, fans and footsteps out of the flows. Each event "
+            "carries its contrast and granular share; the JSON adds the other loud sound (noise) and the "
+            "recording's quality figure. Several RECs are segments played back to back (time counts from the "
+            "first frame of the first)."
         ),
     )
     p.add_argument("recordings", nargs="+", metavar="REC", help="audio file(s) (WAV, FLAC, OGG...)")
@@ -55,6 +58,8 @@ def register(subparsers):
                    help="drop unattached pulses shorter than this [s] (default 0.05)")
     p.add_argument("--attach-s", type=float, default=1.0,
                    help="a flow starting this long [s] after a strike belongs to it (default 1)")
+    p.add_argument("--level-only", dest="granular", action="store_false",
+                   help="no granular test: every loud pulse that is not a ring is a flow (quiet rooms only)")
     p.add_argument("--blocksize", type=int, default=1 << 16, help="frames per read block (default 65536)")
     p.set_defaults(func=_main)
 
@@ -73,7 +78,8 @@ def format_events(result, fmt):
         row = []
         for c in cols:
             v = ev.get(c)
-            row.append("" if v is None else ("true" if v is True else "false" if v is False else repr(v)))
+            row.append("" if v is None else "true" if v is True else "false" if v is False
+                       else v if isinstance(v, str) else repr(v))
         w.writerow(row)
     return buf.getvalue()
 
@@ -102,7 +108,8 @@ def durations(recordings, *, strikes=None, channel="mix", fmt="csv", output=None
     return result, text
 
 
-_PARAM_OPTIONS = ("centre_hz", "on_db", "off_db", "smooth_s", "min_gap_s", "min_duration_s", "attach_s", "blocksize")
+_PARAM_OPTIONS = ("centre_hz", "on_db", "off_db", "smooth_s", "min_gap_s", "min_duration_s", "attach_s", "granular",
+                  "blocksize")
 
 
 def _main(args):
@@ -113,6 +120,12 @@ def _main(args):
     )
     if not args.output:
         sys.stdout.write(text)
+    q = result.quality
+    if q.get("verdict") in ("poor", "fair"):
+        contrast = "n/a" if q.get("contrast_db") is None else f"{q['contrast_db']:.1f} dB"
+        print(f"hopperlab: warning: recording quality {q['verdict']}: flow-to-background contrast {contrast}, "
+              f"{100 * q['non_granular_share']:.0f}% loud non-granular sound; flows may be missed or cut short",
+              file=sys.stderr)
     outside = result.params.get("strikes_outside_recording")
     if outside:
         print(f"hopperlab: warning: {outside} strike(s) after the end of the recording were not analysed",

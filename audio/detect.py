@@ -16,15 +16,26 @@ Method (every parameter is echoed in :attr:`AvalancheResult.params`):
    it (a ring decays; a flow holds its level until the clog). A ring followed by a flow is
    one pulse whose start is the ring's onset, so the ring lengthens it by at most the
    ring-to-flow delay.
-5. Edges are refined to the frame where the smoothed envelope crosses halfway (linear)
-   between the noise floor and the pulse's level near that edge (undoing the smoothing's
-   widening). Pulses shorter than ``min_duration_s`` are dropped.
-6. With strikes: each strike opens a window up to the next strike. The pulse that starts
+5. What the sound is (``granular``, :mod:`hopperlab.audio.granular`): every 16 ms window gets
+   its impulsiveness and periodicity; a pulse is flow only over runs of granular windows (at
+   least :data:`MIN_RUN_WINDOWS`, share :data:`MIN_RUN_SHARE`, median periodicity below
+   :data:`RUN_P_MEDIAN`) standing ``min_contrast_db`` above the sound within 1 s around them;
+   the rest of a loud pulse is noise (speech, a door...), reported apart. A run is split where
+   its level steps by more than ``step_db`` (a flow ends while a quieter granular source goes
+   on). A pulse that starts with a ring is judged after the ring (at most 0.15 s).
+6. Edges at a pulse's ends are refined to the frame where the smoothed envelope crosses
+   halfway (linear) between the noise floor and the flow's level near that edge (undoing the
+   smoothing's widening); edges inside a pulse (other sound beyond) to the least-squares change
+   point between the two levels. Flows shorter than ``min_duration_s`` are dropped.
+7. With strikes: each strike opens a window up to the next strike. The flow that starts
    within [t - 0.05 s, t + ``attach_s``] of strike t (or is still running at t) is its
-   discharge: start = t, end = the pulse's end, cut at the next strike (then ``clogged`` is
-   false: censored). A strike whose pulse is only a ring, or with no pulse, gives a
-   zero-duration discharge. Pulses attached to no strike are reported with
-   ``strike_index`` None (a spontaneous unclogging).
+   discharge (``kind`` "discharge"): start = t, end = the flow's end, cut at the next strike
+   (then ``clogged`` is false: censored). A strike whose pulse is only a ring, or with no
+   flow, gives a zero-duration discharge. Flows attached to no strike are ``kind``
+   "spontaneous" with ``strike_index`` None (a spontaneous unclogging or another hopper):
+   never a discharge.
+8. Quality: per event ``level_db``, ``contrast_db``, ``granular_share``; per recording
+   :attr:`AvalancheResult.quality` (see :func:`_recording_quality`).
 """
 
 import csv

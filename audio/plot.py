@@ -33,6 +33,22 @@ def _minmax(t, y, n=_MAX_POINTS):
     return t[::k], y.min(1), y.max(1)
 
 
+def _granular_strip(ax, result, t0, t1):
+    """Mark the windows classified as granular flow along the bottom of the envelope panel."""
+    g = result.granular_windows
+    if g is None or not len(g):
+        return
+    span = result.window_frames * result.frame_s
+    j0, j1 = int(t0 / span), int(np.ceil(t1 / span))
+    part = np.asarray(g[j0:j1], bool)
+    if not part.any():
+        return
+    lo, hi = ax.get_ylim()
+    y = lo + 0.02 * (hi - lo)
+    starts = (j0 + np.flatnonzero(part)) * span
+    ax.hlines(np.full(len(starts), y), starts, starts + span, color="C2", lw=4)
+
+
 def plot_detection(result, path, window=None):
     """Write the figure as PNG.
 
@@ -88,7 +104,11 @@ def plot_detection(result, path, window=None):
     for ev in result.events:
         if ev["end_s"] >= t0 and ev["start_s"] <= t1:
             ax.axvspan(max(ev["start_s"], t0), min(ev["end_s"], t1) if ev["duration_s"] > 0 else ev["start_s"] + 0.002,
-                       color="C2", alpha=0.25, lw=0)
+                       color="C4" if ev.get("kind") == "spontaneous" else "C2", alpha=0.25, lw=0)
+    for ev in result.noise:
+        if ev["end_s"] >= t0 and ev["start_s"] <= t1:
+            ax.axvspan(max(ev["start_s"], t0), min(ev["end_s"], t1), color="C3", alpha=0.15, lw=0)
+
     if result.strikes_s is not None:
         for s in result.strikes_s[(result.strikes_s >= t0) & (result.strikes_s <= t1)]:
             for a in axes:
@@ -96,10 +116,16 @@ def plot_detection(result, path, window=None):
     live = env[env > -190]
     if len(live):
         ax.set_ylim(max(live.min(), (p.get("noise_floor_db") or live.min()) - 15) - 3, live.max() + 5)
+    _granular_strip(ax, result, t0, t1)
     ax.set_ylabel("(c) S2 [dB re FS]")
-    ax.set_xlabel("time [s]  (shaded: detected pulses S_th; orange: strikes)")
+    ax.set_xlabel("time [s]  (green: flows S_th; purple: flows no strike released; red: other loud sound; "
+                  "bottom strip: granular windows; orange: strikes)", fontsize=8)
     ax.legend(loc="upper right", fontsize=8)
-    axes[0].set_title(f"{infos[0].path.name}: {len(result.events)} event(s), {t0:.2f}-{t1:.2f} s")
+    q = result.quality or {}
+    contrast = "" if q.get("contrast_db") is None else f", contrast {q['contrast_db']:.1f} dB"
+    quality = f"; quality {q['verdict']}{contrast}, {100 * q['non_granular_share']:.0f}% non-granular" if q else ""
+    axes[0].set_title(f"{infos[0].path.name}: {len(result.events)} event(s), {t0:.2f}-{t1:.2f} s{quality}",
+                      fontsize=9)
     axes[0].set_xlim(t0, t1)
     import io
 

@@ -69,6 +69,11 @@ def test_every_number_of_a_hand_built_run(tmp_path):
     assert d["grains"].tolist() == pytest.approx([24.0, 32.0, 47.5, 27.5])
     assert summary["clock"]["offset_s"] == pytest.approx(0.0, abs=0.001)
     assert summary["n_censored"] == 1 and summary["n_unattributed_events"] == 0
+    # the recording's quality figure (clean synthetic audio) is in the summary and the report
+    assert summary["audio_quality"]["verdict"] == "good" and summary["audio_quality"]["non_granular_share"] == 0
+    from hopperlab.acquisition.analyze import format_report
+
+    assert "audio quality: good" in format_report(summary)
 
 
 def test_clock_offset_is_measured_and_applied(tmp_path):

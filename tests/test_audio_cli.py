@@ -67,7 +67,8 @@ def test_sample_expected_json_with_strikes(hopperlab, tmp_path):
     expected = json.loads((SAMPLE_DIR / "expected_durations_strikes.json").read_text())
     assert doc["events"] == expected["events"]
     assert doc["sample_rate"] == 16000 and doc["duration_s"] == 20.0
-    assert set(doc) == {"events", "params", "sample_rate", "duration_s"}
+    assert set(doc) == {"events", "noise", "quality", "params", "sample_rate", "duration_s"}
+    assert doc["noise"] == [] and doc["quality"]["verdict"] == "good"  # the clean sample
     assert [e["strike_index"] for e in doc["events"]] == [0, 1, 2, 3]
     assert doc["events"][1]["duration_s"] == 0.0  # the failed strike at 6 s
     for key in ("on_db", "off_db", "noise_floor_db", "centre_hz", "smooth_s", "min_gap_s", "channel"):
