@@ -384,17 +384,18 @@ def detect_avalanches(
         loud = db[np.minimum(centres, len(db) - 1)] > off
         r_win, p_win = window_features(frames, power, fs, hop_frames=hop_w, span_r=int(round(0.032 / fs)),
                                        span_p=int(round(0.064 / fs)), candidates=loud, r_range=(r_min, r_max))
-        if granular:
-            with np.errstate(invalid="ignore"):
-                gran = (r_win > r_min) & (r_win < r_max) & (p_win < p_max)
-        else:
-            gran = loud.copy()  # level only: every loud window counts as flow (the old detector)
-        seg = _Segmenter(db, linear, gran, p_win if granular else None, p_max, hop_w, floor_lin, width, pk,
-                         min_gap_s / fs, step_db, int(round(min_duration_s / fs)), levels["flow_db"])
+        with np.errstate(invalid="ignore"):
+            gran = (r_win > r_min) & (r_win < r_max) & (p_win < p_max)
+        seg = _Segmenter(db, linear, gran, p_win, p_max, hop_w, fs, floor_lin, width, pk, min_gap_s / fs, step_db,
+                         int(round(min_duration_s / fs)), levels["flow_db"])
         for a, b in zip(starts.tolist(), ends.tolist()):
-            if _is_ring(db, a, b, off, pk, mx, ring_tol_db):
+            ring = _is_ring(db, a, b, off, pk, mx, ring_tol_db)
+            if ring or not granular:  # level only: every pulse that is not a ring is a flow
                 a2, b2 = _refine(linear, floor_lin, a, b, width)
-                pulses.append((a2, b2, True))
+                if ring:
+                    pulses.append((a2, b2, True))
+                else:
+                    flows.append((a2, b2, seg._share(a2, b2)))
                 continue
             f, n = seg.split(a, b)
             flows += f
@@ -491,24 +492,26 @@ class _Segmenter:
     """Split one loud pulse into flow segments (granular) and other sound (noise), by windows.
 
     A pulse that begins with a ring (a peak >= 10 dB above the rest of the pulse within
-    ``peak_frames`` of its onset, and above the recording's flow level) is judged on what follows the ring; a flow starting under
-    the ring starts at the pulse onset. Runs of granular windows closer than ``gap_frames`` are
-    one run; a run shorter than :data:`MIN_RUN_WINDOWS` is not flow. A flow run is split where
-    its level steps by more than ``step_db`` (one flow ends while another source, e.g. a
-    second hopper 20 dB down, goes on). Edges at the pulse's ends move to the half-level
-    crossing (as :func:`_refine`); inner edges to the crossing halfway between the levels on
-    either side.
+    ``peak_frames`` of its onset, and above the recording's flow level) is judged on what
+    follows the ring (at most :data:`RING_HEAD_S` later); a flow starting under the ring starts
+    at the pulse onset. Granular windows with gaps of up to :data:`BRIDGE_WINDOWS` form a run; a
+    run is flow when it holds :data:`MIN_RUN_WINDOWS` granular windows, a share
+    :data:`MIN_RUN_SHARE` of them and a median periodicity below :data:`RUN_P_MEDIAN`. A run is
+    split where its level steps by more than ``step_db`` (one flow ends while another source,
+    e.g. a second hopper 20 dB down, goes on); flow pieces closer than ``gap_frames`` at one
+    level, or up to :data:`HOLD_GAP_S` apart with the sound between them at their level, are
+    one flow. Edges: see :meth:`_edge`.
     """
 
-    def __init__(self, db, linear, gran, p, p_max, hop, floor_lin, width, peak_frames, gap_frames, step_db, min_len,
-                 loud_db=None):
+    def __init__(self, db, linear, gran, p, p_max, hop, frame_s, floor_lin, width, peak_frames, gap_frames, step_db,
+                 min_len, loud_db=None):
         self.db, self.linear, self.gran, self.hop = db, linear, gran, hop
         self.loud_db = loud_db  # a ring head peaks above this (the recording's flow level)
-        self.head_max = int(round(RING_HEAD_S / WINDOW_HOP_S * hop))  # frames
-        self.p, self.p_max = (np.zeros(len(gran)) if p is None else p), (np.inf if p is None else p_max)
+        self.head_max = int(round(RING_HEAD_S / frame_s))  # frames
+        self.p, self.p_max = p, p_max
         self.floor_lin, self.width, self.peak, self.step_db = floor_lin, width, peak_frames, step_db
         self.gap_w = max(1, int(round(gap_frames / hop)))
-        self.hold_w = int(round(HOLD_GAP_S / (WINDOW_HOP_S)))
+        self.hold_w = int(round(HOLD_GAP_S / (hop * frame_s)))  # windows
         self.min_len = min_len
 
     def _head_end(self, a, b):

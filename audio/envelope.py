@@ -141,7 +141,7 @@ class EnvelopeStream:
         """Like :meth:`push`, also the frames' mean ``F^2`` [full scale^2] (float32).
 
         The pair gives the impulsiveness ``mean|F| / rms(F)`` of any span of frames
-        (:mod:`hopperlab.audio.granular`). Computed in float64: exact for integer input.
+        (:mod:`hopperlab.audio.granular`).
         """
         return self._push(x, True)
 
@@ -157,11 +157,13 @@ class EnvelopeStream:
         rows = y[:n].reshape(-1, self.hop_d)
         sq = None
         if power:
-            wide = rows.astype(np.float64)
             if self._acc.kind == "i":
-                # |y| < 2^20: squares and their sums stay below 2^53, exact in float64 in any order
-                sq = np.einsum("ij,ij->i", wide, wide)
+                # float32 products summed per row by einsum: a row's result depends on its values
+                # only, not on the block it came from
+                wide = rows.astype(np.float32)
+                sq = np.einsum("ij,ij->i", wide, wide).astype(np.float64)
             else:  # float32 squares are exact in float64; sum left to right (block-size independent)
+                wide = rows.astype(np.float64)
                 sq = _row_sums(wide * wide)
         rows = np.abs(rows, out=rows)
         # integers add exactly in any order (einsum: 5x faster than a sum over a short axis);

@@ -20,6 +20,8 @@ its one pass over the samples; the features cost a few passes over the frames (1
 samples at 44.1 kHz), the periodicity only for windows that are loud enough to matter.
 """
 
+import math
+
 import numpy as np
 
 __all__ = ["window_features", "GRANULAR_DEFAULTS", "PERIOD_LAGS_S"]
@@ -58,14 +60,18 @@ def window_features(mean_abs, mean_sq, frame_s, *, hop_frames=16, span_r=32, spa
     n = len(a)
     m = n // hop_frames
     centres = (np.arange(m) * hop_frames + hop_frames // 2).astype(np.int64)
-    ca, cs = _cumsum0(a), _cumsum0(mean_sq)
-    lo = np.clip(centres - span_r // 2, 0, n)
-    hi = np.clip(lo + span_r, 0, n)
-    lo = np.maximum(0, hi - span_r)
-    sum_a, sum_s = ca[hi] - ca[lo], cs[hi] - cs[lo]
-    cnt = (hi - lo).astype(np.float64)
+    # window sums from sums over blocks of q frames (a few passes over the frames, no full-length
+    # float64 temporaries); q divides both the hop's half and the span
+    q = math.gcd(max(1, hop_frames // 2), span_r)
+    nb = n // q
+    ca = _cumsum0(a[: nb * q].reshape(nb, q).sum(axis=1, dtype=np.float64))
+    cs = _cumsum0(np.asarray(mean_sq)[: nb * q].reshape(nb, q).sum(axis=1, dtype=np.float64))
+    k = span_r // q
+    first = np.clip((centres - span_r // 2) // q, 0, max(0, nb - k))
+    last = np.minimum(first + k, nb)
+    sum_a, sum_s = ca[last] - ca[first], cs[last] - cs[first]
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = (sum_a / cnt) / np.sqrt(sum_s / cnt)
+        r = (sum_a / ((last - first) * q)) / np.sqrt(sum_s / ((last - first) * q))
     p = np.full(m, np.nan)
     lag0 = max(1, int(round(PERIOD_LAGS_S[0] / frame_s)))
     lag1 = max(lag0, int(round(PERIOD_LAGS_S[1] / frame_s)))
