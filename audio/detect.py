@@ -415,7 +415,8 @@ def detect_avalanches(
             if not ring and b - a >= min_len
         ]
     else:
-        events = _attribute(pulses, strike_t, fs, len(db), duration, attach_s, min_len)
+        events = _attribute(pulses, strike_t, fs, len(db), duration, attach_s, min_len,
+                            _steps_down(pulses, db, step_db))
     flow_mask = np.zeros(len(db), bool)
     for ev in events:
         if ev["duration_s"] > 0:
@@ -597,7 +598,7 @@ class _Segmenter:
         (linear) between the flow's own level near that edge (median over windows 2-8 inside
         the run) and the floor; a ring before a flow then counts as the flow's start, as in
         :func:`_refine`. Inside a pulse (other sound beyond): the least-squares change point
-        between two levels [dB] near the coarse edge.
+        between two levels of the (linear) envelope near the coarse edge.
         """
         lin, h = self.linear, self.hop
         c = s0 * h if rising else min(b, s1 * h)
@@ -626,10 +627,10 @@ class _Segmenter:
             if not len(above):
                 return c
             return lo + int(above[0]) if rising else lo + int(above[-1]) + 1
-        # other sound beyond: the change point of the level [dB] between the flow's side and
-        # the other side (least squares, two constant levels) in the searched span: a dip of
-        # the flow or a peak of the other sound moves it little
-        x = np.maximum(self.db[lo:hi].astype(np.float64), 20 * np.log10(self.floor_lin) - 20.0)  # digital silence
+        # other sound beyond: the change point of the envelope (linear, as the half-level
+        # crossing) between the flow's side and the other side (least squares, two constant
+        # levels) in the searched span: a dip of the flow or a peak of the other sound moves it little
+        x = lin[lo:hi].astype(np.float64)
         n = len(x)
         m = max(2, self.width)
         if n < 2 * m:
@@ -641,9 +642,12 @@ class _Segmenter:
         right = (c2[n] - c2[i]) - (c1[n] - c1[i]) ** 2 / (n - i)
         best = int(i[np.argmin(left + right)])
         m_left, m_right = c1[best] / best, (c1[n] - c1[best]) / (n - best)
-        if (m_right > m_left) != rising:
-            return c
-        return lo + best
+        if (m_right > m_left) == rising:
+            return lo + best
+        if rising:  # louder just before the flow: a ring decaying into it; the flow starts at the ring
+            above = np.flatnonzero(lin[lo:c] >= thr)
+            return lo + int(above[0]) if len(above) else c
+        return c
 
     def _share(self, a, b):
         hop = self.hop
@@ -777,8 +781,27 @@ def _event(start, end, *, clogged, kind, strike_index=None, with_strike=False):
     return ev
 
 
-def _attribute(pulses, strike_t, fs, n_frames, duration, attach_s, min_len):
-    """One discharge per strike (inside the recording) + unattached flows, in time order."""
+def _steps_down(pulses, db, step_db):
+    """Per pulse: True when it is a flow that continues the previous flow without a gap at a
+    level more than ``step_db / 2`` lower (the quieter source left when a flow clogged)."""
+    out = np.zeros(len(pulses), bool)
+    prev = None
+    for j, (a, b, ring) in enumerate(pulses):
+        if ring:
+            continue
+        if prev is not None and a - prev[1] <= 1:
+            lv, lv_prev = _level(db, a, b), _level(db, prev[0], prev[1])
+            out[j] = lv is not None and lv_prev is not None and lv < lv_prev - step_db / 2
+        prev = (a, b)
+    return out
+
+
+def _attribute(pulses, strike_t, fs, n_frames, duration, attach_s, min_len, steps_down=None):
+    """One discharge per strike (inside the recording) + unattached flows, in time order.
+
+    A flow flagged in ``steps_down`` (it continues a louder flow at a lower level) is never
+    claimed by a strike: the strike's flow ended where the level stepped down."""
+    steps_down = np.zeros(len(pulses), bool) if steps_down is None else steps_down
     inside = strike_t[strike_t < duration]
     a_s = np.array([p[0] for p in pulses], np.float64) * fs
     b_s = np.array([p[1] for p in pulses], np.float64) * fs
@@ -791,7 +814,7 @@ def _attribute(pulses, strike_t, fs, n_frames, duration, attach_s, min_len):
         lo = int(np.searchsorted(a_s, t - STRIKE_EARLY_S))
         hi = int(np.searchsorted(a_s, t + attach_s, side="right"))
         # a pulse that starts within the next strike's early window belongs to the next strike
-        mine = [j for j in range(lo, hi) if a_s[j] < t_next - STRIKE_EARLY_S]
+        mine = [j for j in range(lo, hi) if a_s[j] < t_next - STRIKE_EARLY_S and not steps_down[j]]
         if lo > 0 and b_s[lo - 1] > t + STRIKE_EARLY_S:
             mine.append(lo - 1)
         used[mine] = True
