@@ -152,8 +152,10 @@ NOISY_CASES = (
 )
 
 
-def noisy_comparison(work, seeds):
-    """Accuracy on the noisy lab sessions: ours (without and with strikes) and the paper's method."""
+def noisy_comparison(work, seeds, only=None):
+    """Accuracy on the noisy lab sessions: ours (without and with strikes) and the paper's method.
+
+    ``only``: names of the cases to run (substrings); default all of :data:`NOISY_CASES`."""
     import soundfile as sf
 
     from hopperlab.audio import detect_avalanches
@@ -168,6 +170,8 @@ def noisy_comparison(work, seeds):
           "in dB)")
     rows = []
     for name, kw in NOISY_CASES:
+        if only and not any(word.strip() in name for word in only):
+            continue
         tot = {"n": 0, "ours": [0, 0], "strikes": [0, 0], "paper": [0, 0], "verdicts": []}
         for seed in range(1, seeds + 1):
             s = lab_session(seed=seed, cache_dir=cache, **kw)
@@ -240,6 +244,8 @@ def main():
     ap.add_argument("--workdir", default=None, help="keep the generated files here (default: a temp dir)")
     ap.add_argument("--noisy-seeds", type=int, default=2,
                     help="two-minute noisy sessions per case (issue 18 comparison; 0 = skip)")
+    ap.add_argument("--noisy-cases", default=None,
+                    help="only the noisy cases whose name contains one of these comma-separated words")
     ap.add_argument("--baseline-seconds", type=float, default=600.0,
                     help="run the whole-signal baseline on the first S seconds (0 = the whole file; it needs "
                          "~10 float64 copies of the signal: 13 GB for an hour) and scale its time linearly "
@@ -332,7 +338,7 @@ def main():
               f"duration within {TOL_S * 1000:.0f} ms; with strikes: discharge ends within {TOL_S * 1000:.0f} ms, "
               "other = events that are not a strike's discharge; paper = plain moving filter, |F|, upper peak "
               "envelope, one threshold set on a clean session:")
-        noisy_comparison(work, args.noisy_seeds)
+        noisy_comparison(work, args.noisy_seeds, args.noisy_cases.split(",") if args.noisy_cases else None)
     if not args.workdir:
         import shutil
 

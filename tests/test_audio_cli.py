@@ -142,7 +142,13 @@ def test_benchmark_runs_and_finds_every_flow(tmp_path):
 
     bench = Path(__file__).resolve().parent.parent / "bench" / "audio.py"
     out = subprocess.run([sys.executable, str(bench), "--minutes", "1", "--repeats", "1", "--workdir", str(tmp_path),
-                          "--baseline-seconds", "30"], check=True, capture_output=True, text=True).stdout
+                          "--baseline-seconds", "30", "--noisy-seeds", "1", "--noisy-cases", "speech -12"],
+                         check=True, capture_output=True, text=True).stdout
     assert "ratio vs float32 read" in out and "speed-up" in out and "peak RSS" in out
     for found, total, false in re.findall(r"(\d+)/(\d+) flows within 40 ms, (\d+) false events", out)[:2]:
         assert found == total and false == "0"
+    # the noisy lab, ours and the paper's method side by side on the same session
+    (line,) = [ln for ln in out.splitlines() if ln.strip().startswith("speech -12 dB")]
+    ours, strikes, paper = re.findall(r"(\d+)/11 (?:found|ends), +(\d+) (?:false|other)", line)
+    assert ours == ("11", "0") and strikes == ("11", "0")
+    assert 0 <= int(paper[0]) <= 11  # the paper's method's column is there, on the same 11 flows
