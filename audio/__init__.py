@@ -1,7 +1,9 @@
 """Audio: recordings -> avalanche (discharge) intervals τ_i (paper Supplement, "Audio signal processing").
 
 - :func:`detect_avalanches`: one recording (or its segments back to back) -> events.
-- :mod:`hopperlab.audio.synth`: synthetic recordings with known avalanche intervals.
+- :mod:`hopperlab.audio.granular`: is a window of sound granular flow (impulsive, not voiced)?
+- :mod:`hopperlab.audio.synth`: synthetic recordings with known avalanche intervals;
+  :mod:`hopperlab.audio.labnoise`: the lab's other sounds (speech, fan, steps, a second hopper).
 - ``hopperlab audio durations``: the command line (:mod:`hopperlab.audio.cli`).
 
 Importing this package loads numpy only; soundfile, tqdm and matplotlib are imported

@@ -294,7 +294,9 @@ def detect_avalanches(
     on_db, off_db : float, optional
         Fixed hysteresis levels [dB re full scale of the envelope]; override the automatic ones.
     on_margin_db, off_margin_db, min_contrast_db : float
-        Automatic levels above the noise floor [dB] (see ``estimate_levels``).
+        Automatic levels above the noise floor [dB] (see ``estimate_levels``);
+        ``min_contrast_db`` is also how far a flow must stand above the sound within 1 s
+        around it (with ``granular``).
     min_gap_s : float
         Pulses separated by less than this [s] are merged.
     min_duration_s : float
