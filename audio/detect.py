@@ -402,9 +402,11 @@ def detect_avalanches(
             f, n = seg.split(a, b)
             flows += f
             noise += n
-        if granular:
+        if granular:  # the longer flows that stand out set the level the short ones must reach
             flows, faint = _stand_out(flows, db, fs, floor_db, min_contrast_db)
-            noise = sorted(noise + faint)
+            flows, noise = _short_flows(flows, noise, db)
+            flows, faint2 = _stand_out(flows, db, fs, floor_db, min_contrast_db)
+            noise = sorted(noise + faint + faint2)
         pulses += [(a, b, False) for a, b, _ in flows]
         pulses.sort()
     share = {(a, b): g for a, b, g in flows}
@@ -483,6 +485,9 @@ def detect_avalanches(
 WINDOW_HOP_S = 0.016  # hop of the granular-feature windows [s]
 STEP_WINDOWS = 6  # windows either side of a level step (about 0.1 s)
 MIN_RUN_WINDOWS = 10  # a flow holds this many granular windows in a row (0.16 s: continuity)
+SHORT_MIN_WINDOWS = 3  # a pulse shorter than a run is judged on at least this many windows
+SHORT_BELOW_FLOW_DB = 10.0  # ... and must be at most this far below the level of the longer flows [dB]
+SHORT = "short"  # marks a short-pulse candidate in the segmenter's noise list
 BRIDGE_WINDOWS = 2  # non-granular windows inside a granular run that do not break it
 MIN_RUN_SHARE = 0.7  # share of granular windows in a run
 RING_HEAD_S = 0.15  # a ring masks the flow behind it for at most this long [s]
@@ -521,8 +526,11 @@ class _Segmenter:
         db = self.db
         pk = a + int(np.argmax(db[a : min(b, a + self.peak)]))
         rest = db[min(b, pk + self.peak) : b]
-        if len(rest) < self.hop:
-            return a, False
+        if len(rest) < self.hop:  # short: compare the peak with everything after it
+            after = db[pk + 1 : b]
+            ring = len(after) > 0 and db[pk] >= float(np.median(after)) + 10.0 and (
+                self.loud_db is None or db[pk] >= self.loud_db)
+            return (b, True) if ring else (a, False)
         tail = float(np.median(rest))
         if db[pk] < tail + 10.0 or (self.loud_db is not None and db[pk] < self.loud_db):
             return a, False
@@ -537,11 +545,17 @@ class _Segmenter:
         j_lo = max(0, -(-(head - hop // 2) // hop))
         j_hi = min(len(self.gran), max(0, -(-(b - hop // 2) // hop)))
         g = self.gran[j_lo:j_hi]
-        if ringed and j_hi - j_lo < 2 * MIN_RUN_WINDOWS and (j_hi - j_lo < MIN_RUN_WINDOWS or g.mean() >= 0.5):
+        short = j_hi - j_lo < MIN_RUN_WINDOWS
+        if ringed and (short or (j_hi - j_lo < 2 * MIN_RUN_WINDOWS and g.mean() >= 0.5)):
             # short after the ring: a ring with sound behind it (the ring test said so: the level
             # does not follow the ring's decay) that is granular or too short to judge is a flow
             a2, b2 = _refine(self.linear, self.floor_lin, a, b, self.width)
             return [(a2, b2, float(g.mean()) if len(g) else None)], []
+        if not ringed and short and self._is_short_flow(j_lo, j_hi):
+            # a short pulse without a ring, most of its windows granular: a flow if it is as loud
+            # as the recording's established flows (decided by the caller, see _short_flows)
+            a2, b2 = _refine(self.linear, self.floor_lin, a, b, self.width)
+            return [], [(a2, b2, SHORT)]
         pieces = []
         for r0, r1 in _bridged_runs(self.gran[j_lo:j_hi], BRIDGE_WINDOWS, MIN_RUN_WINDOWS, MIN_RUN_SHARE):
             pieces += [q for q in self._level_steps(j_lo + r0, j_lo + r1) if self._is_flow_run(*q)]
@@ -560,6 +574,12 @@ class _Segmenter:
         if b - cursor >= self.min_len:
             noise.append((cursor, b, self._share(cursor, b)))
         return flows, noise
+
+    def _is_short_flow(self, j0, j1):
+        """A pulse too short for a run: at least :data:`SHORT_MIN_WINDOWS` windows, half of them
+        granular (a short pulse's edge windows read as periodic: no median test)."""
+        g = self.gran[j0:j1]
+        return bool(len(g) >= SHORT_MIN_WINDOWS and g.mean() >= 0.5)
 
     def _is_flow_run(self, j0, j1):
         """Enough granular windows, and a typical periodicity below the limit (not voiced)."""
@@ -670,6 +690,24 @@ class _Segmenter:
         cut = j0 + i + k
         return self._level_steps(j0, cut) + self._level_steps(cut, j1)
 
+
+
+def _short_flows(flows, noise, db):
+    """Short granular pulses (little evidence) are flows when they are as loud as the
+    recording's longer flows: within :data:`SHORT_BELOW_FLOW_DB` of their median level; the
+    others, and all of them when there is no longer flow, are noise."""
+    levels = [_level(db, a, b) for a, b, _ in flows]
+    levels = [v for v in levels if v is not None]
+    ref = float(np.median(levels)) if levels else None
+    out_flows, out_noise = list(flows), []
+    for a, b, g in noise:
+        if g != SHORT:
+            out_noise.append((a, b, g))
+            continue
+        level = _level(db, a, b)
+        keep = ref is not None and level is not None and level >= ref - SHORT_BELOW_FLOW_DB
+        (out_flows if keep else out_noise).append((a, b, None))
+    return sorted(out_flows), out_noise
 
 
 def _surroundings_db(db, a, b, fs, mask, floor_db):
