@@ -67,7 +67,8 @@ def test_sample_expected_json_with_strikes(hopperlab, tmp_path):
     expected = json.loads((SAMPLE_DIR / "expected_durations_strikes.json").read_text())
     assert doc["events"] == expected["events"]
     assert doc["sample_rate"] == 16000 and doc["duration_s"] == 20.0
-    assert set(doc) == {"events", "params", "sample_rate", "duration_s"}
+    assert set(doc) == {"events", "noise", "quality", "params", "sample_rate", "duration_s"}
+    assert doc["noise"] == [] and doc["quality"]["verdict"] == "good"  # the clean sample
     assert [e["strike_index"] for e in doc["events"]] == [0, 1, 2, 3]
     assert doc["events"][1]["duration_s"] == 0.0  # the failed strike at 6 s
     for key in ("on_db", "off_db", "noise_floor_db", "centre_hz", "smooth_s", "min_gap_s", "channel"):
@@ -141,7 +142,13 @@ def test_benchmark_runs_and_finds_every_flow(tmp_path):
 
     bench = Path(__file__).resolve().parent.parent / "bench" / "audio.py"
     out = subprocess.run([sys.executable, str(bench), "--minutes", "1", "--repeats", "1", "--workdir", str(tmp_path),
-                          "--baseline-seconds", "30"], check=True, capture_output=True, text=True).stdout
+                          "--baseline-seconds", "30", "--noisy-seeds", "1", "--noisy-cases", "speech -12"],
+                         check=True, capture_output=True, text=True).stdout
     assert "ratio vs float32 read" in out and "speed-up" in out and "peak RSS" in out
     for found, total, false in re.findall(r"(\d+)/(\d+) flows within 40 ms, (\d+) false events", out)[:2]:
         assert found == total and false == "0"
+    # the noisy lab, ours and the paper's method side by side on the same session
+    (line,) = [ln for ln in out.splitlines() if ln.strip().startswith("speech -12 dB")]
+    ours, strikes, paper = re.findall(r"(\d+)/11 (?:found|ends), +(\d+) (?:false|other)", line)
+    assert ours == ("11", "0") and strikes == ("11", "0")
+    assert 0 <= int(paper[0]) <= 11  # the paper's method's column is there, on the same 11 flows

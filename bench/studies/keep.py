@@ -1,0 +1,86 @@
+"""Keep a study sweep's state in git between sessions: its tables, provenance and checkpoints.
+
+    python bench/studies/keep.py STUDY_OUT NAME --command "hopperlab sim sweep ..." --wall-s S
+    python bench/studies/keep.py --restore NAME STUDY_OUT      # next session, on a fresh machine
+
+``bench/studies/results/NAME/`` gets the sweep's ``index.csv`` and ``sweep.json``, every replica's
+``run.json`` and ``discharges.csv`` (what ``convergence.py`` reads), ``checkpoints.tar.gz`` with the
+unfinished replicas' checkpoints (LAMMPS restart + loop state, ~0.5 MB per 1500 grains: with them
+the same sweep command continues where this session stopped, on any machine), and
+``provenance.json`` with one record per invocation (command, commit, wall and CPU time, date).
+LAMMPS logs and snapshots stay behind.
+"""
+
+import argparse
+import csv
+import datetime
+import json
+import shutil
+import subprocess
+import tarfile
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def keep(out, name, command, wall_s):
+    out, dest = Path(out), RESULTS / name
+    rows = list(csv.DictReader(open(out / "index.csv")))
+    if dest.exists():
+        old = json.loads((dest / "provenance.json").read_text()) if (dest / "provenance.json").exists() else {}
+        shutil.rmtree(dest)
+    else:
+        old = {}
+    dest.mkdir(parents=True)
+    shutil.copy(out / "index.csv", dest / "index.csv")
+    shutil.copy(out / "sweep.json", dest / "sweep.json")
+    unfinished = []
+    for r in rows:
+        rep = out / r["dir"]
+        if not (rep / "discharges.csv").exists():
+            continue
+        (dest / r["dir"]).mkdir(parents=True)
+        for f in ("run.json", "discharges.csv", "replica.json"):
+            if (rep / f).exists():
+                shutil.copy(rep / f, dest / r["dir"] / f)
+        if r["state"] != "complete" and (rep / "checkpoint" / "state.json").exists():
+            unfinished.append(rep / "checkpoint")
+    with tarfile.open(dest / "checkpoints.tar.gz", "w:gz") as tar:
+        for ck in unfinished:
+            tar.add(ck, arcname=str(ck.relative_to(out)))
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).parent).stdout.strip()
+    cpu = sum(float(r["cpu_s"] or 0) for r in rows)
+    invocations = old.get("invocations", []) + [{
+        "command": command, "commit": commit, "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
+        "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}]
+    provenance = {"sweep": name, "replicas": len(rows), "complete": sum(r["state"] == "complete" for r in rows),
+                  "discharges": sum(int(r["discharges"] or 0) for r in rows), "cpu_hours": round(cpu / 3600, 3),
+                  "invocations": invocations}
+    (dest / "provenance.json").write_text(json.dumps(provenance, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in provenance.items() if k != "invocations"}))
+
+
+def restore(name, out):
+    """Rebuild STUDY_OUT from what :func:`keep` stored, so the same sweep command continues it."""
+    src, out = RESULTS / name, Path(out)
+    shutil.copytree(src, out, dirs_exist_ok=True, ignore=shutil.ignore_patterns("checkpoints.tar.gz", "provenance.json"))
+    with tarfile.open(src / "checkpoints.tar.gz") as tar:
+        tar.extractall(out, filter="data")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("args", nargs=2, metavar=("STUDY_OUT|NAME", "NAME|STUDY_OUT"))
+    ap.add_argument("--restore", action="store_true")
+    ap.add_argument("--command", default=None)
+    ap.add_argument("--wall-s", type=float, default=None)
+    a = ap.parse_args(argv)
+    if a.restore:
+        restore(*a.args)
+    else:
+        keep(a.args[0], a.args[1], a.command, a.wall_s)
+
+
+if __name__ == "__main__":
+    main()
