@@ -34,11 +34,17 @@ def keep(out, name, command, wall_s):
     dest.mkdir(parents=True)
     shutil.copy(out / "index.csv", dest / "index.csv")
     shutil.copy(out / "sweep.json", dest / "sweep.json")
-    unfinished = []
+    from hopperlab.analysis.rundir import read_discharges, read_run_json
+    from hopperlab.sim.run import counted_discharges
+
+    unfinished, discharges, cpu = [], 0, 0.0
     for r in rows:
         rep = out / r["dir"]
         if not (rep / "discharges.csv").exists():
             continue
+        # index.csv is written as replicas finish: count what the tables hold now.
+        discharges += counted_discharges(read_discharges(rep))
+        cpu += read_run_json(rep).get("performance", {}).get("cpu_seconds") or 0.0
         (dest / r["dir"]).mkdir(parents=True)
         for f in ("run.json", "discharges.csv", "replica.json"):
             if (rep / f).exists():
@@ -50,12 +56,11 @@ def keep(out, name, command, wall_s):
             tar.add(ck, arcname=str(ck.relative_to(out)))
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).parent).stdout.strip()
-    cpu = sum(float(r["cpu_s"] or 0) for r in rows)
     invocations = old.get("invocations", []) + [{
         "command": command, "commit": commit, "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
         "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}]
     provenance = {"sweep": name, "replicas": len(rows), "complete": sum(r["state"] == "complete" for r in rows),
-                  "discharges": sum(int(r["discharges"] or 0) for r in rows), "cpu_hours": round(cpu / 3600, 3),
+                  "discharges": discharges, "cpu_hours": round(cpu / 3600, 3),
                   "invocations": invocations}
     (dest / "provenance.json").write_text(json.dumps(provenance, indent=2) + "\n")
     print(json.dumps({k: v for k, v in provenance.items() if k != "invocations"}))
