@@ -85,13 +85,13 @@ def prepare_out_dir(out):
 def _bench_point(args):
     """One virtual-bench run + its analysis (a process-pool task: the runner's log is per process)."""
     from hopperlab.acquisition.analyze import analyze_run
-    from hopperlab.acquisition.config import load_config
+    from hopperlab.acquisition.config import load_bench_config
     from hopperlab.acquisition.virtual_bench import run_virtual_bench
 
     out, height, strikes, seed = args
-    config = load_config(DATA_SAMPLES / "bench.toml")
+    config = load_bench_config(DATA_SAMPLES / "bench.toml")
     if height is None:
-        config = config.with_overrides(metadata={"obstacle": "none"})
+        config = config.with_overrides(geometry={"obstacle": "none"})
     run_virtual_bench(config, out, obstacle_height_d=height, strikes=strikes, seed=seed,
                       simulate={"peak_gain": DEMO_PEAK_GAIN})
     analyze_run(out)
@@ -100,10 +100,10 @@ def _bench_point(args):
 
 def _twin_live(out, discharges, progress=True):
     from hopperlab.analysis.clog_structure import analyze_run
-    from hopperlab.sim.config import load_config
+    from hopperlab.sim.config import load_twin_config
     from hopperlab.sim.run import run_sim
 
-    cfg = load_config(DATA_SAMPLES / "twin" / "twin.toml")
+    cfg = load_twin_config(DATA_SAMPLES / "twin" / "twin.toml")
     cfg["protocol"]["discharges"] = discharges
     cfg["protocol"]["snapshots"] = True  # the scan does without; the clog-structure analysis needs them
     run_sim(cfg, out, progress=progress)

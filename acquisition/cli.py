@@ -9,9 +9,9 @@ __all__ = ["register", "acquire", "analyze", "run_dir_arg"]
 
 def acquire(config_path, out=None, *, simulate=False, resume=False, progress=True, echo=None):
     """Run the bench (or the virtual bench) from a ``bench.toml``; returns the run directory."""
-    from hopperlab.acquisition.config import load_config
+    from hopperlab.acquisition.config import load_bench_config
 
-    config = load_config(config_path)
+    config = load_bench_config(config_path)
     out = run_dir_arg(out, resume, lambda: Path(f"run-{datetime.now().strftime('%Y%m%d-%H%M%S')}"))
     if simulate:
         from hopperlab.acquisition.virtual_bench import run_virtual_bench

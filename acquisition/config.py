@@ -29,11 +29,13 @@ Sections (all keys are optional unless marked; defaults in brackets):
 ``[retry]``
     ``attempts`` [5], ``backoff_s`` [0.5], ``backoff_max_s`` [8.0], ``reopen_timeout_s`` [30.0]
     (how long a vanished port is waited for before the run stops).
+``[geometry]``, ``[grain]``
+    the hopper and its grains, shared with ``rig.toml`` and the twin's config: see
+    :mod:`hopperlab.analysis.geometry` (``outlet_d`` required; an obstacle needs
+    ``obstacle_diameter_d`` and ``obstacle_height_d``). The old layout (these keys in
+    ``[metadata]``, the grain's as ``grain_diameter_mm`` ...) is still read, with a warning.
 ``[metadata]``
-    geometry (``outlet_d`` required, ``obstacle`` ["none"], ``obstacle_diameter_d``,
-    ``obstacle_height_d`` required for an obstacle, ``cone_half_angle_deg`` [30]),
-    ``rod_material``, ``clamping``, grain (``grain_diameter_mm`` [2.5],
-    ``grain_density_kg_m3`` [2500], ``grain_material`` ["glass"]), ``operator``, ``notes``.
+    ``rod_material``, ``clamping``, ``operator``, ``notes``.
 ``[simulate]``
     the virtual bench behind ``--simulate``: ``seed`` [0], the time base (``strike_period_s``,
     ``pulse_ms``, ``stable_timeout_s``, ``read_lead_s`` override ``[run]``/``[balance]`` when
@@ -49,6 +51,7 @@ import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout
 from hopperlab.errors import ConfigError
 from hopperlab import fileio
 
@@ -57,7 +60,7 @@ __all__ = [
     "FAULT_KINDS",
     "BenchConfig",
     "Fault",
-    "load_config",
+    "load_bench_config",
     "load_toml",
     "parse_config",
     "simulated",
@@ -69,7 +72,12 @@ FAULT_KINDS = {
     "balance": ("silence", "garbage", "unstable", "error", "overload", "vanish"),
     "hammer": ("no-ack", "drop-reply", "cooldown", "busy", "nak", "garbage", "brownout", "vanish"),
 }
-_OBSTACLES = ("none", "rod", "sphere")
+# Old layout: geometry and grain keys in [metadata] (grain ones prefixed), read with a warning.
+_OLD_GEOMETRY_KEYS = ("outlet_d", "obstacle", "obstacle_diameter_d", "obstacle_height_d", "cone_half_angle_deg")
+_OLD_GRAIN_KEYS = {"grain_diameter_mm": "diameter_mm", "grain_density_kg_m3": "density_kg_m3",
+                   "grain_material": "material"}
+_BENCH_GEOMETRY_KEYS = _OLD_GEOMETRY_KEYS
+_BENCH_GRAIN_KEYS = ("diameter_mm", "density_kg_m3", "material")
 
 
 @dataclass(frozen=True)
@@ -101,40 +109,35 @@ class BenchConfig:
     simulate: dict
     faults: tuple = ()
     source: str = "bench.toml"
+    hopper: Geometry = None
+    grains: Grain = None
 
     @property
     def geometry(self):
         """The ``run.json`` geometry section (DESIGN §3)."""
-        m = self.metadata
-        geo = {"outlet_d": m["outlet_d"], "cone_half_angle_deg": m["cone_half_angle_deg"],
-               "obstacle": m["obstacle"]}
-        if m["obstacle"] != "none":
-            geo["obstacle_diameter_d"] = m["obstacle_diameter_d"]
-            geo["obstacle_height_d"] = m["obstacle_height_d"]
-        return geo
+        return self.hopper.as_dict()
 
     @property
     def grain(self):
         """The ``run.json`` grain section (DESIGN §3)."""
-        m = self.metadata
-        return {"diameter_mm": m["grain_diameter_mm"], "density_kg_m3": m["grain_density_kg_m3"],
-                "material": m["grain_material"]}
+        return {k: v for k, v in self.grains.as_dict().items() if k in _BENCH_GRAIN_KEYS}
 
     @property
     def grain_mass_g(self):
         """Mass of one grain [g] (sphere of the grain diameter and density)."""
-        d_m = self.metadata["grain_diameter_mm"] * 1e-3
-        return self.metadata["grain_density_kg_m3"] * math.pi * d_m ** 3 / 6 * 1e3
+        return self.grains.mass_g
 
     def as_dict(self):
-        """Plain dict of every value used (stored in ``run.json`` as ``config``)."""
+        """Plain dict of every value used (stored in ``run.json`` as ``config``), in the new layout."""
         out = {name: dict(getattr(self, name)) for name in
                ("run", "hammer", "balance", "microphone", "refill", "retry", "metadata", "simulate")}
+        out["geometry"] = self.geometry
+        out["grain"] = self.grain
         out["simulate"]["faults"] = [f.__dict__.copy() for f in self.faults]
         return out
 
     def with_overrides(self, **sections):
-        """A copy with some keys replaced, e.g. ``with_overrides(metadata={"obstacle_height_d": 3})``.
+        """A copy with some keys replaced, e.g. ``with_overrides(geometry={"obstacle_height_d": 3})``.
 
         The result is validated again, so a bad override raises :class:`ConfigError`.
         """
@@ -216,7 +219,7 @@ class _Section:
             self.fail(sorted(unknown)[0], "unknown key")
 
 
-def load_config(path):
+def load_bench_config(path):
     """Read and validate a ``bench.toml`` file.
 
     Returns
@@ -246,7 +249,7 @@ def parse_config(raw, source="bench.toml"):
     """Validate a config given as a dict (the parsed TOML); see the module docstring."""
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: expected a table of sections")
-    known = {"run", "hammer", "balance", "microphone", "refill", "retry", "metadata", "simulate"}
+    known = {"run", "hammer", "balance", "microphone", "refill", "retry", "geometry", "grain", "metadata", "simulate"}
     for name in raw:
         if name not in known:
             raise ConfigError(f"{source}: unknown section [{name}]")
@@ -323,22 +326,14 @@ def parse_config(raw, source="bench.toml"):
     }
     s.done()
 
-    s = _Section(raw, "metadata", source)
+    hopper, grains, raw_metadata = _geometry_and_grain(raw, source)
+    s = _Section({"metadata": raw_metadata}, "metadata", source)
     metadata = {
-        "outlet_d": s.number("outlet_d", required=True, positive=True),
-        "obstacle": s.text("obstacle", "none", choices=_OBSTACLES),
-        "cone_half_angle_deg": s.number("cone_half_angle_deg", 30.0, positive=True),
         "rod_material": s.text("rod_material", ""),
         "clamping": s.text("clamping", "", choices=("", "suspended", "clamped", "hinged")),
-        "grain_diameter_mm": s.number("grain_diameter_mm", 2.5, positive=True),
-        "grain_density_kg_m3": s.number("grain_density_kg_m3", 2500.0, positive=True),
-        "grain_material": s.text("grain_material", "glass"),
         "operator": s.text("operator", ""),
         "notes": s.text("notes", ""),
     }
-    needs = metadata["obstacle"] != "none"
-    metadata["obstacle_diameter_d"] = s.number("obstacle_diameter_d", None, positive=True, required=needs)
-    metadata["obstacle_height_d"] = s.number("obstacle_height_d", None, required=needs)
     s.done()
 
     s = _Section(raw, "simulate", source)
@@ -375,7 +370,32 @@ def parse_config(raw, source="bench.toml"):
     s.done(extra_allowed=("faults",))
 
     return BenchConfig(run=run, hammer=hammer, balance=balance, microphone=microphone, refill=refill,
-                       retry=retry, metadata=metadata, simulate=simulate, faults=faults, source=source)
+                       retry=retry, metadata=metadata, simulate=simulate, faults=faults, source=source,
+                       hopper=hopper, grains=grains)
+
+
+def _geometry_and_grain(raw, source):
+    """The hopper and grain of a bench config, and its ``[metadata]`` table without them.
+
+    Reads the shared ``[geometry]`` / ``[grain]`` tables, or the old layout (the same keys in
+    ``[metadata]``, the grain's prefixed ``grain_``) with a warning on stderr.
+    """
+    metadata = raw.get("metadata", {})
+    if not isinstance(metadata, dict):
+        raise ConfigError(f"{source}: [metadata] must be a table")
+    metadata = {k: v for k, v in metadata.items() if v is not None}
+    geometry, grain = raw.get("geometry", {}), raw.get("grain", {})
+    old_geo = {k: metadata.pop(k) for k in _OLD_GEOMETRY_KEYS if k in metadata}
+    old_grain = {new: metadata.pop(old) for old, new in _OLD_GRAIN_KEYS.items() if old in metadata}
+    if old_geo or old_grain:
+        if "geometry" in raw or "grain" in raw:
+            raise ConfigError(f"{source}: [metadata] {next(iter({**old_geo, **old_grain}))}: "
+                              "give the geometry and grain in [geometry] and [grain] only")
+        deprecated_layout(source, "geometry and grain keys in [metadata]", "[geometry] and [grain] tables")
+        geometry, grain = old_geo, old_grain
+    hopper = Geometry.from_table(geometry, source, keys=_BENCH_GEOMETRY_KEYS)
+    grains = Grain.from_table(grain, source, keys=_BENCH_GRAIN_KEYS)
+    return hopper, grains, metadata
 
 
 def _parse_fault(raw, i, source):

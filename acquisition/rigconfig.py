@@ -11,9 +11,9 @@ Example (all lengths of the run in grain diameters ``_d``, of the stage in µm o
     home_speed_mm_s = 5.0
     max_consecutive_faults = 5       # a fault more in a row stops the run (saved, resumable)
 
-    [geometry]                       # as in run.json (DESIGN §3), without the height
+    [geometry]                       # as in bench.toml (hopperlab.analysis.geometry), without the height
     outlet_d = 5.0
-    obstacle = "rod"
+    obstacle = "rod"                 # the rig moves a rod (the default here)
     obstacle_diameter_d = 0.5
 
     [grain]
@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hopperlab.acquisition.config import load_toml
+from hopperlab.analysis.geometry import Geometry, Grain
 from hopperlab.errors import ConfigError
 
 __all__ = ["RigConfig", "load_rig_config", "rig_config_from_dict"]
@@ -54,13 +55,14 @@ _SECTIONS = {
     "run": {"heights_d", "images_per_height", "delta_h_mm", "speed_mm_s", "rest_s", "home_speed_mm_s",
             "max_consecutive_faults"},
     "geometry": {"outlet_d", "obstacle", "obstacle_diameter_d", "cone_half_angle_deg"},
-    "grain": {"diameter_mm", "density_kg_m3", "material"},
+    "grain": {"diameter_mm", "density_kg_m3", "material"},  # the grain's polydispersity is the twin's
     "stage": {"kind", "port", "zero_um", "up_sign", "baudrate", "device", "axis", "microstep_um", "timeout_s",
               "reconnect_timeout_s"},
     "camera": {"source", "width", "height", "exposure", "discard_frames", "calibration", "read_retries"},
     "simulate": {"seed", "h_pk_d", "width_d", "sigma_tip_d", "h_orifice_d", "sigma_orifice_d", "tau_mean_s"},
 }
-_REQUIRED = {"run": {"heights_d", "images_per_height"}, "geometry": {"outlet_d"}, "grain": {"diameter_mm"},
+_REQUIRED = {"run": {"heights_d", "images_per_height"}, "geometry": {"outlet_d", "obstacle_diameter_d"},
+             "grain": {"diameter_mm"},
              "stage": {"zero_um"}}
 
 
@@ -156,18 +158,12 @@ def rig_config_from_dict(data, source="<rig config>", base_dir=None):
            "max_consecutive_faults": _num(r, "max_consecutive_faults", w, default=5, minimum=0, integer=True)}
 
     w = f"{source}: [geometry]"
-    g = secs["geometry"]
-    geometry = {"outlet_d": _num(g, "outlet_d", w, positive=True), "obstacle": g.get("obstacle", "rod"),
-                "obstacle_diameter_d": _num(g, "obstacle_diameter_d", w, default=1.0, positive=True),
-                "cone_half_angle_deg": _num(g, "cone_half_angle_deg", w, default=30.0, positive=True)}
-    if geometry["obstacle"] != "rod":
-        raise ConfigError(f"{w}: 'obstacle' must be \"rod\" (the imaging rig moves a rod), got {geometry['obstacle']!r}")
-
-    w = f"{source}: [grain]"
-    gr = secs["grain"]
-    grain = {"diameter_mm": _num(gr, "diameter_mm", w, positive=True),
-             "density_kg_m3": _num(gr, "density_kg_m3", w, default=2500.0, positive=True),
-             "material": str(gr.get("material", "glass"))}
+    hopper = Geometry.from_table(secs["geometry"], source, keys=tuple(_SECTIONS["geometry"]), need_height=False,
+                                 defaults={"obstacle": "rod"})
+    if hopper.obstacle != "rod":
+        raise ConfigError(f"{w}: 'obstacle' must be \"rod\" (the imaging rig moves a rod), got {hopper.obstacle!r}")
+    geometry = hopper.as_dict()
+    grain = {k: v for k, v in Grain.from_table(secs["grain"], source).as_dict().items() if k in _SECTIONS["grain"]}
 
     w = f"{source}: [stage]"
     s = secs["stage"]

@@ -199,7 +199,7 @@ def _bench_toml(found, ports, audio):
     else:
         text = _set_key(text, "microphone", "device", '""', "no audio input found: the system default is used")
     head = [f"# Written by `hopperlab init-bench` on {time.strftime('%Y-%m-%d %H:%M')} from data_samples/bench.toml,",
-            "# with the devices it found. Set [metadata] to your hopper, then: hopperlab check --config bench.toml",
+            "# with the devices it found. Set [geometry] and [grain] to your hopper, then: hopperlab check --config bench.toml",
             ""]
     return "\n".join(head) + text
 
@@ -234,8 +234,8 @@ _CHECKLIST = """\
 
 Written by `hopperlab init-bench` next to bench.toml and rig.toml. Tick each line.
 
-- [ ] **bench.toml [metadata]** describes this hopper: outlet_d, obstacle, obstacle_diameter_d,
-      obstacle_height_d (in grain diameters), grain_diameter_mm, grain_material.
+- [ ] **bench.toml [geometry] and [grain]** describe this hopper: outlet_d, obstacle, obstacle_diameter_d,
+      obstacle_height_d (in grain diameters); the grain's diameter_mm, material.
 - [ ] **Every device answers**: `hopperlab check --config bench.toml` says OK for the hammer,
       the balance and the microphone. Ports that init-bench did not find are commented out:
       set them (a /dev/serial/by-id/... name stays the same after a replug).
@@ -499,11 +499,11 @@ def check_bench(config, *, seconds=2.0, fire=False, microphone=None, balance_tim
     devices : BenchDevices, optional
         How the devices are opened (default: as ``hopperlab acquire`` opens them).
     """
-    from hopperlab.acquisition.config import load_config
+    from hopperlab.acquisition.config import load_bench_config
     from hopperlab.acquisition.runner import BenchDevices
 
     if not hasattr(config, "hammer"):
-        config = load_config(config)
+        config = load_bench_config(config)
     devices = devices or BenchDevices(config)
     timeout = balance_timeout_s if balance_timeout_s is not None else max(5.0, config.balance["stable_timeout_s"])
     return [_check_hammer(config, devices, fire), _check_balance(config, devices, timeout),

@@ -185,10 +185,10 @@ def run_virtual_bench(config, out_dir, *, resume=False, progress=False, echo=Non
         ``truth`` holds this session's :class:`StrikeTruth` list (also appended to
         ``virtual_truth.csv`` with the run's strike numbers).
     """
-    from hopperlab.acquisition.config import load_config
+    from hopperlab.acquisition.config import load_bench_config
 
     if not hasattr(config, "simulate"):
-        config = load_config(config)
+        config = load_bench_config(config)
     over = {"simulate": dict(simulate or {})}
     if seed is not None:
         over["simulate"]["seed"] = int(seed)

@@ -1,15 +1,45 @@
-"""Geometry of the obstacle in the cone (DESIGN §6; paper Supplement "Geometric model").
+"""The hopper and its grains: the one definition of both, and the geometry of the obstacle in the cone.
 
-All lengths are in grain diameters (suffix ``_d``). The cone wall makes 60° with the
-horizontal (half-angle 30°); in the (r, z) half-plane its line passes through the outlet
-edge (a/2, 0): z = √3 (r − a/2).
+:class:`Geometry` and :class:`Grain` hold the only defaults and the only checks of the hopper
+geometry and of the grain, for every config (bench ``bench.toml``, rig ``rig.toml``, twin
+``twin.toml``) and for ``run.json`` (DESIGN §3). Every config writes them in the same two tables::
+
+    [geometry]
+    outlet_d = 3.2                  # outlet diameter a [d] (required)
+    cone_half_angle_deg = 30        # from the vertical (the paper's hopper: 30°)
+    obstacle = "rod"                # none | rod | sphere
+    obstacle_diameter_d = 0.5       # required with an obstacle
+    obstacle_height_d = 2.5         # required with an obstacle (the rig scans it: not given there)
+    cylinder_radius_d = 5.0         # the twin's cylinder only
+
+    [grain]
+    diameter_mm = 2.5
+    density_kg_m3 = 2500
+    material = "glass"
+    polydispersity = 0.0            # the twin's relative spread of diameters, in [0, 0.5)
+
+The gap functions (DESIGN §6; paper Supplement "Geometric model"): all lengths are in grain
+diameters (suffix ``_d``). The cone wall makes 60° with the horizontal (half-angle 30°); in the
+(r, z) half-plane its line passes through the outlet edge (a/2, 0): z = √3 (r − a/2).
 """
 
 import math
+import sys
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from hopperlab.errors import ConfigError
+
 __all__ = [
+    "CONE_HALF_ANGLE_DEG",
+    "OBSTACLES",
+    "GEOMETRY_KEYS",
+    "GRAIN_KEYS",
+    "Geometry",
+    "Grain",
+    "GeometryError",
+    "deprecated_layout",
     "gap_sphere",
     "gap_rod",
     "gap",
@@ -21,6 +51,205 @@ __all__ = [
 ]
 
 _SQRT3 = math.sqrt(3.0)
+
+#: Half-angle of the cone from the vertical [deg]: the paper's hopper (wall at 60° from horizontal).
+CONE_HALF_ANGLE_DEG = 30.0
+#: The obstacles a hopper can hold (the bench and rig move a rod; the twin also has a sphere).
+OBSTACLES = ("none", "rod", "sphere")
+#: The keys of a ``[geometry]`` table, in ``run.json`` order.
+GEOMETRY_KEYS = ("outlet_d", "cone_half_angle_deg", "obstacle", "obstacle_diameter_d", "obstacle_height_d",
+                 "cylinder_radius_d")
+#: The keys of a ``[grain]`` table.
+GRAIN_KEYS = ("diameter_mm", "density_kg_m3", "material", "polydispersity")
+
+
+class GeometryError(ConfigError):
+    """A geometry or grain value out of range; ``key`` names it (``geometry.outlet_d``)."""
+
+    def __init__(self, key, message):
+        super().__init__(f"{key} {message}")
+        self.key = key
+        self.detail = message
+
+
+_SAID = set()
+
+
+def deprecated_layout(where, old, new):
+    """Say once on stderr that ``where`` uses an old layout (``old``) that ``new`` replaces.
+
+    A printed line, not a :mod:`warnings` warning: old configs keep working everywhere, also under
+    ``-W error``; the line tells the user what to change. Said once per file and layout in a
+    process (a sweep validates its base once per point).
+    """
+    if (where, old) in _SAID:
+        return
+    _SAID.add((where, old))
+    print(f"hopperlab: warning: {where}: {old} is deprecated, use {new}", file=sys.stderr, flush=True)
+
+
+def _number(key, value, *, positive=True, below=None):
+    """``value`` as a float, or :class:`GeometryError` naming ``key``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise GeometryError(key, f"must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise GeometryError(key, f"must be > 0, got {value!r}")
+    if below is not None and value >= below:
+        raise GeometryError(key, f"must be < {below:g}, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """The hopper: cone, outlet, obstacle (and the twin's cylinder), lengths in grain diameters [d].
+
+    The constructor checks every value (:class:`GeometryError`, a :class:`ConfigError`):
+    lengths finite and > 0, the half-angle in (0, 90), ``obstacle`` one of :data:`OBSTACLES`;
+    with an obstacle its diameter is required (its height may be left None only where a config
+    scans it, the imaging rig). With a cylinder, the outlet and the obstacle must leave at least
+    one grain diameter to its wall.
+
+    Examples
+    --------
+    >>> Geometry(3.2, "rod", 0.5, 2.5).as_dict()["cone_half_angle_deg"]
+    30.0
+    >>> try:
+    ...     Geometry(3.0, "cube")
+    ... except GeometryError as exc:
+    ...     print(exc)
+    geometry.obstacle must be one of none, rod, sphere, got 'cube'
+    """
+
+    outlet_d: float
+    obstacle: str = "none"
+    obstacle_diameter_d: float | None = None
+    obstacle_height_d: float | None = None
+    cone_half_angle_deg: float = CONE_HALF_ANGLE_DEG
+    cylinder_radius_d: float | None = None
+
+    def __post_init__(self):
+        put = object.__setattr__
+        if self.obstacle not in OBSTACLES:
+            raise GeometryError("geometry.obstacle", f"must be one of {', '.join(OBSTACLES)}, got {self.obstacle!r}")
+        put(self, "outlet_d", _number("geometry.outlet_d", self.outlet_d))
+        put(self, "cone_half_angle_deg", _number("geometry.cone_half_angle_deg", self.cone_half_angle_deg, below=90))
+        for key in ("obstacle_diameter_d", "obstacle_height_d", "cylinder_radius_d"):
+            if getattr(self, key) is not None:
+                put(self, key, _number(f"geometry.{key}", getattr(self, key)))
+        if self.obstacle == "none":
+            put(self, "obstacle_diameter_d", None)
+            put(self, "obstacle_height_d", None)
+        elif self.obstacle_diameter_d is None:
+            raise GeometryError("geometry.obstacle_diameter_d", f"is required with obstacle = {self.obstacle!r}")
+        big_r = self.cylinder_radius_d
+        if big_r is not None:
+            if self.outlet_d / 2 + 1.0 > big_r:
+                raise GeometryError("geometry.cylinder_radius_d", f"must exceed outlet_d/2 + 1, got {big_r!r}")
+            if self.obstacle != "none" and self.obstacle_diameter_d / 2 >= big_r - 1.0:
+                raise GeometryError("geometry.obstacle_diameter_d", "leaves no room to the wall")
+
+    @classmethod
+    def from_table(cls, table, where="config", *, section="geometry", keys=GEOMETRY_KEYS,
+                   need_height=True, defaults=None, error=ConfigError):
+        """Parse a ``[geometry]`` table (or ``run.json``'s geometry object).
+
+        Parameters
+        ----------
+        table : dict
+            The table as read from TOML/JSON. A key outside ``keys`` is an error.
+        where : str
+            The file, for the message (``"bench.toml: geometry.outlet_d must be > 0, got -1"``).
+        section : str
+            The table's name in the messages (an old layout's ``metadata``).
+        keys : tuple of str
+            The keys this config accepts (the rig has no height, only the twin a cylinder).
+        need_height : bool
+            An obstacle needs its height (False where the height is scanned).
+        defaults : dict, optional
+            A config's own defaults for keys the type has none for (the twin's outlet and cylinder).
+        error : type
+            The exception raised (:class:`ConfigError`; ``InputError`` for a run.json).
+        """
+        if not isinstance(table, dict):
+            raise error(f"{where}: [{section}] must be a table")
+        unknown = sorted(set(table) - set(keys))
+        if unknown:
+            raise error(f"{where}: unknown key {section}.{unknown[0]} (known: {', '.join(keys)})")
+        values = {**(defaults or {}), **{k: v for k, v in table.items() if v is not None}}
+        if "outlet_d" not in values:
+            raise error(f"{where}: {section}.outlet_d: required key missing")
+        try:
+            geometry = cls(**values)
+        except GeometryError as exc:
+            raise error(f"{where}: {section}.{exc.key.split('.', 1)[1]} {exc.detail}") from None
+        if need_height and geometry.obstacle != "none" and geometry.obstacle_height_d is None:
+            raise error(f"{where}: {section}.obstacle_height_d is required with obstacle = {geometry.obstacle!r}")
+        return geometry
+
+    def with_height(self, obstacle_height_d):
+        """The same hopper with the obstacle at ``obstacle_height_d`` [d] (checked)."""
+        return Geometry(**{**self._values(), "obstacle_height_d": obstacle_height_d})
+
+    def _values(self):
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    def as_dict(self):
+        """The ``run.json`` geometry object (DESIGN §3): the keys that have a value."""
+        return {k: v for k, v in ((k, getattr(self, k)) for k in GEOMETRY_KEYS) if v is not None}
+
+
+@dataclass(frozen=True)
+class Grain:
+    """The grains: diameter [mm], density [kg/m³], material, relative spread of diameters.
+
+    Examples
+    --------
+    >>> round(Grain().mass_g, 6)          # a 2.5 mm glass sphere: 2500 kg/m³ · π/6 · (2.5 mm)³
+    0.020453
+    """
+
+    diameter_mm: float = 2.5
+    density_kg_m3: float = 2500.0
+    material: str = "glass"
+    polydispersity: float = 0.0
+
+    def __post_init__(self):
+        put = object.__setattr__
+        put(self, "diameter_mm", _number("grain.diameter_mm", self.diameter_mm))
+        put(self, "density_kg_m3", _number("grain.density_kg_m3", self.density_kg_m3))
+        if not isinstance(self.material, str):
+            raise GeometryError("grain.material", f"must be a string, got {self.material!r}")
+        put(self, "polydispersity", _number("grain.polydispersity", self.polydispersity, positive=False, below=0.5))
+        if self.polydispersity < 0:
+            raise GeometryError("grain.polydispersity", f"must be >= 0, got {self.polydispersity!r}")
+
+    @classmethod
+    def from_table(cls, table, where="config", *, section="grain", keys=GRAIN_KEYS, required=(),
+                   error=ConfigError):
+        """Parse a ``[grain]`` table; ``required`` keys have no default in this config (the rig's
+        diameter, which converts stage positions). See :meth:`Geometry.from_table`."""
+        if not isinstance(table, dict):
+            raise error(f"{where}: [{section}] must be a table")
+        unknown = sorted(set(table) - set(keys))
+        if unknown:
+            raise error(f"{where}: unknown key {section}.{unknown[0]} (known: {', '.join(keys)})")
+        for key in required:
+            if key not in table:
+                raise error(f"{where}: {section}.{key}: required key missing")
+        try:
+            return cls(**{k: v for k, v in table.items() if v is not None})
+        except GeometryError as exc:
+            raise error(f"{where}: {section}.{exc.key.split('.', 1)[1]} {exc.detail}") from None
+
+    @property
+    def mass_g(self):
+        """Mass of one grain of the nominal diameter [g] (a sphere)."""
+        d_m = self.diameter_mm * 1e-3
+        return self.density_kg_m3 * math.pi * d_m ** 3 / 6 * 1e3
+
+    def as_dict(self):
+        """The ``run.json`` grain object (DESIGN §3)."""
+        return {k: getattr(self, k) for k in GRAIN_KEYS}
 
 
 def _scalar(x):

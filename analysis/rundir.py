@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from hopperlab import __version__
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, GEOMETRY_KEYS, GRAIN_KEYS, Geometry, Grain
 from hopperlab.errors import InputError
 from hopperlab.fileio import AppendCSV, atomic_write, atomic_write_json, read_text
 
@@ -51,7 +52,6 @@ __all__ = [
 DISCHARGE_COLUMNS = ["index", "start_s", "duration_s", "mass_g", "grains", "clogged", "source"]
 OPTIONAL_COLUMNS = ["excluded", "note"]
 RUN_KINDS = ("bench", "virtual-bench", "sim")
-OBSTACLES = ("none", "rod", "sphere")
 
 _TRUE = {"true", "1", "yes", "t", "y"}
 _FALSE = {"false", "0", "no", "f", "n"}
@@ -65,13 +65,15 @@ def new_run_meta(kind, geometry, grain, **extra):
     kind : {"bench", "virtual-bench", "sim"}
     geometry : dict
         ``outlet_d``, ``obstacle`` ("none"|"rod"|"sphere"), ``obstacle_diameter_d``,
-        ``obstacle_height_d``; ``cone_half_angle_deg`` defaults to 30.
+        ``obstacle_height_d``; ``cone_half_angle_deg`` defaults to
+        :data:`~hopperlab.analysis.geometry.CONE_HALF_ANGLE_DEG`. Checked by
+        :class:`~hopperlab.analysis.geometry.Geometry` (as is ``grain`` by ``Grain``).
     grain : dict
         ``diameter_mm``, ``density_kg_m3``, ``material``.
     **extra
         Kind-specific sections (``config``, ``devices``, ...), stored as given.
     """
-    geometry = {"cone_half_angle_deg": 30, **geometry}
+    geometry = {"cone_half_angle_deg": CONE_HALF_ANGLE_DEG, **geometry}
     meta = {
         "kind": kind,
         "hopperlab_version": __version__,
@@ -93,26 +95,12 @@ def _validate_meta(meta, where):
     geo = meta.get("geometry")
     if not isinstance(geo, dict):
         raise InputError(f"{where}: missing 'geometry' object")
-    obstacle = geo.get("obstacle", "none")
-    if obstacle not in OBSTACLES:
-        raise InputError(f"{where}: geometry.obstacle must be one of {', '.join(OBSTACLES)}, got {obstacle!r}")
-    for key in ("outlet_d", "obstacle_diameter_d", "obstacle_height_d", "cone_half_angle_deg"):
-        value = geo.get(key)
-        if value is None:
-            if key == "outlet_d" or (obstacle != "none" and key != "cone_half_angle_deg"):
-                raise InputError(f"{where}: missing geometry.{key}")
-            continue
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-            raise InputError(f"{where}: geometry.{key} must be a number, got {value!r}")
-        if key in ("outlet_d", "obstacle_diameter_d") and value <= 0:
-            raise InputError(f"{where}: geometry.{key} must be > 0, got {value!r}")
+    # The shared keys are checked by their one definition; other keys are kept as they are.
+    Geometry.from_table({k: geo[k] for k in GEOMETRY_KEYS if k in geo}, where, error=InputError)
     grain = meta.get("grain")
     if not isinstance(grain, dict):
         raise InputError(f"{where}: missing 'grain' object")
-    for key in ("diameter_mm", "density_kg_m3"):
-        value = grain.get(key)
-        if value is not None and (not isinstance(value, (int, float)) or isinstance(value, bool) or value <= 0):
-            raise InputError(f"{where}: grain.{key} must be a positive number, got {value!r}")
+    Grain.from_table({k: grain[k] for k in GRAIN_KEYS if k in grain}, where, error=InputError)
 
 
 def write_run_json(run_dir, meta):

@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from hopperlab.analysis.geometry import gap
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, gap
 from hopperlab.analysis.rundir import run_param
 from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_discharges, weibull_shape
 from hopperlab.errors import InputError
@@ -93,7 +93,7 @@ def reference_key(run):
     g, grain = meta["geometry"], meta.get("grain") or {}
     sim = meta["kind"] == "sim"
     key = {"kind_family": _family(meta["kind"]), "outlet_d": g.get("outlet_d"),
-           "cone_half_angle_deg": g.get("cone_half_angle_deg", 30), "cylinder_radius_d": g.get("cylinder_radius_d"),
+           "cone_half_angle_deg": g.get("cone_half_angle_deg", CONE_HALF_ANGLE_DEG), "cylinder_radius_d": g.get("cylinder_radius_d"),
            "grain.diameter_mm": grain.get("diameter_mm"), "grain.density_kg_m3": grain.get("density_kg_m3"),
            "grain.material": grain.get("material"),
            "grain.polydispersity": run_param(meta, "config.grains.polydispersity") if sim

@@ -47,7 +47,7 @@ from pathlib import Path
 
 from hopperlab.sim.config import validate_config
 
-REF = {"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0}, "grains": {"count": 3000},
+REF = {"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0}, "grain": {"count": 3000},
        "contacts": {"preset": "paper", "mu": 0.5, "mu_wall": 0.5}}
 
 
@@ -58,7 +58,7 @@ SOFT_CONTACTS = {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_
 
 def _cfg(grains, **geometry):
     raw = json.loads(json.dumps(REF))
-    raw["grains"]["count"] = grains
+    raw["grain"]["count"] = grains
     raw["geometry"].update(geometry)
     return validate_config(raw)
 
@@ -231,7 +231,7 @@ WALL_DECKS = {"straightforward (granular pair, region walls)": {"walls": "region
 def _soft_cfg(grains, radius):
     from hopperlab.sim.config import validate_config
 
-    return validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": radius}, "grains": {"count": grains},
+    return validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": radius}, "grain": {"count": grains},
                             "contacts": dict(SOFT_CONTACTS),
                             "protocol": {"release_height_d": 9.6, "settle_tau": 1.0}})
 
@@ -291,7 +291,7 @@ def bench_contacts(speeds):
             cells = []
             for surface, obstacle in [(s, sphere) for s in SURFACES] + [("obstacle", rod)]:
                 cfg = validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0, **obstacle},
-                                       "grains": {"count": 2}, "contacts": contacts})
+                                       "grain": {"count": 2}, "contacts": contacts})
                 r = collision(cfg, surface, speed)
                 label = {"obstacle": obstacle["obstacle"]}.get(surface, surface)
                 cells.append(f"{label} e={r['e']:.3f} t={r['contact_tau']:.4f} pull={r['max_pull']:.2g}")
@@ -303,10 +303,10 @@ def bench_reference(run, config=None, minutes=None):
     from hopperlab.analysis.stats import exponential_mean, usable_discharges
 
     if config is not None:
-        from hopperlab.sim.config import load_config
+        from hopperlab.sim.config import load_twin_config
         from hopperlab.sim.run import run_sim
 
-        cfg = load_config(config)
+        cfg = load_twin_config(config)
         cfg["protocol"]["max_wall_time_s"] = 60.0 * (minutes or 60.0)
         run_sim(cfg, run, resume=(Path(run) / "checkpoint" / "state.json").exists())
     r = load_run(run)

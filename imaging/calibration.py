@@ -7,7 +7,7 @@ right, image y pointing down):
 px_per_d               pixels per grain diameter, or ``px_per_mm`` + ``diameter_mm``
 orifice_center_px      [x, y] centre of the outlet opening (the orifice plane's centre)
 orifice_diameter_d     outlet diameter a in grain diameters
-cone_half_angle_deg    half-angle of the funnel from the vertical (default 30)
+cone_half_angle_deg    half-angle of the funnel from the vertical (default: the hopper's, 30)
 origin_px              [x, y] ray origin (default: the cone's virtual apex below the
                        orifice, ``(a/2) / tan(half-angle)`` below its centre)
 theta_deg              [min, max] ray angles from the upward vertical, positive to the
@@ -25,6 +25,7 @@ import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
 from hopperlab.errors import ConfigError
 from hopperlab.fileio import parse_toml
 
@@ -65,7 +66,7 @@ class Calibration:
     theta_deg: tuple
     orifice_center_px: tuple = None
     orifice_diameter_d: float = None
-    cone_half_angle_deg: float = 30.0
+    cone_half_angle_deg: float = CONE_HALF_ANGLE_DEG
     roi: tuple = None
     source: str = "<calibration>"
 
@@ -159,7 +160,7 @@ def calibration_from_dict(data, source="<calibration>"):
     else:
         raise ConfigError(f"{where}: missing 'px_per_d' (or 'px_per_mm' + 'diameter_mm')")
 
-    half = _number(data, "cone_half_angle_deg", where) if "cone_half_angle_deg" in data else 30.0
+    half = _number(data, "cone_half_angle_deg", where) if "cone_half_angle_deg" in data else CONE_HALF_ANGLE_DEG
     if not half < 90:
         raise ConfigError(f"{where}: 'cone_half_angle_deg' must be in (0, 90), got {half!r}")
 

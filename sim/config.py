@@ -33,6 +33,15 @@ did not use).
 
 Every output is converted back to physical units (seconds, grams) with the same d, density, g.
 
+Geometry and grain
+------------------
+``[geometry]`` and ``[grain]`` are the tables every config shares (:mod:`hopperlab.analysis.geometry`
+holds their only defaults and checks); the twin adds ``geometry.cylinder_radius_d`` (6) and
+``grain.count`` (10000), and defaults ``geometry.outlet_d`` to 3. The cone is the paper's (half-angle
+:data:`~hopperlab.analysis.geometry.CONE_HALF_ANGLE_DEG`): the deck builds no other. The old table
+name ``[grains]`` is read with a warning; the validated config keeps the section as ``grains``
+(``run.json``'s ``config`` echo, read by :mod:`hopperlab.analysis.scan`).
+
 Protocol keys (times in tau, speeds in sqrt(g d), lengths in d)
 -------------------------------------------------------------
 ``discharges``          genuine discharges to simulate (the start-up one comes on top)
@@ -57,10 +66,11 @@ Protocol keys (times in tau, speeds in sqrt(g d), lengths in d)
 import math
 from copy import deepcopy
 
+from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout
 from hopperlab.errors import ConfigError
 from hopperlab.fileio import load_toml
 
-__all__ = ["DEFAULTS", "PRESETS", "PRESET_KEYS", "CUSTOM", "G_M_S2", "load_config", "validate_config", "default_release_height",
+__all__ = ["DEFAULTS", "PRESETS", "PRESET_KEYS", "CUSTOM", "G_M_S2", "load_twin_config", "validate_config", "default_release_height",
            "reduced_units"]
 
 G_M_S2 = 9.80665
@@ -84,13 +94,7 @@ DEFAULTS = {
         "obstacle_diameter_d": None,
         "obstacle_height_d": None,
     },
-    "grains": {
-        "count": 10000,
-        "diameter_mm": 2.5,
-        "density_kg_m3": 2500.0,
-        "material": "glass",
-        "polydispersity": 0.0,
-    },
+    "grains": {"count": 10000, **Grain().as_dict()},
     "contacts": {
         "preset": "paper",
         "mu": 0.5,
@@ -120,20 +124,17 @@ DEFAULTS = {
     },
 }
 
-_CHOICES = {("geometry", "obstacle"): ("none", "sphere", "rod"), ("contacts", "preset"): (*PRESETS, CUSTOM)}
-_STRINGS = {("grains", "material")}
+_CHOICES = {("contacts", "preset"): (*PRESETS, CUSTOM)}
+_STRINGS = set()
+# Checked by hopperlab.analysis.geometry (Geometry, Grain), not here.
+_SHARED = {("geometry", k) for k in DEFAULTS["geometry"]} | {("grains", k) for k in DEFAULTS["grains"] if k != "count"}
+#: The table names of the old layout, read with a warning: old -> new.
+_OLD_SECTIONS = {"grains": "grain"}
 _INTS = {("grains", "count"), ("protocol", "discharges"), ("protocol", "seed"), ("protocol", "checkpoint_every")}
 _BOOLS = {("protocol", "snapshots")}
 # (section, key): (minimum, inclusive?) for positive/ranged numbers.
 _RANGES = {
-    ("geometry", "outlet_d"): (0.0, False),
-    ("geometry", "cylinder_radius_d"): (0.0, False),
-    ("geometry", "obstacle_diameter_d"): (0.0, False),
-    ("geometry", "obstacle_height_d"): (None, None),
     ("grains", "count"): (1, True),
-    ("grains", "diameter_mm"): (0.0, False),
-    ("grains", "density_kg_m3"): (0.0, False),
-    ("grains", "polydispersity"): (0.0, True),
     ("contacts", "mu"): (0.0, True),
     ("contacts", "mu_wall"): (0.0, True),
     ("contacts", "mu_obstacle"): (0.0, True),
@@ -157,7 +158,7 @@ _RANGES = {
 }
 
 
-def load_config(path):
+def load_twin_config(path):
     """Read a TOML config file and return the validated, fully defaulted config dict.
 
     Raises
@@ -176,21 +177,45 @@ def validate_config(raw, where="config"):
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: expected a table of sections")
     cfg = deepcopy(DEFAULTS)
-    for section, values in raw.items():
+    given = {}  # section (as the config names it: "grain" or the old "grains") -> its keys given
+    for name, values in raw.items():
+        section = "grains" if name in ("grain", "grains") else name
         if section not in DEFAULTS:
-            raise ConfigError(f"{where}: unknown section [{section}] (expected one of {', '.join(DEFAULTS)})")
+            raise ConfigError(f"{where}: unknown section [{name}] "
+                              f"(expected one of {', '.join(_public_sections())})")
         if not isinstance(values, dict):
-            raise ConfigError(f"{where}: [{section}] must be a table")
+            raise ConfigError(f"{where}: [{name}] must be a table")
+        if name in _OLD_SECTIONS:
+            deprecated_layout(where, f"[{name}]", f"[{_OLD_SECTIONS[name]}]")
         for key, value in values.items():
             if key not in DEFAULTS[section]:
-                raise ConfigError(f"{where}: unknown key {section}.{key}")
-            cfg[section][key] = _check_value(section, key, value, where)
+                raise ConfigError(f"{where}: unknown key {name}.{key}")
+            if key in given.get(section, {}):
+                raise ConfigError(f"{where}: {name}.{key} is given in both [grain] and [grains]: keep [grain]")
+            given.setdefault(section, {})[key] = name
+            cfg[section][key] = value if (section, key) in _SHARED else _check_value(name, key, value, where)
+    _check_shared(cfg, given, where)
     _check_consistency(cfg, where)
     return cfg
 
 
+def _public_sections():
+    return ["grain" if s == "grains" else s for s in DEFAULTS]
+
+
+def _check_shared(cfg, given, where):
+    """Check the geometry and grain through their one definition (:mod:`hopperlab.analysis.geometry`)."""
+    geo = Geometry.from_table(cfg["geometry"], where, keys=tuple(DEFAULTS["geometry"]))
+    cfg["geometry"].update({k: getattr(geo, k) for k in DEFAULTS["geometry"]})
+    names = given.get("grains", {})
+    section = next(iter(names.values()), "grain")
+    grain = Grain.from_table({k: v for k, v in cfg["grains"].items() if k != "count"}, where, section=section)
+    cfg["grains"].update(grain.as_dict())
+
+
 def _check_value(section, key, value, where):
     name = f"{section}.{key}"
+    section = "grains" if section == "grain" else section
     if (section, key) in _CHOICES:
         choices = _CHOICES[(section, key)]
         if value not in choices:
@@ -216,24 +241,9 @@ def _check_value(section, key, value, where):
 
 
 def _check_consistency(cfg, where):
-    geo = cfg["geometry"]
-    a, big_r = geo["outlet_d"], geo["cylinder_radius_d"]
-    if a / 2 + 1.0 > big_r:
-        raise ConfigError(f"{where}: geometry.cylinder_radius_d must exceed outlet_d/2 + 1, got {big_r!r}")
-    if geo["obstacle"] == "none":
-        geo["obstacle_diameter_d"] = geo["obstacle_height_d"] = None
-    else:
-        for key in ("obstacle_diameter_d", "obstacle_height_d"):
-            if geo[key] is None:
-                raise ConfigError(f"{where}: geometry.{key} is required with obstacle = {geo['obstacle']!r}")
-        if geo["obstacle_diameter_d"] / 2 >= big_r - 1.0:
-            raise ConfigError(f"{where}: geometry.obstacle_diameter_d leaves no room to the wall")
-        if geo["obstacle_height_d"] <= 0:
-            raise ConfigError(f"{where}: geometry.obstacle_height_d must be > 0 (above the outlet)")
+    geo = cfg["geometry"]  # checked by _check_shared
     if cfg["protocol"]["clog_patience_tau"] < cfg["protocol"]["clog_quiet_tau"]:
         raise ConfigError(f"{where}: protocol.clog_patience_tau must be >= protocol.clog_quiet_tau")
-    if cfg["grains"]["polydispersity"] >= 0.5:
-        raise ConfigError(f"{where}: grains.polydispersity must be < 0.5, got {cfg['grains']['polydispersity']!r}")
     _resolve_preset(cfg["contacts"], where)
     proto = cfg["protocol"]
     if proto["release_height_d"] is None:

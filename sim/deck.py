@@ -11,12 +11,15 @@ import math
 
 import numpy as np
 
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
+
 __all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "PAIR_STYLES", "hopper_geometry",
            "wall_radius", "initial_positions", "contact_model", "pair_commands", "wall_fixes", "deck_commands", "floor_command"]
 
 Z_EXIT = -1.0
 Z_BOTTOM = -4.0
-SQRT3 = math.sqrt(3.0)
+#: Slope dz/dr of the cone wall: cot of the half-angle (√3 for the paper's 30°).
+SQRT3 = 1.0 / math.tan(math.radians(CONE_HALF_ANGLE_DEG))
 #: Sub-domains of a run on several ranks: a grid across the hopper, none along its axis, so each
 #: rank holds a column through the whole bed (balanced; the tall box would otherwise be cut in z,
 #: leaving the top ranks with the empty head space).
@@ -77,7 +80,7 @@ def _lattice_sites(cfg, geom):
     count = 0
     while count < n:
         # Clearance from the cone wall is measured normal to it (wall at 60° from horizontal).
-        r_max = wall_radius(z, a, big_r) - half / math.cos(math.radians(30)) if z < geom["z_cone"] else big_r - half
+        r_max = wall_radius(z, a, big_r) - half / math.cos(math.radians(CONE_HALF_ANGLE_DEG)) if z < geom["z_cone"] else big_r - half
         keep = r_xy <= r_max
         keep &= _outside_obstacle(cfg["geometry"], gx, gy, z, half)
         layer = np.column_stack([gx[keep], gy[keep], np.full(keep.sum(), z)])

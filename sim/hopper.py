@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
 from hopperlab.analysis.snapshots import snapshot_path, write_snapshot
 from hopperlab.fileio import atomic_write_json
 from hopperlab.sim.config import reduced_units
@@ -330,7 +331,7 @@ class HopperSim:
         pairs, pids, rows = pairs[touching], pids[touching], rows[touching]
         fn = pairs[:, 1:2] * (atoms["x"][rows[:, 0]] - atoms["x"][rows[:, 1]])  # LAMMPS: F_n = fforce (x_i - x_j)
         ft = pairs[:, 2:5]
-        geo = dict(self.cfg["geometry"], cone_half_angle_deg=30)
+        geo = dict(self.cfg["geometry"], cone_half_angle_deg=CONE_HALF_ANGLE_DEG)
         write_snapshot(snapshot_path(run_dir, index), index=index, time_tau=self.time_tau, geometry=geo,
                        **atoms, pair_id=pids, pair_fn=fn, pair_ft=ft,
                        wall_id=np.concatenate(wall_id), wall_part=np.concatenate(wall_part),

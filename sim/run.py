@@ -28,7 +28,7 @@ from pathlib import Path
 
 from hopperlab.analysis.rundir import DischargeWriter, new_run_meta, read_discharges, read_run_json, write_discharges, write_run_json
 from hopperlab.errors import ConfigError, InputError
-from hopperlab.sim.config import load_config, reduced_units
+from hopperlab.sim.config import load_twin_config, reduced_units
 from hopperlab.sim.ranks import world
 
 __all__ = ["run_sim", "counted_discharges", "STARTUP_NOTE", "CUT_NOTE", "TIMEOUT_NOTE", "EXTRA_COLUMNS"]
@@ -82,7 +82,7 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     from hopperlab.sim.hopper import HopperSim
 
     ranks = world()
-    cfg = load_config(config) if not isinstance(config, dict) else config
+    cfg = load_twin_config(config) if not isinstance(config, dict) else config
     out = Path(out)
     ckpt = out / "checkpoint"
     log_path = out / "log.lammps"

@@ -25,7 +25,7 @@ Sweep file::
     discharges_per_point = 40       # split over the replicas
     seed = 1
     [config]                        # overrides of the base, same sections as a sim config
-    grains.count = 1500
+    grain.count = 1500
     [axes]                          # "section.key" = list, or {start, stop, num} (linspace)
     "geometry.obstacle_height_d" = [1.5, 2.0, 2.5]
     [[points]]                      # extra points, e.g. the reference without obstacle

@@ -258,7 +258,7 @@ def test_height_beyond_the_travel_stops_at_once(tmp_path, hopperlab):
 
 
 def test_real_run_needs_port_and_calibration(tmp_path):
-    cfg = rig_config_from_dict({"run": {"heights_d": [1.0], "images_per_height": 1}, "geometry": {"outlet_d": 5},
+    cfg = rig_config_from_dict({"run": {"heights_d": [1.0], "images_per_height": 1}, "geometry": {"outlet_d": 5, "obstacle_diameter_d": 0.5},
                                 "grain": {"diameter_mm": 2.5}, "stage": {"zero_um": 1000}}, base_dir=tmp_path)
     with pytest.raises(ConfigError, match="'calibration' is required"):
         acquire_images(cfg, tmp_path / "run")

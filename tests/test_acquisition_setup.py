@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from hopperlab.acquisition.config import load_config, parse_config
+from hopperlab.acquisition.config import load_bench_config, parse_config
 from hopperlab.acquisition.rigconfig import load_rig_config
 from hopperlab.acquisition.setupcli import audio_level_dbfs, check_bench, init_bench
 from hopperlab.acquisition.virtual.balance import VirtualBalance
@@ -55,7 +55,7 @@ def test_init_bench_finds_each_virtual_device_and_writes_configs_that_load(tmp_p
     assert kinds == {ports["silent"]: (None, None), ports["balance"]: ("balance", "and"),
                      ports["hammer"]: ("hammer", None), ports["stage"]: ("stage", None)}
     assert hammer.fires == 0 and stage.steps_issued == 0  # probing fires nothing and moves nothing
-    bench = load_config(tmp_path / "bench" / "bench.toml")
+    bench = load_bench_config(tmp_path / "bench" / "bench.toml")
     assert bench.hammer["port"] == ports["hammer"]
     assert (bench.balance["port"], bench.balance["protocol"]) == (ports["balance"], "and")
     rig = load_rig_config(tmp_path / "bench" / "rig.toml")
@@ -77,7 +77,7 @@ def test_init_bench_finds_a_zaber_stage_and_asks_for_its_microstep(tmp_path):
     assert f'port = "{port}"' in text and re.search(r'^kind = "zaber"', text, flags=re.M)
     with pytest.raises(ConfigError, match="microstep_um"):  # a Zaber's microstep is on its datasheet, not guessed
         load_rig_config(tmp_path / "rig.toml")
-    bench = load_config(tmp_path / "bench.toml")  # no hammer, no balance: ports left to the user
+    bench = load_bench_config(tmp_path / "bench.toml")  # no hammer, no balance: ports left to the user
     assert bench.hammer["port"] is None and bench.balance["port"] is None
     assert '# port = "/dev/ttyACM0"' in (tmp_path / "bench.toml").read_text()
 

@@ -80,7 +80,7 @@ def test_malformed_discharges_named_precisely(tmp_path, body, message):
 def test_bad_run_json(tmp_path):
     (tmp_path / "run.json").write_text('{"kind": "bench", "geometry": {"obstacle": "rod", "outlet_d": 3}, "grain": {}}')
     (tmp_path / "discharges.csv").write_text(HEADER)
-    with pytest.raises(InputError, match="missing geometry.obstacle_diameter_d"):
+    with pytest.raises(InputError, match=r"geometry\.obstacle_diameter_d is required"):
         load_run(tmp_path)
     (tmp_path / "run.json").write_text("{not json")
     with pytest.raises(InputError, match="not valid JSON"):

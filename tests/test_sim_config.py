@@ -5,7 +5,7 @@ import math
 import pytest
 
 from hopperlab.errors import ConfigError
-from hopperlab.sim.config import PRESETS, load_config, reduced_units, validate_config
+from hopperlab.sim.config import PRESETS, load_twin_config, reduced_units, validate_config
 
 
 def write(tmp_path, text):
@@ -15,7 +15,7 @@ def write(tmp_path, text):
 
 
 def test_defaults_are_the_paper_preset(tmp_path):
-    cfg = load_config(write(tmp_path, "[geometry]\noutlet_d = 3.0\n"))
+    cfg = load_twin_config(write(tmp_path, "[geometry]\noutlet_d = 3.0\n"))
     assert cfg["contacts"]["preset"] == "paper"
     for key, value in PRESETS["paper"].items():
         assert cfg["contacts"][key] == value
@@ -56,17 +56,17 @@ def test_unit_mapping_worked_by_hand():
 ])
 def test_bad_value_names_the_key(tmp_path, text, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")) as info:
-        load_config(write(tmp_path, text))
+        load_twin_config(write(tmp_path, text))
     assert "\n" not in str(info.value)
 
 
 def test_unknown_section_and_toml_syntax(tmp_path):
     with pytest.raises(ConfigError, match=r"unknown section \[geometri\]"):
-        load_config(write(tmp_path, "[geometri]\noutlet_d = 3\n"))
+        load_twin_config(write(tmp_path, "[geometri]\noutlet_d = 3\n"))
     with pytest.raises(ConfigError, match="not valid TOML"):
-        load_config(write(tmp_path, "[geometry\n"))
+        load_twin_config(write(tmp_path, "[geometry\n"))
     with pytest.raises(ConfigError, match="no such config file"):
-        load_config(tmp_path / "absent.toml")
+        load_twin_config(tmp_path / "absent.toml")
 
 
 def test_release_height_clears_the_obstacle():
@@ -101,7 +101,7 @@ def test_readme_config_example_is_valid(tmp_path):
     text = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
     section = text.split("## The LAMMPS twin", 1)[1]
     block = section.split("```toml\n", 1)[1].split("```", 1)[0]
-    cfg = load_config(write(tmp_path, block))
+    cfg = load_twin_config(write(tmp_path, block))
     assert cfg["geometry"]["obstacle"] == "sphere" and cfg["protocol"]["release_height_d"] == 7.0
     assert cfg["contacts"]["kn_N_m"] == 7e4
 
@@ -158,3 +158,18 @@ def test_a_sweep_releases_every_point_from_one_height(tmp_path):
         _sweep(tmp_path, body + '[config.protocol]\nrelease_height_d = 5.5\n')
     with pytest.raises(ConfigError, match="one release height for every point"):
         _sweep(tmp_path, body + '[[points]]\n"protocol.release_height_d" = 9.0\n')
+
+
+def test_grain_table_is_the_shared_layout_and_grains_still_reads(tmp_path, capsys):
+    new = load_twin_config(write(tmp_path, "[grain]\ncount = 300\ndiameter_mm = 2.0\n"))
+    assert capsys.readouterr().err == ""
+    old_path = tmp_path / "old.toml"
+    old_path.write_text("[grains]\ncount = 300\ndiameter_mm = 2.0\n", encoding="utf-8")
+    old = load_twin_config(old_path)
+    assert old == new and new["grains"]["count"] == 300 and new["grains"]["diameter_mm"] == 2.0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "[grains] is deprecated, use [grain]" in err[0]
+    with pytest.raises(ConfigError, match=r"grain\.polydispersity must be < 0\.5"):
+        validate_config({"grain": {"polydispersity": 0.5}})
+    with pytest.raises(ConfigError, match=r"grain\.count must be >= 1"):
+        validate_config({"grain": {"count": 0}})

@@ -25,7 +25,7 @@ SMALL_TOML = """\
 outlet_d = 2.5
 cylinder_radius_d = 3.0
 
-[grains]
+[grain]
 count = 250
 
 [contacts]
@@ -43,7 +43,7 @@ settle_tau = 1.0
 
 def small_cfg(discharges=4, **geometry):
     geo = {"outlet_d": 2.5, "cylinder_radius_d": 3.0, **geometry}
-    return validate_config({"geometry": geo, "grains": {"count": 250}, "contacts": dict(SOFT),
+    return validate_config({"geometry": geo, "grain": {"count": 250}, "contacts": dict(SOFT),
                             "protocol": {"discharges": discharges, "settle_tau": 1.0}})
 
 

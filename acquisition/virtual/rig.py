@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from hopperlab.acquisition.virtual.stage import VirtualStage
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
 
 __all__ = ["ArchModel", "VirtualCamera", "VirtualRig", "VIRTUAL_CALIBRATION", "CAMERA_FAULTS"]
 
@@ -30,7 +31,7 @@ VIRTUAL_CALIBRATION = {
     "px_per_d": 10.0,
     "orifice_center_px": [160, 200],
     "orifice_diameter_d": 5.0,
-    "cone_half_angle_deg": 30,
+    "cone_half_angle_deg": CONE_HALF_ANGLE_DEG,
     "theta_deg": [-25, 25],
     "notes": "virtual imaging rig (hopperlab.acquisition.virtual.rig)",
 }
