@@ -84,7 +84,7 @@ def prepare_out_dir(out):
 
 def _bench_point(args):
     """One virtual-bench run + its analysis (a process-pool task: the runner's log is per process)."""
-    from hopperlab.acquisition.analyze import analyze_run
+    from hopperlab.acquisition.analyze import reduce_bench_run
     from hopperlab.acquisition.config import load_bench_config
     from hopperlab.acquisition.virtual_bench import run_virtual_bench
 
@@ -94,12 +94,12 @@ def _bench_point(args):
         config = config.with_overrides(geometry={"obstacle": "none"})
     run_virtual_bench(config, out, obstacle_height_d=height, strikes=strikes, seed=seed,
                       simulate={"peak_gain": DEMO_PEAK_GAIN})
-    analyze_run(out)
+    reduce_bench_run(out)
     return str(out)
 
 
 def _twin_live(out, discharges, progress=True):
-    from hopperlab.analysis.clog_structure import analyze_run
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
     from hopperlab.sim.config import load_twin_config
     from hopperlab.sim.run import run_sim
 
@@ -107,7 +107,7 @@ def _twin_live(out, discharges, progress=True):
     cfg["protocol"]["discharges"] = discharges
     cfg["protocol"]["snapshots"] = True  # the scan does without; the clog-structure analysis needs them
     run_sim(cfg, out, progress=progress)
-    return analyze_run(out)
+    return analyze_clog_structure(out)
 
 
 def _rig(out, progress=False):

@@ -29,7 +29,7 @@ import numpy as np
 
 from hopperlab.errors import InputError
 
-__all__ = ["ATTACH_SPACING", "analyze_run", "analyze_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
+__all__ = ["ATTACH_SPACING", "reduce_bench_run", "reduce_bench_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
            "format_report", "summary_json"]
 
 _TRANSIENT_SEARCH_S = 0.25  # look for a strike's ring this far around its serial time
@@ -143,7 +143,7 @@ def _reading_note(row, what):
     return None
 
 
-def analyze_run(run_dir, *, write=True, progress=False, **detect_kwargs):
+def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     """Join strikes, audio and balance of a bench run into its discharge table.
 
     Parameters
@@ -298,7 +298,7 @@ def find_bench_runs(paths, *, recursive=False):
     return list(dict.fromkeys(found))
 
 
-def analyze_runs(paths, *, recursive=False, out=None, progress=True, **detect_kwargs):
+def reduce_bench_runs(paths, *, recursive=False, out=None, progress=True, **detect_kwargs):
     """Reprocess several bench runs with the same detection settings, one progress bar over runs.
 
     Each run's ``discharges.csv`` and ``analysis.json`` are written into the run directory, or with
@@ -314,12 +314,12 @@ def analyze_runs(paths, *, recursive=False, out=None, progress=True, **detect_kw
     progress : bool
         tqdm bar over runs on stderr.
     **detect_kwargs
-        As :func:`analyze_run`.
+        As :func:`reduce_bench_run`.
 
     Returns
     -------
     list of dict
-        One :func:`analyze_run` summary per run, with ``out`` (where its table went).
+        One :func:`reduce_bench_run` summary per run, with ``out`` (where its table went).
 
     Raises
     ------
@@ -347,7 +347,7 @@ def analyze_runs(paths, *, recursive=False, out=None, progress=True, **detect_kw
     for run, target in tqdm(list(zip(runs, targets)), desc="analyze", unit="run", disable=not progress,
                             file=sys.stderr):
         try:
-            summary = analyze_run(run, write=out is None, progress=False, **dict(detect_kwargs))
+            summary = reduce_bench_run(run, write=out is None, progress=False, **dict(detect_kwargs))
         except InputError as exc:
             failed.append(f"{run} ({exc})")
             continue
@@ -364,7 +364,7 @@ def analyze_runs(paths, *, recursive=False, out=None, progress=True, **detect_kw
 
 
 def format_report(summary):
-    """Human summary of :func:`analyze_run` (a few lines)."""
+    """Human summary of :func:`reduce_bench_run` (a few lines)."""
     from hopperlab.analysis.stats import exponential_mean
 
     c = summary["clock"]
@@ -389,7 +389,7 @@ def format_report(summary):
 
 
 def summary_json(summary):
-    """:func:`analyze_run`'s result as JSON text (NaN written as null)."""
+    """:func:`reduce_bench_run`'s result as JSON text (NaN written as null)."""
     from hopperlab.fileio import json_safe
 
     return json.dumps(json_safe(summary), indent=2, allow_nan=False)

@@ -40,10 +40,10 @@ def run_dir_arg(out, resume, default):
 
 
 def analyze(run_dir, *, progress=False, **detect_kwargs):
-    """Analyse a bench run directory; returns the summary dict (see :func:`analyze_run`)."""
-    from hopperlab.acquisition.analyze import analyze_run
+    """Analyse a bench run directory; returns the summary dict (see :func:`reduce_bench_run`)."""
+    from hopperlab.acquisition.analyze import reduce_bench_run
 
-    return analyze_run(run_dir, progress=progress, **detect_kwargs)
+    return reduce_bench_run(run_dir, progress=progress, **detect_kwargs)
 
 
 def _detect_options(args):
@@ -64,7 +64,7 @@ def _acquire_main(args):
 
 
 def _analyze_main(args):
-    from hopperlab.acquisition.analyze import analyze_runs, format_report, summary_json
+    from hopperlab.acquisition.analyze import reduce_bench_runs, format_report, summary_json
 
     options = _detect_options(args)
     if len(args.runs) == 1 and not args.all and args.out is None:
@@ -74,7 +74,7 @@ def _analyze_main(args):
         else:
             sys.stdout.write(format_report(summary))
         return 0
-    summaries = analyze_runs(args.runs, recursive=args.all, out=args.out, progress=not args.quiet, **options)
+    summaries = reduce_bench_runs(args.runs, recursive=args.all, out=args.out, progress=not args.quiet, **options)
     if args.format == "json":
         doc = {"params": {"runs": args.runs, "all": args.all, "out": args.out, "options": options},
                "runs": summaries}

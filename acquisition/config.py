@@ -39,7 +39,7 @@ Sections (all keys are optional unless marked; defaults in brackets):
 ``[simulate]``
     the virtual bench behind ``--simulate``: ``seed`` [0], the time base (``strike_period_s``,
     ``pulse_ms``, ``stable_timeout_s``, ``read_lead_s`` override ``[run]``/``[balance]`` when
-    simulating), the hopper model (see :class:`~hopperlab.acquisition.hopper_model.HopperModel`:
+    simulating), the hopper model (see :class:`~hopperlab.acquisition.virtual_hopper.HopperModel`:
     ``p_break``, ``tau_inf_s``, ``peak_gain``, ``s_pk_d``, ``s_width_d``, ``h_plug_d``,
     ``flow_rate_g_per_s``, ``settle_s``, ``fall_s``, ``column_mass_g``), the audio
     (``samplerate`` [8000], ``blocksize`` [256], ``ring_decay_s`` [0.008],

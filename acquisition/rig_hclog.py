@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 
 from hopperlab.analysis.arches import ZONE_D
+from hopperlab.imaging.distribution import BIN_WIDTH_D
 from hopperlab.errors import InputError
 
 __all__ = ["HEIGHT_COLUMNS", "IMAGE_RESULT_COLUMNS", "PHIST_COLUMNS", "rig_hclog", "write_rig_hclog"]
@@ -38,7 +39,7 @@ def _mean_ci(values, confidence):
     return mean, mean - half, mean + half, std
 
 
-def rig_hclog(run_dir, *, bin_width_d=0.5, confidence=0.95, orifice_cut_d=ZONE_D, progress=False, **options):
+def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_d=ZONE_D, progress=False, **options):
     """Measure every image of an imaging-rig run and summarise it per obstacle height.
 
     Parameters

@@ -2,6 +2,8 @@
 
 import sys
 
+from hopperlab.imaging.distribution import BIN_WIDTH_D
+
 __all__ = ["register"]
 
 
@@ -25,7 +27,7 @@ def register(sub):
                     "p_hclog_by_height.csv into --out (default: the run directory).")
     r.add_argument("run", metavar="RUN")
     r.add_argument("--out", metavar="DIR", help="where to write the CSVs (default: RUN)")
-    r.add_argument("--bin-width-d", type=float, default=0.5, help="p(h_clog) bin width [d] (default 0.5)")
+    r.add_argument("--bin-width-d", type=float, default=BIN_WIDTH_D, help="p(h_clog) bin width [d] (default %(default)s)")
     r.add_argument("--confidence", type=float, default=0.95, help="level of the <h_clog> interval (default 0.95)")
     r.add_argument("--format", choices=("csv", "json"), default="csv",
                    help="stdout: the per-height table as CSV, or the whole document as JSON")
@@ -49,11 +51,8 @@ def _acquire(args):
 
 def _rig_hclog(args):
     from hopperlab.acquisition.rig_hclog import HEIGHT_COLUMNS, rig_hclog, write_rig_hclog
-    from hopperlab.errors import InputError
     from hopperlab.output import json_text, records_csv
 
-    if not args.bin_width_d > 0:
-        raise InputError(f"--bin-width-d must be > 0, got {args.bin_width_d}")
     doc = rig_hclog(args.run, bin_width_d=args.bin_width_d, confidence=args.confidence, progress=True)
     write_rig_hclog(doc, args.out or args.run)
     sys.stdout.write(json_text(doc) if args.format == "json" else records_csv(doc["heights"], HEIGHT_COLUMNS))

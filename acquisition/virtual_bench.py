@@ -3,7 +3,7 @@
 The hammer, balance and microphone of :mod:`hopperlab.acquisition.virtual` speak the real
 protocols, so :func:`run_virtual_bench` exercises the real drivers and the same
 :func:`~hopperlab.acquisition.runner.run_bench` as the lab. The
-:class:`~hopperlab.acquisition.hopper_model.HopperModel` plugs into their callbacks;
+:class:`~hopperlab.acquisition.virtual_hopper.HopperModel` plugs into their callbacks;
 its ground truth is written to ``virtual_truth.csv`` (one row per strike, run numbering)
 when the session ends.
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hopperlab.acquisition.config import Fault, simulated
-from hopperlab.acquisition.hopper_model import HopperModel
+from hopperlab.acquisition.virtual_hopper import HopperModel
 from hopperlab.acquisition.runner import _CLOCK_EVERY_S, BenchDevices, read_rows, run_bench
 from hopperlab.fileio import AppendCSV
 
@@ -193,7 +193,7 @@ def run_virtual_bench(config, out_dir, *, resume=False, progress=False, echo=Non
     if seed is not None:
         over["simulate"]["seed"] = int(seed)
     if obstacle_height_d is not None:
-        over["metadata"] = {"obstacle_height_d": float(obstacle_height_d)}
+        over["geometry"] = {"obstacle_height_d": float(obstacle_height_d)}
     if strikes is not None:
         over["run"] = {"strikes": int(strikes)}
     config = config.with_overrides(**over)

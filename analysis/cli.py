@@ -26,6 +26,7 @@ def register(sub):
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--bootstrap", type=int, default=300, help="bootstrap resamples for h_pk (default 300)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--confidence", type=float, default=0.95, help="level of every interval (default 0.95)")
     p.add_argument("--arches", action="append", default=[], metavar="RIG_RUN",
                    help="imaging-rig run reduced by 'hopperlab rig-hclog' (repeat): adds Fig. 5b")
     p.add_argument("--beverloo", metavar="LOG",
@@ -33,12 +34,18 @@ def register(sub):
     p.set_defaults(func=_compare)
 
 
+def _check_confidence(level):
+    from hopperlab.errors import InputError
+
+    if not 0 < level < 1:
+        raise InputError(f"--confidence must be between 0 and 1, got {level}")
+
+
 def _summarize(args):
     from hopperlab.analysis.compare import format_summary_table, summarize_runs, summary_json
     from hopperlab.errors import InputError
 
-    if not 0 < args.confidence < 1:
-        raise InputError(f"--confidence must be between 0 and 1, got {args.confidence}")
+    _check_confidence(args.confidence)
     summaries = summarize_runs(args.runs, args.confidence)
     if args.format == "json":
         sys.stdout.write(summary_json(summaries, args.confidence) + "\n")
@@ -53,8 +60,9 @@ def _compare(args):
 
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    _check_confidence(args.confidence)
     result = compare_runs(args.runs, args.reference, args.by, args.out, n_boot=args.bootstrap, seed=args.seed,
-                          arch_paths=args.arches, beverloo_log=args.beverloo)
+                          arch_paths=args.arches, beverloo_log=args.beverloo, confidence=args.confidence)
     peaks = result["peaks"]
     for _, p in peaks.iterrows():
         if p["resolved"]:

@@ -26,7 +26,7 @@ from hopperlab.analysis.snapshots import list_snapshots, read_snapshot
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
 
-__all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "analyze_run", "plot_density_rz",
+__all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "analyze_clog_structure", "plot_density_rz",
            "plot_wall_layers"]
 
 _COS30 = math.cos(math.radians(30))
@@ -214,7 +214,7 @@ def plot_wall_layers(centres, density, peaks, out_png):
     plt.close(fig)
 
 
-def analyze_run(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
+def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
     """Run the three analyses over every snapshot of a run; write figures, ``clogs.csv`` and JSON.
 
     Returns

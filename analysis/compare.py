@@ -155,7 +155,8 @@ def _series_families(peaks):
 
 
 def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0, arch_paths=(),
-                 wall_layer_t_d=1.0, extra_sections=(), title="hopperlab report", beverloo_log=None, warn=None):
+                 wall_layer_t_d=1.0, extra_sections=(), title="hopperlab report", beverloo_log=None, warn=None,
+                 confidence=0.95):
     """Scan table, peaks, figures and ``report.html`` for runs along parameter ``by``.
 
     Each run is normalised by the reference that matches it (everything but the obstacle agrees,
@@ -184,6 +185,8 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
         Saved output of ``python bench/sim.py beverloo`` (W against a of the twin).
     warn : callable, optional
         ``warn(message)`` for each warning; default: one ``hopperlab: warning: ...`` line on stderr.
+    confidence : float
+        Level of every interval in the outputs (means, ratios, h_pk's resolution, the arch zones).
 
     Returns
     -------
@@ -199,7 +202,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
 
     warn = warn or _warn_stderr
     runs, refs, explicit = load_scan_runs(run_paths, reference_paths)
-    scan = scan_table(runs, refs, by, explicit=explicit)
+    scan = scan_table(runs, refs, by, confidence, explicit=explicit)
     bev = None
     if beverloo_log is not None:
         from hopperlab.analysis.beverloo import read_beverloo_log
@@ -208,14 +211,15 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     warnings = _mismatch_warnings(scan)
     for line in warnings:
         warn(line)
-    peaks = peak_table(runs, refs, by, n_boot=n_boot, seed=seed, explicit=explicit)
-    summary = pd.DataFrame([{"run": str(r.path), "kind": r.meta["kind"], **_flat(summarize_discharges(r.discharges))}
+    peaks = peak_table(runs, refs, by, n_boot=n_boot, seed=seed, confidence=confidence, explicit=explicit)
+    summary = pd.DataFrame([{"run": str(r.path), "kind": r.meta["kind"],
+                             **_flat(summarize_discharges(r.discharges, confidence))}
                             for r in refs + runs])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     params = {"by": by, "runs": [str(p) for p in run_paths], "references": [str(r.path) for r in refs],
               "explicit_references": [str(p) for p in reference_paths], "n_boot": n_boot, "seed": seed,
-              "confidence": 0.95, "wall_layer_t_d": wall_layer_t_d, "max_peak_spread": MAX_PEAK_SPREAD,
+              "confidence": confidence, "wall_layer_t_d": wall_layer_t_d, "max_peak_spread": MAX_PEAK_SPREAD,
               "arches": [str(p) for p in arch_paths], "beverloo_log": None if beverloo_log is None else str(beverloo_log)}
     atomic_write(out / "summary.csv", summary.to_csv(index=False))
     atomic_write(out / "scan.csv", scan.to_csv(index=False))
@@ -278,7 +282,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
         sections.append(section)
         figures += [f[0] for f in section.figures]
     if arch_paths:
-        sections.append(_arch_section(arch_paths, peaks, out, seed=seed))
+        sections.append(_arch_section(arch_paths, peaks, out, seed=seed, confidence=confidence))
         figures += [f[0] for f in sections[-1].figures]
     for sec in extra_sections:
         sections.append(sec)
@@ -354,7 +358,7 @@ def _beverloo_section(bev, refs, out):
                    figures=[(png, "W against a with the fit; right: W^(2/5) against a.", "beverloo.csv")])
 
 
-def _arch_section(arch_paths, peaks, out, seed=0):
+def _arch_section(arch_paths, peaks, out, seed=0, confidence=0.95):
     """Fig. 5b, the arch-height distributions and the arch zones (outlet / tip) from imaging-rig runs."""
     import pandas as pd
 
@@ -377,7 +381,7 @@ def _arch_section(arch_paths, peaks, out, seed=0):
             plot_arch_distributions(run, p)
             figs.append((p, f"p(h_clog) per obstacle height, {Path(run['path']).name}.",
                          f"{run['path']}/p_hclog_by_height.csv"))
-    zones = [arch_zones(r, seed=seed).assign(run=Path(r["path"]).name,
+    zones = [arch_zones(r, seed=seed, confidence=confidence).assign(run=Path(r["path"]).name,
                                              obstacle_diameter_d=r["geometry"]["obstacle_diameter_d"])
              for r in arch_runs]
     zones = pd.concat([z for z in zones if len(z)], ignore_index=True) if any(len(z) for z in zones) else None

@@ -4,7 +4,7 @@ import glob
 from pathlib import Path
 
 from hopperlab.errors import InputError
-from hopperlab.imaging.hclog import RESULT_KEYS, analyse, read_image, to_gray
+from hopperlab.imaging.hclog import RESULT_KEYS, measure_hclog_stages, read_image, to_gray
 
 __all__ = ["IMAGE_SUFFIXES", "expand_inputs", "measure_files", "error_entry"]
 
@@ -58,7 +58,7 @@ def measure_files(items, calibration, *, debug_dir=None, progress=False, **optio
     progress : bool
         Show progress on stderr (:func:`hopperlab.progress.progress`).
     **options
-        Passed to :func:`hopperlab.imaging.hclog.analyse`.
+        Passed to :func:`hopperlab.imaging.hclog.measure_hclog_stages`.
 
     Returns
     -------
@@ -74,7 +74,7 @@ def measure_files(items, calibration, *, debug_dir=None, progress=False, **optio
             results.append(error_entry(path, problem))
             continue
         try:
-            result, stages = analyse(to_gray(read_image(path)), calibration, **options)
+            result, stages = measure_hclog_stages(to_gray(read_image(path)), calibration, **options)
             result["file"] = path
         except InputError as exc:
             result, stages = error_entry(path, str(exc)), getattr(exc, "stages", None)

@@ -2,6 +2,8 @@
 
 import sys
 
+from hopperlab.imaging.distribution import BIN_WIDTH_D
+
 __all__ = ["register", "run_hclog"]
 
 
@@ -26,14 +28,14 @@ def register(sub):
     h.add_argument("--debug-dir", metavar="DIR", help="write the analysis panels of each image there")
     h.add_argument("--hist-csv", metavar="FILE", help="write the histogram p(h_clog) as CSV")
     h.add_argument("--hist-png", metavar="FILE", help="plot p(h_clog) to a PNG")
-    h.add_argument("--bin-width-d", type=float, default=0.5, help="histogram bin width [d] (default 0.5)")
+    h.add_argument("--bin-width-d", type=float, default=BIN_WIDTH_D, help="histogram bin width [d] (default %(default)s)")
     h.add_argument("--group-by-dir", action="store_true",
                    help="one p(h_clog) per image directory (e.g. one per obstacle height), overlaid in the PNG")
     h.set_defaults(func=_hclog)
 
 
 def run_hclog(inputs, calibration_path, *, threshold=None, invert=False, n_theta=181, rho_step_px=1.0,
-              debug_dir=None, bin_width_d=0.5, group_by_dir=False, progress=False):
+              debug_dir=None, bin_width_d=BIN_WIDTH_D, group_by_dir=False, progress=False):
     """Measure all ``inputs``; return the JSON-ready document (``params``, ``images``, ``histogram``).
 
     With ``group_by_dir`` the images also get a ``group`` (their directory) and the document

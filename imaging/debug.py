@@ -16,7 +16,7 @@ def plot_debug_panels(path, result, stages, calibration, title=""):
     ----------
     path : path-like
     result : dict
-        The per-image result of :func:`hopperlab.imaging.hclog.analyse` (or an error
+        The per-image result of :func:`hopperlab.imaging.hclog.measure_hclog_stages` (or an error
         entry: the panels are then drawn without the ρ marks).
     stages : Stages
         Its intermediate images.

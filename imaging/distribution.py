@@ -8,12 +8,15 @@ import numpy as np
 
 from hopperlab.fileio import atomic_write
 
-__all__ = ["HIST_COLUMNS", "hclog_histogram", "write_histogram_csv", "plot_histogram"]
+__all__ = ["BIN_WIDTH_D", "HIST_COLUMNS", "hclog_histogram", "write_histogram_csv", "plot_histogram"]
+
+#: Default bin width of p(h_clog) [d] (``imaging hclog``, ``rig-hclog``).
+BIN_WIDTH_D = 0.5
 
 HIST_COLUMNS = ["h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"]
 
 
-def hclog_histogram(h_clog_d, bin_width_d=0.5):
+def hclog_histogram(h_clog_d, bin_width_d=BIN_WIDTH_D):
     """Histogram of arch heights normalised to a probability density.
 
     Parameters

@@ -32,7 +32,7 @@ __all__ = [
     "profile_knee",
     "measure_hclog",
     "measure_hclog_mask",
-    "analyse",
+    "measure_hclog_stages",
 ]
 
 RESULT_KEYS = ["file", "h_clog_d", "h_clog_px", "rho_clog_px", "rho_orifice_px", "threshold",
@@ -255,7 +255,8 @@ def profile_knee(rho_px, profile, stop_px):
     return float(k[int(np.argmin(sse))])
 
 
-def analyse(gray, calibration, *, threshold=None, invert=False, n_theta=181, rho_step_px=1.0, binary=None):
+def measure_hclog_stages(gray, calibration, *, threshold=None, invert=False, n_theta=181, rho_step_px=1.0,
+                         binary=None):
     """Run the whole pipeline on a gray image; return (result dict, :class:`Stages`).
 
     ``binary`` (a 0/255 mask) skips the filter and the threshold: the method on a given mask.
@@ -322,7 +323,7 @@ def measure_hclog(image, calibration, **options):
     InputError
         Blank image, calibration outside the image, no packing found.
     """
-    return analyse(to_gray(image), calibration, **options)[0]
+    return measure_hclog_stages(to_gray(image), calibration, **options)[0]
 
 
 def measure_hclog_mask(mask, calibration, **options):
@@ -334,4 +335,4 @@ def measure_hclog_mask(mask, calibration, **options):
     """
     mask = np.asarray(mask)
     binary = np.where(mask != 0, 255, 0).astype(np.uint8)
-    return analyse(binary, calibration, binary=binary, **options)[0]
+    return measure_hclog_stages(binary, calibration, binary=binary, **options)[0]

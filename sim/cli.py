@@ -4,6 +4,7 @@ import json
 import sys
 
 from hopperlab.errors import InputError
+from hopperlab.sim.sweep import DEFAULT_EXECUTOR, EXECUTORS
 
 __all__ = ["register", "cmd_run", "cmd_sweep", "cmd_analyze"]
 
@@ -24,8 +25,8 @@ def register(subparsers):
                                     "skipped, partial ones resumed. Writes DIR/index.csv and merged runs per point.")
     sw.add_argument("sweep", metavar="SWEEP.toml")
     sw.add_argument("--out", required=True, metavar="DIR")
-    sw.add_argument("--executor", choices=("local", "dask", "mpi"), default=None,
-                    help="engine (default: the sweep file's [executor] kind, else local)")
+    sw.add_argument("--executor", choices=EXECUTORS, default=None,
+                    help=f"engine (default: the sweep file's [executor] kind, else {DEFAULT_EXECUTOR})")
     sw.add_argument("--workers", type=int, default=None, help="local processes or LocalCluster workers")
     sw.add_argument("--scheduler", metavar="ADDR", help="address of a running dask scheduler (tcp://host:port)")
     sw.add_argument("--no-progress", action="store_true")
@@ -62,12 +63,8 @@ def cmd_sweep(args):
     if args.wall_time is not None and not args.wall_time > 0:
         raise InputError(f"--wall-time must be a positive number of seconds, got {args.wall_time!r}")
     sweep = load_sweep(args.sweep)
-    defaults = sweep.get("executor") or {}
-    executor = args.executor or defaults.get("kind", "local")
-    workers = args.workers if args.workers is not None else defaults.get("workers")
-    scheduler = args.scheduler or defaults.get("scheduler")
     print(f"hopperlab: sweep: one release height for every point: {sweep['release_height_d']:g} d", file=sys.stderr)
-    index = run_sweep(sweep, args.out, executor=executor, workers=workers, scheduler=scheduler,
+    index = run_sweep(sweep, args.out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
                       progress=not args.no_progress, wall_time_s=args.wall_time)
     done = sum(r["state"] == "complete" for r in index)
     cpu = sum(r.get("cpu_s") or 0.0 for r in index)
@@ -77,9 +74,9 @@ def cmd_sweep(args):
 
 
 def cmd_analyze(args):
-    from hopperlab.analysis.clog_structure import analyze_run
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
 
-    result = analyze_run(args.run, out_dir=args.out)
+    result = analyze_clog_structure(args.run, out_dir=args.out)
     if args.format == "json":
         print(json.dumps(result["summary"], indent=2))
     else:

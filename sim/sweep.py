@@ -55,9 +55,11 @@ from hopperlab.errors import ConfigError, InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, load_toml
 
 __all__ = ["load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor", "run_sweep",
-           "merge_points", "EXECUTORS"]
+           "merge_points", "EXECUTORS", "DEFAULT_EXECUTOR", "executor_options"]
 
 EXECUTORS = ("local", "dask", "mpi")
+#: The executor of a sweep that names none (on the command line or in its ``[executor]``).
+DEFAULT_EXECUTOR = "local"
 #: The protocol key a sweep sets once for all its points (:func:`scan_release_height`).
 RELEASE_KEY = "protocol.release_height_d"
 _TOP_KEYS = {"base", "replicas", "discharges_per_point", "seed", "config", "axes", "points", "executor"}
@@ -328,8 +330,17 @@ def _discard(run_dir):
     run_dir.rename(aside)
 
 
+def executor_options(sweep, executor=None, workers=None, scheduler=None):
+    """The executor a sweep runs on: each argument given (the command line), else the sweep file's
+    ``[executor]`` value, else the default (:data:`DEFAULT_EXECUTOR`, a worker per core)."""
+    file = sweep.get("executor") or {}
+    return {"executor": executor or file.get("kind", DEFAULT_EXECUTOR),
+            "workers": workers if workers is not None else file.get("workers"),
+            "scheduler": scheduler or file.get("scheduler")}
+
+
 @contextmanager
-def open_executor(kind="local", workers=None, scheduler=None, slurm=None):
+def open_executor(kind=DEFAULT_EXECUTOR, workers=None, scheduler=None, slurm=None):
     """A :class:`concurrent.futures.Executor` on an existing engine.
 
     Parameters
@@ -407,8 +418,11 @@ def _write_index(out, tasks, results):
     atomic_write(Path(out) / "index.csv", buf.getvalue())
 
 
-def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, progress=True, wall_time_s=None):
+def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progress=True, wall_time_s=None):
     """Run (or continue) a sweep into ``out``; returns the index as a list of per-replica dicts.
+
+    ``executor``, ``workers``, ``scheduler`` left None take the sweep file's ``[executor]`` values
+    (:func:`executor_options`).
 
     Replicas already complete are not submitted; the others go replica by replica across the
     points (every point's r0, then every point's r1, ...), so a sweep stopped early has every
@@ -443,7 +457,9 @@ def run_sweep(sweep, out, *, executor="local", workers=None, scheduler=None, pro
     _write_index(out, tasks, results)
     if todo:
         t0 = time.monotonic()
-        with open_executor(executor, workers, scheduler, (sweep.get("executor") or {}).get("slurm")) as ex:
+        opts = executor_options(sweep, executor, workers, scheduler)
+        with open_executor(opts["executor"], opts["workers"], opts["scheduler"],
+                           (sweep.get("executor") or {}).get("slurm")) as ex:
             todo.sort(key=lambda t: (t["replica"], t["point"]))
             futures = {ex.submit(run_replica, t, str(out), deadline): t for t in todo}
             from concurrent.futures import as_completed

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 
-from hopperlab.acquisition.analyze import analyze_run, clock_offset
+from hopperlab.acquisition.analyze import reduce_bench_run, clock_offset
 from hopperlab.acquisition.runner import BALANCE_COLUMNS, CLOCK_COLUMNS, HAMMER_COLUMNS
 from hopperlab.analysis.rundir import new_run_meta, read_discharges, write_run_json
 from hopperlab.audio.reader import probe_all
@@ -55,7 +55,7 @@ def build_run(tmp_path, offset_s=0.0):
 
 def test_every_number_of_a_hand_built_run(tmp_path):
     run = build_run(tmp_path)
-    summary = analyze_run(run)
+    summary = reduce_bench_run(run)
     d = read_discharges(run)
     assert list(d["index"]) == [0, 1, 2, 3]
     assert d["start_s"].tolist() == pytest.approx(STRIKES, abs=1e-9)
@@ -76,7 +76,7 @@ def test_clock_offset_is_measured_and_applied(tmp_path):
     infos = probe_all(sorted((run / "audio").glob("*.wav")))
     offsets = clock_offset(infos, np.array(STRIKES), SR)
     assert offsets == pytest.approx([0.025] * 4, abs=0.001)
-    summary = analyze_run(run)
+    summary = reduce_bench_run(run)
     assert summary["clock"]["applied"] and summary["clock"]["offset_s"] == pytest.approx(0.025, abs=0.001)
     d = read_discharges(run)
     assert d["start_s"].tolist() == pytest.approx([t + 0.025 for t in STRIKES], abs=0.001)

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from hopperlab.acquisition.analyze import analyze_run
+from hopperlab.acquisition.analyze import reduce_bench_run
 from hopperlab.acquisition.microphone import segment_paths
 from hopperlab.acquisition.runner import read_rows
 from hopperlab.analysis.rundir import read_discharges, read_run_json
@@ -20,7 +20,7 @@ CONFIG = f"""
 strikes = {N}
 [balance]
 protocol = "and"
-[metadata]
+[geometry]
 outlet_d = 3.2
 obstacle = "rod"
 obstacle_diameter_d = 0.5
@@ -110,7 +110,7 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path):
     assert frames == sorted(frames)
     assert len(segment_paths(run / "audio")) == 3
 
-    summary = analyze_run(run)
+    summary = reduce_bench_run(run)
     d = read_discharges(run)
     assert list(d["index"]) == list(range(N))
     assert summary["n_strikes"] == N

@@ -2,7 +2,7 @@
 
 import pytest
 
-from hopperlab.acquisition.analyze import analyze_run
+from hopperlab.acquisition.analyze import reduce_bench_run
 from hopperlab.acquisition.config import parse_config
 from hopperlab.acquisition.microphone import segment_paths
 from hopperlab.acquisition.runner import read_rows
@@ -19,7 +19,7 @@ def config(strikes, faults=(), protocol="mt-sics", refill=None):
         "run": {"strikes": strikes},
         "refill": refill or {},
         "balance": {"protocol": protocol},
-        "metadata": {"outlet_d": 3.2, "obstacle": "rod", "obstacle_diameter_d": 0.5, "obstacle_height_d": 10.0},
+        "geometry": {"outlet_d": 3.2, "obstacle": "rod", "obstacle_diameter_d": 0.5, "obstacle_height_d": 10.0},
         "simulate": {"seed": 11, "strike_period_s": 0.45, "faults": list(faults)},
     }, "faults.toml")
 
@@ -69,7 +69,7 @@ def test_recoverable_faults_are_retried_logged_and_marked(tmp_path):
     assert "COOLDOWN on strike 5" in log and "BUSY on strike 6" in log and "no ACK" in log
     assert "balance: pre-strike read for strike 1: failed" not in log and "garbage" in log
 
-    summary = analyze_run(run)
+    summary = reduce_bench_run(run)
     d = read_discharges(run).set_index("index")
     assert summary["n_strikes"] == 10
     assert "strike unconfirmed" in d.loc[4, "note"]
@@ -85,7 +85,7 @@ def test_balance_silent_for_good_marks_the_rows_and_the_run_goes_on(tmp_path):
     assert [(r["purpose"], r["status"]) for r in balance] == [
         ("pre-strike", "ok"), ("pre-strike", "failed"), ("pre-strike", "failed"), ("final", "failed")]
     assert all(r["mass_g"] == "" for r in balance[1:])
-    analyze_run(run)
+    reduce_bench_run(run)
     d = read_discharges(run)
     assert d["mass_g"].isna().all() and "end reading failed" in d.loc[0, "note"]
 
@@ -140,7 +140,7 @@ def test_unrecoverable_fault_exits_2_with_one_line(tmp_path, capsys):
 strikes = 4
 [balance]
 protocol = "ohaus"
-[metadata]
+[geometry]
 outlet_d = 3.2
 [simulate]
 strike_period_s = 0.4
@@ -168,7 +168,7 @@ port = "{tmp_path / 'ttyUSB-unplugged'}"
 protocol = "mt-sics"
 [microphone]
 device = "no such sound card"
-[metadata]
+[geometry]
 outlet_d = 3.2
 """)
     assert main(["acquire", "--config", str(cfg), "--out", str(tmp_path / "run"), "-q"]) == 2

@@ -88,14 +88,14 @@ def test_analyze_json_output(sample_run, capsys):
 
 def test_run_virtual_bench_from_python_and_clock_offset(tmp_path):
     """The demo's entry point, with a known audio/serial offset that the clock check must report."""
-    from hopperlab.acquisition.analyze import analyze_run
+    from hopperlab.acquisition.analyze import reduce_bench_run
     from hopperlab.acquisition.virtual_bench import run_virtual_bench
 
     res = run_virtual_bench(str(SAMPLE), tmp_path / "h4", obstacle_height_d=4.0, strikes=8, seed=7,
                             simulate={"clock_offset_s": 0.03, "p_break": 0.5})
     assert read_run_json(res.run_dir)["geometry"]["obstacle_height_d"] == 4.0
     assert len(res.truth) == 8
-    summary = analyze_run(res.run_dir)
+    summary = reduce_bench_run(res.run_dir)
     assert summary["clock"]["offset_s"] == pytest.approx(0.03, abs=0.003)
 
 

@@ -182,11 +182,11 @@ def test_debug_panels_for_a_detected_orifice(tmp_path):
     import cv2
 
     from hopperlab.imaging.debug import plot_debug_panels
-    from hopperlab.imaging.hclog import analyse
+    from hopperlab.imaging.hclog import measure_hclog_stages
 
     view = render_side_view(SYN, 2.0, shape=(360, 480), seed=9, arch="rim")
     no_orifice = calibration_from_dict({"px_per_d": 16, "origin_px": list(SYN.origin_px)})
-    result, stages = analyse(view.image, no_orifice)
+    result, stages = measure_hclog_stages(view.image, no_orifice)
     assert result["rho_orifice_source"] == "knee"
     plot_debug_panels(tmp_path / "p.png", result, stages, no_orifice)
     assert cv2.imread(str(tmp_path / "p.png")).shape[0] > 400

@@ -1,6 +1,7 @@
 """Fig. 5b in the report: a virtual imaging-rig run, reduced, drawn by ``compare --arches``."""
 
 import pandas as pd
+import pytest
 
 
 def test_compare_draws_arch_heights_from_a_rig_run(cli, data_samples, tmp_path):
@@ -18,8 +19,13 @@ def test_compare_draws_arch_heights_from_a_rig_run(cli, data_samples, tmp_path):
     by_height = pd.read_csv(rig / "hclog_by_height.csv")
     assert list(arches["mean_h_clog_d"]) == list(by_height["mean_h_clog_d"])
     assert (arches["obstacle_diameter_d"] == 0.5).all()
+    # Against the virtual rig's truth: rig.toml images three heights four times; every image is measured
+    # within the method's accuracy on the virtual camera (10 px/d, 5 px mean filter: < 0.3 d seen 0.18).
     truth = pd.read_csv(rig / "virtual_truth.csv")
-    assert len(truth) > 0
+    measured = pd.read_csv(rig / "hclog_images.csv").merge(truth, on="file", suffixes=("", "_true"))
+    assert len(truth) == len(measured) == 3 * 4 and measured["error"].isna().all()
+    assert (measured["h_clog_d"] - measured["h_clog_d_true"]).abs().max() < 0.3
+    assert list(arches["mean_h_clog_d"]) == pytest.approx(list(measured.groupby("obstacle_height_d")["h_clog_d"].mean()))
     html = (out / "report.html").read_text()
     assert "Fig. 5b" in html and html.count("data:image/png;base64,") == 6
 

@@ -15,11 +15,22 @@ def bench(*args):
 def test_bench_ratio_and_loop_print_ratios():
     done = bench("ratio", "--grains", 100, "--steps", 200, "--repeats", 1)
     assert done.returncode == 0, done.stderr
-    ratio = float(re.search(r"ratio ([0-9.]+) \(target", done.stdout).group(1))
-    assert ratio > 0
+    m = re.search(r"hopperlab ([0-9.]+) s, lmp binary ([0-9.]+) s, ratio ([0-9.]+) \(target <= 1.05\); "
+                  r"CPU time \(whole deck\) ([0-9.]+) s vs ([0-9.]+) s, ratio ([0-9.]+); "
+                  r"walls \+ integration \('Modify'\) ([0-9]+) %", done.stdout)
+    assert m, done.stdout
+    a, b, ratio, ca, cb, cpu_ratio, modify = map(float, m.groups())
+    # Each ratio is the quotient of the two times it prints (times rounded to 0.01 s, ratios to 0.001).
+    for num, den, q in ((a, b, ratio), (ca, cb, cpu_ratio)):
+        assert den > 0 and (q - 5e-4) * (den - 5e-3) <= num + 5e-3 and num - 5e-3 <= (q + 5e-4) * (den + 5e-3)
+    assert 0 < modify < 100
     done = bench("loop", "--grains", 100, "--steps", 500)
     assert done.returncode == 0, done.stderr
-    assert re.search(r"ratio [0-9.]+ \(target >= 0.95\)", done.stdout)
+    m = re.search(r"in the loop ([0-9.e+]+) atom-steps/s, plain run ([0-9.e+]+) atom-steps/s, ratio ([0-9.]+) "
+                  r"\(target >= 0.95\)", done.stdout)
+    assert m, done.stdout
+    loop, plain, ratio = map(float, m.groups())
+    assert loop > 0 and plain > 0 and abs(ratio - loop / plain) < 0.01 * ratio  # rates printed to 3 digits
 
 
 def test_bench_beverloo_flow_grows_with_the_outlet():

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hopperlab.acquisition.hopper_model import HopperModel, beverloo_rate_g_per_s, mean_duration_s
+from hopperlab.acquisition.virtual_hopper import HopperModel, beverloo_rate_g_per_s, mean_duration_s
 from hopperlab.analysis.geometry import gap
 
 GRAIN = {"diameter_mm": 2.5, "density_kg_m3": 2500.0, "material": "glass"}
