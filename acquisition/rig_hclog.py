@@ -1,7 +1,7 @@
 """An imaging-rig run -> h_clog per image, ⟨h_clog⟩ and p(h_clog) per obstacle height (paper Fig. 5b).
 
 >>> doc = rig_hclog("runs/rig_D0.5")                       # doctest: +SKIP
->>> [(h["obstacle_height_d"], round(h["mean_h_clog_d"], 2)) for h in doc["heights"]]
+>>> [(h["obstacle_height_d"], round(h["mean_h_clog_d"], 2)) for h in doc["heights"]]  # doctest: +SKIP
 [(1.0, 1.41), (2.5, 2.2), (4.5, 0.31)]
 
 The images are measured by :func:`hopperlab.imaging.cli.run_hclog` (the same code as

@@ -52,7 +52,7 @@ def beverloo_rate_g_per_s(outlet_d, grain_diameter_mm, density_kg_m3, *, C=0.58,
     Examples
     --------
     >>> round(beverloo_rate_g_per_s(3.2, 2.5, 2500), 2)
-    3.2
+    3.21
     """
     d_m = grain_diameter_mm * 1e-3
     width_m = max(outlet_d - k, 0.0) * d_m

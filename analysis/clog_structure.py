@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
 from hopperlab.analysis.snapshots import list_snapshots, read_snapshot
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
@@ -29,12 +30,14 @@ from hopperlab.fileio import atomic_write_json
 __all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "analyze_clog_structure", "plot_density_rz",
            "plot_wall_layers"]
 
-_COS30 = math.cos(math.radians(30))
+def _half_angle(geometry):
+    """The cone's half-angle [rad] (a snapshot records it; the paper's hopper otherwise)."""
+    return math.radians(geometry.get("cone_half_angle_deg", CONE_HALF_ANGLE_DEG))
 
 
 def _cone_radius(z, geometry):
     a, big_r = geometry["outlet_d"], geometry["cylinder_radius_d"]
-    return np.minimum(a / 2 + np.asarray(z, float) * math.tan(math.radians(30)), big_r)
+    return np.minimum(a / 2 + np.asarray(z, float) * math.tan(_half_angle(geometry)), big_r)
 
 
 def density_rz(snapshots, r_max_d, z_max_d, bin_d=0.25):
@@ -130,12 +133,12 @@ def wall_layers(snapshots, bin_d=0.02, t_max_d=3.0):
     values = []
     for snap in snapshots:
         geo = snap["geometry"]
-        z_cone = math.sqrt(3.0) * (geo["cylinder_radius_d"] - geo["outlet_d"] / 2)
+        z_cone = (geo["cylinder_radius_d"] - geo["outlet_d"] / 2) / math.tan(_half_angle(geo))
         x = snap["x"]
         z = x[:, 2]
         in_cone = (z > 0) & (z < z_cone)
         r = np.hypot(x[in_cone, 0], x[in_cone, 1])
-        r_wall = (_cone_radius(z[in_cone], geo) - r) * _COS30
+        r_wall = (_cone_radius(z[in_cone], geo) - r) * math.cos(_half_angle(geo))
         values.append(snap["radius"][in_cone] + r_wall)  # furthest edge from the wall: d/2 + r_wall
     t = np.concatenate(values) if values else np.zeros(0)
     t = t[(t >= 0) & (t < t_max_d)]

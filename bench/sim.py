@@ -127,9 +127,9 @@ def bench_ratio(grains, steps, repeats=5):
             modify = _modify_share(log2.read_text())
     a, b = min(results["hopperlab"]), min(results["lmp"])
     ca, cb = min(cpu["hopperlab"]), min(cpu["lmp"])
-    print(f"ratio: {steps} steps, N = {grains}, best of {repeats}: LAMMPS loop time hopperlab {a:.2f} s, "
-          f"lmp binary {b:.2f} s, ratio {a / b:.3f} (target <= 1.05); CPU time (whole deck) "
-          f"{ca:.2f} s vs {cb:.2f} s, ratio {ca / cb:.3f}; walls + integration ('Modify') {100 * modify:.0f} % of the loop")
+    print(f"ratio: {steps} steps, N = {grains}, best of {repeats}: LAMMPS loop time hopperlab {a:.3g} s, "
+          f"lmp binary {b:.3g} s, ratio {a / b:.3f} (target <= 1.05); CPU time (whole deck) "
+          f"{ca:.3g} s vs {cb:.3g} s, ratio {ca / cb:.3f}; walls + integration ('Modify') {100 * modify:.0f} % of the loop")
     return a / b
 
 

@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hopperlab.sim.sweep import load_sweep, run_sweep
+from hopperlab.sim.sweep import DEFAULT_EXECUTOR, load_sweep, run_sweep
 
 BASE = (Path(__file__).resolve().parent.parent / "data_samples" / "twin" / "tiny.toml").read_text()
 
@@ -42,7 +42,7 @@ def measure(workers, executor):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--executor", choices=("local", "dask"), default="local")
+    ap.add_argument("--executor", choices=("local", "dask"), default=DEFAULT_EXECUTOR)
     args = ap.parse_args()
     results = [measure(w, args.executor) for w in (1, 2)]
     for r in results:

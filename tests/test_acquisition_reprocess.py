@@ -1,5 +1,5 @@
 """`hopperlab analyze` with other detection settings, and over a directory of runs, on the hand-built
-run of test_acquisition_analyze (synthetic audio whose flows are known)."""
+run of helpers.build_run (synthetic audio whose flows are known)."""
 
 import hashlib
 import json
@@ -8,7 +8,8 @@ import shutil
 import pytest
 
 from hopperlab.analysis.rundir import load_run, read_discharges
-from test_acquisition_analyze import build_run
+
+from helpers import build_run
 
 
 def _hashes(run):

@@ -136,3 +136,19 @@ def test_report_prints_on_a4_with_every_column(wide_report, tmp_path):
     boxes = {tuple(round(float(v)) for v in m) for m in
              re.findall(rb"/MediaBox\s*\[\s*0 0 ([\d.]+) ([\d.]+)\s*\]", data)}
     assert boxes == {(595, 842)}  # every page A4 portrait (210 x 297 mm in points)
+
+
+def test_confidence_is_a_parameter_of_compare(report, data_samples, tmp_path):
+    """The level echoed in scan.json is the one used: a 50 % interval lies inside the 95 % one."""
+    import json
+
+    out95, result95 = report
+    scan = data_samples / "scan"
+    result50 = compare_runs(sorted(p for p in scan.iterdir() if p.is_dir()), [scan / "reference"],
+                            "obstacle_height_d", tmp_path, n_boot=50, confidence=0.5)
+    assert json.loads((tmp_path / "scan.json").read_text())["params"]["confidence"] == 0.5
+    assert json.loads((out95 / "scan.json").read_text())["params"]["confidence"] == 0.95
+    a, b = result50["scan"].set_index("run"), result95["scan"].set_index("run")
+    assert list(a.index) == list(b.index)
+    assert (a["m_norm"] == b["m_norm"]).all()  # the estimate does not depend on the level
+    assert (a["m_norm_low"] > b["m_norm_low"]).all() and (a["m_norm_high"] < b["m_norm_high"]).all()

@@ -1,11 +1,7 @@
-import doctest
 import json
 
 import pytest
 
-import hopperlab.analysis.geometry
-import hopperlab.analysis.scan
-import hopperlab.analysis.stats
 from hopperlab.analysis.rundir import (
     DischargeWriter,
     load_run,
@@ -20,11 +16,6 @@ from hopperlab.errors import InputError
 GEOM = {"outlet_d": 3.0, "obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": 2.5}
 GRAIN = {"diameter_mm": 1.0, "density_kg_m3": 2500.0, "material": "glass"}
 HEADER = "index,start_s,duration_s,mass_g,grains,clogged,source\n"
-
-
-@pytest.mark.parametrize("module", [hopperlab.analysis.geometry, hopperlab.analysis.stats, hopperlab.analysis.scan])
-def test_doctests(module):
-    assert doctest.testmod(module).failed == 0
 
 
 def make_run(tmp_path, rows):

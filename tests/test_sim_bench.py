@@ -15,14 +15,14 @@ def bench(*args):
 def test_bench_ratio_and_loop_print_ratios():
     done = bench("ratio", "--grains", 100, "--steps", 200, "--repeats", 1)
     assert done.returncode == 0, done.stderr
-    m = re.search(r"hopperlab ([0-9.]+) s, lmp binary ([0-9.]+) s, ratio ([0-9.]+) \(target <= 1.05\); "
-                  r"CPU time \(whole deck\) ([0-9.]+) s vs ([0-9.]+) s, ratio ([0-9.]+); "
+    m = re.search(r"hopperlab ([0-9.e+-]+) s, lmp binary ([0-9.e+-]+) s, ratio ([0-9.]+) \(target <= 1.05\); "
+                  r"CPU time \(whole deck\) ([0-9.e+-]+) s vs ([0-9.e+-]+) s, ratio ([0-9.]+); "
                   r"walls \+ integration \('Modify'\) ([0-9]+) %", done.stdout)
     assert m, done.stdout
     a, b, ratio, ca, cb, cpu_ratio, modify = map(float, m.groups())
-    # Each ratio is the quotient of the two times it prints (times rounded to 0.01 s, ratios to 0.001).
+    # Each ratio is the quotient of the two times it prints (times to 3 digits, ratios to 0.001).
     for num, den, q in ((a, b, ratio), (ca, cb, cpu_ratio)):
-        assert den > 0 and (q - 5e-4) * (den - 5e-3) <= num + 5e-3 and num - 5e-3 <= (q + 5e-4) * (den + 5e-3)
+        assert num > 0 and den > 0 and abs(q - num / den) <= 0.01 * q + 5e-4
     assert 0 < modify < 100
     done = bench("loop", "--grains", 100, "--steps", 500)
     assert done.returncode == 0, done.stderr

@@ -16,8 +16,7 @@ import numpy as np
 
 from hopperlab.analysis.rundir import load_run, read_discharges
 
-from test_sim_analyze import check_snapshots_carry_the_weight
-from test_sim_run import SMALL_TOML
+from helpers import SMALL_TOML, check_snapshots_carry_the_weight
 
 MPIEXEC = Path(sys.executable).with_name("mpiexec")  # MPICH's, from the mpich wheel of lammps[mpi]
 

@@ -18,28 +18,9 @@ from hopperlab.sim.deck import Z_EXIT, wall_radius
 from hopperlab.sim.hopper import HopperSim
 from hopperlab.sim.run import CUT_NOTE, STARTUP_NOTE, TIMEOUT_NOTE, run_sim
 
+from helpers import SMALL_TOML
+
 SOFT = {"kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_n_per_s": 1.13e5, "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5}
-
-SMALL_TOML = """\
-[geometry]
-outlet_d = 2.5
-cylinder_radius_d = 3.0
-
-[grain]
-count = 250
-
-[contacts]
-kn_N_m = 1400.0
-kt_N_m = 1800.0
-gamma_n_per_s = 1.13e5
-gamma_t_per_s = 5.65e4
-timestep_s = 1.2e-5
-
-[protocol]
-discharges = {discharges}
-settle_tau = 1.0
-"""
-
 
 def small_cfg(discharges=4, **geometry):
     geo = {"outlet_d": 2.5, "cylinder_radius_d": 3.0, **geometry}

@@ -1,0 +1,114 @@
+"""Helpers shared by several test modules (not a test module: test files do not import each other).
+
+- :func:`build_run`: a hand-built bench run directory whose every answer is known (the
+  ``analyze`` tests and the re-processing tests).
+- :data:`SMALL_TOML`: the smallest twin config that clogs and releases in seconds.
+- :func:`check_snapshots_carry_the_weight`: the force balance of a twin run's clog snapshots
+  (one rank and two MPI ranks must both pass it).
+"""
+
+import numpy as np
+
+from hopperlab.acquisition.runner import BALANCE_COLUMNS, CLOCK_COLUMNS, HAMMER_COLUMNS
+from hopperlab.analysis.rundir import new_run_meta, write_run_json
+from hopperlab.analysis.snapshots import list_snapshots, read_snapshot
+from hopperlab.audio.synth import Scene
+from hopperlab.fileio import AppendCSV
+
+SR = 16000
+STRIKES = [1.0, 3.0, 5.0, 7.0]  # audio time; session 1 starts at 6 s
+FLOWS = [(1.0, 1.5), (3.0, 3.8), (5.0, 6.0), (7.0, 7.6)]
+
+
+def host_of(audio_t):
+    return 100.0 + audio_t if audio_t < 6.0 else 200.0 + (audio_t - 6.0)
+
+
+def build_run(tmp_path, offset_s=0.0):
+    import soundfile as sf
+
+    run = tmp_path / "run"
+    (run / "audio").mkdir(parents=True)
+    scene = Scene([(a + offset_s, b + offset_s) for a, b in FLOWS], [t + offset_s for t in STRIKES], SR, seed=3,
+                  duration_s=9.0, ring_decay_s=0.01)
+    sf.write(str(run / "audio" / "audio_0000.wav"), scene.render(0, 6 * SR), SR, subtype="PCM_16")
+    sf.write(str(run / "audio" / "audio_0001.wav"), scene.render(6 * SR, 9 * SR), SR, subtype="PCM_16")
+    meta = new_run_meta("bench", {"outlet_d": 3.2, "obstacle": "none"},
+                        {"diameter_mm": 2.5, "density_kg_m3": 2500, "material": "glass"},
+                        bench={"grain_mass_g": 0.02}, strikes_planned=4, status="complete", sessions=2,
+                        audio_sessions=[{"session": 0, "first_frame": 0}, {"session": 1, "first_frame": 6 * SR}])
+    write_run_json(run, meta)
+    with AppendCSV(run / "clock.csv", CLOCK_COLUMNS) as clock:
+        for t in (0.5 * i for i in range(18)):
+            clock.write({"host_time_s": host_of(t), "stream_time_s": t, "frame": int(t * SR),
+                         "session": int(t >= 6.0)})
+    with AppendCSV(run / "hammer.csv", HAMMER_COLUMNS) as hammer:
+        for k, t in enumerate(STRIKES):
+            hammer.write({"strike": k, "seq": k + 1, "host_time_s": host_of(t), "audio_time_s": t, "pulse_ms": 40,
+                          "status": "ok", "session": int(t >= 6.0)})
+    readings = [  # (strike, purpose, mass, session)
+        (0, "pre-strike", 10.00, 0), (1, "pre-strike", 10.48, 0), (2, "pre-strike", 11.12, 0),
+        (2, "refill", 0.05, 0), (3, "pre-strike", 0.90, 0), (3, "resume", 1.00, 1), (4, "final", 1.55, 1)]
+    with AppendCSV(run / "balance.csv", BALANCE_COLUMNS) as balance:
+        for k, purpose, mass, session in readings:
+            balance.write({"strike": k, "purpose": purpose, "mass_g": mass, "stable": True, "status": "ok",
+                           "session": session, "host_time_s": 0.0})
+    return run
+
+
+
+SMALL_TOML = """\
+[geometry]
+outlet_d = 2.5
+cylinder_radius_d = 3.0
+
+[grain]
+count = 250
+
+[contacts]
+kn_N_m = 1400.0
+kt_N_m = 1800.0
+gamma_n_per_s = 1.13e5
+gamma_t_per_s = 5.65e4
+timestep_s = 1.2e-5
+
+[protocol]
+discharges = {discharges}
+settle_tau = 1.0
+"""
+
+
+def check_snapshots_carry_the_weight(run_dir, discharges, grains=250):
+    """Every clog snapshot of ``run_dir`` holds all grains once, and its forces balance gravity."""
+    files = list_snapshots(run_dir)
+    assert [f.name for f in files] == [f"clog_{i:05d}.npz" for i in range(discharges + 1)]
+    ratios, residuals = [], []
+    for f in files:
+        s = read_snapshot(f)
+        assert len(s["id"]) == grains and sorted(s["id"]) == list(range(1, grains + 1))
+        pairs = {tuple(sorted(p)) for p in s["pair_id"].tolist()}
+        assert len(pairs) == len(s["pair_id"])  # each contact once
+        mass = (2 * s["radius"]) ** 3
+        # A clog is (nearly) static: the walls carry the weight of all grains.
+        ratios.append(s["wall_f"][:, 2].sum() / mass.sum())
+        # Per grain: contact forces (pair, action = -reaction; walls) + gravity ~ 0 for grains at rest.
+        row = {int(i): k for k, i in enumerate(s["id"])}
+        force = np.zeros((len(mass), 3))
+        force[:, 2] -= mass
+        for (i, j), fn, ft in zip(s["pair_id"], s["pair_fn"], s["pair_ft"]):
+            force[row[int(i)]] += fn + ft
+            force[row[int(j)]] -= fn + ft
+        for i, fw in zip(s["wall_id"], s["wall_f"]):
+            force[row[int(i)]] += fw
+        still = np.linalg.norm(s["v"], axis=1) < 0.02
+        residuals.append(np.median(np.linalg.norm(force[still], axis=1)))
+        # Nothing falls through the outlet at a clog: a grain below its plane rests in the arch, on the rim.
+        below = s["x"][:, 2] < 0
+        assert np.all(s["x"][below, 2] > -0.3) and np.all(np.linalg.norm(s["v"][below], axis=1) < 0.02)
+    # The start-up clog (snapshot 0) is caught just after the floor opened, the bed still ringing
+    # on its rebound (the walls no longer stick): a looser bound there.
+    assert 0.85 < ratios[0] < 1.1 and all(0.9 < r < 1.05 for r in ratios[1:]), ratios
+    assert min(abs(r - 1) for r in ratios) < 0.02, ratios
+    # Net force on a still grain: a fraction of its weight (the bed still rings a little); with the
+    # tangential forces of the wrong sign it would be ~1.3 weights.
+    assert max(residuals) < 0.25, residuals  # in units of one grain weight

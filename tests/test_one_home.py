@@ -1,0 +1,88 @@
+"""Each geometry fact and default has one definition (issue 16): the source is searched for copies,
+and every config's parsed defaults are compared with the one definition's."""
+
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+from hopperlab.acquisition.config import parse_config
+from hopperlab.acquisition.rigconfig import rig_config_from_dict
+from hopperlab.acquisition.virtual.rig import VIRTUAL_CALIBRATION
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, OBSTACLES, Geometry, Grain
+from hopperlab.imaging.calibration import Calibration
+from hopperlab.imaging.distribution import BIN_WIDTH_D
+from hopperlab.sim import sweep
+from hopperlab.sim.config import DEFAULTS, validate_config
+from hopperlab.sim.deck import SQRT3
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# fact -> (pattern of a copy, the one file allowed to hold it); the home's value is checked by import below
+COPIES = {
+    "cone half-angle 30": (r"cone_half_angle_deg\W{1,8}30\b|radians\(30\)|\bcos30\b|\btan30\b", "analysis/geometry.py"),
+    "obstacle choices": (r"\(\s*\"none\",\s*\"(rod|sphere)\"", "analysis/geometry.py"),
+    "obstacle height check": (r"obstacle_height_d\"?\]?\s*(<=|>=|<|>)\s*0\b", "analysis/geometry.py"),
+    "grain defaults": (r"(density_kg_m3|diameter_mm)\"?\s*[:=,]\s*(2500|2\.5)\b", "analysis/geometry.py"),
+    "bin width": (r"bin.width.d.{0,40}\b0\.5\b", "imaging/distribution.py"),
+    "executor default": (r"(default|kind)\s*=\s*\"local\"|get\(\"kind\",\s*\"local\"\)", "sim/sweep.py"),
+}
+
+
+def _code_lines():
+    """(file, line) of every package and benchmark line of code (docstrings and comments included:
+    a default written in prose is a copy too, except in a TOML example)."""
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.split("/")[0] in ("tests", "data_samples", ".venv") or rel.startswith("."):
+            continue
+        for line in path.read_text(encoding="utf-8").splitlines():
+            yield rel, line
+
+
+@pytest.mark.parametrize("fact", sorted(COPIES))
+def test_no_copy_of_the_fact_outside_its_home(fact):
+    pattern, home = COPIES[fact]
+    found = [(rel, line.strip()) for rel, line in _code_lines() if rel != home and re.search(pattern, line)]
+    # a TOML example in a docstring (rig.toml's) is the layout, not a default
+    found = [(rel, line) for rel, line in found if not re.fullmatch(r"\w+ = [0-9.]+(\s+#.*)?", line)]
+    assert found == []
+
+
+def test_every_config_takes_the_one_definitions_defaults():
+    bench = parse_config({"run": {"strikes": 1}, "balance": {"protocol": "and"}, "geometry": {"outlet_d": 3.2}})
+    assert bench.hopper == Geometry(3.2) and bench.geometry["cone_half_angle_deg"] == CONE_HALF_ANGLE_DEG
+    assert bench.grains == Grain() and bench.grain_mass_g == Grain().mass_g
+    rig = rig_config_from_dict({"run": {"heights_d": [1.0], "images_per_height": 1},
+                                "geometry": {"outlet_d": 5, "obstacle_diameter_d": 0.5},
+                                "grain": {"diameter_mm": 2.5}, "stage": {"zero_um": 1000}})
+    assert rig.geometry == Geometry(5.0, "rod", 0.5).as_dict()
+    assert rig.grain == {k: v for k, v in Grain().as_dict().items() if k != "polydispersity"}
+    twin = validate_config({})
+    assert {k: twin["grains"][k] for k in Grain().as_dict()} == Grain().as_dict()
+    assert DEFAULTS["grains"]["density_kg_m3"] == Grain.density_kg_m3
+    assert Calibration(1.0, (0, 0), (-1, 1)).cone_half_angle_deg == CONE_HALF_ANGLE_DEG
+    assert VIRTUAL_CALIBRATION["cone_half_angle_deg"] == CONE_HALF_ANGLE_DEG
+    assert SQRT3 == pytest.approx(1 / math.tan(math.radians(CONE_HALF_ANGLE_DEG))) == pytest.approx(math.sqrt(3))
+    assert sweep.executor_options({})["executor"] == sweep.DEFAULT_EXECUTOR in sweep.EXECUTORS
+    assert sweep.executor_options({"executor": {"kind": "dask", "workers": 3}}, workers=2) == \
+        {"executor": "dask", "workers": 2, "scheduler": None}
+    assert BIN_WIDTH_D == 0.5 and set(OBSTACLES) == {"none", "rod", "sphere"}
+
+
+def test_the_three_obstacle_height_checks_are_one():
+    """A non-positive or non-finite height is refused with the same words by bench, twin and run.json."""
+    from hopperlab.analysis.rundir import new_run_meta
+    from hopperlab.errors import ConfigError, InputError
+
+    geo = {"outlet_d": 3.0, "obstacle": "sphere", "obstacle_diameter_d": 1.0}
+    for bad in (0.0, -1.0, math.inf):
+        words = "geometry.obstacle_height_d must be"
+        with pytest.raises(ConfigError, match=words):
+            parse_config({"run": {"strikes": 1}, "balance": {"protocol": "and"},
+                          "geometry": {**geo, "obstacle_height_d": bad}})
+        with pytest.raises(ConfigError, match=words):
+            validate_config({"geometry": {**geo, "obstacle_height_d": bad}})
+        with pytest.raises(InputError, match=words):
+            new_run_meta("sim", {**geo, "obstacle_height_d": bad}, {})
