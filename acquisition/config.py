@@ -97,7 +97,10 @@ class Fault:
 
 @dataclass(frozen=True)
 class BenchConfig:
-    """A validated ``bench.toml``. Sections are plain dicts of checked values."""
+    """A validated ``bench.toml``. Sections are plain dicts of checked values; the hopper and the
+    grain are the shared types (``hopper``: :class:`~hopperlab.analysis.geometry.Geometry`,
+    ``grains``: :class:`~hopperlab.analysis.geometry.Grain`), and ``geometry`` / ``grain`` their
+    ``run.json`` objects."""
 
     run: dict
     hammer: dict
