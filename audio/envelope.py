@@ -27,7 +27,7 @@ import numpy as np
 
 from hopperlab.errors import InputError
 
-__all__ = ["EnvelopeStream", "smooth_db", "otsu_threshold", "estimate_levels", "SILENCE_DB"]
+__all__ = ["EnvelopeStream", "smooth_db", "estimate_levels", "SILENCE_DB"]
 
 SILENCE_DB = -200.0  # dB value given to digital silence (envelope exactly 0)
 
@@ -213,28 +213,6 @@ def _quantile(counts, q):
     i = int(np.searchsorted(c, target))
     before = c[i - 1] if i else 0.0
     return i + (target - before) / max(counts[i], 1)
-
-
-def otsu_threshold(values, bin_db=0.1):
-    """Otsu's threshold of a 1-D sample (maximum between-class variance of its histogram).
-
-    Parameters
-    ----------
-    values : array_like
-        Finite values (here envelope levels [dB]).
-    bin_db : float
-        Histogram bin width.
-
-    Returns
-    -------
-    float
-        The split value; values >= it form the upper class.
-    """
-    v = np.asarray(values, np.float64)
-    counts, lo = _histogram(v, bin_db)
-    if len(counts) < 3:
-        return float(v.max())
-    return lo + _otsu_index(counts) * bin_db
 
 
 def estimate_levels(db, *, on_margin_db=10.0, off_margin_db=4.0, min_contrast_db=8.0, bin_db=0.1):
