@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parent.parent / "bench" / "sim.py"
 
 
@@ -59,7 +61,7 @@ def test_bench_walls_prints_each_deck_against_the_straightforward_one():
     assert [r[0] for r in rows] == ["straightforward (granular pair, region walls)", "classic pair, region walls",
                                     "twin (classic pair, analytic cylinder)"]
     base = float(rows[0][1])
-    for _, rate, ratio in rows:
-        assert abs(float(ratio) - float(rate) / base) < 0.01
+    for _, rate, ratio in rows:  # rates are printed to 3 significant figures, ratios to 0.01
+        assert float(ratio) == pytest.approx(float(rate) / base, rel=0.01, abs=0.01)
     shares = dict((k, float(v)) for k, v in re.findall(r"(Pair|Neigh|Comm|Output|Modify|Other) ([0-9.]+) %", done.stdout))
     assert set(shares) >= {"Pair", "Neigh", "Modify"} and abs(sum(shares.values()) - 100) < 1.5
