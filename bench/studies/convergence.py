@@ -22,7 +22,8 @@ from hopperlab.analysis.stats import exponential_mean, usable_discharges
 
 PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
-         ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref")]
+         ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref"),
+         ("the physics: sphere h = 3.2 d against the reference, soft", "soft_sphere", "soft_ref")]
 
 
 def arm_table(*outs):
