@@ -98,7 +98,7 @@ def test_cli_bad_config_is_one_line_exit_2(tmp_path, capsys):
 def test_readme_config_example_is_valid(tmp_path):
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    text = (Path(__file__).resolve().parent.parent / "docs" / "twin.md").read_text(encoding="utf-8")
     section = text.split("## The LAMMPS twin", 1)[1]
     block = section.split("```toml\n", 1)[1].split("```", 1)[0]
     cfg = load_twin_config(write(tmp_path, block))

@@ -113,7 +113,7 @@ def test_dry_run_of_the_shipped_campaign(data_samples, hopperlab, tmp_path):
     assert plan["executor"]["jobs"] == 64 and plan["executor"]["slots"] == 64
     assert "#SBATCH -t 24:00:00" in plan["executor"]["job_script"] and "--mem=2G" in plan["executor"]["job_script"]
     assert "15800 discharges" in stdout and "5,688 CPU-hours" in stdout and "90 h (3.8 days) on 64 slots" in stdout
-    readme = (data_samples.parent / "README.md").read_text()
+    readme = (data_samples.parent / "docs" / "cluster.md").read_text()
     shown = stdout.replace(str(data_samples / "twin"), "data_samples/twin")
     assert all(line in readme for line in shown.splitlines() if "python" not in line)  # the captured plan is current
     tasks = expand_sweep(load_sweep(data_samples / "twin" / "paper_campaign.toml"))
