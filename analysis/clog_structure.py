@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, wall_radius
 from hopperlab.analysis.snapshots import list_snapshots, read_snapshot
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
@@ -36,8 +36,7 @@ def _half_angle(geometry):
 
 
 def _cone_radius(z, geometry):
-    a, big_r = geometry["outlet_d"], geometry["cylinder_radius_d"]
-    return np.minimum(a / 2 + np.asarray(z, float) * math.tan(_half_angle(geometry)), big_r)
+    return wall_radius(z, geometry["outlet_d"], geometry["cylinder_radius_d"], math.degrees(_half_angle(geometry)))
 
 
 def density_rz(snapshots, r_max_d, z_max_d, bin_d=0.25):

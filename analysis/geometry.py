@@ -33,6 +33,7 @@ from hopperlab.errors import ConfigError
 
 __all__ = [
     "CONE_HALF_ANGLE_DEG",
+    "wall_radius",
     "OBSTACLES",
     "GEOMETRY_KEYS",
     "GRAIN_KEYS",
@@ -377,3 +378,9 @@ def h_model_tangent(diameter_d, outlet_d, t_d, theta_deg=60.0, *, reference="cen
     th = math.radians(theta_deg)
     h_c = (diameter_d / 2.0 + 1.0 + t_d) / math.cos(th) - (outlet_d / 2.0) * math.tan(th)
     return h_c if reference == "centre" else h_c - diameter_d / 2.0
+
+
+def wall_radius(z, outlet_d, radius_d, half_angle_deg=CONE_HALF_ANGLE_DEG):
+    """Radius of the hopper's inner wall at height ``z`` [d]: the cone (half-angle
+    ``half_angle_deg``) from the outlet's a/2 at z = 0, capped by the cylinder's radius."""
+    return np.minimum(outlet_d / 2 + np.asarray(z, dtype=float) * math.tan(math.radians(half_angle_deg)), radius_d)

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, wall_radius
 
 __all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "PAIR_STYLES", "hopper_geometry",
            "wall_radius", "initial_positions", "contact_model", "pair_commands", "wall_fixes", "deck_commands", "floor_command"]
@@ -24,11 +24,6 @@ SQRT3 = 1.0 / math.tan(math.radians(CONE_HALF_ANGLE_DEG))
 #: rank holds a column through the whole bed (balanced; the tall box would otherwise be cut in z,
 #: leaving the top ranks with the empty head space).
 DECOMPOSITION = "processors * * 1"
-
-
-def wall_radius(z, outlet_d, radius_d):
-    """Radius of the hopper's inner wall at height ``z`` [d] (cone below z_cone, cylinder above)."""
-    return np.minimum(outlet_d / 2 + np.asarray(z, dtype=float) / SQRT3, radius_d)
 
 
 def hopper_geometry(cfg):
