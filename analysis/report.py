@@ -28,9 +28,9 @@ td,th{border:1px solid #ddd;padding:2px 6px;text-align:right}th{background:#f4f4
 details{margin:.3em 0}pre{font-size:.75em;background:#f8f8f8;padding:.5em;overflow:auto}
 @page{size:A4;margin:12mm}
 @media print{
-body{max-width:none;margin:0;padding:0;font-size:10pt}
+body{max-width:none;margin:0;padding:0;font-size:10pt;overflow-wrap:anywhere}
 table{display:table;max-width:100%;font-size:6.5pt}
-td,th{padding:1px 2px}td{overflow-wrap:break-word}
+td,th{padding:1px 2px}td{overflow-wrap:anywhere}
 th{width:1px;overflow-wrap:anywhere}
 pre{white-space:pre-wrap;overflow-wrap:anywhere;overflow:visible}
 h2,h3{break-after:avoid}figure,tr{break-inside:avoid}figure img{max-height:230mm}
