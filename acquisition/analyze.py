@@ -36,6 +36,11 @@ _TRANSIENT_SEARCH_S = 0.25  # look for a strike's ring this far around its seria
 _CUT_TOL_S = 0.02  # a flow ending this close to the end of its session's recording was cut there
 _MIN_TRANSIENTS = 3  # strike rings needed before the measured clock offset is applied
 _APPLY_OFFSET_S = 0.002  # offsets below this are left alone
+#: A strike the audio heard no flow after, with the balance gaining more than this many of its
+#: resolution steps, was a discharge too short for the audio to resolve (a few granular windows,
+#: partly under the ring): its mass counts and its τ is left blank, rather than a failed release
+#: (τ = 0) whose grains would drop out of ⟨m⟩.
+UNHEARD_FLOW_STEPS = 5
 #: By default a flow attaches to a strike up to this share of the shortest strike spacing after it.
 ATTACH_SPACING = 0.7
 
@@ -164,6 +169,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     dict
         ``discharges`` (list of row dicts), ``clock`` (offset statistics), counts, ``params``.
     """
+    from hopperlab.acquisition.config import BALANCE_RESOLUTION_G
     from hopperlab.acquisition.microphone import segment_paths
     from hopperlab.analysis.rundir import read_run_json, write_discharges
     from hopperlab.audio import detect_avalanches
@@ -217,6 +223,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     unattributed = sum(e.get("strike_index") is None for e in result.events)
 
     grain_mass = meta.get("bench", {}).get("grain_mass_g")
+    resolution_g = float(meta.get("config", {}).get("balance", {}).get("resolution_g") or BALANCE_RESOLUTION_G)
     by_strike = _balance_by_strike(balance)
     n_planned = int(meta.get("strikes_planned", strikes[-1] + 1))
     rows = []
@@ -251,6 +258,11 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
                 notes.append(note)
         if mass < 0:
             notes.append("negative increment (balance noise); grains set to 0")
+        if duration == 0 and not excluded and mass > UNHEARD_FLOW_STEPS * resolution_g:
+            duration = math.nan
+            notes[notes.index("no flow after strike")] = (
+                f"the balance gained {mass:.3g} g but the audio heard no flow: a discharge shorter than the "
+                "audio resolves, τ left blank")
         rows.append({"index": k, "start_s": float(t), "duration_s": float(duration),
                      "mass_g": round(mass, 6) if math.isfinite(mass) else math.nan,
                      "grains": max(mass, 0.0) / grain_mass if grain_mass and math.isfinite(mass) else math.nan,
@@ -263,6 +275,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         "n_flows": sum(r["duration_s"] > 0 and not r["excluded"] for r in rows),
         "n_censored": sum((not r["clogged"]) and r["duration_s"] > 0 and not r["excluded"] for r in rows),
         "n_no_flow": sum(r["duration_s"] == 0 for r in rows),
+        "n_unheard_flows": sum(math.isnan(r["duration_s"]) and not r["excluded"] for r in rows),
         "n_unattributed_events": unattributed,
         "sample_rate": sr, "audio_duration_s": total_s, "clock": clock,
         "audio_quality": result.quality, "n_noise_segments": len(result.noise),
@@ -369,14 +382,16 @@ def format_report(summary):
     from hopperlab.analysis.stats import exponential_mean
 
     c = summary["clock"]
-    flows = [r for r in summary["discharges"] if not r["excluded"] and r["duration_s"] > 0]
+    discharged = [r for r in summary["discharges"] if not r["excluded"] and not r["duration_s"] == 0]
+    flows = [r for r in discharged if r["duration_s"] > 0]
     tau = exponential_mean([r["duration_s"] for r in flows], [r["clogged"] for r in flows])
-    with_mass = [r for r in flows if math.isfinite(r["mass_g"])]
+    with_mass = [r for r in discharged if math.isfinite(r["mass_g"])]
     mass = exponential_mean([r["mass_g"] for r in with_mass], [r["clogged"] for r in with_mass])
     fmt = lambda e, unit: "n/a" if e.value is None else f"{e.value:.3f} {unit} [{e.ci_low:.3f}, {e.ci_high:.3f}]"  # noqa: E731
     lines = [
         f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; flows: {summary['n_flows']} "
         f"({summary['n_censored']} censored), no flow: {summary['n_no_flow']}, "
+        f"too short to hear (mass only): {summary.get('n_unheard_flows', 0)}, "
         f"unattributed audio events: {summary['n_unattributed_events']}",
         f"<tau> = {fmt(tau, 's')}; <m> = {fmt(mass, 'g')} (censored exponential means, 95% CI)",
     ]

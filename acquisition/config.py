@@ -56,6 +56,7 @@ from hopperlab.errors import ConfigError
 from hopperlab import fileio
 
 __all__ = [
+    "BALANCE_RESOLUTION_G",
     "BALANCE_PROTOCOLS",
     "FAULT_KINDS",
     "BenchConfig",
@@ -67,6 +68,8 @@ __all__ = [
 ]
 
 BALANCE_PROTOCOLS = ("mt-sics", "and", "ohaus")
+#: The readability of the balance [g] when the config does not give ``[balance] resolution_g``.
+BALANCE_RESOLUTION_G = 0.01
 # Faults the virtual bench can inject: device -> kinds.
 FAULT_KINDS = {
     "balance": ("silence", "garbage", "unstable", "error", "overload", "vanish"),
@@ -288,7 +291,7 @@ def parse_config(raw, source="bench.toml"):
         "stopbits": s.number("stopbits", None, positive=True),
         "read_lead_s": s.number("read_lead_s", 3.0, minimum=0),
         "stable_timeout_s": s.number("stable_timeout_s", 2.0, positive=True),
-        "resolution_g": s.number("resolution_g", 0.01, positive=True),
+        "resolution_g": s.number("resolution_g", BALANCE_RESOLUTION_G, positive=True),
     }
     if balance["bytesize"] not in (None, 5, 6, 7, 8):
         s.fail("bytesize", f"must be 5, 6, 7 or 8, got {balance['bytesize']}")

@@ -24,12 +24,13 @@ def host_of(audio_t):
     return 100.0 + audio_t if audio_t < 6.0 else 200.0 + (audio_t - 6.0)
 
 
-def build_run(tmp_path, offset_s=0.0):
+def build_run(tmp_path, offset_s=0.0, flows=FLOWS, masses=(10.00, 10.48, 11.12)):
+    """``flows``: the audible flows (audio time); ``masses``: the pre-strike readings of strikes 0-2 [g]."""
     import soundfile as sf
 
     run = tmp_path / "run"
     (run / "audio").mkdir(parents=True)
-    scene = Scene([(a + offset_s, b + offset_s) for a, b in FLOWS], [t + offset_s for t in STRIKES], SR, seed=3,
+    scene = Scene([(a + offset_s, b + offset_s) for a, b in flows], [t + offset_s for t in STRIKES], SR, seed=3,
                   duration_s=9.0, ring_decay_s=0.01)
     sf.write(str(run / "audio" / "audio_0000.wav"), scene.render(0, 6 * SR), SR, subtype="PCM_16")
     sf.write(str(run / "audio" / "audio_0001.wav"), scene.render(6 * SR, 9 * SR), SR, subtype="PCM_16")
@@ -47,7 +48,7 @@ def build_run(tmp_path, offset_s=0.0):
             hammer.write({"strike": k, "seq": k + 1, "host_time_s": host_of(t), "audio_time_s": t, "pulse_ms": 40,
                           "status": "ok", "session": int(t >= 6.0)})
     readings = [  # (strike, purpose, mass, session)
-        (0, "pre-strike", 10.00, 0), (1, "pre-strike", 10.48, 0), (2, "pre-strike", 11.12, 0),
+        (0, "pre-strike", masses[0], 0), (1, "pre-strike", masses[1], 0), (2, "pre-strike", masses[2], 0),
         (2, "refill", 0.05, 0), (3, "pre-strike", 0.90, 0), (3, "resume", 1.00, 1), (4, "final", 1.55, 1)]
     with AppendCSV(run / "balance.csv", BALANCE_COLUMNS) as balance:
         for k, purpose, mass, session in readings:

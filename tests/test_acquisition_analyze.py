@@ -43,3 +43,32 @@ def test_clock_offset_is_measured_and_applied(tmp_path):
     assert summary["clock"]["applied"] and summary["clock"]["offset_s"] == pytest.approx(0.025, abs=0.001)
     d = read_discharges(run)
     assert d["start_s"].tolist() == pytest.approx([t + 0.025 for t in STRIKES], abs=0.001)
+
+
+@pytest.mark.parametrize("gain_g, duration, note", [
+    (0.64, None, "audio heard no flow"),  # the balance saw a discharge the audio did not hear
+    (0.03, 0.0, "no flow after strike"),  # 3 resolution steps: balance noise, a failed release
+])
+def test_a_silent_strike_is_judged_by_the_balance(tmp_path, gain_g, duration, note):
+    """Strike 1 has no audible flow. If the pan gained more than UNHEARD_FLOW_STEPS resolution
+    steps, a discharge too short to hear happened: its mass counts, τ is blank (NaN); otherwise it
+    is a failed release (τ = 0) whose mass stays out of ⟨m⟩."""
+    from helpers import FLOWS
+
+    from hopperlab.acquisition.analyze import UNHEARD_FLOW_STEPS
+    from hopperlab.analysis.stats import summarize_discharges
+
+    assert 0.03 < UNHEARD_FLOW_STEPS * 0.01 < 0.64
+    run = build_run(tmp_path, flows=[f for f in FLOWS if f[0] != 3.0], masses=(10.00, 10.48, 10.48 + gain_g))
+    summary = reduce_bench_run(run)
+    d = read_discharges(run)
+    assert d.loc[1, "mass_g"] == pytest.approx(gain_g, abs=1e-9) and note in d.loc[1, "note"]
+    stats = summarize_discharges(d)
+    if duration is None:
+        assert np.isnan(d.loc[1, "duration_s"]) and summary["n_unheard_flows"] == 1
+        # the mass enters ⟨m⟩ (4 discharges, one censored), the τ only of the three heard ones
+        assert stats["n"] == 4 and stats["n_failed_releases"] == 0
+        assert stats["mean_mass_g"]["value"] == pytest.approx((0.48 + 0.64 + 0.95 + 0.55) / 3)  # Σm / clogs
+    else:
+        assert d.loc[1, "duration_s"] == 0 and summary["n_unheard_flows"] == 0
+        assert stats["n"] == 3 and stats["n_failed_releases"] == 1

@@ -9,6 +9,7 @@ import pytest
 
 from hopperlab.acquisition.runner import read_rows
 from hopperlab.analysis.rundir import read_discharges, read_run_json
+from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
 from hopperlab.cli import main
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "bench.toml"
@@ -58,10 +59,17 @@ def test_discharges_match_the_ground_truth(sample_run, capsys):
     for r in balance:
         reads.setdefault(int(r["strike"]), []).append((r["purpose"], float(r["host_time_s"])))
     landed = 0.02 + 0.04 + 0.005  # fall + settle (+ a margin): a flow's grains are at rest this long after it ends
-    checked_mass = 0
+    checked_mass = unheard = 0
+    # A flow starting under the strike's ring is judged on what follows the ring (at most
+    # RING_HEAD_S) over at least SHORT_MIN_WINDOWS windows: shorter ones may go unheard.
+    resolvable_s = RING_HEAD_S + SHORT_MIN_WINDOWS * WINDOW_HOP_S
     for k, (row, t) in enumerate(zip(d.itertuples(), truth)):
         tau = float(t["duration_s"])
-        assert abs(row.duration_s - tau) <= 0.05, (k, row.duration_s, tau)
+        if math.isnan(row.duration_s):  # the balance saw it, the audio could not resolve it
+            assert tau < resolvable_s and "audio heard no flow" in row.note, (k, tau, row.note)
+            unheard += 1
+        else:
+            assert abs(row.duration_s - tau) <= 0.05, (k, row.duration_s, tau)
         if t["flowing"] == "true":
             assert row.clogged == (t["clogged"] == "true"), k
         # m_i is exact to the balance resolution when both bracketing reads saw settled grains
@@ -74,9 +82,14 @@ def test_discharges_match_the_ground_truth(sample_run, capsys):
             assert row.grains == pytest.approx(row.mass_g / 0.02045307717180855)
             checked_mass += 1
     assert checked_mass >= 20
+    assert unheard <= 5 and summary_unheard(sample_run) == unheard
     summary = json.loads((sample_run / "analysis.json").read_text())
     assert summary["n_strikes"] == 30 and summary["clock"]["n_transients"] >= 15
     assert abs(summary["clock"]["offset_s"]) < 0.005  # the serial strike times land on the audible rings
+
+
+def summary_unheard(run):
+    return json.loads((run / "analysis.json").read_text())["n_unheard_flows"]
 
 
 def test_analyze_json_output(sample_run, capsys):
