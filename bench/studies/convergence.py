@@ -1,6 +1,6 @@
 """The preset study's table (docs/decisions/0009) from the sweeps of ``bench/studies``.
 
-    python bench/studies/convergence.py STUDY_OUT [RELEASE_OUT]
+    python bench/studies/convergence.py STUDY_OUT [RELEASE_OUT] [THOMAS_DURIAN_OUT]
 
 For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
 ⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), CPU-hours and
@@ -8,6 +8,11 @@ discharges per CPU-hour; then each one-factor pair: the ratio of ⟨m⟩ with it
 (var ln⟨m⟩ = 1/d) and the smallest difference the data exclude at 95 %: every ratio outside
 [low, high] is excluded, so any difference of more than max(high, 1/low) − 1 either way.
 Replicas still running count with what they have written (their censored tail excluded).
+
+Last, the outlet dependence without obstacle (``thomas_durian.toml``'s a = 2.5, 2.75 d and the
+soft reference at 3 d): Thomas & Durian (PRL 2015) find ln⟨N⟩ linear in (a/d)³ for 3D hoppers;
+the weighted least-squares line ln⟨m⟩ = c₀ + c₁ (a/d)³ (weights d, since var ln⟨m⟩ = 1/d) is
+printed with the standard errors and the χ² of its residuals (points − 2 degrees of freedom).
 """
 
 import sys
@@ -24,6 +29,8 @@ PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere 
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
          ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref"),
          ("the physics: sphere h = 3.2 d against the reference, soft", "soft_sphere", "soft_ref")]
+#: The no-obstacle soft arms at several outlets (same contacts, N, R and release height).
+OUTLET_ARMS = ("outlet2.5", "outlet2.75", "soft_ref")
 
 
 def arm_table(*outs):
@@ -31,7 +38,7 @@ def arm_table(*outs):
     for out in outs:
         for point_dir in sorted((Path(out) / "points").glob("p*")):
             arm = point_dir.name.split("_", 1)[1]
-            tables, cpu, tau_s, n_grains = [], 0.0, None, None
+            tables, cpu, tau_s, n_grains, outlet = [], 0.0, None, None, None
             for rep in sorted(point_dir.glob("r[0-9]*")):
                 if not (rep / "discharges.csv").exists():
                     continue
@@ -41,6 +48,7 @@ def arm_table(*outs):
                 cpu += meta.get("performance", {}).get("cpu_seconds") or 0.0
                 tau_s = meta["units"]["tau_s"]
                 n_grains = meta["config"]["grains"]["count"]
+                outlet = meta["geometry"]["outlet_d"]
             if not tables:
                 continue
             t = pd.concat(tables, ignore_index=True)
@@ -48,7 +56,7 @@ def arm_table(*outs):
             m = exponential_mean(t["grains"].to_numpy(float), clogged)
             tau = exponential_mean(t["duration_s"].to_numpy(float) / tau_s, clogged)
             d = int(clogged.sum())
-            rows[arm] = {"arm": arm, "N": n_grains, "clogs": d, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
+            rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
                          "tau": tau.value, "cpu_h": cpu / 3600, "per_cpu_h": d / (cpu / 3600) if cpu else np.nan}
     return rows
 
@@ -70,7 +78,30 @@ def main(argv):
             print(f"{label},-,-,-")
             continue
         print(f"{label},{r:.2f},{lo:.2f}-{hi:.2f},{100 * (max(hi, 1 / lo) - 1):.0f} %")
+    fit = thomas_durian_fit([rows[a] for a in OUTLET_ARMS if a in rows])
+    if fit is not None:
+        print("\nThomas-Durian: ln<m> = c0 + c1 (a/d)^3 over a = "
+              + ", ".join(f"{a:g}" for a in fit["a"]) + " d (weights: clogs)")
+        print(f"c0 = {fit['c0']:.2f} +- {fit['c0_se']:.2f}, c1 = {fit['c1']:.3f} +- {fit['c1_se']:.3f}, "
+              f"chi2 = {fit['chi2']:.2f} on {fit['dof']} dof")
     return 0
+
+
+def thomas_durian_fit(arms):
+    """Weighted line ln⟨m⟩ = c₀ + c₁ (a/d)³ through arms with ``a``, ``m`` and ``clogs`` (≥ 3 outlets
+    with clogs; else None). Weights d (var ln⟨m⟩ = 1/d); standard errors from the weights alone."""
+    arms = [r for r in arms if r["m"] and r["clogs"] > 0]
+    if len({r["a"] for r in arms}) < 3:
+        return None
+    x = np.array([r["a"] ** 3 for r in arms], float)
+    y = np.log([r["m"] for r in arms])
+    w = np.array([r["clogs"] for r in arms], float)
+    design = np.column_stack([np.ones_like(x), x])
+    cov = np.linalg.inv(design.T @ (design * w[:, None]))
+    c0, c1 = cov @ design.T @ (w * y)
+    chi2 = float(np.sum(w * (y - c0 - c1 * x) ** 2))
+    return {"a": [r["a"] for r in arms], "c0": float(c0), "c1": float(c1), "c0_se": float(np.sqrt(cov[0, 0])),
+            "c1_se": float(np.sqrt(cov[1, 1])), "chi2": chi2, "dof": len(arms) - 2}
 
 
 if __name__ == "__main__":
