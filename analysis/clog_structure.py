@@ -1,6 +1,6 @@
 """Structure of clogs from the twin's snapshots (:mod:`hopperlab.analysis.snapshots`).
 
-Three analyses of the paper (Fig. 5c and the supplement's wall-layer figure), lengths in grain
+The analyses of the paper's clogged states (Fig. 5c and the supplement's wall-layer figure), lengths in grain
 diameters d, outlet plane z = 0, hopper axis r = 0:
 
 * :func:`density_rz` -- packing fraction of grains in the clogged state, phi(r, z), averaged over
@@ -9,7 +9,10 @@ diameters d, outlet plane z = 0, hopper axis r = 0:
 * :func:`clog_location` -- per clog, the arch height above the outlet, ``h_clog_d``: the mean centre
   height of the lowest grains standing over the outlet disc (r < a/2), those within 0.5 d of the
   lowest one; and where it sits relative to the obstacle (``above``/``below`` the sphere's equator or
-  the rod's tip, ``none`` without obstacle).
+  the rod's tip, ``none`` without obstacle), and ``obstacle_load``, the share of the grains' weight
+  the obstacle carries (from the snapshot's wall forces): the paper's "the grains clog on the
+  obstacle below h_pk, at the outlet above it" as a number per clog.
+* :func:`cross_section` -- one clog's grains cut by the plane y = 0 (the example clogs of Fig. 5c).
 * :func:`wall_layers` -- P(t/d) of t = d/2 + r_wall, r_wall the distance of a grain centre from the
   cone's inner surface, over grains in the conical part; the supplement finds peaks at t = d and
   t = 1.86 d.
@@ -27,8 +30,8 @@ from hopperlab.analysis.snapshots import list_snapshots, read_snapshot
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
 
-__all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "analyze_clog_structure", "plot_density_rz",
-           "plot_wall_layers"]
+__all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "cross_section", "analyze_clog_structure",
+           "plot_density_rz", "plot_wall_layers", "plot_cross_section"]
 
 def _half_angle(geometry):
     """The cone's half-angle [rad] (a snapshot records it; the paper's hopper otherwise)."""
@@ -94,16 +97,21 @@ def clog_location(snapshot):
     dict
         ``index``, ``h_clog_d`` (NaN if no grain stands over the outlet), ``arch_grains``,
         ``relative`` ("above" / "below" the sphere's equator or the rod's tip, or "none"),
-        ``touches_obstacle`` (an arch grain touches the obstacle), ``obstacle_contacts``.
+        ``touches_obstacle`` (an arch grain touches the obstacle), ``obstacle_contacts``,
+        ``obstacle_load``: the share of the weight of all grains that the obstacle carries (the
+        vertical force of the obstacle on the grains over their total weight; 0 without obstacle).
     """
     geo = snapshot["geometry"]
     x = snapshot["x"]
     a = geo["outlet_d"]
     r = np.hypot(x[:, 0], x[:, 1])
     over = (r < a / 2) & (x[:, 2] >= 0)
+    on_obstacle = snapshot["wall_part"] == 2
+    weight = float(np.sum((2 * snapshot["radius"]) ** 3))  # in m g: a grain of diameter d weighs 1
     result = {"index": snapshot["index"], "h_clog_d": math.nan, "arch_grains": 0, "relative": "none",
               "touches_obstacle": False,
-              "obstacle_contacts": int(np.sum(snapshot["wall_part"] == 2))}
+              "obstacle_contacts": int(np.sum(on_obstacle)),
+              "obstacle_load": float(snapshot["wall_f"][on_obstacle, 2].sum() / weight) if weight > 0 else math.nan}
     if not over.any():
         return result
     z_over = x[over, 2]
@@ -162,6 +170,28 @@ def layer_peaks(centres, density, n=2, smooth_bins=3):
     return sorted(float(centres[i]) for i in refined)
 
 
+def cross_section(snapshot, half_width_d=0.5):
+    """The grains of one clog cut by the meridian plane y = 0 (cf. the example clogs of Fig. 5c).
+
+    Parameters
+    ----------
+    snapshot : dict
+        From :func:`read_snapshot`.
+    half_width_d : float
+        Grains whose centre lies within this distance of the plane [d] are kept.
+
+    Returns
+    -------
+    dict
+        ``x_d``, ``z_d``, ``radius_d`` (arrays: centre in the plane and radius [d]) and
+        ``on_obstacle`` (bool array: the grain touches the obstacle).
+    """
+    x = snapshot["x"]
+    keep = np.abs(x[:, 1]) < half_width_d
+    touching = np.isin(snapshot["id"], snapshot["wall_id"][snapshot["wall_part"] == 2])
+    return {"x_d": x[keep, 0], "z_d": x[keep, 2], "radius_d": snapshot["radius"][keep], "on_obstacle": touching[keep]}
+
+
 def _pyplot():
     import matplotlib
 
@@ -179,22 +209,44 @@ def plot_density_rz(r_edges, z_edges, phi, geometry, out_png, title=None):
     full_phi = np.concatenate([phi[::-1], phi], axis=0)
     mesh = ax.pcolormesh(full_r, z_edges, full_phi.T, cmap="viridis", vmin=0, vmax=max(0.7, float(phi.max())))
     fig.colorbar(mesh, ax=ax, label="packing fraction")
-    zz = np.linspace(0, z_edges[-1], 200)
-    rw = _cone_radius(zz, geometry)
-    ax.plot(rw, zz, "w-", lw=1.5)
-    ax.plot(-rw, zz, "w-", lw=1.5)
-    obstacle = geometry.get("obstacle", "none")
-    if obstacle == "sphere":
-        ax.add_patch(plt.Circle((0, geometry["obstacle_height_d"]), geometry["obstacle_diameter_d"] / 2,
-                                fill=False, color="r", lw=1.5))
-    elif obstacle == "rod":
-        half = geometry["obstacle_diameter_d"] / 2
-        h = geometry["obstacle_height_d"]
-        ax.plot([-half, -half, half, half], [z_edges[-1], h, h, z_edges[-1]], "r-", lw=1.5)
+    _outline(ax, geometry, z_edges[-1], plt)
     ax.set_xlabel("r / d")
     ax.set_ylabel("z / d")
     ax.set_aspect("equal")
     ax.set_title(title or "clogged state")
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+
+
+def _outline(ax, geometry, z_max, plt):
+    zz = np.linspace(0, z_max, 200)
+    rw = _cone_radius(zz, geometry)
+    ax.plot(rw, zz, "w-", lw=1.5)
+    ax.plot(-rw, zz, "w-", lw=1.5)
+    if geometry.get("obstacle", "none") == "sphere":
+        ax.add_patch(plt.Circle((0, geometry["obstacle_height_d"]), geometry["obstacle_diameter_d"] / 2,
+                                fill=False, color="r", lw=1.2))
+    elif geometry.get("obstacle", "none") == "rod":
+        half, h = geometry["obstacle_diameter_d"] / 2, geometry["obstacle_height_d"]
+        ax.plot([-half, -half, half, half], [z_max, h, h, z_max], "r-", lw=1.2)
+
+
+def plot_cross_section(section, geometry, out_png, z_max_d=None, title=None):
+    """One clog's grains in the plane y = 0 (grey; red: touching the obstacle), with the walls."""
+    plt = _pyplot()
+    z_max = z_max_d if z_max_d is not None else float(max(section["z_d"].max(initial=0) + 1, 4))
+    fig, ax = plt.subplots(figsize=(4, 4.5))
+    for x, z, rad, obst in zip(section["x_d"], section["z_d"], section["radius_d"], section["on_obstacle"]):
+        if -1 < z < z_max:
+            ax.add_patch(plt.Circle((x, z), rad, color="tab:red" if obst else "0.6", alpha=0.8, lw=0))
+    _outline(ax, geometry, z_max, plt)
+    ax.set_xlim(-geometry["cylinder_radius_d"], geometry["cylinder_radius_d"])
+    ax.set_ylim(-1, z_max)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x / d")
+    ax.set_ylabel("z / d")
+    ax.set_title(title or "a clog, |y| < d/2")
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
     plt.close(fig)
@@ -244,9 +296,14 @@ def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
     clogs = pd.DataFrame([clog_location(s) for s in snaps])
     centres, density = wall_layers(snaps)
     peaks = layer_peaks(centres, density)
-    figs = {"density_rz": str(out_dir / "density_rz.png"), "wall_layers": str(out_dir / "wall_layers.png")}
+    example = _median_clog(clogs)
+    section = cross_section(snaps[example])
+    figs = {"density_rz": str(out_dir / "density_rz.png"), "wall_layers": str(out_dir / "wall_layers.png"),
+            "example_clog": str(out_dir / "example_clog.png")}
     plot_density_rz(r_edges, z_edges, phi, geo, figs["density_rz"], title=f"clogged state, {len(snaps)} clogs")
     plot_wall_layers(centres, density, peaks, figs["wall_layers"])
+    plot_cross_section(section, geo, figs["example_clog"], z_max_d=z_max_d,
+                       title=f"clog {int(clogs['index'].iloc[example])}, |y| < d/2")
     clogs.to_csv(out_dir / "clogs.csv", index=False)
     h = clogs["h_clog_d"].to_numpy(float)
     with_obstacle = clogs["relative"] != "none"
@@ -257,13 +314,26 @@ def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
                      "median": _finite(np.nanmedian(h)) if np.isfinite(h).any() else None},
         "share_above": (float((clogs["relative"] == "above").sum() / with_obstacle.sum())
                         if with_obstacle.any() else None),
+        "obstacle_load": _finite(clogs["obstacle_load"].mean()),
+        "share_arch_on_obstacle": (float(clogs.loc[with_obstacle, "touches_obstacle"].mean())
+                                   if with_obstacle.any() else None),
         "wall_layer_peaks_t_d": peaks,
+        "example_clog_index": int(clogs["index"].iloc[example]),
         "figures": figs,
     }
     atomic_write_json(out_dir / "clog_structure.json", summary)
     np.savez_compressed(out_dir / "density_rz.npz", r_edges=r_edges, z_edges=z_edges, phi=phi,
-                        geometry=np.array(json.dumps(geo)))
+                        geometry=np.array(json.dumps(geo)), n_clogs=len(snaps), wall_t_d=centres,
+                        wall_p=density, **{f"example_{k}": v for k, v in section.items()})
     return {"clogs": clogs, "summary": summary, "phi": phi, "r_edges": r_edges, "z_edges": z_edges}
+
+
+def _median_clog(clogs):
+    """Row of the clog whose arch height is the median one (the first clog if none has one)."""
+    h = clogs["h_clog_d"].to_numpy(float)
+    if not np.isfinite(h).any():
+        return 0
+    return int(np.nanargmin(np.abs(h - np.nanmedian(h))))
 
 
 def _finite(x):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hopperlab.analysis.clog_structure import clog_location, density_rz, layer_peaks, wall_layers
+from hopperlab.analysis.clog_structure import clog_location, cross_section, density_rz, layer_peaks, wall_layers
 from hopperlab.analysis.snapshots import read_snapshot, snapshot_path, write_snapshot
 from hopperlab.errors import InputError
 
@@ -13,14 +13,14 @@ GEO = {"outlet_d": 3.0, "cylinder_radius_d": 5.0, "cone_half_angle_deg": 30, "ob
        "obstacle_diameter_d": None, "obstacle_height_d": None}
 
 
-def snap(x, geometry=GEO, index=1, radius=None, wall_id=(), wall_part=()):
+def snap(x, geometry=GEO, index=1, radius=None, wall_id=(), wall_part=(), wall_f=None):
     x = np.asarray(x, float)
     n = len(x)
     return {"index": index, "time_tau": 0.0, "geometry": geometry, "id": np.arange(1, n + 1), "x": x,
             "radius": np.full(n, 0.5) if radius is None else np.asarray(radius), "v": np.zeros((n, 3)),
             "pair_id": np.zeros((0, 2), int), "pair_fn": np.zeros((0, 3)), "pair_ft": np.zeros((0, 3)),
             "wall_id": np.asarray(wall_id, int), "wall_part": np.asarray(wall_part, int),
-            "wall_f": np.zeros((len(wall_id), 3))}
+            "wall_f": np.zeros((len(wall_id), 3)) if wall_f is None else np.asarray(wall_f, float)}
 
 
 def test_density_of_a_uniform_cylinder():
@@ -82,3 +82,17 @@ def test_snapshot_round_trip_and_bad_file(tmp_path):
         read_snapshot(bad)
     with pytest.raises(InputError, match="no such snapshot"):
         read_snapshot(tmp_path / "absent.npz")
+
+
+def test_obstacle_load_is_its_share_of_the_weight():
+    """Four grains of weight 1 (d = 1) and one of weight 1/8 (d = 1/2): the obstacle pushes up
+    1.5 m g on two of them, the cone 2.625 on the rest, so it carries 1.5 / 4.125 of the weight."""
+    sphere = dict(GEO, obstacle="sphere", obstacle_diameter_d=2.0, obstacle_height_d=3.0)
+    x = [[0.0, 1.2, 4.1], [1.4, 0.0, 3.5], [2.0, 1.0, 1.5], [-2.0, 0.0, 1.4], [0.0, -2.3, 1.0]]
+    s = snap(x, geometry=sphere, radius=[0.5, 0.5, 0.5, 0.5, 0.25], wall_id=[1, 2, 3, 4, 5],
+             wall_part=[2, 2, 0, 0, 0], wall_f=[[0, 0, 1.0], [0.3, 0, 0.5], [0, 0, 1.0], [0, 0, 1.0], [0, 0, 0.625]])
+    assert clog_location(s)["obstacle_load"] == pytest.approx(1.5 / 4.125)
+    assert clog_location(snap(x))["obstacle_load"] == 0.0  # no obstacle, no wall force on it
+    cut = cross_section(s, half_width_d=0.5)  # grains 2 (y = 0), 4 (y = 0); not 1, 3, 5
+    assert cut["x_d"].tolist() == [1.4, -2.0] and cut["z_d"].tolist() == [3.5, 1.4]
+    assert cut["on_obstacle"].tolist() == [True, False] and cut["radius_d"].tolist() == [0.5, 0.5]

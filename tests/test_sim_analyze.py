@@ -1,6 +1,7 @@
 """Snapshots of a real (small) twin run: recorded forces balance gravity; ``sim analyze`` works."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -40,6 +41,13 @@ def test_cli_sim_run_and_analyze(small_run, cli):
     assert 0 < out["h_clog_d"]["mean"] < 2.5  # arches sit just above a 2.5 d outlet
     # First wall layer: grains touching the cone, t = d.
     assert out["wall_layer_peaks_t_d"][0] == pytest.approx(1.0, abs=0.05)
+    assert out["obstacle_load"] == 0.0 and out["share_arch_on_obstacle"] is None  # no obstacle
+    assert set(out["figures"]) == {"density_rz", "wall_layers", "example_clog"}
+    import numpy as np
+
+    reduced = np.load(Path(out["figures"]["density_rz"]).with_suffix(".npz"))
+    assert int(reduced["n_clogs"]) == 4 and reduced["wall_p"].shape == reduced["wall_t_d"].shape
+    assert len(reduced["example_x_d"]) > 0 and np.all(np.abs(reduced["example_x_d"]) <= 3.0)
     for png in out["figures"].values():
         with open(png, "rb") as fh:
             assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
