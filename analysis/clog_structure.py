@@ -209,7 +209,7 @@ def plot_density_rz(r_edges, z_edges, phi, geometry, out_png, title=None):
     full_phi = np.concatenate([phi[::-1], phi], axis=0)
     mesh = ax.pcolormesh(full_r, z_edges, full_phi.T, cmap="viridis", vmin=0, vmax=max(0.7, float(phi.max())))
     fig.colorbar(mesh, ax=ax, label="packing fraction")
-    _outline(ax, geometry, z_edges[-1], plt)
+    draw_hopper(ax, geometry, z_edges[-1], plt)
     ax.set_xlabel("r / d")
     ax.set_ylabel("z / d")
     ax.set_aspect("equal")
@@ -219,11 +219,12 @@ def plot_density_rz(r_edges, z_edges, phi, geometry, out_png, title=None):
     plt.close(fig)
 
 
-def _outline(ax, geometry, z_max, plt):
+def draw_hopper(ax, geometry, z_max, plt, colour="w"):
+    """The hopper wall (``colour``) and the obstacle (red) in the (r, z) plane of ``ax``, up to ``z_max`` [d]."""
     zz = np.linspace(0, z_max, 200)
     rw = _cone_radius(zz, geometry)
-    ax.plot(rw, zz, "w-", lw=1.5)
-    ax.plot(-rw, zz, "w-", lw=1.5)
+    ax.plot(rw, zz, "-", color=colour, lw=1.5)
+    ax.plot(-rw, zz, "-", color=colour, lw=1.5)
     if geometry.get("obstacle", "none") == "sphere":
         ax.add_patch(plt.Circle((0, geometry["obstacle_height_d"]), geometry["obstacle_diameter_d"] / 2,
                                 fill=False, color="r", lw=1.2))
@@ -240,7 +241,7 @@ def plot_cross_section(section, geometry, out_png, z_max_d=None, title=None):
     for x, z, rad, obst in zip(section["x_d"], section["z_d"], section["radius_d"], section["on_obstacle"]):
         if -1 < z < z_max:
             ax.add_patch(plt.Circle((x, z), rad, color="tab:red" if obst else "0.6", alpha=0.8, lw=0))
-    _outline(ax, geometry, z_max, plt)
+    draw_hopper(ax, geometry, z_max, plt, colour="k")
     ax.set_xlim(-geometry["cylinder_radius_d"], geometry["cylinder_radius_d"])
     ax.set_ylim(-1, z_max)
     ax.set_aspect("equal")
@@ -269,31 +270,51 @@ def plot_wall_layers(centres, density, peaks, out_png):
 
 
 def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
-    """Run the three analyses over every snapshot of a run; write figures, ``clogs.csv`` and JSON.
+    """Run the analyses over every snapshot of a run; write figures, ``clogs.csv`` and JSON.
+
+    Parameters
+    ----------
+    run_dir : path-like or sequence of path-like
+        A twin run, or the replicas of one configuration (one sweep point): their clogs are
+        pooled, and ``clogs.csv`` gets a ``replica`` column (position in ``run_dir``).
+    out_dir : path-like, optional
+        Default ``<first run>/analysis``.
 
     Returns
     -------
     dict
         ``clogs`` (DataFrame, one row per clog), ``summary`` (JSON-ready dict, also written to
         ``clog_structure.json``: ``params``, ``n_clogs``, ``h_clog_d`` mean/median,
-        ``share_above``, ``wall_layer_peaks_t_d``, ``figures``).
+        ``share_above``, ``obstacle_load``, ``share_arch_on_obstacle``, ``wall_layer_peaks_t_d``,
+        ``example_clog_index``, ``figures``).
     """
-    run_dir = Path(run_dir)
-    files = list_snapshots(run_dir)
-    if not files:
-        raise InputError(f"{run_dir}: no clog snapshots (expected snapshots/clog_*.npz)")
+    runs = [Path(run_dir)] if isinstance(run_dir, (str, Path)) else [Path(p) for p in run_dir]
+    if not runs:
+        raise InputError("no run to analyse")
+    snaps, replica, excluded = [], [], {}
+    for i, run in enumerate(runs):
+        files = list_snapshots(run)
+        if not files:
+            raise InputError(f"{run}: no clog snapshots (expected snapshots/clog_*.npz)")
+        excluded[str(run)] = sorted(_excluded_indices(run))
+        kept = [s for s in (read_snapshot(f) for f in files) if s["index"] not in excluded[str(run)]]
+        snaps += kept
+        replica += [i] * len(kept)
+    if not snaps:
+        raise InputError(f"{', '.join(map(str, runs))}: only the start-up clog has a snapshot; nothing to analyse")
+    if any(s["geometry"] != snaps[0]["geometry"] for s in snaps):
+        raise InputError(f"{', '.join(map(str, runs))}: the runs differ in geometry; pool only replicas of one point")
+    run_dir = runs[0]
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "analysis"
     out_dir.mkdir(parents=True, exist_ok=True)
-    excluded = _excluded_indices(run_dir)
-    snaps = [s for s in (read_snapshot(f) for f in files) if s["index"] not in excluded]
-    if not snaps:
-        raise InputError(f"{run_dir}: only the start-up clog has a snapshot; nothing to analyse")
     geo = snaps[0]["geometry"]
     r_max = geo["cylinder_radius_d"]
     if z_max_d is None:
         z_max_d = min(math.sqrt(3.0) * (r_max - geo["outlet_d"] / 2) + 2.0, 4.0 * geo["outlet_d"] + 4.0)
     r_edges, z_edges, phi = density_rz(snaps, r_max, z_max_d, bin_d)
     clogs = pd.DataFrame([clog_location(s) for s in snaps])
+    if len(runs) > 1:
+        clogs.insert(0, "replica", replica)
     centres, density = wall_layers(snaps)
     peaks = layer_peaks(centres, density)
     example = _median_clog(clogs)
@@ -308,7 +329,9 @@ def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
     h = clogs["h_clog_d"].to_numpy(float)
     with_obstacle = clogs["relative"] != "none"
     summary = {
-        "params": {"run": str(run_dir), "bin_d": bin_d, "z_max_d": z_max_d, "excluded_indices": sorted(excluded)},
+        "params": {"run": str(run_dir), "bin_d": bin_d, "z_max_d": z_max_d,
+                   "excluded_indices": excluded[str(run_dir)],
+                   **({"runs": [str(r) for r in runs], "excluded_by_run": excluded} if len(runs) > 1 else {})},
         "n_clogs": len(snaps),
         "h_clog_d": {"mean": _finite(np.nanmean(h)) if np.isfinite(h).any() else None,
                      "median": _finite(np.nanmedian(h)) if np.isfinite(h).any() else None},

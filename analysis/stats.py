@@ -30,6 +30,7 @@ __all__ = [
     "mass_duration_slope",
     "clog_probability_per_grain",
     "usable_discharges",
+    "share",
     "summarize_discharges",
     "bimodality_test",
     "BIMODALITY_BOOT",
@@ -200,6 +201,26 @@ def clog_probability_per_grain(grains, observed, confidence=0.95):
         return _NONE
     mean = exponential_mean(g, obs, confidence)
     return Estimate(d / (float(g.sum()) + d), 1.0 / (mean.ci_high + 1.0), 1.0 / (mean.ci_low + 1.0))
+
+
+def share(k, n, confidence=0.95):
+    """A share k/n with its Wilson score interval (honest at small n and at 0 or n).
+
+    Returns
+    -------
+    Estimate
+        All None when n is 0.
+    """
+    k, n = int(k), int(n)
+    if n <= 0:
+        return _NONE
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    z = stats.norm.ppf(0.5 + confidence / 2)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return Estimate(float(p), float(max(0.0, centre - half)), float(min(1.0, centre + half)))
 
 
 def usable_discharges(table):
