@@ -399,7 +399,7 @@ def _geometry_and_grain(raw, source):
                               "give the geometry and grain in [geometry] and [grain] only")
         deprecated_layout(source, "geometry and grain keys in [metadata]", "[geometry] and [grain] tables")
         geometry, grain = old_geo, old_grain
-    hopper = Geometry.from_table(geometry, source, keys=_BENCH_GEOMETRY_KEYS)
+    hopper = Geometry.from_table(geometry, source, keys=_BENCH_GEOMETRY_KEYS).require_passage(source)
     grains = Grain.from_table(grain, source, keys=_BENCH_GRAIN_KEYS)
     return hopper, grains, metadata
 

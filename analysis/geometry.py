@@ -40,6 +40,7 @@ __all__ = [
     "Geometry",
     "Grain",
     "GeometryError",
+    "passage",
     "deprecated_layout",
     "gap_sphere",
     "gap_rod",
@@ -142,6 +143,9 @@ class Geometry:
             put(self, "obstacle_height_d", None)
         elif self.obstacle_diameter_d is None:
             raise GeometryError("geometry.obstacle_diameter_d", f"is required with obstacle = {self.obstacle!r}")
+        if self.outlet_d <= 1.0:
+            raise GeometryError("geometry.outlet_d", f"must exceed one grain diameter (1 d) for anything to flow, "
+                                                     f"got {self.outlet_d!r}")
         big_r = self.cylinder_radius_d
         if big_r is not None:
             if self.outlet_d / 2 + 1.0 > big_r:
@@ -186,6 +190,27 @@ class Geometry:
         if need_height and geometry.obstacle != "none" and geometry.obstacle_height_d is None:
             raise error(f"{where}: {section}.obstacle_height_d is required with obstacle = {geometry.obstacle!r}")
         return geometry
+
+    def require_passage(self, where="config", *, section="geometry", error=ConfigError):
+        """Refuse an obstacle that leaves less than one grain diameter to the wall (:func:`passage`):
+        nothing could flow. Called where a run is configured, not where a recorded run is read.
+
+        Examples
+        --------
+        >>> try:
+        ...     Geometry(2.5, "sphere", 2.0, 0.5).require_passage("twin.toml")
+        ... except ConfigError as exc:
+        ...     print(exc)
+        twin.toml: geometry.obstacle_height_d = 0.5 leaves 0.35 d between the sphere and the wall, less than one grain: nothing can flow
+        """
+        if self.obstacle == "none" or self.obstacle_height_d is None:
+            return self
+        s = passage(self.obstacle, self.obstacle_height_d, self.outlet_d, self.obstacle_diameter_d,
+                    self.cone_half_angle_deg)
+        if s < 1.0:
+            raise error(f"{where}: {section}.obstacle_height_d = {self.obstacle_height_d:g} leaves {s:.2f} d between "
+                        f"the {self.obstacle} and the wall, less than one grain: nothing can flow")
+        return self
 
     def with_height(self, obstacle_height_d):
         """The same hopper with the obstacle at ``obstacle_height_d`` [d] (checked)."""
@@ -301,6 +326,37 @@ def gap(obstacle, h_d, outlet_d, diameter_d):
     if obstacle == "rod":
         return gap_rod(h_d, outlet_d, diameter_d)
     raise ValueError(f"obstacle must be 'sphere' or 'rod' to compute a gap, got {obstacle!r}")
+
+
+def passage(obstacle, h_d, outlet_d, diameter_d, half_angle_deg=CONE_HALF_ANGLE_DEG):
+    """The narrowest opening between the obstacle and the hopper wall a grain must pass [d].
+
+    Measured in the meridian plane to the wall as it is: the cone from the outlet's rim (a/2, 0)
+    upward, not its extension below the outlet plane (so a sphere that dips into the outlet is
+    measured to the rim, unlike :func:`gap_sphere`). A rod (r ≤ D/2, z ≥ h) is measured from its
+    tip's edge, and to its side at the rim when it reaches through the outlet (h < 0).
+
+    Examples
+    --------
+    >>> round(passage("sphere", 3.2, 3.0, 2.0), 6) == round(gap_sphere(3.2, 3.0, 2.0), 6)
+    True
+    >>> round(passage("sphere", 0.5, 2.5, 2.0), 3)  # into the outlet: to the rim
+    0.346
+    """
+    alpha = math.radians(half_angle_deg)
+    up = np.array([math.sin(alpha), math.cos(alpha)])  # along the wall, away from the rim
+    rim = np.array([outlet_d / 2, 0.0])
+
+    def to_wall(point):
+        v = np.asarray(point, float) - rim
+        return float(np.linalg.norm(v - max(0.0, float(v @ up)) * up))
+
+    if obstacle == "sphere":
+        return to_wall((0.0, h_d)) - diameter_d / 2
+    if obstacle == "rod":
+        s = to_wall((diameter_d / 2, h_d))
+        return min(s, outlet_d / 2 - diameter_d / 2) if h_d < 0 else s
+    raise ValueError(f"obstacle must be 'sphere' or 'rod', got {obstacle!r}")
 
 
 def height_from_gap_sphere(s_d, outlet_d, diameter_d):

@@ -166,7 +166,10 @@ def load_twin_config(path):
     ConfigError
         One line naming the file and the offending key (or the TOML line of a syntax error).
     """
-    return validate_config(load_toml(path, error=ConfigError), where=str(path))
+    raw = load_toml(path, error=ConfigError)
+    if not raw:  # an empty (or comments-only) file would silently be the 10^4-grain paper default
+        raise ConfigError(f"{path}: no settings (an empty config?); give at least [geometry] outlet_d")
+    return validate_config(raw, where=str(path))
 
 
 def validate_config(raw, where="config"):
@@ -205,7 +208,7 @@ def _public_sections():
 
 def _check_shared(cfg, given, where):
     """Check the geometry and grain through their one definition (:mod:`hopperlab.analysis.geometry`)."""
-    geo = Geometry.from_table(cfg["geometry"], where, keys=tuple(DEFAULTS["geometry"]))
+    geo = Geometry.from_table(cfg["geometry"], where, keys=tuple(DEFAULTS["geometry"])).require_passage(where)
     cfg["geometry"].update({k: getattr(geo, k) for k in DEFAULTS["geometry"]})
     names = given.get("grains", {})
     section = next(iter(names.values()), "grain")
@@ -242,13 +245,15 @@ def _check_value(section, key, value, where):
 
 def _check_consistency(cfg, where):
     geo = cfg["geometry"]  # checked by _check_shared
-    if geo["obstacle"] == "sphere":
+    if geo["obstacle"] != "none":
         a, big_r = geo["outlet_d"], geo["cylinder_radius_d"]
         z_cone = math.sqrt(3.0) * (big_r - a / 2)
-        top = geo["obstacle_height_d"] + geo["obstacle_diameter_d"] / 2
+        sphere = geo["obstacle"] == "sphere"
+        top = geo["obstacle_height_d"] + (geo["obstacle_diameter_d"] / 2 if sphere else 0.0)
         if top + 1.0 > z_cone:
-            # The paper's sphere sits in the cone: its gap to the wall, s(h), is measured to the cone.
-            raise ConfigError(f"{where}: the sphere (top at {top:g} d) must stay a grain below the cone's junction "
+            # The paper's obstacle sits in the cone: its gap to the wall, s(h), is measured to the cone.
+            what = f"the sphere (top at {top:g} d)" if sphere else f"the rod's tip (at {top:g} d)"
+            raise ConfigError(f"{where}: {what} must stay a grain below the cone's junction "
                               f"with the cylinder at z = {z_cone:.3g} d: raise geometry.cylinder_radius_d to at least "
                               f"{a / 2 + (top + 1.0) / math.sqrt(3.0):.3g}")
     if cfg["protocol"]["clog_patience_tau"] < cfg["protocol"]["clog_quiet_tau"]:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from hopperlab.errors import ConfigError
 
-__all__ = ["mpi_library_dir", "open_lammps", "lmp_executable"]
+__all__ = ["mpi_library_dir", "open_lammps", "lmp_executable", "lammps_input_error"]
 
 _PRELOADED = []
 
@@ -89,3 +89,28 @@ def lmp_executable():
     if directory is not None:
         env["LD_LIBRARY_PATH"] = os.pathsep.join(p for p in (str(directory), env.get("LD_LIBRARY_PATH", "")) if p)
     return exe, env
+
+
+def lammps_input_error(exc, cfg, where="config"):
+    """A one-line :class:`~hopperlab.errors.InputError` for a LAMMPS error raised by a config, or None.
+
+    LAMMPS reports a run that its input made impossible as an exception whose text starts with
+    ``ERROR``; the user needs to know which setting caused it, not LAMMPS's source line. Lost
+    grains mean the time step is too long for the contacts; other errors are named as LAMMPS
+    gives them, first line only.
+    """
+    from hopperlab.errors import InputError
+
+    text = str(getattr(exc, "message", exc)).strip().strip("'\"")
+    if not text.startswith("ERROR"):
+        return None
+    first = text.splitlines()[0].removeprefix("ERROR:").strip()
+    first = first.split(" (src/", 1)[0]
+    if "Lost atoms" in first:
+        from hopperlab.sim.config import PRESETS
+
+        c = cfg["contacts"]
+        reference = PRESETS.get(c["preset"], PRESETS["paper"])["timestep_s"]
+        return InputError(f"{where}: LAMMPS lost grains ({first}): contacts.timestep_s = {c['timestep_s']:g} s is "
+                          f"too long for these contacts (the paper preset uses {reference:g} s)")
+    return InputError(f"{where}: LAMMPS refused this config: {first}")

@@ -78,11 +78,23 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     dict
         ``discharges`` (rows written this call), ``interrupted`` (bool), ``performance`` (see run.json).
     """
+    from hopperlab.sim.lmp import lammps_input_error
+
+    cfg = load_twin_config(config) if not isinstance(config, dict) else config
+    try:
+        return _run_sim(cfg, out, resume=resume, progress=progress, stop=stop)
+    except Exception as exc:  # a LAMMPS error its input caused: one line naming the setting
+        error = lammps_input_error(exc, cfg, where=str(config) if not isinstance(config, dict) else "config")
+        if error is None:
+            raise
+        raise error from None
+
+
+def _run_sim(cfg, out, *, resume, progress, stop):
     from hopperlab.progress import progress as progress_bar
     from hopperlab.sim.hopper import HopperSim
 
     ranks = world()
-    cfg = load_twin_config(config) if not isinstance(config, dict) else config
     out = Path(out)
     ckpt = out / "checkpoint"
     log_path = out / "log.lammps"
@@ -202,9 +214,14 @@ def _check_resumable(cfg, out):
 
 def _start_run_dir(cfg, out):
     """Create run directory ``out`` with its run.json (an error if it already holds a run)."""
-    if (out / "discharges.csv").exists() or (out / "checkpoint" / "state.json").exists():
+    table = out / "discharges.csv"
+    recorded = table.exists() and len(read_discharges(table)) > 0
+    if recorded or (out / "checkpoint" / "state.json").exists():
         raise InputError(f"{out}: already holds a run (use --resume to continue it, or another --out)")
-    # A run.json alone is a start interrupted while filling: nothing to keep, start afresh.
+    # A run.json alone, or with a table of no rows, is a start that failed or was interrupted
+    # before its first discharge: nothing to keep, start afresh.
+    if table.exists():
+        table.unlink()
     out.mkdir(parents=True, exist_ok=True)
     write_run_json(out, _meta(cfg, reduced_units(cfg)))
 

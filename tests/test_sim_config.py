@@ -53,6 +53,11 @@ def test_unit_mapping_worked_by_hand():
     ("[geometry]\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 4.0\n"
      "[protocol]\nrelease_height_d = 3.0\n", "protocol.release_height_d"),
     ("[geometry]\noutlet_d = 3.0\ncylinder_radius_d = 2.0\n", "geometry.cylinder_radius_d"),
+    ("[geometry]\noutlet_d = 0.5\n", "geometry.outlet_d"),  # narrower than a grain
+    # a D = 2 d sphere dipping into a 2.5 d outlet leaves 0.35 d to the rim: nothing can flow
+    ("[geometry]\noutlet_d = 2.5\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 0.5\n",
+     "geometry.obstacle_height_d"),
+    ("[geometry]\nobstacle = 'rod'\nobstacle_diameter_d = 0.5\nobstacle_height_d = 1e6\n", "geometry.cylinder_radius_d"),
 ])
 def test_bad_value_names_the_key(tmp_path, text, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")) as info:
@@ -67,6 +72,26 @@ def test_unknown_section_and_toml_syntax(tmp_path):
         load_twin_config(write(tmp_path, "[geometry\n"))
     with pytest.raises(ConfigError, match="no such config file"):
         load_twin_config(tmp_path / "absent.toml")
+
+
+def test_an_empty_config_is_refused(tmp_path):
+    """An empty or comments-only file is not silently the 10^4-grain paper default."""
+    for text in ("", "# nothing yet\n\n"):
+        with pytest.raises(ConfigError, match="no settings"):
+            load_twin_config(write(tmp_path, text))
+
+
+def test_passage_between_obstacle_and_wall():
+    """The narrowest opening a grain must pass, against the analytic gap and the rim."""
+    from hopperlab.analysis.geometry import gap_rod, gap_sphere, passage
+
+    for h in (2.0, 3.2, 5.0):  # above the outlet the wall line is the wall: the same as the gap
+        assert passage("sphere", h, 3.0, 2.0) == pytest.approx(gap_sphere(h, 3.0, 2.0))
+        assert passage("rod", h, 3.2, 0.5) == pytest.approx(gap_rod(h, 3.2, 0.5))
+    # sphere centre at (0, 0.5), rim at (1.25, 0): sqrt(1.25² + 0.5²) - 1
+    assert passage("sphere", 0.5, 2.5, 2.0) == pytest.approx(math.hypot(1.25, 0.5) - 1.0)
+    # a rod through the outlet: its side is a/2 - D/2 from the rim
+    assert passage("rod", -1.0, 3.2, 0.5) == pytest.approx(1.6 - 0.25)
 
 
 def test_release_height_clears_the_obstacle():
