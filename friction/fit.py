@@ -37,7 +37,7 @@ def fit_line(x, y, confidence=0.95):
     intercept = ym - slope * xm
     resid = y - intercept - slope * x
     syy = ((y - ym) ** 2).sum()
-    r2 = 1.0 - (resid**2).sum() / syy if syy > 0 else 1.0
+    r2 = 1.0 - (resid**2).sum() / syy if syy > 0 else math.nan  # constant y: nothing to explain
     if n > 2:
         s2 = (resid**2).sum() / (n - 2)
         slope_se = math.sqrt(s2 / sxx)
@@ -68,7 +68,8 @@ def fit_friction(table, confidence=0.95):
     groups : list of dict
         Keys of :data:`GROUP_KEYS`, sorted by material then diameter. A group with fewer
         than ``MIN_DISTINCT_LOADS`` distinct normal loads has no fit (None values) and
-        ``fit_error`` says why.
+        ``fit_error`` says why; so has a group whose tension does not grow with the load (slope ≤ 0:
+        not a friction law).
     """
     if hasattr(table, "to_dict"):
         table = table.to_dict("records")
@@ -92,6 +93,11 @@ def fit_friction(table, confidence=0.95):
                               f"{MIN_DISTINCT_LOADS}")
         else:
             fit = fit_line(fn, ft, confidence)
+            if not fit["slope"] > 0:
+                g["fit_error"] = (f"the tension does not grow with the normal load (slope {fit['slope']:.3g}): "
+                                  "no friction asymptote; check the load columns")
+                groups.append(g)
+                continue
             g.update(mu_inf=fit["slope"], mu_inf_se=fit["slope_se"], mu_inf_ci_low=float(fit["slope_ci"][0]),
                      mu_inf_ci_high=float(fit["slope_ci"][1]), F0_N=fit["intercept"],
                      F0_se_N=fit["intercept_se"], r2=fit["r2"])

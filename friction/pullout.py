@@ -7,6 +7,11 @@ two loads, each either as a force or as the mass hung:
 - tension at which the rod slid: ``tension_N`` or ``tension_mass_g``
 
 Masses are converted with standard gravity. Other columns are kept as text.
+
+Plausibility: a load above :data:`MAX_FORCE_N` is refused for the whole table (the usual cause
+is grams under a ``_N`` header); a row whose tension exceeds :data:`MU_MAX` times its normal
+load is left out with its reason (a rod among beads slides at μ ~ 0.01-0.1; the usual cause is
+swapped columns).
 """
 
 import csv
@@ -16,9 +21,13 @@ from pathlib import Path
 from hopperlab.errors import InputError
 from hopperlab.fileio import read_text
 
-__all__ = ["STANDARD_GRAVITY", "read_pullouts"]
+__all__ = ["STANDARD_GRAVITY", "MAX_FORCE_N", "MU_MAX", "read_pullouts"]
 
 STANDARD_GRAVITY = 9.80665  # m/s²
+#: The largest load a pull-out test plausibly uses [N] (20 kg hung; the paper's plate: up to 3 kg).
+MAX_FORCE_N = 200.0
+#: The largest plausible F_T / F_N of one test.
+MU_MAX = 1.0
 
 _LOADS = {"normal_force_N": ("normal_force_N", "normal_mass_g"), "tension_N": ("tension_N", "tension_mass_g")}
 
@@ -102,6 +111,14 @@ def read_pullouts(path):
                 problems.append(why)
             else:
                 row[key] = value * scale
+                if row[key] > MAX_FORCE_N:
+                    unit = "N" if scale == 1.0 else "g"
+                    raise InputError(f"{path}: line {lineno}: {name} = {value:g} {unit} is not a plausible pull-out "
+                                     f"load (above {MAX_FORCE_N:g} N); a mass in grams belongs in "
+                                     f"{_LOADS[key][1]}")
+        if not problems and row["tension_N"] > MU_MAX * row["normal_force_N"]:
+            problems.append(f"the tension ({row['tension_N']:.4g} N) exceeds {MU_MAX:g} x the normal load "
+                            f"({row['normal_force_N']:.4g} N): implausible for a rod in beads (swapped columns?)")
         if problems:
             rejected.append({"line": lineno, "reason": "; ".join(problems)})
             continue

@@ -164,3 +164,24 @@ def test_readme_json_command_on_the_sample(hopperlab, tmp_path):
     carbon = [g["mu_inf"] for g in doc["groups"] if g["material"] == "carbon"]
     glass = [g["mu_inf"] for g in doc["groups"] if g["material"] == "glass"]
     assert carbon == sorted(carbon) and glass == sorted(glass)  # μ∞ grows with D in the sample
+
+
+def test_implausible_pullouts_are_not_silently_fitted(hopperlab, tmp_path):
+    """Constant tension (no friction law), a tension above its load, grams under _N headers."""
+    flat = [{"material": "glass", "rod_diameter_mm": 2.0, "normal_force_N": f, "tension_N": 0.3}
+            for f in (2.0, 4.0, 6.0, 8.0, 10.0)]
+    _, (g,) = fit_friction(flat)
+    assert g["mu_inf"] is None and "does not grow with the normal load (slope 0)" in g["fit_error"]
+    from hopperlab.friction.fit import fit_line
+
+    assert np.isnan(fit_line([1, 2, 3], [5, 5, 5])["r2"])  # nothing to explain: r² undefined, not 1
+    header = ["material", "rod_diameter_mm", "normal_force_N", "tension_N"]
+    p = _write(tmp_path / "swap.csv", header, [["glass", 2, f, 0.02 * f] for f in (2, 4, 6, 8)] + [["glass", 2, 0.5, 5.0]])
+    rows, rejected = read_pullouts(p)
+    assert len(rows) == 4 and [r["line"] for r in rejected] == [6] and "exceeds 1 x the normal load" in rejected[0]["reason"]
+    _, (g,) = fit_friction(rows)
+    assert g["mu_inf"] == pytest.approx(0.02)  # the fit is the four good tests', not dragged negative
+    grams = _write(tmp_path / "grams.csv", header, [["glass", 2, m, 0.02 * m] for m in (250, 500, 1000, 3000)])
+    rc, out, err = hopperlab("friction", "mu", grams)
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "line 2: normal_force_N = 250 N is not a plausible pull-out load" in err and "normal_mass_g" in err
