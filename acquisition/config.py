@@ -53,6 +53,8 @@ from pathlib import Path
 
 from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout
 from hopperlab.errors import ConfigError
+from hopperlab.acquisition.hammer import PULSE_MAX_MS
+from hopperlab.audio.reader import MIN_SAMPLE_RATE_HZ
 from hopperlab import fileio
 
 __all__ = [
@@ -268,6 +270,8 @@ def parse_config(raw, source="bench.toml"):
         "first_strike_delay_s": s.number("first_strike_delay_s", 2.0, minimum=0),
         "audio_tail_s": s.number("audio_tail_s", 1.0, minimum=0),
     }
+    if run["pulse_ms"] > PULSE_MAX_MS:
+        s.fail("pulse_ms", f"{run['pulse_ms']} ms exceeds the hammer firmware's limit of {PULSE_MAX_MS} ms")
     run["final_read_delay_s"] = s.number("final_read_delay_s", run["strike_period_s"], minimum=0)
     s.done()
 
@@ -300,12 +304,15 @@ def parse_config(raw, source="bench.toml"):
     if balance["stable_timeout_s"] > balance["read_lead_s"] > 0:
         s.fail("stable_timeout_s", f"{balance['stable_timeout_s']} s is longer than read_lead_s "
                                    f"({balance['read_lead_s']} s): the read would overlap the strike")
+    if balance["read_lead_s"] >= run["strike_period_s"]:
+        s.fail("read_lead_s", f"{balance['read_lead_s']} s is not shorter than run.strike_period_s "
+                              f"({run['strike_period_s']} s): the read would start before the previous strike")
     s.done()
 
     s = _Section(raw, "microphone", source)
     microphone = {
         "device": s.device("device"),
-        "samplerate": s.number("samplerate", 44100, integer=True, positive=True),
+        "samplerate": s.number("samplerate", 44100, integer=True, minimum=MIN_SAMPLE_RATE_HZ),
         "channels": s.number("channels", 1, integer=True, positive=True),
         "blocksize": s.number("blocksize", 1024, integer=True, positive=True),
         "segment_s": s.number("segment_s", 600.0, positive=True),

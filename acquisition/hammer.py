@@ -23,12 +23,16 @@ from hopperlab.errors import DeviceError
 __all__ = [
     "Hammer", "Strike", "HammerStatus", "BoardClock",
     "HammerError", "HammerTimeout", "HammerCooldown", "HammerBusy", "HammerRangeError",
-    "HammerProtocolError", "HammerReset", "HammerDisconnected",
+    "HammerProtocolError", "HammerReset", "HammerDisconnected", "PULSE_MAX_MS", "MIN_GAP_MS",
 ]
 
 log = logging.getLogger(__name__)
 
 BANNER = "hopperlab-hammer 1"
+#: The firmware's longest pulse [ms] and shortest gap between strikes [ms] (HAMMER_PULSE_MAX_MS and
+#: the default min_gap_ms of acquisition/firmware/hammer; tests/test_one_home.py checks they agree).
+PULSE_MAX_MS = 100
+MIN_GAP_MS = 1000
 _WRAP = 1 << 32
 
 
@@ -338,8 +342,8 @@ class Hammer(BoardDriver):
         if isinstance(pulse_ms, bool) or int(pulse_ms) != pulse_ms:
             raise HammerRangeError(f"hammer: pulse_ms must be an integer, got {pulse_ms!r}")
         pulse_ms = int(pulse_ms)
-        if not 1 <= pulse_ms <= (self.pulse_max_ms or 100):
-            raise HammerRangeError(f"hammer: pulse_ms={pulse_ms} outside 1..{self.pulse_max_ms or 100}")
+        if not 1 <= pulse_ms <= (self.pulse_max_ms or PULSE_MAX_MS):
+            raise HammerRangeError(f"hammer: pulse_ms={pulse_ms} outside 1..{self.pulse_max_ms or PULSE_MAX_MS}")
         command = f"FIRE {pulse_ms}"
         try:
             self.link.discard_input()

@@ -334,7 +334,8 @@ def passage(obstacle, h_d, outlet_d, diameter_d, half_angle_deg=CONE_HALF_ANGLE_
     Measured in the meridian plane to the wall as it is: the cone from the outlet's rim (a/2, 0)
     upward, not its extension below the outlet plane (so a sphere that dips into the outlet is
     measured to the rim, unlike :func:`gap_sphere`). A rod (r ≤ D/2, z ≥ h) is measured from its
-    tip's edge, and to its side at the rim when it reaches through the outlet (h < 0).
+    tip's edge, and to its side at the rim when it reaches through the outlet (h < 0); a rod wider
+    than the hopper at its tip cuts the wall (a negative passage).
 
     Examples
     --------
@@ -354,8 +355,12 @@ def passage(obstacle, h_d, outlet_d, diameter_d, half_angle_deg=CONE_HALF_ANGLE_
     if obstacle == "sphere":
         return to_wall((0.0, h_d)) - diameter_d / 2
     if obstacle == "rod":
-        s = to_wall((diameter_d / 2, h_d))
-        return min(s, outlet_d / 2 - diameter_d / 2) if h_d < 0 else s
+        if h_d < 0:  # through the outlet: its side passes the rim
+            return min(to_wall((diameter_d / 2, h_d)), outlet_d / 2 - diameter_d / 2)
+        beyond = diameter_d / 2 - (outlet_d / 2 + h_d * math.tan(alpha))
+        if beyond >= 0:  # wider than the hopper at its tip: it cuts the wall
+            return -beyond * math.cos(alpha)
+        return to_wall((diameter_d / 2, h_d))
     raise ValueError(f"obstacle must be 'sphere' or 'rod', got {obstacle!r}")
 
 

@@ -47,7 +47,7 @@ import numpy as np
 
 from hopperlab.audio.envelope import SILENCE_DB, EnvelopeStream, estimate_levels, smooth_db
 from hopperlab.audio.granular import GRANULAR_DEFAULTS, window_features
-from hopperlab.audio.reader import check_channel, full_scale, probe_all, segment_blocks, stream_dtype, to_mono
+from hopperlab.audio.reader import check_channel, check_sample_rate, full_scale, probe_all, segment_blocks, stream_dtype, to_mono
 from hopperlab.errors import InputError
 from hopperlab.fileio import read_text
 
@@ -329,6 +329,7 @@ def detect_avalanches(
     channel = "mix" if channel is None else channel
     paths = [source] if isinstance(source, (str, Path)) else list(source)
     infos = probe_all(paths)
+    check_sample_rate(infos[0])
     check_channel(channel, infos[0])
     for name, value in (("smooth_s", smooth_s), ("min_gap_s", min_gap_s), ("min_duration_s", min_duration_s),
                         ("ring_peak_s", ring_peak_s), ("ring_max_s", ring_max_s), ("attach_s", attach_s)):

@@ -66,6 +66,14 @@ def test_overrides_are_validated_again():
     (minimal(simulate={"faults": [{"device": "balance", "kind": "melt", "at_strike": 1}]}),
      r"\[simulate.faults\[0\]\] kind: must be one of silence"),
     ({**minimal(), "camera": {}}, r"unknown section \[camera\]"),
+    (minimal(run={"pulse_ms": 5000}), r"\[run\] pulse_ms: 5000 ms exceeds the hammer firmware's limit of 100 ms"),
+    (minimal(microphone={"samplerate": 100}), r"\[microphone\] samplerate: must be >= 8000"),
+    (minimal(run={"strike_period_s": 2.0}, balance={"read_lead_s": 3.0}),
+     r"\[balance\] read_lead_s: 3.0 s is not shorter than run.strike_period_s"),
+    (minimal(geometry={"outlet_d": 2.5, "obstacle": "rod", "obstacle_diameter_d": 2.2, "obstacle_height_d": -0.5}),
+     r"geometry\.obstacle_height_d = -0.5|must be > 0"),
+    (minimal(geometry={"outlet_d": 3.2, "obstacle": "rod", "obstacle_diameter_d": 50.0, "obstacle_height_d": 2.0}),
+     r"geometry\.obstacle_height_d = 2 leaves .* less than one grain"),
 ])
 def test_bad_values_raise_one_line_errors_naming_the_key(raw, message):
     with pytest.raises(ConfigError, match=message) as info:

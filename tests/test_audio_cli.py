@@ -152,3 +152,18 @@ def test_benchmark_runs_and_finds_every_flow(tmp_path):
     ours, strikes, paper = re.findall(r"(\d+)/11 (?:found|ends), +(\d+) (?:false|other)", line)
     assert ours == ("11", "0") and strikes == ("11", "0")
     assert 0 <= int(paper[0]) <= 11  # the paper's method's column is there, on the same 11 flows
+
+
+def test_a_recording_sampled_too_slowly_is_refused(hopperlab, tmp_path):
+    """4 kHz cannot carry the granular band the detector measures: one line, exit 2, not a number."""
+    import numpy as np
+    import soundfile as sf
+
+    from hopperlab.audio.reader import MIN_SAMPLE_RATE_HZ
+
+    wav = tmp_path / "slow.wav"
+    sf.write(str(wav), np.random.default_rng(0).normal(0, 0.1, 4000 * 3), 4000, subtype="PCM_16")
+    rc, out, err = hopperlab("audio", "durations", wav)
+    assert MIN_SAMPLE_RATE_HZ == 8000
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1
+    assert "sampled at 4000 Hz; the audio analysis needs at least 8000 Hz" in err

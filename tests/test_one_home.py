@@ -86,3 +86,15 @@ def test_the_three_obstacle_height_checks_are_one():
             validate_config({"geometry": {**geo, "obstacle_height_d": bad}})
         with pytest.raises(InputError, match=words):
             new_run_meta("sim", {**geo, "obstacle_height_d": bad}, {})
+
+
+def test_firmware_limits_have_one_python_definition():
+    """The hammer's pulse limit and cool-down: the Python constants are the firmware's #defines."""
+    from hopperlab.acquisition.hammer import MIN_GAP_MS, PULSE_MAX_MS
+
+    ino = (ROOT / "acquisition" / "firmware" / "hammer" / "hammer.ino").read_text()
+    assert int(re.search(r"#define HAMMER_PULSE_MAX_MS (\d+)", ino).group(1)) == PULSE_MAX_MS
+    assert int(re.search(r"#define HAMMER_MIN_GAP_MS (\d+)", ino).group(1)) == MIN_GAP_MS
+    copies = [(rel, line.strip()) for rel, line in _code_lines()
+              if re.search(r"pulse_max_ms\s*=\s*100\b|or 100\b", line)]
+    assert copies == []

@@ -10,6 +10,7 @@ cleared, banner after ``boot_delay_s``) whenever the host opens the port, and it
 import collections
 import time
 
+from hopperlab.acquisition.hammer import MIN_GAP_MS, PULSE_MAX_MS
 from hopperlab.acquisition.virtual.board import WRAP as _WRAP
 from hopperlab.acquisition.virtual.board import VirtualBoard
 
@@ -43,7 +44,7 @@ class HammerProtocol:
         Longest pulse accepted and shortest gap after a pulse, milliseconds.
     """
 
-    def __init__(self, reply, coil=None, pulse_max_ms=100, min_gap_ms=1000):
+    def __init__(self, reply, coil=None, pulse_max_ms=PULSE_MAX_MS, min_gap_ms=MIN_GAP_MS):
         self.reply = reply
         self.coil = coil or (lambda on: None)
         self.pulse_max_ms = int(pulse_max_ms)
@@ -141,7 +142,7 @@ class VirtualHammer(VirtualBoard):
         Relative rate error of the board's oscillator (a ceramic resonator is ~1e-3).
     """
 
-    def __init__(self, on_fire=None, pulse_max_ms=100, min_gap_ms=1000, boot_delay_s=0.05, *,
+    def __init__(self, on_fire=None, pulse_max_ms=PULSE_MAX_MS, min_gap_ms=MIN_GAP_MS, boot_delay_s=0.05, *,
                  clock_us=None, micros0=0, drift=0.0):
         self.on_fire = on_fire
         self._faults = collections.deque()
