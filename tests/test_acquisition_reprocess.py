@@ -55,7 +55,13 @@ def test_a_threshold_above_the_flows_finds_none(hopperlab, day, tmp_path):
     shutil.copytree(day / "run_a", run)
     rc, out, err = hopperlab("analyze", run, "-q", "--on-db", "0", "--off-db", "-1")
     assert rc == 0, err
-    assert (read_discharges(run)["duration_s"] == 0).all()  # nothing reaches full scale: no flow after any strike
+    d = read_discharges(run)
+    # Nothing reaches full scale: the audio hears no flow after any strike. Where the balance
+    # weighed grains, the discharge happened unheard (τ blank, mass kept); elsewhere τ = 0.
+    weighed = d["mass_g"] > 0.05
+    assert weighed.any() and d.loc[weighed, "duration_s"].isna().all()
+    assert (d.loc[weighed, "note"].str.contains("audio heard no flow")).all()
+    assert (d.loc[~weighed, "duration_s"] == 0).all()
 
 
 def test_reprocess_a_directory_into_out_leaves_the_raw_files_alone(hopperlab, day, tmp_path):
