@@ -20,20 +20,45 @@ from hopperlab.errors import HopperlabError
 COMMAND_MODULES = [
     "hopperlab.demo",
     "hopperlab.acquisition.cli",
+    "hopperlab.acquisition.rigcli",
     "hopperlab.analysis.cli",
     "hopperlab.sim.cli",
     "hopperlab.audio.cli",
     "hopperlab.imaging.cli",
     "hopperlab.friction.cli",
-    "hopperlab.acquisition.rigcli",
-    "hopperlab.acquisition.setupcli",
 ]
+
+
+def add_group(sub, name, help):
+    """Add the command group ``hopperlab NAME``; returns the subparsers its commands go into.
+
+    Every group takes one required COMMAND, so ``hopperlab NAME`` alone is a usage error
+    (exit 2) that lists them (docs/decisions/0018-command-tree.md).
+    """
+    group = sub.add_parser(name, help=help, description=help[:1].upper() + help[1:] + ".")
+    return group.add_subparsers(dest=f"{name}_command", metavar="COMMAND", required=True)
+
+
+def add_alias(sub, old, parser):
+    """Keep ``hopperlab OLD`` for one release as another name of the command ``parser``.
+
+    The alias is built from ``parser`` itself (argparse ``parents``): the same options,
+    defaults, function and so exit codes. It is not listed in ``--help`` (the top-level
+    epilog names it); running it prints one deprecation line on stderr (:func:`main`).
+    """
+    new = parser.prog
+    alias = sub.add_parser(old, parents=[parser], add_help=False, formatter_class=parser.formatter_class,
+                           description=f"Deprecated name of '{new}' (removed in the next release). "
+                                       f"{parser.description or ''}", epilog=parser.epilog)
+    alias.set_defaults(replaced_by=new)
+    return alias
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="hopperlab",
         description="Granular hopper clogging lab: acquisition, reduction, LAMMPS twin, analysis.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"hopperlab {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
@@ -41,6 +66,10 @@ def build_parser():
     sub.required = True
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    old = [f"  {name:<15} -> {p.get_default('replaced_by')}" for name, p in sub.choices.items()
+           if p.get_default("replaced_by")]
+    if old:
+        parser.epilog = "\n".join(["old names, accepted for this release (each prints its new name):", *old])
     return parser
 
 
@@ -50,6 +79,9 @@ def main(argv=None):
     """Entry point of the ``hopperlab`` console script; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "replaced_by", None):
+        print(f"hopperlab: warning: 'hopperlab {args.command}' is deprecated and goes in the next release; "
+              f"use '{args.replaced_by}'", file=sys.stderr)
     try:
         return int(args.func(args) or 0)
     except HopperlabError as exc:

@@ -1,10 +1,13 @@
-"""``hopperlab acquire`` and ``hopperlab analyze`` (DESIGN §4): parse, then call plain functions."""
+"""``hopperlab bench ...`` (DESIGN §4, docs/decisions/0018): parse, then call plain functions.
+
+``bench init`` and ``bench check`` are defined in :mod:`hopperlab.acquisition.setupcli`.
+"""
 
 import sys
 from datetime import datetime
 from pathlib import Path
 
-__all__ = ["register", "acquire", "analyze", "run_dir_arg"]
+__all__ = ["register", "acquire", "analyze", "run_dir_arg", "add_run_options"]
 
 
 def acquire(config_path, out=None, *, simulate=False, resume=False, progress=True, echo=None):
@@ -85,25 +88,36 @@ def _analyze_main(args):
     return 0
 
 
+def add_run_options(p, *, config_metavar, out_default, simulate_help):
+    """The options every acquisition command shares: ``--config``, ``--out``, ``--simulate``, ``--resume``."""
+    p.add_argument("--config", required=True, metavar=config_metavar, help="configuration (TOML)")
+    p.add_argument("--out", metavar="RUN", help=f"run directory (default {out_default})")
+    p.add_argument("--simulate", action="store_true", help=simulate_help)
+    p.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
+
+
 def register(sub):
-    p = sub.add_parser(
+    """Add ``hopperlab bench init|check|acquire|analyze`` and the old names of these four."""
+    from hopperlab.acquisition import setupcli
+    from hopperlab.cli import add_alias, add_group
+
+    bench = add_group(sub, "bench", help="the bench: find and check its devices, run it, reduce a run")
+    init, check = setupcli.register(bench)
+    p = acquire = bench.add_parser(
         "acquire", help="run the bench: hammer strikes, pre-strike balance reads, audio",
         description="Fire the hammer every strike period, read the balance just before each strike, record "
                     "the microphone all along; write the run directory as it goes (DESIGN §3).")
-    p.add_argument("--config", required=True, metavar="BENCH.toml", help="bench configuration")
-    p.add_argument("--out", metavar="RUN", help="run directory (default run-YYYYmmdd-HHMMSS)")
-    p.add_argument("--simulate", action="store_true",
-                   help="run on the virtual bench (virtual devices on pseudo-terminals + hopper model)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out at its next strike")
+    add_run_options(p, config_metavar="BENCH.toml", out_default="run-YYYYmmdd-HHMMSS",
+                    simulate_help="run on the virtual bench (virtual devices on pseudo-terminals + hopper model)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no log echo")
     p.set_defaults(func=_acquire_main)
 
-    p = sub.add_parser(
+    p = analyze = bench.add_parser(
         "analyze", help="raw bench data -> discharges.csv (+ summary)",
         description="Join strikes, audio flow durations and balance increments into discharges.csv; "
                     "check the audio/serial clock alignment on the strike transients.")
-    p.add_argument("runs", nargs="+", metavar="RUN", help="run directory written by hopperlab acquire (several: "
-                                                         "reprocess them all with the same settings)")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="run directory written by hopperlab bench acquire "
+                                                         "(several: reprocess them all with the same settings)")
     p.add_argument("--all", action="store_true",
                    help="RUN is a directory of runs: reprocess every run below it (run.json + hammer.csv)")
     p.add_argument("--out", metavar="DIR",
@@ -118,3 +132,6 @@ def register(sub):
                           attach_help="a flow starting this long [s] after a strike belongs to it (default 1, "
                                       f"capped at {ATTACH_SPACING:g} x the shortest strike spacing)")
     p.set_defaults(func=_analyze_main)
+
+    for old, parser in (("init-bench", init), ("check", check), ("acquire", acquire), ("analyze", analyze)):
+        add_alias(sub, old, parser)

@@ -1,4 +1,4 @@
-"""Subcommands ``hopperlab acquire-images`` (the imaging rig) and ``hopperlab rig-hclog`` (its reduction)."""
+"""``hopperlab rig acquire`` (the imaging rig) and ``hopperlab rig hclog`` (its reduction); docs/decisions/0018."""
 
 import sys
 
@@ -8,21 +8,24 @@ __all__ = ["register"]
 
 
 def register(sub):
-    p = sub.add_parser(
-        "acquire-images", help="imaging rig: stage + camera, images of clogs at each obstacle height",
+    """Add ``hopperlab rig acquire|hclog`` and their old names ``acquire-images`` and ``rig-hclog``."""
+    from hopperlab.acquisition.cli import add_run_options
+    from hopperlab.cli import add_alias, add_group
+
+    rig = add_group(sub, "rig", help="the imaging rig: images of clogs at each obstacle height, their h_clog")
+    p = rig.add_parser(
+        "acquire", help="stage + camera: images of clogs at each obstacle height",
         description="For each height in [run] heights_d: move the rod there, then images_per_height times: "
                     "lift it by delta_h_mm, rest rest_s, discard frames, take a lossless PNG, lower it. "
                     "Every image and row is on disk when taken; --resume continues an interrupted run.")
-    p.add_argument("--config", required=True, metavar="RIG_TOML", help="rig configuration (TOML)")
-    p.add_argument("--out", metavar="RUN", help="run directory (default: rig_<UTC time>)")
-    p.add_argument("--simulate", action="store_true",
-                   help="run on the virtual rig (virtual stage on a pty, rendered camera) instead of hardware")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    add_run_options(p, config_metavar="RIG_TOML", out_default="rig_<UTC time>",
+                    simulate_help="run on the virtual rig (virtual stage on a pty, rendered camera) instead of "
+                                  "hardware")
     p.set_defaults(func=_acquire)
 
-    r = sub.add_parser(
-        "rig-hclog", help="imaging-rig run -> h_clog per image, <h_clog> and p(h_clog) per height",
-        description="Measure every image of an acquire-images run with the run's calibration.json and write "
+    r = rig.add_parser(
+        "hclog", help="rig run -> h_clog per image, <h_clog> and p(h_clog) per height",
+        description="Measure every image of a 'rig acquire' run with the run's calibration.json and write "
                     "hclog_images.csv, hclog_by_height.csv (<h_clog> with a t interval; Fig. 5b) and "
                     "p_hclog_by_height.csv into --out (default: the run directory).")
     r.add_argument("run", metavar="RUN")
@@ -32,6 +35,8 @@ def register(sub):
     r.add_argument("--format", choices=("csv", "json"), default="csv",
                    help="stdout: the per-height table as CSV, or the whole document as JSON")
     r.set_defaults(func=_rig_hclog)
+    add_alias(sub, "acquire-images", p)
+    add_alias(sub, "rig-hclog", r)
 
 
 def _acquire(args):

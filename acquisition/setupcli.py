@@ -1,6 +1,6 @@
-"""From the demo to a first bench day: ``hopperlab init-bench DIR`` and ``hopperlab check --config bench.toml``.
+"""From the demo to a first bench day: ``hopperlab bench init DIR`` and ``hopperlab bench check --config bench.toml``.
 
-``init-bench`` lists the serial ports and audio inputs of this computer, asks every port
+``bench init`` lists the serial ports and audio inputs of this computer, asks every port
 (with the project's own drivers, read-only commands only: nothing moves, nothing fires)
 whether it is a hopperlab hammer (``PING`` -> ``PONG hopperlab-hammer 1``), a balance
 (MT-SICS, A&D or Ohaus: an immediate weight read with that maker's serial settings), a
@@ -10,7 +10,7 @@ hopperlab stage board or a Zaber stage, and writes into DIR a commented ``bench.
 ``CHECKLIST.md``, what to verify before the first run.
 
 ``check`` exercises each device of a ``bench.toml`` once, through the same driver calls as
-``hopperlab acquire``: one PING of the hammer (``--fire``: one pulse too), one stable balance
+``hopperlab bench acquire``: one PING of the hammer (``--fire``: one pulse too), one stable balance
 reading, two seconds of audio with their level, and says in plain words what works and what
 to look at. Exit 0 when every device answered, 1 when one did not.
 """
@@ -138,7 +138,7 @@ def probe_port(port, *, timeout_s=0.5, ready_timeout_s=2.5):
     return found
 
 
-# -- init-bench ------------------------------------------------------------------------------
+# -- bench init ------------------------------------------------------------------------------
 def _set_key(text, section, key, value, note=None, *, commented=False):
     """``text`` (TOML) with ``key = value`` in ``[section]`` (replaced, or added under the header).
 
@@ -179,27 +179,28 @@ def _bench_toml(found, ports, audio):
     balance = next((f for f in found if f["kind"] == "balance"), None)
     if hammer:
         text = _set_key(text, "hammer", "port", _toml_str(_stable_name(hammer["port"], ports)),
-                        "found by init-bench (PONG hopperlab-hammer 1)")
+                        "found by bench init (PONG hopperlab-hammer 1)")
     else:
         text = _set_key(text, "hammer", "port", '"/dev/ttyACM0"',
-                        "NOT FOUND by init-bench: plug the hammer board in, set its port", commented=True)
+                        "NOT FOUND by bench init: plug the hammer board in, set its port", commented=True)
     if balance:
         text = _set_key(text, "balance", "port", _toml_str(_stable_name(balance["port"], ports)),
-                        f"found by init-bench ({balance['detail']})")
+                        f"found by bench init ({balance['detail']})")
         text = _set_key(text, "balance", "protocol", _toml_str(balance["protocol"]),
                         "mt-sics | and | ohaus (serial settings default to the maker's)")
     else:
         text = _set_key(text, "balance", "port", '"/dev/ttyUSB0"',
-                        "NOT FOUND by init-bench: check the cable, the balance's RS-232 settings, set its port",
+                        "NOT FOUND by bench init: check the cable, the balance's RS-232 settings, set its port",
                         commented=True)
     default = next((a for a in audio if a["default"]), audio[0] if audio else None)
     if default:
         text = _set_key(text, "microphone", "device", _toml_str(default["name"]),
-                        f"input {default['index']}, {default['channels']} ch (init-bench lists the others)")
+                        f"input {default['index']}, {default['channels']} ch (bench init lists the others)")
     else:
         text = _set_key(text, "microphone", "device", '""', "no audio input found: the system default is used")
-    head = [f"# Written by `hopperlab init-bench` on {time.strftime('%Y-%m-%d %H:%M')} from data_samples/bench.toml,",
-            "# with the devices it found. Set [geometry] and [grain] to your hopper, then: hopperlab check --config bench.toml",
+    head = [f"# Written by `hopperlab bench init` on {time.strftime('%Y-%m-%d %H:%M')} from data_samples/bench.toml,",
+            "# with the devices it found. Set [geometry] and [grain] to your hopper, then:",
+            "# hopperlab bench check --config bench.toml",
             ""]
     return "\n".join(head) + text
 
@@ -211,10 +212,10 @@ def _rig_toml(found, ports, cameras):
     stage = next((f for f in found if f["kind"] in ("stage", "zaber")), None)
     if stage is None:
         text = _set_key(text, "stage", "port", '"/dev/ttyACM1"',
-                        "NOT FOUND by init-bench: plug the stage in, set its port (and kind)", commented=True)
+                        "NOT FOUND by bench init: plug the stage in, set its port (and kind)", commented=True)
     else:
         text = _set_key(text, "stage", "kind", _toml_str("zaber" if stage["kind"] == "zaber" else "arduino"),
-                        "found by init-bench: " + stage["detail"])
+                        "found by bench init: " + stage["detail"])
         text = _set_key(text, "stage", "port", _toml_str(_stable_name(stage["port"], ports)))
         if stage["kind"] == "zaber":
             text = _set_key(text, "stage", "microstep_um", "0.1905",
@@ -222,8 +223,8 @@ def _rig_toml(found, ports, cameras):
                             commented=True)
     if cameras:
         index = int(re.sub(r"\D", "", cameras[0]))
-        text = _set_key(text, "camera", "source", str(index), f"{cameras[0]} (found by init-bench)")
-    head = ["# Written by `hopperlab init-bench` from data_samples/rig/rig.toml, with the devices found.",
+        text = _set_key(text, "camera", "source", str(index), f"{cameras[0]} (found by bench init)")
+    head = ["# Written by `hopperlab bench init` from data_samples/rig/rig.toml, with the devices found.",
             "# Calibrate your camera into calibration.json beside this file (--simulate uses the virtual one's).",
             ""]
     return "\n".join(head) + text
@@ -232,21 +233,21 @@ def _rig_toml(found, ports, cameras):
 _CHECKLIST = """\
 # Before the first bench run
 
-Written by `hopperlab init-bench` next to bench.toml and rig.toml. Tick each line.
+Written by `hopperlab bench init` next to bench.toml and rig.toml. Tick each line.
 
 - [ ] **bench.toml [geometry] and [grain]** describe this hopper: outlet_d, obstacle, obstacle_diameter_d,
       obstacle_height_d (in grain diameters); the grain's diameter_mm, material.
-- [ ] **Every device answers**: `hopperlab check --config bench.toml` says OK for the hammer,
-      the balance and the microphone. Ports that init-bench did not find are commented out:
+- [ ] **Every device answers**: `hopperlab bench check --config bench.toml` says OK for the hammer,
+      the balance and the microphone. Ports that bench init did not find are commented out:
       set them (a /dev/serial/by-id/... name stays the same after a replug).
-- [ ] **Hammer fires**: `hopperlab check --config bench.toml --fire` gives one audible strike;
+- [ ] **Hammer fires**: `hopperlab bench check --config bench.toml --fire` gives one audible strike;
       the hopper wall is hit squarely and the coil stays cool.
 - [ ] **Balance stable**: with the empty pan under the outlet, check reports a *stable* reading
       (level the balance, shield it from draughts, keep the hammer's vibration off its table).
 - [ ] **Microphone level**: run check while tapping the hopper: the peak stays below -1 dBFS
       (no clipping) and the quiet room's RMS is well above -60 dBFS (a live input).
-- [ ] **A short dry run**: set [run] strikes = 3, `hopperlab acquire --config bench.toml --out dry-run`,
-      then `hopperlab analyze dry-run` gives 3 discharges. Set strikes back for the real run.
+- [ ] **A short dry run**: set [run] strikes = 3, `hopperlab bench acquire --config bench.toml --out dry-run`,
+      then `hopperlab bench analyze dry-run` gives 3 discharges. Set strikes back for the real run.
 - [ ] **Imaging rig** (if used): rig.toml's stage and camera; calibrate the camera (calibration.json).
 """
 
@@ -338,7 +339,7 @@ def format_init(result):
     if missing:
         out.append(f"Not found: {' and '.join(missing)} (commented out in bench.toml: set the port by hand).")
     bench = next(p for p in result.written if p.name == "bench.toml")
-    out.append(f"Next: read {bench.parent / 'CHECKLIST.md'}, then run: hopperlab check --config {bench}")
+    out.append(f"Next: read {bench.parent / 'CHECKLIST.md'}, then run: hopperlab bench check --config {bench}")
     return "\n".join(out) + "\n"
 
 
@@ -375,7 +376,7 @@ def _open_device(device, port, opener, hint):
 
     if not port:
         return None, CheckResult(device, "not configured", False,
-                                 f"no [{device}] port in the config: set it (hopperlab init-bench finds it)")
+                                 f"no [{device}] port in the config: set it (hopperlab bench init finds it)")
     try:
         return opener(), None
     except DeviceError as exc:
@@ -453,7 +454,7 @@ def _check_microphone(config, seconds, device):
             mic = Microphone(device, c["samplerate"], c["channels"], c["blocksize"], out_dir=tmp).start()
         except DeviceError as exc:
             return CheckResult("microphone", where, False, f"{exc}. Is the microphone plugged in, and is "
-                               "[microphone] device one of the inputs `hopperlab init-bench` lists?")
+                               "[microphone] device one of the inputs `hopperlab bench init` lists?")
         try:
             time.sleep(seconds)
         finally:
@@ -497,7 +498,7 @@ def check_bench(config, *, seconds=2.0, fire=False, microphone=None, balance_tim
     balance_timeout_s : float, optional
         How long to wait for a stable reading (default: ``[balance] stable_timeout_s``, at least 5 s).
     devices : BenchDevices, optional
-        How the devices are opened (default: as ``hopperlab acquire`` opens them).
+        How the devices are opened (default: as ``hopperlab bench acquire`` opens them).
     """
     from hopperlab.acquisition.config import load_bench_config
     from hopperlab.acquisition.runner import BenchDevices
@@ -515,14 +516,14 @@ def format_check(results):
     out = [f"{r.device:<11} {'OK' if r.ok else 'PROBLEM':<8} {r.where}: {r.text}" for r in results]
     bad = [r.device for r in results if not r.ok]
     out.append(f"{len(bad)} device(s) need attention: {', '.join(bad)}" if bad else
-               "every device answered: ready for hopperlab acquire --config ... --out RUN")
+               "every device answered: ready for hopperlab bench acquire --config ... --out RUN")
     return "\n".join(out) + "\n"
 
 
 # -- command line -----------------------------------------------------------------------------------
 def _init_main(args):
     result = init_bench(args.dir, extra_ports=args.port, scan=not args.no_scan, force=args.force,
-                        echo=lambda m: print(f"init-bench: {m}", file=sys.stderr, flush=True))
+                        echo=lambda m: print(f"bench init: {m}", file=sys.stderr, flush=True))
     sys.stdout.write(format_init(result))
     return 0
 
@@ -537,9 +538,10 @@ def _check_main(args):
     return 0 if all(r.ok for r in results) else 1
 
 
-def register(sub):
-    p = sub.add_parser(
-        "init-bench", help="find this computer's bench devices; write a commented bench.toml, rig.toml, checklist",
+def register(bench):
+    """Add ``init`` and ``check`` to the ``hopperlab bench`` group; returns their two parsers."""
+    p = bench.add_parser(
+        "init", help="find this computer's bench devices; write a commented bench.toml, rig.toml, checklist",
         description="List the serial ports and audio inputs, probe each port (read-only) for a hopperlab hammer, "
                     "an MT-SICS/A&D/Ohaus balance, a hopperlab or Zaber stage, and write DIR/bench.toml, "
                     "DIR/rig.toml (the shipped samples with the devices found) and DIR/CHECKLIST.md.")
@@ -550,12 +552,13 @@ def register(sub):
     p.add_argument("--force", action="store_true", help="overwrite files already in DIR")
     p.set_defaults(func=_init_main)
 
-    c = sub.add_parser(
+    c = bench.add_parser(
         "check", help="exercise each bench device once (PING, a stable reading, 2 s of audio) and say what works",
-        description="Open the hammer, the balance and the microphone of a bench.toml as hopperlab acquire does: "
+        description="Open the hammer, the balance and the microphone of a bench.toml as 'bench acquire' does: "
                     "one PING, one stable balance reading, a few seconds of audio with their level. Exit 0 when "
                     "every device answered, 1 when one needs attention.")
     c.add_argument("--config", required=True, metavar="BENCH.toml", help="bench configuration")
     c.add_argument("--seconds", type=float, default=2.0, help="seconds of audio to record (default 2)")
     c.add_argument("--fire", action="store_true", help="also fire the hammer once ([run] pulse_ms)")
     c.set_defaults(func=_check_main)
+    return p, c

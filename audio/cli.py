@@ -23,9 +23,9 @@ def _channel(text):
 
 def register(subparsers):
     """Add ``audio durations`` to the ``hopperlab`` parser."""
-    audio = subparsers.add_parser("audio", help="microphone recordings -> discharge durations")
-    sub = audio.add_subparsers(dest="audio_command", metavar="ACTION")
-    sub.required = True
+    from hopperlab.cli import add_group
+
+    sub = add_group(subparsers, "audio", help="microphone recordings -> discharge durations")
     p = sub.add_parser(
         "durations",
         help="avalanche intervals (start, end, duration) of one recording or its segments",
@@ -52,7 +52,7 @@ def register(subparsers):
 
 def add_detection_options(p, *, attach_default=1.0, attach_help=None):
     """The detection options of ``audio durations`` (``--channel``, ``--centre-hz``, ... ``--blocksize``),
-    shared with ``hopperlab analyze``; their names are :data:`DETECTION_OPTIONS`."""
+    shared with ``hopperlab bench analyze``; their names are :data:`DETECTION_OPTIONS`."""
     p.add_argument("--channel", type=_channel, default="mix", metavar="N|mix",
                    help="0-based channel to analyse, or mix = mean of all channels (default)")
     p.add_argument("--centre-hz", type=float, default=5000.0,

@@ -6,9 +6,9 @@ __all__ = ["register", "run_mu"]
 
 
 def register(sub):
-    group = sub.add_parser("friction", help="rod pull-out tests -> friction coefficient mu",
-                           description="Friction reductions.")
-    m = group.add_subparsers(dest="friction_command", metavar="COMMAND", required=True).add_parser(
+    from hopperlab.cli import add_group
+
+    m = add_group(sub, "friction", help="rod pull-out tests -> friction coefficient mu").add_parser(
         "mu", help="mu = F_T/F_N per test and the large-load asymptote mu_inf per material and rod",
         description="Input CSV: material, rod_diameter_mm, normal_force_N (or normal_mass_g), tension_N "
                     "(or tension_mass_g); extra columns are kept. mu_inf is the slope of F_T against F_N. "

@@ -8,9 +8,9 @@ __all__ = ["register", "run_hclog"]
 
 
 def register(sub):
-    group = sub.add_parser("imaging", help="side-view images of clogs -> arch height h_clog",
-                           description="Image reductions.")
-    h = group.add_subparsers(dest="imaging_command", metavar="COMMAND", required=True).add_parser(
+    from hopperlab.cli import add_group
+
+    h = add_group(sub, "imaging", help="side-view images of clogs -> arch height h_clog").add_parser(
         "hclog", help="arch height h_clog of each image and p(h_clog)",
         description="Per image: gray, 5x5 mean, threshold, fill holes, largest component, rays from the "
                     "calibration origin, rho_clog where <I(rho, theta)>_theta crosses 0.5, "

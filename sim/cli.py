@@ -1,4 +1,4 @@
-"""``hopperlab sim run`` and ``hopperlab sim analyze`` (the LAMMPS twin's commands)."""
+"""``hopperlab sim run|sweep|analyze`` (the LAMMPS twin's commands)."""
 
 import json
 import sys
@@ -10,10 +10,10 @@ __all__ = ["register", "cmd_run", "cmd_sweep", "cmd_analyze"]
 
 
 def register(subparsers):
-    """Add ``sim`` with its ``run`` and ``analyze`` subcommands."""
-    sim = subparsers.add_parser("sim", help="LAMMPS hopper twin: run it, analyse its clog snapshots")
-    sub = sim.add_subparsers(dest="sim_command", metavar="SIM_COMMAND")
-    sub.required = True
+    """Add ``sim`` with its ``run``, ``sweep`` and ``analyze`` subcommands."""
+    from hopperlab.cli import add_group
+
+    sub = add_group(subparsers, "sim", help="LAMMPS hopper twin: run it, sweep it, analyse its clog snapshots")
     run = sub.add_parser("run", help="simulate clog/release cycles into a run directory")
     run.add_argument("config", metavar="CONFIG.toml", help="twin configuration (see README)")
     run.add_argument("--out", required=True, metavar="RUN", help="run directory to write")
