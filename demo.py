@@ -3,9 +3,9 @@
 1. **Virtual bench scan**: the bench procedure (hammer, balance, microphone on pseudo-terminals,
    the real drivers and runner) on the virtual hopper, for a run without obstacle and a rod at
    several heights (``data_samples/bench.toml``), two runs at a time in separate processes;
-   each run reduced by ``hopperlab analyze`` (audio durations + balance increments).
+   each run reduced by ``hopperlab bench analyze`` (audio durations + balance increments).
 2. **Virtual imaging rig**: ``data_samples/rig/rig.toml`` on the virtual stage and camera,
-   reduced by ``rig-hclog`` (arch heights for Fig. 5b).
+   reduced by ``rig hclog`` (arch heights for Fig. 5b).
 3. **Live twin run**: a few discharges of the LAMMPS twin (``data_samples/twin/twin.toml``),
    with its clog-structure analysis (ρ(r, z), clog location, wall layers P(t/d)).
 4. **Report**: ``compare`` over the bench scan and the twin scan shipped in

@@ -1,6 +1,6 @@
 """Arch heights from imaging-rig runs: ⟨h_clog⟩ against h (paper Fig. 5b) and p(h_clog) per h.
 
-Reads what ``hopperlab rig-hclog RUN`` leaves in a rig run directory: ``rig.json`` (its
+Reads what ``hopperlab rig hclog RUN`` leaves in a rig run directory: ``rig.json`` (its
 geometry) and ``hclog_by_height.csv`` / ``p_hclog_by_height.csv`` / ``hclog_images.csv``. Plain
 files, so this module needs nothing from the acquisition package.
 
@@ -46,7 +46,7 @@ def load_arch_run(path):
     meta_path, heights_path = path / "rig.json", path / "hclog_by_height.csv"
     for p in (meta_path, heights_path):
         if not p.exists():
-            raise InputError(f"{p}: no such file (run 'hopperlab rig-hclog {path}' first)")
+            raise InputError(f"{p}: no such file (run 'hopperlab rig hclog {path}' first)")
     try:
         meta = json.loads(meta_path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:

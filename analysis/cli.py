@@ -28,7 +28,7 @@ def register(sub):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--confidence", type=float, default=0.95, help="level of every interval (default 0.95)")
     p.add_argument("--arches", action="append", default=[], metavar="RIG_RUN",
-                   help="imaging-rig run reduced by 'hopperlab rig-hclog' (repeat): adds Fig. 5b")
+                   help="imaging-rig run reduced by 'hopperlab rig hclog' (repeat): adds Fig. 5b")
     p.add_argument("--beverloo", metavar="LOG",
                    help="saved output of 'python bench/sim.py beverloo': adds the twin's Beverloo figure")
     p.set_defaults(func=_compare)

@@ -174,7 +174,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     Parameters
     ----------
     arch_paths : list of path
-        Imaging-rig run directories reduced by ``hopperlab rig-hclog``: adds Fig. 5b
+        Imaging-rig run directories reduced by ``hopperlab rig hclog``: adds Fig. 5b
         (``fig5b_arches.png``, data ``arches.csv``), p(h_clog) per height and the arch zones with
         their bimodality test (``arch_zones.csv``).
     wall_layer_t_d : float

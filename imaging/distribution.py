@@ -10,7 +10,7 @@ from hopperlab.fileio import atomic_write
 
 __all__ = ["BIN_WIDTH_D", "HIST_COLUMNS", "hclog_histogram", "write_histogram_csv", "plot_histogram"]
 
-#: Default bin width of p(h_clog) [d] (``imaging hclog``, ``rig-hclog``).
+#: Default bin width of p(h_clog) [d] (``imaging hclog``, ``rig hclog``).
 BIN_WIDTH_D = 0.5
 
 HIST_COLUMNS = ["h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"]

@@ -1,4 +1,4 @@
-"""Crash safety of `hopperlab acquire`: Ctrl-C stops cleanly, SIGKILL mid-strike loses nothing
+"""Crash safety of `hopperlab bench acquire`: Ctrl-C stops cleanly, SIGKILL mid-strike loses nothing
 completed, `--resume` finishes the run with the same numbering and no row duplicated or lost."""
 
 import os
@@ -33,8 +33,8 @@ strike_period_s = 0.5
 
 def start(config, run, *extra):
     # SIGINT back to its default in the child (a test run in the background inherits it ignored)
-    return subprocess.Popen([sys.executable, "-m", "hopperlab", "acquire", "--config", str(config), "--simulate",
-                             "--out", str(run), "-q", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "hopperlab", "bench", "acquire", "--config", str(config),
+                             "--simulate", "--out", str(run), "-q", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 

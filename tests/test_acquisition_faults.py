@@ -150,13 +150,13 @@ kind = "vanish"
 at_strike = 1
 duration_s = -1
 """)
-    assert main(["acquire", "--config", str(cfg), "--simulate", "--out", str(tmp_path / "run"), "-q"]) == 2
+    assert main(["bench", "acquire", "--config", str(cfg), "--simulate", "--out", str(tmp_path / "run"), "-q"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hopperlab: error: hammer: port gone and not back")
 
 
 def test_real_bench_without_its_devices_exits_2(tmp_path, capsys):
-    """`hopperlab acquire --config bench.toml --out RUN` where no device is plugged in."""
+    """`hopperlab bench acquire --config bench.toml --out RUN` where no device is plugged in."""
     cfg = tmp_path / "bench.toml"
     cfg.write_text(f"""
 [run]
@@ -171,7 +171,7 @@ device = "no such sound card"
 [geometry]
 outlet_d = 3.2
 """)
-    assert main(["acquire", "--config", str(cfg), "--out", str(tmp_path / "run"), "-q"]) == 2
+    assert main(["bench", "acquire", "--config", str(cfg), "--out", str(tmp_path / "run"), "-q"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hopperlab: error: microphone: ")
     assert read_run_json(tmp_path / "run")["status"] == "stopped"

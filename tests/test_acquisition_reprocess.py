@@ -1,4 +1,4 @@
-"""`hopperlab analyze` with other detection settings, and over a directory of runs, on the hand-built
+"""`hopperlab bench analyze` with other detection settings, and over a directory of runs, on the hand-built
 run of helpers.build_run (synthetic audio whose flows are known)."""
 
 import hashlib
@@ -33,15 +33,15 @@ def day(tmp_path_factory):
 def test_detection_options_reach_the_detector_and_are_echoed(hopperlab, day, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(day / "run_a", run)
-    rc, out, err = hopperlab("analyze", run, "--format", "json", "-q")
+    rc, out, err = hopperlab("bench", "analyze", run, "--format", "json", "-q")
     assert rc == 0, err
     default = json.loads(out)["params"]["detect"]
     # the defaults are those of `audio durations` (attach capped below the 2 s strike spacing: 1 s)
     assert (default["centre_hz_requested"], default["smooth_s"], default["min_gap_s"], default["min_duration_s"],
             default["attach_s"], default["blocksize"], default["threshold"]) == (5000.0, 0.01, 0.08, 0.05, 1.0,
                                                                                  65536, "auto")
-    rc, out, err = hopperlab("analyze", run, "--format", "json", "-q", "--smooth-s", "0.02", "--min-gap-s", "0.1",
-                             "--attach-s", "0.5", "--on-db", "-30", "--off-db", "-36", "--channel", "0")
+    rc, out, err = hopperlab("bench", "analyze", run, "--format", "json", "-q", "--smooth-s", "0.02",
+                             "--min-gap-s", "0.1", "--attach-s", "0.5", "--on-db", "-30", "--off-db", "-36", "--channel", "0")
     assert rc == 0, err
     p = json.loads(out)["params"]["detect"]
     assert (p["smooth_s"], p["min_gap_s"], p["attach_s"], p["on_db"], p["off_db"], p["channel"], p["threshold"]) == \
@@ -53,15 +53,15 @@ def test_detection_options_reach_the_detector_and_are_echoed(hopperlab, day, tmp
 def test_a_threshold_above_the_flows_finds_none(hopperlab, day, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(day / "run_a", run)
-    rc, out, err = hopperlab("analyze", run, "-q", "--on-db", "0", "--off-db", "-1")
+    rc, out, err = hopperlab("bench", "analyze", run, "-q", "--on-db", "0", "--off-db", "-1")
     assert rc == 0, err
     assert (read_discharges(run)["duration_s"] == 0).all()  # nothing reaches full scale: no flow after any strike
 
 
 def test_reprocess_a_directory_into_out_leaves_the_raw_files_alone(hopperlab, day, tmp_path):
     before = {name: _hashes(day / name) for name in ("run_a", "sub/run_b")}
-    rc, out, err = hopperlab("analyze", day, "--all", "--out", tmp_path / "re", "--smooth-s", "0.02", "--format",
-                             "json")
+    rc, out, err = hopperlab("bench", "analyze", day, "--all", "--out", tmp_path / "re", "--smooth-s", "0.02",
+                             "--format", "json")
     assert rc == 0, err
     assert "analyze" in err and "2/2" in err  # the progress bar over runs, on stderr
     doc = json.loads(out)
@@ -78,7 +78,7 @@ def test_reprocess_in_place_writes_each_table(hopperlab, day, tmp_path):
     root = tmp_path / "copy"
     shutil.copytree(day, root)
     before = _hashes(root)
-    rc, out, err = hopperlab("analyze", root, "--all", "-q")
+    rc, out, err = hopperlab("bench", "analyze", root, "--all", "-q")
     assert rc == 0, err
     assert out.count("== ") == 2 and "strikes: 4 of 4 planned" in out
     assert _hashes(root) == before
@@ -88,15 +88,15 @@ def test_reprocess_in_place_writes_each_table(hopperlab, day, tmp_path):
 
 def test_a_directory_without_runs_or_a_bad_run_is_one_error_line(hopperlab, day, tmp_path):
     (tmp_path / "empty").mkdir()
-    rc, out, err = hopperlab("analyze", tmp_path / "empty", "--all")
+    rc, out, err = hopperlab("bench", "analyze", tmp_path / "empty", "--all")
     assert rc == 2 and err.startswith("hopperlab: error: no bench run") and err.count("\n") == 1
-    rc, out, err = hopperlab("analyze", tmp_path / "empty", day / "run_a", "--out", tmp_path / "x")
+    rc, out, err = hopperlab("bench", "analyze", tmp_path / "empty", day / "run_a", "--out", tmp_path / "x")
     assert rc == 2 and "empty: not a bench run directory" in err and err.count("\n") == 1
     assert not (tmp_path / "x").exists()  # checked before anything is written
     root = tmp_path / "day"
     shutil.copytree(day, root)
     (root / "sub" / "run_b" / "audio" / "audio_0000.wav").write_bytes(b"not audio")
-    rc, out, err = hopperlab("analyze", root, "--all", "-q", "--out", tmp_path / "re")
+    rc, out, err = hopperlab("bench", "analyze", root, "--all", "-q", "--out", tmp_path / "re")
     assert rc == 2 and "1 of 2 runs could not be analysed" in err and "run_b" in err
     assert err.startswith("hopperlab: error:") and err.count("\n") == 1
     assert len(read_discharges(tmp_path / "re" / "run_a")) == 4  # the good run is written

@@ -61,7 +61,7 @@ def _check_complete(run, heights, n):
 def test_virtual_run_measures_the_rigs_arches(tmp_path, hopperlab):
     """3 heights: measured <h_clog> follows the virtual rig's truth within 0.3 d; bimodal in h."""
     run = tmp_path / "run"
-    rc, out, err = hopperlab("acquire-images", "--config", SAMPLE, "--out", run, "--simulate")
+    rc, out, err = hopperlab("rig", "acquire", "--config", SAMPLE, "--out", run, "--simulate")
     assert rc == 0, err
     assert "complete, 12 image(s) over 3 height(s)" in out
     rows = _check_complete(run, [1.0, 2.5, 4.5], 4)
@@ -77,7 +77,7 @@ def test_virtual_run_measures_the_rigs_arches(tmp_path, hopperlab):
     assert rc == 0, err
     assert len(out.strip().splitlines()) == 1 + 12
 
-    rc, out, err = hopperlab("rig-hclog", run, "--format", "json")
+    rc, out, err = hopperlab("rig", "hclog", run, "--format", "json")
     assert rc == 0, err
     doc = json.loads(out)
     truth = _truth(run)
@@ -185,7 +185,7 @@ def _start_and_stop(cmd, run, n_lines, sig):
 def test_interrupted_and_killed_run_resumes_without_loss_or_duplicates(tmp_path):
     config = _config(tmp_path, n=2, seed=4)
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "hopperlab", "acquire-images", "--config", str(config), "--out", str(run),
+    cmd = [sys.executable, "-m", "hopperlab", "rig", "acquire", "--config", str(config), "--out", str(run),
            "--simulate"]
     # Ctrl-C: a clean stop, files closed, the run marked interrupted.
     assert _start_and_stop(cmd, run, 1 + 1, signal.SIGINT) == 130
@@ -243,7 +243,7 @@ def test_bad_config_is_one_line_error(tmp_path, hopperlab, edit, message):
     path.write_text(path.read_text().replace(*edit))
     with pytest.raises(ConfigError, match=message):
         load_rig_config(path)
-    rc, out, err = hopperlab("acquire-images", "--config", path, "--simulate", "--out", tmp_path / "r")
+    rc, out, err = hopperlab("rig", "acquire", "--config", path, "--simulate", "--out", tmp_path / "r")
     assert rc == 2 and err.startswith("hopperlab: error: ") and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r").exists()
 
@@ -251,7 +251,7 @@ def test_bad_config_is_one_line_error(tmp_path, hopperlab, edit, message):
 def test_height_beyond_the_travel_stops_at_once(tmp_path, hopperlab):
     path = _config(tmp_path)
     path.write_text(path.read_text().replace("heights_d = [1.0, 2.5, 4.5]", "heights_d = [1.0, 30.0]"))
-    rc, out, err = hopperlab("acquire-images", "--config", path, "--simulate", "--out", tmp_path / "r")
+    rc, out, err = hopperlab("rig", "acquire", "--config", path, "--simulate", "--out", tmp_path / "r")
     assert rc == 2 and "h = 30 d" in err and "ERR RANGE target_um=77000 allowed=0..50000" in err
     assert json.loads((tmp_path / "r" / "rig.json").read_text())["status"] == "stopped"
     assert [r["status"] for r in read_image_rows(tmp_path / "r")] == ["ok"] * 4  # h = 1 d was done

@@ -1,4 +1,4 @@
-"""``hopperlab init-bench`` and ``hopperlab check`` against virtual devices on real pseudo-terminals."""
+"""``hopperlab bench init`` and ``hopperlab bench check`` against virtual devices on real pseudo-terminals."""
 
 import math
 import re
@@ -61,9 +61,9 @@ def test_init_bench_finds_each_virtual_device_and_writes_configs_that_load(tmp_p
     rig = load_rig_config(tmp_path / "bench" / "rig.toml")
     assert (rig.stage["kind"], rig.stage["port"]) == ("arduino", ports["stage"])
     text = (tmp_path / "bench" / "bench.toml").read_text()
-    assert "found by init-bench (PONG hopperlab-hammer 1)" in text and "and balance: 123.45 g (stable)" in text
+    assert "found by bench init (PONG hopperlab-hammer 1)" in text and "and balance: 123.45 g (stable)" in text
     checklist = (tmp_path / "bench" / "CHECKLIST.md").read_text()
-    for item in ("Hammer fires", "Balance stable", "Microphone level", "hopperlab check --config bench.toml"):
+    for item in ("Hammer fires", "Balance stable", "Microphone level", "hopperlab bench check --config bench.toml"):
         assert item in checklist
 
 
@@ -116,17 +116,17 @@ def test_check_says_what_is_wrong(amplitude, words):
 
 def test_cli_init_bench_then_check(hopperlab, tmp_path):
     with VirtualHammer() as hammer, VirtualBalance("ohaus", lambda: (12.5, True)) as balance:
-        rc, out, err = hopperlab("init-bench", tmp_path, "--no-scan", "--port", hammer.port, "--port", balance.port)
+        rc, out, err = hopperlab("bench", "init", tmp_path, "--no-scan", "--port", hammer.port, "--port", balance.port)
         assert rc == 0, err
         assert f"{hammer.port}: hopperlab board: PONG hopperlab-hammer 1" in out
         assert f"{balance.port}: ohaus balance: 12.5 g (stable)" in out
         assert f"probing {hammer.port}" in err
-        rc, out, err = hopperlab("init-bench", tmp_path, "--no-scan")  # never overwrites silently
+        rc, out, err = hopperlab("bench", "init", tmp_path, "--no-scan")  # never overwrites silently
         assert rc == 2 and err.startswith("hopperlab: error: ") and "--force" in err
         # no audio input on this machine: check says so and exits 1; the serial devices pass
         config = tmp_path / "bench.toml"
         config.write_text(config.read_text().replace('device = ""', 'device = "no-such-input"'))
-        rc, out, err = hopperlab("check", "--config", config, "--seconds", "0.5")
+        rc, out, err = hopperlab("bench", "check", "--config", config, "--seconds", "0.5")
     lines = out.splitlines()
     assert rc == 1, out + err
     assert lines[0].startswith(f"hammer      OK       {hammer.port}: answered PING")

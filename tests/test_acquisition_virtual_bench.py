@@ -1,5 +1,5 @@
-"""End to end: `hopperlab acquire --simulate` (real drivers on virtual pty devices + hopper model)
--> `hopperlab analyze` -> the discharges match the model's ground truth."""
+"""End to end: `hopperlab bench acquire --simulate` (real drivers on virtual pty devices + hopper model)
+-> `hopperlab bench analyze` -> the discharges match the model's ground truth."""
 
 import json
 import math
@@ -19,7 +19,7 @@ SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "bench.toml"
 def sample_run(tmp_path_factory):
     """The README's commands on the sample config: 30 strikes, 2 refills (every 12 strikes)."""
     run = tmp_path_factory.mktemp("bench") / "run"
-    assert main(["acquire", "--config", str(SAMPLE), "--simulate", "--out", str(run), "-q"]) == 0
+    assert main(["bench", "acquire", "--config", str(SAMPLE), "--simulate", "--out", str(run), "-q"]) == 0
     return run
 
 
@@ -47,7 +47,7 @@ def test_run_directory_follows_the_contract(sample_run):
 
 
 def test_discharges_match_the_ground_truth(sample_run, capsys):
-    assert main(["analyze", str(sample_run)]) == 0
+    assert main(["bench", "analyze", str(sample_run)]) == 0
     report = capsys.readouterr().out
     assert "strikes: 30 of 30 planned" in report and "clock check" in report
     d = read_discharges(sample_run)
@@ -93,7 +93,7 @@ def summary_unheard(run):
 
 
 def test_analyze_json_output(sample_run, capsys):
-    assert main(["analyze", str(sample_run), "--format", "json"]) == 0
+    assert main(["bench", "analyze", str(sample_run), "--format", "json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["n_strikes"] == 30 and len(out["discharges"]) == 30
     assert out["params"]["detect"]["attach_s"] > 0
@@ -113,21 +113,22 @@ def test_run_virtual_bench_from_python_and_clock_offset(tmp_path):
 
 
 def test_existing_run_is_not_overwritten(sample_run, capsys):
-    assert main(["acquire", "--config", str(SAMPLE), "--simulate", "--out", str(sample_run), "-q"]) == 2
+    assert main(["bench", "acquire", "--config", str(SAMPLE), "--simulate", "--out", str(sample_run), "-q"]) == 2
     assert "already holds a run; use --resume" in capsys.readouterr().err
-    assert main(["acquire", "--config", str(SAMPLE), "--simulate", "--out", str(sample_run), "--resume", "-q"]) == 2
+    assert main(["bench", "acquire", "--config", str(SAMPLE), "--simulate", "--out", str(sample_run), "--resume",
+                 "-q"]) == 2
     assert "the run is complete (30 strikes); nothing to resume" in capsys.readouterr().err
 
 
 def test_analyze_bad_run_directories(tmp_path, capsys):
-    assert main(["analyze", str(tmp_path / "missing")]) == 2
+    assert main(["bench", "analyze", str(tmp_path / "missing")]) == 2
     assert "no such run directory" in capsys.readouterr().err
     from hopperlab.analysis.rundir import new_run_meta, write_run_json
 
     run = tmp_path / "empty"
     run.mkdir()
     write_run_json(run, new_run_meta("bench", {"outlet_d": 3.2, "obstacle": "none"}, {"diameter_mm": 2.5}))
-    assert main(["analyze", str(run)]) == 2
+    assert main(["bench", "analyze", str(run)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "hammer.csv: no such file" in err[0]
     assert not (run / "discharges.csv").exists()

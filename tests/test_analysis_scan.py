@@ -235,7 +235,7 @@ def test_beverloo_from_a_bench_log_and_from_runs(hopperlab, tmp_path):
 
 
 def rig_run(path, heights):
-    """An imaging-rig run reduced by rig-hclog: {h: (tip height, [h_clog...])}."""
+    """An imaging-rig run reduced by rig hclog: {h: (tip height, [h_clog...])}."""
     path.mkdir(parents=True)
     (path / "rig.json").write_text(json.dumps({"geometry": {"outlet_d": 5.0, "obstacle": "rod",
                                                             "obstacle_diameter_d": 0.5}}))

@@ -6,9 +6,9 @@ import pytest
 
 def test_compare_draws_arch_heights_from_a_rig_run(cli, data_samples, tmp_path):
     rig = tmp_path / "rig"
-    r = cli("acquire-images", "--config", data_samples / "rig" / "rig.toml", "--simulate", "--out", rig)
+    r = cli("rig", "acquire", "--config", data_samples / "rig" / "rig.toml", "--simulate", "--out", rig)
     assert r.returncode == 0, r.stderr
-    r = cli("rig-hclog", rig)
+    r = cli("rig", "hclog", rig)
     assert r.returncode == 0, r.stderr
     scan = data_samples / "scan"
     out = tmp_path / "report"

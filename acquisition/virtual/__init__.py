@@ -1,5 +1,5 @@
 """Virtual bench devices on real pseudo-terminals (and a virtual microphone stream).
 
 They speak the same protocols as the hardware, so the real drivers and pyserial run
-unchanged against them: in tests, and in ``hopperlab acquire --simulate``.
+unchanged against them: in tests, and in ``hopperlab bench acquire --simulate``.
 """
