@@ -15,7 +15,7 @@ def register(subparsers):
 
     sub = add_group(subparsers, "sim", help="LAMMPS hopper twin: run it, sweep it, analyse its clog snapshots")
     run = sub.add_parser("run", help="simulate clog/release cycles into a run directory")
-    run.add_argument("config", metavar="CONFIG.toml", help="twin configuration (see README)")
+    run.add_argument("config", metavar="CONFIG.toml", help="twin configuration (see docs/twin.md)")
     run.add_argument("--out", required=True, metavar="RUN", help="run directory to write")
     run.add_argument("--resume", action="store_true", help="continue the run in RUN from its last checkpoint")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
