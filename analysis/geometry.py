@@ -108,8 +108,9 @@ class Geometry:
     The constructor checks every value (:class:`GeometryError`, a :class:`ConfigError`):
     lengths finite and > 0, the half-angle in (0, 90), ``obstacle`` one of :data:`OBSTACLES`;
     with an obstacle its diameter is required (its height may be left None only where a config
-    scans it, the imaging rig). With a cylinder, the outlet and the obstacle must leave at least
-    one grain diameter to its wall.
+    scans it, the imaging rig). The obstacle must not cut the hopper wall (:func:`passage` < 0);
+    :meth:`require_passage` also refuses one that leaves less than a grain (for configs). With a
+    cylinder, the outlet and the obstacle must leave at least one grain diameter to its wall.
 
     Examples
     --------
@@ -146,6 +147,13 @@ class Geometry:
         if self.outlet_d <= 1.0:
             raise GeometryError("geometry.outlet_d", f"must exceed one grain diameter (1 d) for anything to flow, "
                                                      f"got {self.outlet_d!r}")
+        if self.obstacle != "none" and self.obstacle_height_d is not None:
+            s = passage(self.obstacle, self.obstacle_height_d, self.outlet_d, self.obstacle_diameter_d,
+                        self.cone_half_angle_deg)
+            if s < 0:  # not a hopper that can exist (a plugged one, 0 <= s < 1, can: require_passage)
+                raise GeometryError("geometry.obstacle_diameter_d",
+                                    f"= {self.obstacle_diameter_d:g}: the {self.obstacle} at h = "
+                                    f"{self.obstacle_height_d:g} d cuts the hopper wall (passage {s:.2f} d)")
         big_r = self.cylinder_radius_d
         if big_r is not None:
             if self.outlet_d / 2 + 1.0 > big_r:

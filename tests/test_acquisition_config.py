@@ -73,7 +73,7 @@ def test_overrides_are_validated_again():
     (minimal(geometry={"outlet_d": 2.5, "obstacle": "rod", "obstacle_diameter_d": 2.2, "obstacle_height_d": -0.5}),
      r"geometry\.obstacle_height_d = -0.5|must be > 0"),
     (minimal(geometry={"outlet_d": 3.2, "obstacle": "rod", "obstacle_diameter_d": 50.0, "obstacle_height_d": 2.0}),
-     r"geometry\.obstacle_height_d = 2 leaves .* less than one grain"),
+     r"geometry\.obstacle_diameter_d = 50: the rod at h = 2 d cuts the hopper wall"),
 ])
 def test_bad_values_raise_one_line_errors_naming_the_key(raw, message):
     with pytest.raises(ConfigError, match=message) as info:

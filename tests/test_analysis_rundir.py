@@ -91,3 +91,13 @@ def test_discharge_writer_resumes_after_torn_line(tmp_path):
     df = read_discharges(tmp_path / "discharges.csv")
     assert list(df["index"]) == [0, 1, 2, 3]
     assert df["duration_s"].iloc[3] == 2.0 and not df["clogged"].iloc[3]
+
+
+def test_a_recorded_obstacle_that_cuts_the_wall_is_refused(tmp_path):
+    """A 50 d rod in a 3.2 d outlet cannot exist: reading such a run.json is an error, not a scan point."""
+    from hopperlab.analysis.rundir import new_run_meta
+    from hopperlab.errors import InputError
+
+    with pytest.raises(InputError, match="cuts the hopper wall"):
+        new_run_meta("bench", {"outlet_d": 3.2, "obstacle": "rod", "obstacle_diameter_d": 50.0,
+                               "obstacle_height_d": 2.0}, {})
