@@ -41,6 +41,7 @@ __all__ = [
     "Grain",
     "GeometryError",
     "passage",
+    "MIN_PASSAGE",
     "deprecated_layout",
     "gap_sphere",
     "gap_rod",
@@ -88,6 +89,11 @@ def deprecated_layout(where, old, new):
         return
     _SAID.add((where, old))
     print(f"hopperlab: warning: {where}: {old} is deprecated, use {new}", file=sys.stderr, flush=True)
+
+
+#: The narrowest obstacle–wall opening a grain passes, in grain diameters: a little under 1, as
+#: contacts overlap and real grains vary (the paper's scans start at s = 1.0 d, h rounded to 0.1 d).
+MIN_PASSAGE = 0.9
 
 
 def _number(key, value, *, positive=True, below=None):
@@ -199,9 +205,10 @@ class Geometry:
             raise error(f"{where}: {section}.obstacle_height_d is required with obstacle = {geometry.obstacle!r}")
         return geometry
 
-    def require_passage(self, where="config", *, section="geometry", error=ConfigError):
-        """Refuse an obstacle that leaves less than one grain diameter to the wall (:func:`passage`):
-        nothing could flow. Called where a run is configured, not where a recorded run is read.
+    def require_passage(self, where="config", *, smallest_grain_d=1.0, section="geometry", error=ConfigError):
+        """Refuse an obstacle whose :func:`passage` to the wall is below :data:`MIN_PASSAGE` × the
+        smallest grain: nothing could flow. Called where a run is configured, not where a recorded
+        run is read (a plugged hopper can exist; it only never flows).
 
         Examples
         --------
@@ -215,7 +222,7 @@ class Geometry:
             return self
         s = passage(self.obstacle, self.obstacle_height_d, self.outlet_d, self.obstacle_diameter_d,
                     self.cone_half_angle_deg)
-        if s < 1.0:
+        if s < MIN_PASSAGE * smallest_grain_d:
             raise error(f"{where}: {section}.obstacle_height_d = {self.obstacle_height_d:g} leaves {s:.2f} d between "
                         f"the {self.obstacle} and the wall, less than one grain: nothing can flow")
         return self

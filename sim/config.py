@@ -208,12 +208,14 @@ def _public_sections():
 
 def _check_shared(cfg, given, where):
     """Check the geometry and grain through their one definition (:mod:`hopperlab.analysis.geometry`)."""
-    geo = Geometry.from_table(cfg["geometry"], where, keys=tuple(DEFAULTS["geometry"])).require_passage(where)
+    geo = Geometry.from_table(cfg["geometry"], where, keys=tuple(DEFAULTS["geometry"]))
     cfg["geometry"].update({k: getattr(geo, k) for k in DEFAULTS["geometry"]})
     names = given.get("grains", {})
     section = next(iter(names.values()), "grain")
     grain = Grain.from_table({k: v for k, v in cfg["grains"].items() if k != "count"}, where, section=section)
     cfg["grains"].update(grain.as_dict())
+    # diameters are uniform in [1 - p, 1 + p] d (sim/hopper.py): the smallest must pass
+    geo.require_passage(where, smallest_grain_d=1.0 - grain.polydispersity)
 
 
 def _check_value(section, key, value, where):

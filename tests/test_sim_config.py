@@ -198,3 +198,17 @@ def test_grain_table_is_the_shared_layout_and_grains_still_reads(tmp_path, capsy
         validate_config({"grain": {"polydispersity": 0.5}})
     with pytest.raises(ConfigError, match=r"grain\.count must be >= 1"):
         validate_config({"grain": {"count": 0}})
+
+
+def test_passage_threshold_follows_the_smallest_grain():
+    """s = 0.85 d: refused for equal grains (below 0.9 d), accepted when the grains are spread by
+    ±20 % (the smallest, 0.8 d, passes 0.72 d); the paper's s = 1.0 d point (0.999 d) is accepted."""
+    from hopperlab.analysis.geometry import MIN_PASSAGE, height_from_gap_sphere
+
+    h = round(float(height_from_gap_sphere(0.85, 3.0, 2.0)), 6)
+    geo = {"outlet_d": 3.0, "obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": h}
+    with pytest.raises(ConfigError, match="less than one grain"):
+        validate_config({"geometry": geo})
+    assert validate_config({"geometry": geo, "grain": {"polydispersity": 0.2}})["geometry"]["obstacle_height_d"] == h
+    assert MIN_PASSAGE == 0.9
+    validate_config({"geometry": {**geo, "obstacle_height_d": 1.4}})  # s = 0.999 d
