@@ -15,7 +15,8 @@ from pathlib import Path
 
 from hopperlab.errors import InputError
 
-__all__ = ["atomic_write", "atomic_write_json", "json_safe", "AppendCSV", "read_text", "parse_toml", "load_toml"]
+__all__ = ["atomic_write", "atomic_write_json", "check_outputs", "json_safe", "AppendCSV", "read_text", "parse_toml",
+           "load_toml"]
 
 
 def read_text(path, what="a text file", *, noun="file", error=InputError, encoding="utf-8"):
@@ -72,12 +73,61 @@ def atomic_write(path, data):
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     mode = "wb" if isinstance(data, (bytes, bytearray)) else "w"
-    with open(tmp, mode, **({} if mode == "wb" else {"encoding": "utf-8", "newline": ""})) as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, mode, **({} if mode == "wb" else {"encoding": "utf-8", "newline": ""})) as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, a signal: no temp debris, the old file (if any) intact
+        tmp.unlink(missing_ok=True)
+        raise
     _fsync_dir(path.parent)
+
+
+def check_outputs(outputs, *, inputs=(), force=False):
+    """Refuse, before any work is done, output files that cannot or must not be written.
+
+    Parameters
+    ----------
+    outputs : iterable of path-like
+        The files a command will write (None entries are skipped).
+    inputs : iterable of path-like
+        The files it reads: an output may never be one of them, ``force`` or not.
+    force : bool
+        Replace existing outputs (always atomically); without it an existing file is an error.
+
+    Raises
+    ------
+    InputError
+        One line naming the path: a directory where a file is expected, an input of the same
+        command, an existing file without ``force``, or a place no file can be created in (a
+        missing or read-only directory, /proc): probed by creating and removing a temp file.
+    """
+    import tempfile
+
+    ins = set()
+    for p in inputs:
+        if p is not None and Path(p).exists():
+            ins.add(Path(p).resolve())
+    for out in outputs:
+        if out is None or str(out) == "-":
+            continue
+        out = Path(out)
+        if out.is_dir():
+            raise InputError(f"{out}: is a directory; give a file name to write")
+        if out.exists() and out.resolve() in ins:
+            raise InputError(f"{out}: is also an input of this command; write the output elsewhere")
+        if out.exists() and not force:
+            raise InputError(f"{out}: exists; use --force to replace it")
+        parent = out.parent
+        if not parent.is_dir():
+            raise InputError(f"{out}: cannot write: {parent} is not a directory")
+        try:
+            with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{out.name}.probe"):
+                pass
+        except OSError as exc:
+            raise InputError(f"{out}: cannot write there ({exc.strerror or exc})") from None
 
 
 def _fsync_dir(directory):

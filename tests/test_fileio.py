@@ -1,5 +1,6 @@
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,3 +35,34 @@ def test_append_csv_resume_and_header_check(tmp_path):
         AppendCSV(p, ["x"])
     with AppendCSV(p, ["a", "b"]) as log, pytest.raises(KeyError):
         log.write({"zz": 1})
+
+
+def test_check_outputs_refuses_what_cannot_or_must_not_be_written(tmp_path):
+    from hopperlab.errors import InputError
+    from hopperlab.fileio import check_outputs
+
+    data = tmp_path / "rec.wav"
+    data.write_bytes(b"RIFF")
+    (tmp_path / "alias.wav").symlink_to(data)
+    old = tmp_path / "old.csv"
+    old.write_text("a\n")
+    cases = [(tmp_path, "is a directory"), (data, "also an input"), (tmp_path / "alias.wav", "also an input"),
+             (old, "exists; use --force"), (tmp_path / "no" / "x.csv", "is not a directory"),
+             (Path("/proc/x.csv"), "cannot write there")]
+    for out, words in cases:
+        with pytest.raises(InputError, match=words):
+            check_outputs([out], inputs=[data])
+    with pytest.raises(InputError, match="also an input"):
+        check_outputs([data], inputs=[data], force=True)  # --force never allows writing over an input
+    check_outputs([old, tmp_path / "new.csv", None, "-"], inputs=[data], force=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["alias.wav", "old.csv", "rec.wav"]  # no probe left
+
+
+def test_a_failed_atomic_write_leaves_no_temp_file(tmp_path):
+    from hopperlab.fileio import atomic_write
+
+    target = tmp_path / "out"
+    target.mkdir()  # the rename onto a directory fails after the temp file was written
+    with pytest.raises(OSError):
+        atomic_write(target, "text")
+    assert [p.name for p in tmp_path.iterdir()] == ["out"] and list(target.iterdir()) == []
