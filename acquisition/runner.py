@@ -24,12 +24,12 @@ written on resume with status ``interrupted`` (it may or may not have hit the ho
 import csv
 import logging
 import os
-import sys
 import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from hopperlab.acquisition.bench_devices import BenchDevices
 from hopperlab.errors import DeviceError, InputError
 from hopperlab.fileio import AppendCSV
 
@@ -37,7 +37,6 @@ __all__ = [
     "HAMMER_COLUMNS",
     "BALANCE_COLUMNS",
     "CLOCK_COLUMNS",
-    "BenchDevices",
     "run_bench",
     "read_rows",
 ]
@@ -47,7 +46,6 @@ HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us
 BALANCE_COLUMNS = ["host_time_s", "audio_time_s", "mass_g", "stable", "purpose", "raw",
                    "strike", "unit", "status", "session", "note"]
 CLOCK_COLUMNS = ["host_time_s", "stream_time_s", "frame", "session"]
-_CLOCK_EVERY_S = 0.5
 
 
 def read_rows(path):
@@ -93,57 +91,6 @@ class _DriverLog(logging.Handler):
 
     def emit(self, record):
         self._log(f"{record.name.rsplit('.', 1)[-1]}: {record.getMessage()}", echo=False)
-
-
-class BenchDevices:
-    """How the runner opens the devices; subclassed by the virtual bench.
-
-    ``open_hammer()``, ``open_balance()`` return opened driver objects (context managers);
-    ``open_microphone(audio_dir, resume, clock_sink)`` returns a started
-    :class:`~hopperlab.acquisition.microphone.Microphone`;
-    ``operator(message)`` blocks until the operator has refilled the hopper.
-    """
-
-    def __init__(self, config):
-        self.config = config
-
-    def open_hammer(self):
-        from hopperlab.acquisition.hammer import Hammer
-
-        c = self.config.hammer
-        if not c["port"]:
-            raise DeviceError(f"{self.config.source}: [hammer] port: required for a bench run")
-        return Hammer(c["port"], baudrate=c["baudrate"], ready_timeout=c["ready_timeout_s"],
-                      timeout=c["reply_timeout_s"], reconnect_timeout=self.config.retry["reopen_timeout_s"]).open()
-
-    def open_balance(self):
-        from hopperlab.acquisition.balance import Balance
-
-        c = self.config.balance
-        if not c["port"]:
-            raise DeviceError(f"{self.config.source}: [balance] port: required for a bench run")
-        serial = {k: c[k] for k in ("baudrate", "bytesize", "parity", "stopbits") if c[k] is not None}
-        return Balance(c["port"], protocol=c["protocol"], probe=False,
-                       reconnect_timeout=self.config.retry["reopen_timeout_s"], **serial).open()
-
-    def open_microphone(self, audio_dir, resume, clock_sink):
-        from hopperlab.acquisition.microphone import Microphone
-
-        c = self.config.microphone
-        return Microphone(c["device"], c["samplerate"], c["channels"], c["blocksize"], out_dir=audio_dir,
-                          segment_s=c["segment_s"], resume=resume, clock_sink=clock_sink,
-                          clock_every_s=_CLOCK_EVERY_S).start()
-
-    def operator(self, message):
-        print(f"\n{message}\nPress Enter to resume.", file=sys.stderr, flush=True)
-        try:
-            input()
-        except EOFError:
-            raise DeviceError("refill needed but no operator input (stdin closed); the run is saved, "
-                              "continue it with --resume") from None
-
-    def close(self):
-        """Called once at the end of the run (virtual devices stop here)."""
 
 
 class _Clock:

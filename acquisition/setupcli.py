@@ -500,7 +500,7 @@ def check_bench(config, *, seconds=2.0, fire=False, microphone=None, balance_tim
         How the devices are opened (default: as ``hopperlab acquire`` opens them).
     """
     from hopperlab.acquisition.config import load_bench_config
-    from hopperlab.acquisition.runner import BenchDevices
+    from hopperlab.acquisition.bench_devices import BenchDevices
 
     if not hasattr(config, "hammer"):
         config = load_bench_config(config)

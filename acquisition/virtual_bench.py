@@ -20,7 +20,8 @@ from pathlib import Path
 
 from hopperlab.acquisition.config import Fault, simulated
 from hopperlab.acquisition.virtual_hopper import HopperModel
-from hopperlab.acquisition.runner import _CLOCK_EVERY_S, BenchDevices, read_rows, run_bench
+from hopperlab.acquisition.bench_devices import CLOCK_EVERY_S, BenchDevices
+from hopperlab.acquisition.runner import read_rows, run_bench
 from hopperlab.fileio import AppendCSV
 
 __all__ = ["VirtualBench", "VirtualBenchResult", "run_virtual_bench", "TRUTH_COLUMNS"]
@@ -121,7 +122,7 @@ class VirtualBench(BenchDevices):
         self.microphone_dev = vmic
         return Microphone(vmic, c["samplerate"], c["channels"], c["blocksize"], out_dir=audio_dir,
                           segment_s=c["segment_s"], resume=resume, clock_sink=clock_sink,
-                          clock_every_s=_CLOCK_EVERY_S).start()
+                          clock_every_s=CLOCK_EVERY_S).start()
 
     def operator(self, message):
         time.sleep(self.config.simulate["operator_delay_s"])
