@@ -15,23 +15,23 @@ happen (DESIGN §3):
   second; frames count from the first frame of the first audio segment, across sessions.
 - ``audio/``: WAV segments; ``log.txt``: what happened, faults included; ``run.json``.
 
-A session that dies (``kill -9``) leaves every completed row; ``resume=True`` continues
-at the next strike. A strike whose FIRE was sent but whose reply was never recorded is
+The devices come from a :class:`~hopperlab.acquisition.bench_devices.BenchDevices`; the run
+directory's life (no overwrite, resume, ``status`` in ``run.json``, ``log.txt``, Ctrl-C and
+SIGTERM) is the session engine's (:mod:`hopperlab.acquisition.session`), shared with the
+imaging rig. A session that dies (``kill -9``) leaves every completed row; ``resume=True``
+continues at the next strike. A strike whose FIRE was sent but whose reply was never recorded is
 written on resume with status ``interrupted`` (it may or may not have hit the hopper;
 ``analyze`` decides from the audio).
 """
 
 import csv
-import logging
-import os
 import threading
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 from hopperlab.acquisition.bench_devices import BenchDevices
-from hopperlab.errors import DeviceError, InputError
-from hopperlab.fileio import AppendCSV
+from hopperlab.acquisition.session import Session
+from hopperlab.errors import DeviceError
 
 __all__ = [
     "HAMMER_COLUMNS",
@@ -60,39 +60,6 @@ def read_rows(path):
     return list(csv.DictReader(text.splitlines()))
 
 
-class _Log:
-    """``log.txt``: one timestamped line per event, flushed and fsynced (rare lines)."""
-
-    def __init__(self, path, echo=None):
-        self._fh = open(path, "a", encoding="utf-8")
-        self._echo = echo
-        self._lock = threading.Lock()
-
-    def __call__(self, msg, *, host_time=None, echo=True):
-        t = time.monotonic() if host_time is None else host_time
-        line = f"{datetime.now(timezone.utc).isoformat(timespec='milliseconds')} t={t:.6f} {msg}"
-        with self._lock:
-            self._fh.write(line + "\n")
-            self._fh.flush()
-            os.fsync(self._fh.fileno())
-        if echo and self._echo is not None:
-            self._echo(msg)
-
-    def close(self):
-        self._fh.close()
-
-
-class _DriverLog(logging.Handler):
-    """Copies the drivers' warnings (garbage lines, reconnects...) into ``log.txt``."""
-
-    def __init__(self, log):
-        super().__init__(logging.WARNING)
-        self._log = log
-
-    def emit(self, record):
-        self._log(f"{record.name.rsplit('.', 1)[-1]}: {record.getMessage()}", echo=False)
-
-
 class _Clock:
     """Host time -> audio time, from the microphone's latest (host, frame) pair."""
 
@@ -118,66 +85,60 @@ def _sleep_until(t):
         time.sleep(min(dt, 0.05))
 
 
-class _Session:
-    """One acquisition session (a fresh run, or a --resume of one)."""
+class _BenchSession(Session):
+    """The bench procedure over the session engine: strikes, pre-strike reads, refills, audio."""
 
-    def __init__(self, config, run_dir, devices, *, resume, progress, meta_kind, echo):
+    meta_file = "run.json"
+    holds = ("run.json", "hammer.csv")
+    subdirs = ("audio",)
+    label = "run"
+    unit = ("strike", "strikes")
+
+    def __init__(self, config, run_dir, devices, *, kind, resume, progress, echo):
         self.c = config
-        self.dir = Path(run_dir)
         self.devices = devices
-        self.progress = progress
-        self.meta_kind = meta_kind
         self.hammer = None
         self.balance = None
         self.mic = None
         self._clock_lock = threading.Lock()
-        self._prepare(resume, echo)
+        super().__init__(run_dir, kind, resume=resume, progress=progress, echo=echo)
 
     # -- run directory -----------------------------------------------------------------
-    def _prepare(self, resume, echo):
-        from hopperlab.analysis.rundir import new_run_meta, read_run_json, write_run_json
+    def read_meta(self):
+        from hopperlab.analysis.rundir import read_run_json
 
-        d = self.dir
-        exists = (d / "hammer.csv").exists() or (d / "run.json").exists()
-        if resume and not (d / "run.json").exists():
-            raise InputError(f"{d}: nothing to resume (no run.json)")
-        if not resume and exists:
-            raise InputError(f"{d}: already holds a run; use --resume to continue it or choose another --out")
-        d.mkdir(parents=True, exist_ok=True)
-        (d / "audio").mkdir(exist_ok=True)
-        if resume:
-            self.meta = read_run_json(d)
-            if self.meta.get("status") == "complete" and self.meta.get("strikes_planned") == self.c.run["strikes"]:
-                raise InputError(f"{d}: the run is complete ({self.c.run['strikes']} strikes); nothing to resume")
-            self.session = int(self.meta.get("sessions", 1))
-            self.meta["strikes_planned"] = self.c.run["strikes"]
-        else:
-            self.meta = new_run_meta(self.meta_kind, self.c.geometry, self.c.grain, config=self.c.as_dict(),
-                                     bench={"rod_material": self.c.metadata["rod_material"],
-                                            "clamping": self.c.metadata["clamping"],
-                                            "operator": self.c.metadata["operator"],
-                                            "notes": self.c.metadata["notes"],
-                                            "grain_mass_g": self.c.grain_mass_g},
-                                     sessions=0, status="running", strikes_planned=self.c.run["strikes"])
-            self.session = 0
-        self.meta["sessions"] = self.session + 1
-        self.meta["status"] = "running"
-        self._write_meta = lambda: write_run_json(d, self.meta)
-        self._write_meta()
-        self.log = _Log(d / "log.txt", echo)
-        hammer_rows = read_rows(d / "hammer.csv")
-        balance_rows = read_rows(d / "balance.csv")
+        return read_run_json(self.dir)
+
+    def write_meta(self):
+        from hopperlab.analysis.rundir import write_run_json
+
+        write_run_json(self.dir, self.meta)
+
+    def new_meta(self):
+        from hopperlab.analysis.rundir import new_run_meta
+
+        c = self.c
+        return new_run_meta(self.kind, c.geometry, c.grain, config=c.as_dict(),
+                            bench={"rod_material": c.metadata["rod_material"], "clamping": c.metadata["clamping"],
+                                   "operator": c.metadata["operator"], "notes": c.metadata["notes"],
+                                   "grain_mass_g": c.grain_mass_g},
+                            sessions=0, status="running", strikes_planned=c.run["strikes"])
+
+    def check_resume(self, meta):
+        meta["strikes_planned"] = self.c.run["strikes"]
+
+    def plan(self):
+        hammer_rows = read_rows(self.dir / "hammer.csv")
         done = {int(r["strike"]) for r in hammer_rows}
         self.next_strike = max(done) + 1 if done else 0
-        self.interrupted_fire = None
-        if resume:
-            self.interrupted_fire = self._unrecorded_fire(self.next_strike)
-        self.hammer_csv = AppendCSV(d / "hammer.csv", HAMMER_COLUMNS)
-        self.balance_csv = AppendCSV(d / "balance.csv", BALANCE_COLUMNS)
-        self.clock_csv = AppendCSV(d / "clock.csv", CLOCK_COLUMNS)
-        self._init_refill_state(balance_rows)
-        self.log(f"session {self.session} {'resumed' if resume else 'started'}: strikes "
-                 f"{self.next_strike}..{self.c.run['strikes'] - 1}, kind={self.meta_kind}")
+        self.interrupted_fire = self._unrecorded_fire(self.next_strike) if self.resume else None
+        self._init_refill_state(read_rows(self.dir / "balance.csv"))
+        return self.next_strike, self.c.run["strikes"]
+
+    def open_files(self):
+        self.hammer_csv = self.table("hammer.csv", HAMMER_COLUMNS)
+        self.balance_csv = self.table("balance.csv", BALANCE_COLUMNS)
+        self.clock_csv = self.table("clock.csv", CLOCK_COLUMNS)
 
     def _unrecorded_fire(self, strike):
         """The host time of a FIRE for ``strike`` that was sent but never got a row, else None."""
@@ -218,7 +179,7 @@ class _Session:
         first = int(self.mic.start_frame)
         self.meta.setdefault("audio_sessions", []).append(
             {"session": self.session, "first_frame": first, "first_segment": len(self.mic.segments)})
-        self._write_meta()
+        self.write_meta()
         self.log(f"audio: recording from frame {first} (segment {len(self.mic.segments)})")
         deadline = time.monotonic() + 5.0
         while self.clock.ref is None:
@@ -422,72 +383,51 @@ class _Session:
         self.log(f"refill: resumed (balance {reading.mass_g if reading else 'unread'} g)")
 
     # -- procedure ---------------------------------------------------------------------
-    def run(self):
-        from hopperlab.progress import progress
+    def open_devices(self):
+        self._start_audio()
+        self._open("hammer")
+        self._open("balance")
 
+    def procedure(self, bar):
         rc = self.c.run
         n = rc["strikes"]
         period = rc["strike_period_s"]
         lead = self.c.balance["read_lead_s"]
-        bar = progress(n, initial=self.next_strike, desc="strikes", unit="strike", enabled=self.progress,
-                       leave=False)
-        driver_log = _DriverLog(self.log)
-        logging.getLogger("hopperlab.acquisition").addHandler(driver_log)
-        try:
-            self._start_audio()
-            self._open("hammer")
-            self._open("balance")
-            if self.interrupted_fire is not None:
-                strike = self.next_strike
-                self.hammer_csv.write({"host_time_s": self.interrupted_fire,
-                                       "audio_time_s": self._previous_audio_time(self.interrupted_fire),
-                                       "pulse_ms": rc["pulse_ms"], "status": "interrupted",
-                                       "strike": strike, "session": self.session - 1,
-                                       "note": "FIRE sent before the previous session died; reply never recorded"})
-                self.log(f"resume: strike {strike} was being fired when the last session died; "
-                         "recorded as interrupted")
-                self.next_strike += 1
-                bar.update(1)
-            if self.session > 0 and self.next_strike < n:
-                self.read_balance("resume", self.next_strike)
-            t_strike = time.monotonic() + max(rc["first_strike_delay_s"], lead)
-            for strike in range(self.next_strike, n):
-                _sleep_until(t_strike - lead)
-                # retries may hold the strike back by up to half a period: m_i needs this reading
-                reading = self.read_balance("pre-strike", strike, deadline=t_strike + period / 2)
-                why = self._refill_due(strike, reading)
-                if why:
-                    self._refill(strike, why)
-                    t_strike = time.monotonic() + max(rc["first_strike_delay_s"], lead)
-                    _sleep_until(t_strike)
-                else:
-                    _sleep_until(t_strike)
-                row = self.fire(strike)
-                bar.update(1)
-                self.mic.check()  # a failed recording stops the run (MicrophoneError)
-                t_strike = max(row["host_time_s"] + period, time.monotonic() + lead)
-            if not any(r["purpose"] == "final" for r in read_rows(self.dir / "balance.csv")):
-                _sleep_until(time.monotonic() + rc["final_read_delay_s"])
-                self.read_balance("final", n)
-                _sleep_until(time.monotonic() + rc["audio_tail_s"])
-            self.meta["status"] = "complete"
-            self.log("run complete")
-        except KeyboardInterrupt:
-            self.meta["status"] = "interrupted"
-            self.log("interrupted by the operator (Ctrl-C); devices closed, files saved; continue with --resume")
-            raise
-        except DeviceError as exc:
-            self.meta["status"] = "stopped"
-            self.meta["stop_reason"] = str(exc)
-            self.log(f"run stopped: {exc}")
-            raise
-        finally:
-            bar.close()
-            self._shutdown()
-            logging.getLogger("hopperlab.acquisition").removeHandler(driver_log)
-            self.log.close()
+        if self.interrupted_fire is not None:
+            strike = self.next_strike
+            self.hammer_csv.write({"host_time_s": self.interrupted_fire,
+                                   "audio_time_s": self._previous_audio_time(self.interrupted_fire),
+                                   "pulse_ms": rc["pulse_ms"], "status": "interrupted",
+                                   "strike": strike, "session": self.session - 1,
+                                   "note": "FIRE sent before the previous session died; reply never recorded"})
+            self.log(f"resume: strike {strike} was being fired when the last session died; "
+                     "recorded as interrupted")
+            self.next_strike += 1
+            bar.update(1)
+        if self.session > 0 and self.next_strike < n:
+            self.read_balance("resume", self.next_strike)
+        t_strike = time.monotonic() + max(rc["first_strike_delay_s"], lead)
+        for strike in range(self.next_strike, n):
+            _sleep_until(t_strike - lead)
+            # retries may hold the strike back by up to half a period: m_i needs this reading
+            reading = self.read_balance("pre-strike", strike, deadline=t_strike + period / 2)
+            why = self._refill_due(strike, reading)
+            if why:
+                self._refill(strike, why)
+                t_strike = time.monotonic() + max(rc["first_strike_delay_s"], lead)
+                _sleep_until(t_strike)
+            else:
+                _sleep_until(t_strike)
+            row = self.fire(strike)
+            bar.update(1)
+            self.mic.check()  # a failed recording stops the run (MicrophoneError)
+            t_strike = max(row["host_time_s"] + period, time.monotonic() + lead)
+        if not any(r["purpose"] == "final" for r in read_rows(self.dir / "balance.csv")):
+            _sleep_until(time.monotonic() + rc["final_read_delay_s"])
+            self.read_balance("final", n)
+            _sleep_until(time.monotonic() + rc["audio_tail_s"])
 
-    def _shutdown(self):
+    def close_devices(self, status):
         for which in ("hammer", "balance"):
             self._close(which)
         if self.mic is not None:
@@ -495,10 +435,7 @@ class _Session:
                 self.mic.stop()
             except (DeviceError, OSError) as exc:
                 self.log(f"microphone: {exc}")
-        for f in (self.hammer_csv, self.balance_csv, self.clock_csv):
-            f.close()
         self.devices.close()
-        self._write_meta()
 
 
 def run_bench(config, out_dir, devices=None, *, resume=False, progress=False, kind="bench", echo=None):
@@ -528,8 +465,10 @@ def run_bench(config, out_dir, devices=None, *, resume=False, progress=False, ki
     ------
     DeviceError
         An unrecoverable device fault; everything recorded so far is saved.
+    InputError, ConfigError
+        ``out_dir`` holds a run and ``resume`` is false; nothing to resume; the run is
+        complete; it is of another ``kind`` (:class:`~hopperlab.acquisition.session.Session`).
     """
     devices = BenchDevices(config) if devices is None else devices
-    session = _Session(config, out_dir, devices, resume=resume, progress=progress, meta_kind=kind, echo=echo)
-    session.run()
+    _BenchSession(config, out_dir, devices, kind=kind, resume=resume, progress=progress, echo=echo).run()
     return Path(out_dir)
