@@ -111,11 +111,11 @@ def _twin_live(out, discharges, progress=True):
 
 
 def _rig(out, progress=False):
-    from hopperlab.acquisition.rig import acquire_images
+    from hopperlab.acquisition.virtual_rig import run_virtual_rig
     from hopperlab.acquisition.rig_hclog import rig_hclog, write_rig_hclog
     from hopperlab.acquisition.rigconfig import load_rig_config
 
-    acquire_images(load_rig_config(DATA_SAMPLES / "rig" / "rig.toml"), out, simulate=True, progress=progress)
+    run_virtual_rig(load_rig_config(DATA_SAMPLES / "rig" / "rig.toml"), out, progress=progress)
     write_rig_hclog(rig_hclog(out), out)
     return out
 

@@ -43,7 +43,12 @@ def _acquire(args):
 
     out = run_dir_arg(args.out, args.resume, lambda: f"rig_{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}")
     cfg = load_rig_config(args.config)
-    summary = acquire_images(cfg, out, simulate=args.simulate, resume=args.resume, progress=True)
+    if args.simulate:
+        from hopperlab.acquisition.virtual_rig import run_virtual_rig
+
+        summary = run_virtual_rig(cfg, out, resume=args.resume, progress=True)
+    else:
+        summary = acquire_images(cfg, out, resume=args.resume, progress=True)
     print(f"{summary['run_dir']}: {summary['status']}, "
           f"{sum(summary['images'].values())} image(s) over {len(summary['images'])} height(s)")
     return 0

@@ -191,15 +191,15 @@ class Session:
         d.mkdir(parents=True, exist_ok=True)
         for sub in self.subdirs:
             (d / sub).mkdir(exist_ok=True)
-        self.done, self.planned = self.plan()
-        if was_complete and self.done >= self.planned:
-            raise InputError(f"{d}: the run is complete ({self.planned} {self.unit[1]}); nothing to resume")
+        self.plan_done, self.plan_total = self.plan()
+        if was_complete and self.plan_done >= self.plan_total:
+            raise InputError(f"{d}: the run is complete ({self.plan_total} {self.unit[1]}); nothing to resume")
         self.meta["sessions"] = previous + 1
         self.meta["status"] = "running"
         self.write_meta()
         self.log = Log(d / "log.txt", echo, stamp_host_time=self.stamp_host_time)
         self.open_files()
-        self.log(f"session {self.session} {'resumed' if resume else 'started'}: {self.done} of {self.planned} "
+        self.log(f"session {self.session} {'resumed' if resume else 'started'}: {self.plan_done} of {self.plan_total} "
                  f"{self.unit[1]} done, kind={kind}")
 
     # -- hooks of a procedure ----------------------------------------------------------
@@ -251,7 +251,7 @@ class Session:
         """
         from hopperlab.progress import progress
 
-        bar = progress(self.planned, initial=self.done, desc=self.unit[1], unit=self.unit[0],
+        bar = progress(self.plan_total, initial=self.plan_done, desc=self.unit[1], unit=self.unit[0],
                        enabled=self.progress, leave=False)
         driver_log = DriverLog(self.log)
         drivers = logging.getLogger(DRIVER_LOGGER)

@@ -17,6 +17,7 @@ import pytest
 from hopperlab.acquisition.camera import Camera, CameraError, CameraNoFrame
 from hopperlab.acquisition.rig import acquire_images, read_image_rows
 from hopperlab.acquisition.rig_hclog import rig_hclog
+from hopperlab.acquisition.virtual_rig import run_virtual_rig
 from hopperlab.acquisition.rigconfig import load_rig_config, rig_config_from_dict
 from hopperlab.acquisition.virtual.rig import VirtualRig
 from hopperlab.errors import ConfigError, DeviceError, InputError
@@ -122,7 +123,7 @@ def test_stage_and_camera_faults_are_recorded_and_the_run_completes(tmp_path):
                     threading.Timer(0.3, rig.stage.replug).start()
 
         rig.stage.on_motion = unplug_on_the_8th_move
-        summary = acquire_images(cfg, run, rig=rig)
+        summary = run_virtual_rig(cfg, run, rig=rig)
         assert rig.camera.opens >= 2  # the camera was reopened
     assert summary["status"] == "complete" and summary["images"] == {0: 2, 1: 2, 2: 2}
     rows = _check_complete(run, [1.0, 2.5, 4.5], 2)
@@ -153,15 +154,15 @@ def test_port_gone_for_good_stops_saved_and_resume_completes(tmp_path, hopperlab
 
         rig.stage.on_motion = unplug_on_the_6th_move
         with pytest.raises(DeviceError, match="continue it with --resume"):
-            acquire_images(cfg, run, rig=rig)
+            run_virtual_rig(cfg, run, rig=rig)
         assert json.loads((run / "rig.json").read_text())["status"] == "stopped"
         taken = [r for r in read_image_rows(run) if r["status"] == "ok"]
         assert 1 <= len(taken) < 6
         with pytest.raises(InputError, match="use --resume"):
-            acquire_images(cfg, run, rig=rig)
+            run_virtual_rig(cfg, run, rig=rig)
         rig.stage.on_motion = on_motion
         rig.stage.replug()
-        summary = acquire_images(cfg, run, rig=rig, resume=True)
+        summary = run_virtual_rig(cfg, run, rig=rig, resume=True)
     assert summary["status"] == "complete" and summary["sessions"] == 2
     rows = _check_complete(run, [1.0, 2.5, 4.5], 2)
     assert {r["session"] for r in rows} == {"1", "2"}

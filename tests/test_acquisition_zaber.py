@@ -5,7 +5,8 @@ import threading
 import pytest
 import serial
 
-from hopperlab.acquisition.rig import acquire_images, read_image_rows
+from hopperlab.acquisition.rig import read_image_rows
+from hopperlab.acquisition.virtual_rig import run_virtual_rig
 from hopperlab.acquisition.rigconfig import rig_config_from_dict
 from hopperlab.acquisition.stage import StageDisconnected, StageLimitHit, StageNotHomed, StageRangeError, StageTimeout
 from hopperlab.acquisition.virtual.zaber import VirtualZaber, zaber_checksum
@@ -79,7 +80,7 @@ def test_rig_runs_on_a_zaber_stage(tmp_path):
         "geometry": {"outlet_d": 5.0, "obstacle_diameter_d": 0.5}, "grain": {"diameter_mm": 2.5},
         "stage": {"kind": "zaber", "zero_um": 1500, "microstep_um": MICROSTEP_UM}, "camera": {"discard_frames": 1},
         "simulate": {"seed": 5}}, base_dir=tmp_path)
-    summary = acquire_images(cfg, tmp_path / "run", simulate=True)
+    summary = run_virtual_rig(cfg, tmp_path / "run")
     assert summary["status"] == "complete" and summary["images"] == {0: 2, 1: 2}
     rows = read_image_rows(tmp_path / "run")
     assert [r["status"] for r in rows] == ["ok"] * 4
