@@ -181,7 +181,7 @@ class Session:
             old = self.meta.get("kind")
             if old != kind:
                 raise ConfigError(f"{d}: holds a {old} run; resume it "
-                                  f"{'without' if str(old).startswith('virtual-') else 'with'} --simulate")
+                                  f"{'with' if str(old).startswith('virtual-') else 'without'} --simulate")
             self.check_resume(self.meta)
         else:
             self.meta = self.new_meta()
