@@ -27,22 +27,8 @@ from hopperlab.acquisition.virtual_bench import run_virtual_bench
 from hopperlab.acquisition.virtual_rig import VirtualRigDevices, run_virtual_rig
 from hopperlab.errors import ConfigError, InputError
 
-RIG_SAMPLE = Path(__file__).resolve().parent.parent / "data_samples" / "rig" / "rig.toml"
+SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
 STRIKES = 4
-BENCH_CONFIG = f"""
-[run]
-strikes = {STRIKES}
-[balance]
-protocol = "and"
-[geometry]
-outlet_d = 3.2
-obstacle = "rod"
-obstacle_diameter_d = 0.5
-obstacle_height_d = 3.0
-[simulate]
-seed = 5
-strike_period_s = 0.5
-"""
 
 
 class Bench:
@@ -53,8 +39,11 @@ class Bench:
     kind, planned = "virtual-bench", STRIKES
 
     def config(self, tmp_path):
+        """The sample bench.toml with 4 strikes."""
+        text = (SAMPLES / "bench.toml").read_text()
+        assert "\nstrikes = 30 " in text
         path = tmp_path / "bench.toml"
-        path.write_text(BENCH_CONFIG)
+        path.write_text(text.replace("\nstrikes = 30 ", f"\nstrikes = {STRIKES} "))
         return path
 
     def run_virtual(self, config, run, resume=False):
@@ -77,8 +66,11 @@ class Rig:
     kind, planned = "virtual-imaging-rig", 6
 
     def config(self, tmp_path):
+        """The sample rig.toml with 2 images per height."""
+        text = (SAMPLES / "rig" / "rig.toml").read_text()
+        assert "images_per_height = 4" in text
         path = tmp_path / "rig.toml"
-        path.write_text(RIG_SAMPLE.read_text().replace("images_per_height = 4", "images_per_height = 2"))
+        path.write_text(text.replace("images_per_height = 4", "images_per_height = 2"))
         return path
 
     def run_virtual(self, config, run, resume=False):
