@@ -39,6 +39,12 @@ def _without_deprecation(err, old):
     return err[len(_deprecation(old)):]
 
 
+def _steady(err):
+    """``err`` without progress lines (written every 10 s when stderr is not a terminal: how many
+    depends on the machine's load, not on the command)."""
+    return "".join(line for line in err.splitlines(keepends=True) if "elapsed" not in line)
+
+
 def test_top_level_help_lists_the_groups_and_names_the_old_names_apart(hopperlab):
     with pytest.raises(SystemExit) as exit_:
         hopperlab("--help")
@@ -147,13 +153,13 @@ def test_rig_aliases_same_result(hopperlab, data_samples, tmp_path):
     rc_old, out_old, err_old = hopperlab("acquire-images", "--config", config, "--simulate", "--out", old)
     assert rc == rc_old == 0
     assert out == f"{new}: complete, 12 image(s) over 3 height(s)\n" and out_old == out.replace(str(new), str(old))
-    assert _without_deprecation(err_old, "acquire-images").replace(str(old), str(new)) == err
+    assert _steady(_without_deprecation(err_old, "acquire-images")).replace(str(old), str(new)) == _steady(err)
     clock = ["host_time_s", "utc"]  # when each image was taken: the only columns that differ
     images, images_old = (pd.read_csv(d / "images.csv").drop(columns=clock) for d in (new, old))
     assert len(images) == 12 and images_old.equals(images)
     rc, out, err = hopperlab("rig", "hclog", new)
     rc_old, out_old, err_old = hopperlab("rig-hclog", old)
     assert rc == rc_old == 0 and out_old == out and out.startswith("obstacle_height_d,")
-    assert _without_deprecation(err_old, "rig-hclog") == err
+    assert _steady(_without_deprecation(err_old, "rig-hclog")) == _steady(err)
     for name in ("hclog_images.csv", "hclog_by_height.csv", "p_hclog_by_height.csv"):
         assert (old / name).read_text() == (new / name).read_text()
