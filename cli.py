@@ -92,7 +92,12 @@ def main(argv=None):
         if launched_rank() == 0:  # under mpirun every rank meets the same error: say it once
             print(f"hopperlab: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        from hopperlab.errors import Terminated
+
+        if isinstance(exc, Terminated):
+            print("hopperlab: terminated (SIGTERM); everything recorded is saved", file=sys.stderr)
+            return 143
         print("hopperlab: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:

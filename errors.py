@@ -23,3 +23,8 @@ class ConfigError(HopperlabError):
 
 class DeviceError(HopperlabError):
     """A device that cannot be opened, does not answer, or answers nonsense."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill PID``, systemd, a batch scheduler) asked a long job to stop: handled as
+    Ctrl-C (devices closed, files saved, run ``interrupted``), exit 143 (128 + SIGTERM)."""

@@ -34,17 +34,13 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from hopperlab.errors import ConfigError, InputError
+from hopperlab.errors import ConfigError, InputError, Terminated
 from hopperlab.fileio import AppendCSV
 
-__all__ = ["Session", "Log", "DriverLog", "Terminated"]
+__all__ = ["Session", "Log", "DriverLog"]
 
 DRIVER_LOGGER = "hopperlab.acquisition"
 """The logger whose warnings (drivers' reconnects, garbage lines...) go into ``log.txt``."""
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM asked the session to stop; handled as Ctrl-C (devices closed, run ``interrupted``)."""
 
 
 class Log:

@@ -141,7 +141,7 @@ def test_sigterm_ends_the_session_interrupted_and_resume_completes(tmp_path, pro
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert p.returncode == 130 and "interrupted" in err
+    assert p.returncode == 143 and "terminated (SIGTERM)" in err  # 128 + SIGTERM, like any well-behaved job
     meta = _meta(proc, run)
     assert meta["status"] == "interrupted" and meta["sessions"] == 1
     log = (run / "log.txt").read_text()

@@ -77,7 +77,9 @@ def test_discharges_match_the_ground_truth(sample_run, capsys):
         end_t = [h for p, h in reads[k + 1] if p != "refill"][-1]
         settled = all(truth[j]["flowing"] == "false" or float(truth[j]["flow_end_s"]) + landed < when
                       for j, when in ((k - 1, base_t), (k, end_t)) if j >= 0)
-        if settled:
+        # ... as the balance itself says: a reading it marks unstable (its host time is taken when the
+        # reply arrives, late on a loaded machine) saw grains still landing
+        if settled and "unstable" not in row.note:
             assert abs(row.mass_g - float(t["mass_g"])) <= resolution + 1e-9, (k, row.mass_g, t["mass_g"])
             assert row.grains == pytest.approx(row.mass_g / 0.02045307717180855)
             checked_mass += 1
