@@ -84,9 +84,9 @@ def prepare_out_dir(out):
 
 def _bench_point(args):
     """One virtual-bench run + its analysis (a process-pool task: the runner's log is per process)."""
-    from hopperlab.acquisition.analyze import reduce_bench_run
     from hopperlab.acquisition.config import load_bench_config
     from hopperlab.acquisition.virtual_bench import run_virtual_bench
+    from hopperlab.audio.bench_run import reduce_bench_run
 
     out, height, strikes, seed = args
     config = load_bench_config(DATA_SAMPLES / "bench.toml")
@@ -112,11 +112,12 @@ def _twin_live(out, discharges, progress=True):
 
 def _rig(out, progress=False):
     from hopperlab.acquisition.rig import acquire_images
-    from hopperlab.acquisition.rig_hclog import rig_hclog, write_rig_hclog
     from hopperlab.acquisition.rigconfig import load_rig_config
+    from hopperlab.imaging.rig_run import rig_hclog
+    from hopperlab.rundir.rigtables import write_hclog_tables
 
     acquire_images(load_rig_config(DATA_SAMPLES / "rig" / "rig.toml"), out, simulate=True, progress=progress)
-    write_rig_hclog(rig_hclog(out), out)
+    write_hclog_tables(rig_hclog(out), out)
     return out
 
 

@@ -41,7 +41,7 @@ def run_dir_arg(out, resume, default):
 
 def analyze(run_dir, *, progress=False, **detect_kwargs):
     """Analyse a bench run directory; returns the summary dict (see :func:`reduce_bench_run`)."""
-    from hopperlab.acquisition.analyze import reduce_bench_run
+    from hopperlab.audio.bench_run import reduce_bench_run
 
     return reduce_bench_run(run_dir, progress=progress, **detect_kwargs)
 
@@ -64,7 +64,7 @@ def _acquire_main(args):
 
 
 def _analyze_main(args):
-    from hopperlab.acquisition.analyze import reduce_bench_runs, format_report, summary_json
+    from hopperlab.audio.bench_run import reduce_bench_runs, format_report, summary_json
 
     options = _detect_options(args)
     if len(args.runs) == 1 and not args.all and args.out is None:
@@ -111,7 +111,7 @@ def register(sub):
                         "instead of into the run; raw files are only read either way")
     p.add_argument("--format", choices=("text", "json"), default="text", help="summary format (stdout)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    from hopperlab.acquisition.analyze import ATTACH_SPACING
+    from hopperlab.audio.bench_run import ATTACH_SPACING
     from hopperlab.audio.cli import add_detection_options
 
     add_detection_options(p, attach_default=None,

@@ -25,8 +25,9 @@ import time
 from pathlib import Path
 
 from hopperlab.errors import DeviceError
+from hopperlab.rundir.benchlogs import segment_path, segment_paths
 
-__all__ = ["Microphone", "MicrophoneError", "segment_paths"]
+__all__ = ["Microphone", "MicrophoneError"]
 
 log = logging.getLogger(__name__)
 
@@ -36,13 +37,6 @@ _SF_TRUE = 1
 
 class MicrophoneError(DeviceError):
     """The audio device cannot be opened, or recording failed (device lost, disk full)."""
-
-
-def segment_paths(out_dir, prefix="audio"):
-    """The recording's WAV segments in ``out_dir``, in order."""
-    pat = re.compile(rf"^{re.escape(prefix)}_(\d{{4,}})\.wav$")
-    found = [(int(m.group(1)), p) for p in Path(out_dir).glob(f"{prefix}_*.wav") if (m := pat.match(p.name))]
-    return [p for _, p in sorted(found)]
 
 
 class Microphone:
@@ -266,7 +260,7 @@ class Microphone:
     def _open_segment(self):
         import soundfile
 
-        path = self.out_dir / f"{self.prefix}_{self._segment_index:04d}.wav"
+        path = segment_path(self.out_dir, self._segment_index, self.prefix)
         self._segment_index += 1
         f = soundfile.SoundFile(str(path), "w", samplerate=self.samplerate, channels=self.channels,
                                 subtype=self.subtype, format="WAV")

@@ -21,7 +21,6 @@ or a port that does not come back, stops the run with everything saved and a mes
 saying ``--resume`` continues it.
 """
 
-import csv
 import logging
 import os
 import time
@@ -33,34 +32,12 @@ from hopperlab.acquisition.camera import Camera, CameraError, CameraNoFrame
 from hopperlab.acquisition.stage import StageDisconnected, StageError, StageNotHomed, StageRangeError
 from hopperlab.errors import ConfigError, DeviceError, HopperlabError, InputError
 from hopperlab.fileio import AppendCSV, atomic_write, atomic_write_json
+from hopperlab.rundir.rigtables import IMAGE_COLUMNS, height_dir_name, read_image_rows
+from hopperlab.rundir.rigtables import RIG_TRUTH_COLUMNS as TRUTH_COLUMNS
 
-__all__ = ["IMAGE_COLUMNS", "TRUTH_COLUMNS", "acquire_images", "read_image_rows", "height_dir_name"]
+__all__ = ["acquire_images"]
 
 log = logging.getLogger(__name__)
-
-IMAGE_COLUMNS = ["index", "height_index", "obstacle_height_d", "image", "file", "host_time_s", "utc",
-                 "stage_um", "target_um", "tip_height_d", "status", "session", "note"]
-TRUTH_COLUMNS = ["index", "file", "clog_id", "tip_height_d", "h_clog_d", "at_tip"]
-
-
-def height_dir_name(h_d):
-    """Directory (and file prefix) of one obstacle height: ``h2.50d``."""
-    return f"h{h_d:.2f}d"
-
-
-def read_image_rows(run_dir):
-    """Rows of ``images.csv`` as dicts of strings (a torn last line left by a crash is skipped)."""
-    path = Path(run_dir) / "images.csv"
-    if not path.exists():
-        raise InputError(f"{path}: no such file (not an imaging-rig run?)")
-    text = path.read_text(encoding="utf-8")
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-    rows = list(csv.DictReader(text.splitlines()))
-    if rows and set(IMAGE_COLUMNS) - set(rows[0]):
-        raise InputError(f"{path}: line 1: missing column(s) {sorted(set(IMAGE_COLUMNS) - set(rows[0]))}")
-    return rows
-
 
 class _Log:
     """``log.txt``: one UTC-stamped line per event, flushed and fsynced."""

@@ -50,12 +50,13 @@ def _acquire(args):
 
 
 def _rig_hclog(args):
-    from hopperlab.acquisition.rig_hclog import HEIGHT_COLUMNS, rig_hclog, write_rig_hclog
+    from hopperlab.imaging.rig_run import rig_hclog
     from hopperlab.output import json_text, records_csv
+    from hopperlab.rundir.rigtables import HCLOG_HEIGHT_COLUMNS, write_hclog_tables
 
     doc = rig_hclog(args.run, bin_width_d=args.bin_width_d, confidence=args.confidence, progress=True)
-    write_rig_hclog(doc, args.out or args.run)
-    sys.stdout.write(json_text(doc) if args.format == "json" else records_csv(doc["heights"], HEIGHT_COLUMNS))
+    write_hclog_tables(doc, args.out or args.run)
+    sys.stdout.write(json_text(doc) if args.format == "json" else records_csv(doc["heights"], HCLOG_HEIGHT_COLUMNS))
     for im in doc["images"]:
         if im["error"] is not None:
             print(f"hopperlab: {im['file']}: {im['error']}", file=sys.stderr)

@@ -21,7 +21,6 @@ written on resume with status ``interrupted`` (it may or may not have hit the ho
 ``analyze`` decides from the audio).
 """
 
-import csv
 import logging
 import os
 import sys
@@ -32,34 +31,14 @@ from pathlib import Path
 
 from hopperlab.errors import DeviceError, InputError
 from hopperlab.fileio import AppendCSV
+from hopperlab.rundir.benchlogs import BALANCE_COLUMNS, CLOCK_COLUMNS, HAMMER_COLUMNS, read_rows
 
 __all__ = [
-    "HAMMER_COLUMNS",
-    "BALANCE_COLUMNS",
-    "CLOCK_COLUMNS",
     "BenchDevices",
     "run_bench",
-    "read_rows",
 ]
 
-HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
-                  "strike", "host_off_s", "session", "attempts", "note"]
-BALANCE_COLUMNS = ["host_time_s", "audio_time_s", "mass_g", "stable", "purpose", "raw",
-                   "strike", "unit", "status", "session", "note"]
-CLOCK_COLUMNS = ["host_time_s", "stream_time_s", "frame", "session"]
 _CLOCK_EVERY_S = 0.5
-
-
-def read_rows(path):
-    """Rows of a run's CSV log as dicts of strings ([] if the file does not exist)."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    with open(path, encoding="utf-8", newline="") as fh:
-        text = fh.read()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]  # a torn last line is not a row
-    return list(csv.DictReader(text.splitlines()))
 
 
 class _Log:
@@ -188,7 +167,7 @@ class _Session:
 
     # -- run directory -----------------------------------------------------------------
     def _prepare(self, resume, echo):
-        from hopperlab.analysis.rundir import new_run_meta, read_run_json, write_run_json
+        from hopperlab.rundir.meta import new_run_meta, read_run_json, write_run_json
 
         d = self.dir
         exists = (d / "hammer.csv").exists() or (d / "run.json").exists()

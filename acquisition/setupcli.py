@@ -442,8 +442,9 @@ def _check_microphone(config, seconds, device):
     import numpy as np
     import soundfile
 
-    from hopperlab.acquisition.microphone import Microphone, segment_paths
+    from hopperlab.acquisition.microphone import Microphone
     from hopperlab.errors import DeviceError
+    from hopperlab.rundir.benchlogs import segment_paths
 
     c = config.microphone
     where = "virtual microphone" if hasattr(device, "open_stream") else (

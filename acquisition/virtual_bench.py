@@ -19,14 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from hopperlab.acquisition.config import Fault, simulated
+from hopperlab.acquisition.runner import _CLOCK_EVERY_S, BenchDevices, run_bench
 from hopperlab.acquisition.virtual_hopper import HopperModel
-from hopperlab.acquisition.runner import _CLOCK_EVERY_S, BenchDevices, read_rows, run_bench
-from hopperlab.fileio import AppendCSV
+from hopperlab.rundir.benchlogs import open_bench_log, read_rows
 
-__all__ = ["VirtualBench", "VirtualBenchResult", "run_virtual_bench", "TRUTH_COLUMNS"]
+__all__ = ["VirtualBench", "VirtualBenchResult", "run_virtual_bench"]
 
-TRUTH_COLUMNS = ["strike", "session", "strike_host_s", "broke", "flowing", "flow_start_s", "flow_end_s",
-                 "duration_s", "mass_g", "clogged"]
 # config fault kind -> virtual device fault name
 _HAMMER_FAULTS = {"no-ack": "ignore", "drop-reply": "drop_reply", "cooldown": "cooldown", "busy": "busy",
                   "nak": "nak", "garbage": "garbage", "brownout": "brownout"}
@@ -148,7 +146,7 @@ def _write_truth(run_dir, truth, session):
     """Append this session's truth, numbered like hammer.csv (matched on the strike's host time)."""
     rows = [r for r in read_rows(Path(run_dir) / "hammer.csv") if r["session"] == str(session)]
     times = [(float(r["host_time_s"]), int(r["strike"])) for r in rows]
-    with AppendCSV(Path(run_dir) / "virtual_truth.csv", TRUTH_COLUMNS) as out:
+    with open_bench_log(run_dir, "virtual_truth.csv") as out:
         for t in truth:
             near = min(times, key=lambda x: abs(x[0] - t.strike_s), default=None)
             strike = near[1] if near is not None and abs(near[0] - t.strike_s) < 0.05 else None

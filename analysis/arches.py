@@ -1,8 +1,8 @@
 """Arch heights from imaging-rig runs: ⟨h_clog⟩ against h (paper Fig. 5b) and p(h_clog) per h.
 
 Reads what ``hopperlab rig-hclog RUN`` leaves in a rig run directory: ``rig.json`` (its
-geometry) and ``hclog_by_height.csv`` / ``p_hclog_by_height.csv`` / ``hclog_images.csv``. Plain
-files, so this module needs nothing from the acquisition package.
+geometry) and ``hclog_by_height.csv`` / ``p_hclog_by_height.csv`` / ``hclog_images.csv``, through their owner
+:mod:`hopperlab.rundir.rigtables`, so this module needs nothing from the acquisition package.
 
 Where the arch forms (:func:`arch_zones`): the supplement finds p(h_clog) bimodal below h_pk,
 arches either at the outlet (h_clog ≈ 0) or at the rod tip (h_clog ≈ tip height), and only at
@@ -11,7 +11,6 @@ outlet plane and of the tip, and a test of two modes against one
 (:func:`hopperlab.analysis.stats.bimodality_test`).
 """
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,8 @@ import pandas as pd
 
 from hopperlab.analysis import figures
 from hopperlab.analysis.stats import BIMODALITY_BOOT, bimodality_test
-from hopperlab.errors import InputError
+from hopperlab.rundir.meta import read_rig_json
+from hopperlab.rundir.rigtables import read_hclog_tables
 
 __all__ = ["ZONE_D", "RESOLUTION_D", "load_arch_run", "arch_zones", "plot_arch_heights", "plot_arch_distributions"]
 
@@ -29,9 +29,6 @@ ZONE_D = 0.75
 #: Resolution of an arch height [d]: the smallest spread of a mode in the bimodality test.
 RESOLUTION_D = 0.1
 
-_HEIGHT_COLUMNS = ("obstacle_height_d", "n_measured", "mean_h_clog_d", "ci_low_d", "ci_high_d")
-
-
 def load_arch_run(path):
     """One rig run's per-height arch statistics.
 
@@ -40,36 +37,13 @@ def load_arch_run(path):
     dict
         ``path``, ``geometry`` (from rig.json), ``heights`` (DataFrame of hclog_by_height.csv),
         ``histograms`` (DataFrame of p_hclog_by_height.csv, or None), ``images`` (DataFrame of
-        hclog_images.csv, or None).
+        hclog_images.csv, or None); read by :mod:`hopperlab.rundir.meta` and
+        :mod:`hopperlab.rundir.rigtables`.
     """
     path = Path(path)
-    meta_path, heights_path = path / "rig.json", path / "hclog_by_height.csv"
-    for p in (meta_path, heights_path):
-        if not p.exists():
-            raise InputError(f"{p}: no such file (run 'hopperlab rig-hclog {path}' first)")
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{meta_path}: not valid JSON ({exc})") from None
-    geometry = meta.get("geometry")
-    if not isinstance(geometry, dict) or "obstacle_diameter_d" not in geometry:
-        raise InputError(f"{meta_path}: missing geometry.obstacle_diameter_d")
-    try:
-        heights = pd.read_csv(heights_path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise InputError(f"{heights_path}: not a readable CSV ({exc})") from None
-    missing = [c for c in _HEIGHT_COLUMNS if c not in heights]
-    if missing:
-        raise InputError(f"{heights_path}: missing column(s) {', '.join(missing)}")
-    hist_path = path / "p_hclog_by_height.csv"
-    hists = pd.read_csv(hist_path) if hist_path.exists() else None
-    images_path = path / "hclog_images.csv"
-    images = pd.read_csv(images_path) if images_path.exists() else None
-    if images is not None:
-        missing = [c for c in ("obstacle_height_d", "tip_height_d", "h_clog_d") if c not in images]
-        if missing:
-            raise InputError(f"{images_path}: missing column(s) {', '.join(missing)}")
-    return {"path": str(path), "geometry": geometry, "heights": heights, "histograms": hists, "images": images}
+    meta = read_rig_json(path / "rig.json")
+    tables = read_hclog_tables(path)
+    return {"path": str(path), "geometry": meta["geometry"], **tables}
 
 
 def arch_zones(arch_run, zone_d=ZONE_D, *, n_boot=BIMODALITY_BOOT, seed=0, confidence=0.95):

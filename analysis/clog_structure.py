@@ -1,4 +1,4 @@
-"""Structure of clogs from the twin's snapshots (:mod:`hopperlab.analysis.snapshots`).
+"""Structure of clogs from the twin's snapshots (:mod:`hopperlab.rundir.snapshots`).
 
 Three analyses of the paper (Fig. 5c and the supplement's wall-layer figure), lengths in grain
 diameters d, outlet plane z = 0, hopper axis r = 0:
@@ -23,9 +23,9 @@ import numpy as np
 import pandas as pd
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, wall_radius
-from hopperlab.analysis.snapshots import list_snapshots, read_snapshot
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
+from hopperlab.rundir.snapshots import list_snapshots, read_snapshot
 
 __all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "analyze_clog_structure", "plot_density_rz",
            "plot_wall_layers"]
@@ -272,7 +272,7 @@ def _finite(x):
 
 def _excluded_indices(run_dir):
     """Indices marked ``excluded`` in the run's table (the start-up artefact); empty if no table."""
-    from hopperlab.analysis.rundir import read_discharges
+    from hopperlab.rundir.discharges import read_discharges
 
     path = Path(run_dir) / "discharges.csv"
     if not path.exists():

@@ -3,11 +3,11 @@
 import json
 from pathlib import Path
 
-from hopperlab.analysis.rundir import load_run
 from hopperlab.analysis.scan import peak_table, scan_table
 from hopperlab.analysis.stats import summarize_discharges
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe
+from hopperlab.rundir.discharges import load_run
 
 __all__ = ["summarize_runs", "format_summary_table", "compare_runs", "summary_json"]
 

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from hopperlab.analysis.rundir import DISCHARGE_COLUMNS, load_run, write_discharges, write_run_json
 from hopperlab.errors import InputError
+from hopperlab.rundir.discharges import DISCHARGE_COLUMNS, load_run, write_discharges
+from hopperlab.rundir.meta import write_run_json
 
 __all__ = ["merge_runs"]
 

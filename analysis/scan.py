@@ -44,9 +44,9 @@ import pandas as pd
 from scipy import stats as sps
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, gap
-from hopperlab.analysis.rundir import run_param
 from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_discharges, weibull_shape
 from hopperlab.errors import InputError
+from hopperlab.rundir.meta import run_param
 
 __all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "mean_ratio", "reference_key", "match_reference", "scan_table",
            "locate_peak", "peak_resolution", "secondary_maximum", "peak_table", "h_model_table",

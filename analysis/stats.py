@@ -222,7 +222,7 @@ def summarize_discharges(table, confidence=0.95):
     Parameters
     ----------
     table : pandas.DataFrame
-        As returned by :func:`hopperlab.analysis.rundir.read_discharges`.
+        As returned by :func:`hopperlab.rundir.discharges.read_discharges`.
 
     Returns
     -------

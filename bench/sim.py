@@ -302,8 +302,8 @@ def bench_contacts(speeds):
 
 
 def bench_reference(run, config=None, minutes=None):
-    from hopperlab.analysis.rundir import load_run
     from hopperlab.analysis.stats import exponential_mean, usable_discharges
+    from hopperlab.rundir.discharges import load_run
 
     if config is not None:
         from hopperlab.sim.config import load_twin_config

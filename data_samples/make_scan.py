@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.analysis.geometry import height_from_gap_rod
-from hopperlab.analysis.rundir import new_run_meta, write_discharges, write_run_json
+from hopperlab.rundir.discharges import write_discharges
+from hopperlab.rundir.meta import new_run_meta, write_run_json
 
 OUT = Path(__file__).resolve().parent / "scan"
 SEED = 20261214

@@ -4,9 +4,10 @@ import glob
 from pathlib import Path
 
 from hopperlab.errors import InputError
+from hopperlab.imaging.distribution import BIN_WIDTH_D
 from hopperlab.imaging.hclog import RESULT_KEYS, measure_hclog_stages, read_image, to_gray
 
-__all__ = ["IMAGE_SUFFIXES", "expand_inputs", "measure_files", "error_entry"]
+__all__ = ["IMAGE_SUFFIXES", "expand_inputs", "measure_files", "error_entry", "hclog_batch"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
@@ -86,3 +87,50 @@ def measure_files(items, calibration, *, debug_dir=None, progress=False, **optio
             plot_debug_panels(Path(debug_dir) / f"{Path(path).stem}_hclog.png", result, stages, calibration,
                               title=Path(path).name)
     return results
+
+
+def hclog_batch(inputs, calibration_path, *, threshold=None, invert=False, n_theta=181, rho_step_px=1.0,
+                debug_dir=None, bin_width_d=BIN_WIDTH_D, group_by_dir=False, progress=False):
+    """Measure all ``inputs``; return the JSON-ready document (``params``, ``images``, ``histogram``).
+
+    What ``hopperlab imaging hclog`` prints and the rig reduction (:mod:`hopperlab.imaging.rig_run`)
+    summarises: :func:`measure_files` with the calibration loaded and the options checked, and
+    p(h_clog) over the images measured.
+
+    With ``group_by_dir`` the images also get a ``group`` (their directory) and the document
+    ``histograms``, one histogram per group (with its ``group``).
+
+    Raises
+    ------
+    InputError, ConfigError
+        Bad calibration or option values.
+    """
+    from hopperlab.imaging.calibration import load_calibration
+    from hopperlab.imaging.distribution import hclog_histogram
+
+    if threshold is not None and not 0 < threshold < 1:
+        raise InputError(f"--threshold must be a fraction of full scale in (0, 1), got {threshold!r}")
+    if n_theta < 2:
+        raise InputError(f"--n-theta must be >= 2, got {n_theta}")
+    if not rho_step_px > 0:
+        raise InputError(f"--rho-step-px must be > 0, got {rho_step_px}")
+    if not bin_width_d > 0:
+        raise InputError(f"--bin-width-d must be > 0, got {bin_width_d}")
+    calibration = load_calibration(calibration_path)
+    images = measure_files(inputs, calibration, debug_dir=debug_dir, progress=progress, threshold=threshold,
+                           invert=invert, n_theta=n_theta, rho_step_px=rho_step_px)
+    histogram = hclog_histogram([r["h_clog_d"] for r in images if r["error"] is None], bin_width_d)
+    extra = {}
+    if group_by_dir:
+        for r in images:
+            r["group"] = str(Path(r["file"]).parent)
+        groups = dict.fromkeys(r["group"] for r in images)
+        extra["histograms"] = [{"group": g, **hclog_histogram(
+            [r["h_clog_d"] for r in images if r["group"] == g and r["error"] is None], bin_width_d)} for g in groups]
+    params = {"inputs": [str(i) for i in inputs], "calibration_file": str(calibration_path),
+              "calibration": calibration.to_dict(), "threshold": threshold if threshold is not None else "otsu",
+              "invert": invert, "n_theta": n_theta, "rho_step_px": rho_step_px, "bin_width_d": bin_width_d,
+              "group_by_dir": group_by_dir, "mean_filter_px": 5}
+    n_ok = sum(r["error"] is None for r in images)
+    return {"params": params, "n_images": len(images), "n_measured": n_ok, "images": images,
+            "histogram": histogram, **extra}

@@ -4,7 +4,7 @@ import sys
 
 from hopperlab.imaging.distribution import BIN_WIDTH_D
 
-__all__ = ["register", "run_hclog"]
+__all__ = ["register"]
 
 
 def register(sub):
@@ -34,60 +34,14 @@ def register(sub):
     h.set_defaults(func=_hclog)
 
 
-def run_hclog(inputs, calibration_path, *, threshold=None, invert=False, n_theta=181, rho_step_px=1.0,
-              debug_dir=None, bin_width_d=BIN_WIDTH_D, group_by_dir=False, progress=False):
-    """Measure all ``inputs``; return the JSON-ready document (``params``, ``images``, ``histogram``).
-
-    With ``group_by_dir`` the images also get a ``group`` (their directory) and the document
-    ``histograms``, one histogram per group (with its ``group``).
-
-    Raises
-    ------
-    InputError, ConfigError
-        Bad calibration or option values.
-    """
-    from hopperlab.errors import InputError
-    from hopperlab.imaging.batch import measure_files
-    from hopperlab.imaging.calibration import load_calibration
-    from hopperlab.imaging.distribution import hclog_histogram
-
-    if threshold is not None and not 0 < threshold < 1:
-        raise InputError(f"--threshold must be a fraction of full scale in (0, 1), got {threshold!r}")
-    if n_theta < 2:
-        raise InputError(f"--n-theta must be >= 2, got {n_theta}")
-    if not rho_step_px > 0:
-        raise InputError(f"--rho-step-px must be > 0, got {rho_step_px}")
-    if not bin_width_d > 0:
-        raise InputError(f"--bin-width-d must be > 0, got {bin_width_d}")
-    calibration = load_calibration(calibration_path)
-    images = measure_files(inputs, calibration, debug_dir=debug_dir, progress=progress, threshold=threshold,
-                           invert=invert, n_theta=n_theta, rho_step_px=rho_step_px)
-    histogram = hclog_histogram([r["h_clog_d"] for r in images if r["error"] is None], bin_width_d)
-    extra = {}
-    if group_by_dir:
-        from pathlib import Path
-
-        for r in images:
-            r["group"] = str(Path(r["file"]).parent)
-        groups = dict.fromkeys(r["group"] for r in images)
-        extra["histograms"] = [{"group": g, **hclog_histogram(
-            [r["h_clog_d"] for r in images if r["group"] == g and r["error"] is None], bin_width_d)} for g in groups]
-    params = {"inputs": [str(i) for i in inputs], "calibration_file": str(calibration_path),
-              "calibration": calibration.to_dict(), "threshold": threshold if threshold is not None else "otsu",
-              "invert": invert, "n_theta": n_theta, "rho_step_px": rho_step_px, "bin_width_d": bin_width_d,
-              "group_by_dir": group_by_dir, "mean_filter_px": 5}
-    n_ok = sum(r["error"] is None for r in images)
-    return {"params": params, "n_images": len(images), "n_measured": n_ok, "images": images,
-            "histogram": histogram, **extra}
-
-
 def _hclog(args):
     from hopperlab.errors import InputError
+    from hopperlab.imaging.batch import hclog_batch
     from hopperlab.imaging.distribution import plot_histogram, write_histogram_csv
     from hopperlab.imaging.hclog import RESULT_KEYS
     from hopperlab.output import emit, json_text, records_csv
 
-    doc = run_hclog(args.inputs, args.calibration, threshold=args.threshold, invert=args.invert,
+    doc = hclog_batch(args.inputs, args.calibration, threshold=args.threshold, invert=args.invert,
                     n_theta=args.n_theta, rho_step_px=args.rho_step_px, debug_dir=args.debug_dir,
                     bin_width_d=args.bin_width_d, group_by_dir=args.group_by_dir, progress=True)
     images = doc["images"]

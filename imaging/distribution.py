@@ -7,13 +7,12 @@ import math
 import numpy as np
 
 from hopperlab.fileio import atomic_write
+from hopperlab.rundir.rigtables import HIST_COLUMNS
 
-__all__ = ["BIN_WIDTH_D", "HIST_COLUMNS", "hclog_histogram", "write_histogram_csv", "plot_histogram"]
+__all__ = ["BIN_WIDTH_D", "hclog_histogram", "write_histogram_csv", "plot_histogram"]
 
 #: Default bin width of p(h_clog) [d] (``imaging hclog``, ``rig-hclog``).
 BIN_WIDTH_D = 0.5
-
-HIST_COLUMNS = ["h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"]
 
 
 def hclog_histogram(h_clog_d, bin_width_d=BIN_WIDTH_D):
@@ -30,7 +29,7 @@ def hclog_histogram(h_clog_d, bin_width_d=BIN_WIDTH_D):
     -------
     dict
         ``bin_width_d``, ``n``, ``mean_d``, ``median_d``, ``std_d`` and ``bins``: a list of
-        rows with the keys of :data:`HIST_COLUMNS` (``p_per_d`` sums to 1 / ``bin_width_d``).
+        rows with the keys of :data:`~hopperlab.rundir.rigtables.HIST_COLUMNS` (``p_per_d`` sums to 1 / ``bin_width_d``).
     """
     if not bin_width_d > 0:
         raise ValueError(f"bin_width_d must be > 0, got {bin_width_d!r}")

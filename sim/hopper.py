@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
-from hopperlab.analysis.snapshots import snapshot_path, write_snapshot
 from hopperlab.fileio import atomic_write_json
+from hopperlab.rundir.snapshots import snapshot_path, write_snapshot
 from hopperlab.sim.config import reduced_units
 from hopperlab.sim.deck import (DECOMPOSITION, Z_EXIT, deck_commands, floor_command, hopper_geometry, initial_positions,
                                 wall_fixes, wall_radius)

@@ -5,7 +5,7 @@ Run directory::
     RUN/run.json            kind "sim", geometry, grain, the whole config, reduced units, performance
     RUN/discharges.csv      one row per discharge (row 0: the start-up artefact, excluded=true);
                             extra columns start_tau, duration_tau in tau = sqrt(d/g)
-    RUN/snapshots/*.npz     one per clog (:mod:`hopperlab.analysis.snapshots`)
+    RUN/snapshots/*.npz     one per clog (:mod:`hopperlab.rundir.snapshots`)
     RUN/checkpoint/         LAMMPS restart + loop state (for --resume)
     RUN/log.lammps          LAMMPS log
 
@@ -26,15 +26,13 @@ import signal
 import time
 from pathlib import Path
 
-from hopperlab.analysis.rundir import DischargeWriter, new_run_meta, read_discharges, read_run_json, write_discharges, write_run_json
 from hopperlab.errors import ConfigError, InputError
+from hopperlab.rundir.discharges import SIM_EXTRA_COLUMNS, DischargeWriter, read_discharges, write_discharges
+from hopperlab.rundir.meta import new_run_meta, read_run_json, write_run_json
 from hopperlab.sim.config import load_twin_config, reduced_units
 from hopperlab.sim.ranks import world
 
-__all__ = ["run_sim", "counted_discharges", "STARTUP_NOTE", "CUT_NOTE", "TIMEOUT_NOTE", "EXTRA_COLUMNS"]
-
-#: Columns after the DESIGN ones: the statistics flags, and start and duration in tau = sqrt(d/g).
-EXTRA_COLUMNS = ("excluded", "note", "start_tau", "duration_tau")
+__all__ = ["run_sim", "counted_discharges", "STARTUP_NOTE", "CUT_NOTE", "TIMEOUT_NOTE"]
 
 STARTUP_NOTE = "start-up artefact: first discharge after opening the bed settled on the closed outlet"
 CUT_NOTE = "cut mid-flow: end of run"
@@ -113,7 +111,7 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     t_wall0, t_cpu0 = time.monotonic(), time.process_time()
     steps0 = sim.step
     sim.pair_seconds = 0.0  # LAMMPS time inside the loop only (not the filling and settling)
-    writer = DischargeWriter(out, extra_columns=EXTRA_COLUMNS) if ranks.root else None
+    writer = DischargeWriter(out, extra_columns=SIM_EXTRA_COLUMNS) if ranks.root else None
     next_index = ranks.bcast(writer.next_index if writer is not None else None)
     written = 0
     bar = progress_bar(target_rows, initial=min(next_index, target_rows), unit="discharge", desc="twin",

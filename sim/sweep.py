@@ -276,7 +276,7 @@ def replica_state(run_dir, target=None):
     table = run_dir / "discharges.csv"
     if not table.exists():
         return "pending", 0
-    from hopperlab.analysis.rundir import read_discharges
+    from hopperlab.rundir.discharges import read_discharges
     from hopperlab.sim.run import counted_discharges
 
     try:
@@ -316,7 +316,8 @@ def run_replica(task, out, deadline=None):
         ``point``, ``replica``, ``state``, ``discharges``, ``cpu_s``, ``host``, ``pid``, ``slurm_job``
         (the Slurm job the worker ran in, None outside Slurm).
     """
-    from hopperlab.analysis.rundir import read_discharges, read_run_json
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.rundir.meta import read_run_json
     from hopperlab.sim.run import counted_discharges, run_sim
 
     run_dir = replica_dir(out, task)

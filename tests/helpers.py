@@ -9,11 +9,10 @@
 
 import numpy as np
 
-from hopperlab.acquisition.runner import BALANCE_COLUMNS, CLOCK_COLUMNS, HAMMER_COLUMNS
-from hopperlab.analysis.rundir import new_run_meta, write_run_json
-from hopperlab.analysis.snapshots import list_snapshots, read_snapshot
 from hopperlab.audio.synth import Scene
-from hopperlab.fileio import AppendCSV
+from hopperlab.rundir.benchlogs import open_bench_log
+from hopperlab.rundir.meta import new_run_meta, write_run_json
+from hopperlab.rundir.snapshots import list_snapshots, read_snapshot
 
 SR = 16000
 STRIKES = [1.0, 3.0, 5.0, 7.0]  # audio time; session 1 starts at 6 s
@@ -39,18 +38,18 @@ def build_run(tmp_path, offset_s=0.0, flows=FLOWS, masses=(10.00, 10.48, 11.12))
                         bench={"grain_mass_g": 0.02}, strikes_planned=4, status="complete", sessions=2,
                         audio_sessions=[{"session": 0, "first_frame": 0}, {"session": 1, "first_frame": 6 * SR}])
     write_run_json(run, meta)
-    with AppendCSV(run / "clock.csv", CLOCK_COLUMNS) as clock:
+    with open_bench_log(run, "clock.csv") as clock:
         for t in (0.5 * i for i in range(18)):
             clock.write({"host_time_s": host_of(t), "stream_time_s": t, "frame": int(t * SR),
                          "session": int(t >= 6.0)})
-    with AppendCSV(run / "hammer.csv", HAMMER_COLUMNS) as hammer:
+    with open_bench_log(run, "hammer.csv") as hammer:
         for k, t in enumerate(STRIKES):
             hammer.write({"strike": k, "seq": k + 1, "host_time_s": host_of(t), "audio_time_s": t, "pulse_ms": 40,
                           "status": "ok", "session": int(t >= 6.0)})
     readings = [  # (strike, purpose, mass, session)
         (0, "pre-strike", masses[0], 0), (1, "pre-strike", masses[1], 0), (2, "pre-strike", masses[2], 0),
         (2, "refill", 0.05, 0), (3, "pre-strike", 0.90, 0), (3, "resume", 1.00, 1), (4, "final", 1.55, 1)]
-    with AppendCSV(run / "balance.csv", BALANCE_COLUMNS) as balance:
+    with open_bench_log(run, "balance.csv") as balance:
         for k, purpose, mass, session in readings:
             balance.write({"strike": k, "purpose": purpose, "mass_g": mass, "stable": True, "status": "ok",
                            "session": session, "host_time_s": 0.0})

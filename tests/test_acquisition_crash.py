@@ -8,11 +8,11 @@ import sys
 import time
 from pathlib import Path
 
-from hopperlab.acquisition.analyze import reduce_bench_run
-from hopperlab.acquisition.microphone import segment_paths
-from hopperlab.acquisition.runner import read_rows
-from hopperlab.analysis.rundir import read_discharges, read_run_json
+from hopperlab.audio.bench_run import reduce_bench_run
 from hopperlab.audio.reader import probe_all
+from hopperlab.rundir.benchlogs import read_rows, segment_paths
+from hopperlab.rundir.discharges import read_discharges
+from hopperlab.rundir.meta import read_run_json
 
 N = 14
 CONFIG = f"""

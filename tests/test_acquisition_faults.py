@@ -2,15 +2,15 @@
 
 import pytest
 
-from hopperlab.acquisition.analyze import reduce_bench_run
 from hopperlab.acquisition.config import parse_config
-from hopperlab.acquisition.microphone import segment_paths
-from hopperlab.acquisition.runner import read_rows
 from hopperlab.acquisition.virtual_bench import run_virtual_bench
-from hopperlab.analysis.rundir import read_discharges, read_run_json
+from hopperlab.audio.bench_run import reduce_bench_run
 from hopperlab.audio.reader import probe_all
 from hopperlab.cli import main
 from hopperlab.errors import DeviceError
+from hopperlab.rundir.benchlogs import read_rows, segment_paths
+from hopperlab.rundir.discharges import read_discharges
+from hopperlab.rundir.meta import read_run_json
 
 
 def config(strikes, faults=(), protocol="mt-sics", refill=None):

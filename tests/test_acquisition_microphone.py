@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import soundfile
 
-from hopperlab.acquisition.microphone import Microphone, MicrophoneError, segment_paths
+from hopperlab.acquisition.microphone import Microphone, MicrophoneError
 from hopperlab.acquisition.virtual.microphone import VirtualMicrophone
+from hopperlab.rundir.benchlogs import segment_paths
 
 SR = 8000
 

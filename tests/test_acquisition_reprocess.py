@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from hopperlab.analysis.rundir import load_run, read_discharges
+from hopperlab.rundir.discharges import load_run, read_discharges
 
 from helpers import build_run
 

@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 
 from hopperlab.acquisition.camera import Camera, CameraError, CameraNoFrame
-from hopperlab.acquisition.rig import acquire_images, read_image_rows
-from hopperlab.acquisition.rig_hclog import rig_hclog
+from hopperlab.acquisition.rig import acquire_images
 from hopperlab.acquisition.rigconfig import load_rig_config, rig_config_from_dict
 from hopperlab.acquisition.virtual.rig import VirtualRig
 from hopperlab.errors import ConfigError, DeviceError, InputError
+from hopperlab.imaging.rig_run import rig_hclog
+from hopperlab.rundir.rigtables import read_image_rows
 
 SAMPLE = Path(__file__).resolve().parent.parent / "data_samples" / "rig" / "rig.toml"
 

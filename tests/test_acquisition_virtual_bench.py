@@ -7,10 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from hopperlab.acquisition.runner import read_rows
-from hopperlab.analysis.rundir import read_discharges, read_run_json
 from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
 from hopperlab.cli import main
+from hopperlab.rundir.benchlogs import read_rows
+from hopperlab.rundir.discharges import read_discharges
+from hopperlab.rundir.meta import read_run_json
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "bench.toml"
 
@@ -101,8 +102,8 @@ def test_analyze_json_output(sample_run, capsys):
 
 def test_run_virtual_bench_from_python_and_clock_offset(tmp_path):
     """The demo's entry point, with a known audio/serial offset that the clock check must report."""
-    from hopperlab.acquisition.analyze import reduce_bench_run
     from hopperlab.acquisition.virtual_bench import run_virtual_bench
+    from hopperlab.audio.bench_run import reduce_bench_run
 
     res = run_virtual_bench(str(SAMPLE), tmp_path / "h4", obstacle_height_d=4.0, strikes=8, seed=7,
                             simulate={"clock_offset_s": 0.03, "p_break": 0.5})
@@ -122,7 +123,7 @@ def test_existing_run_is_not_overwritten(sample_run, capsys):
 def test_analyze_bad_run_directories(tmp_path, capsys):
     assert main(["analyze", str(tmp_path / "missing")]) == 2
     assert "no such run directory" in capsys.readouterr().err
-    from hopperlab.analysis.rundir import new_run_meta, write_run_json
+    from hopperlab.rundir.meta import new_run_meta, write_run_json
 
     run = tmp_path / "empty"
     run.mkdir()

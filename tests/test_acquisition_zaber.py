@@ -5,11 +5,12 @@ import threading
 import pytest
 import serial
 
-from hopperlab.acquisition.rig import acquire_images, read_image_rows
+from hopperlab.acquisition.rig import acquire_images
 from hopperlab.acquisition.rigconfig import rig_config_from_dict
 from hopperlab.acquisition.stage import StageDisconnected, StageLimitHit, StageNotHomed, StageRangeError, StageTimeout
 from hopperlab.acquisition.virtual.zaber import VirtualZaber, zaber_checksum
 from hopperlab.acquisition.zaber import ZaberStage
+from hopperlab.rundir.rigtables import read_image_rows
 
 MICROSTEP_UM = 0.1905  # X-LHM datasheet value
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from hopperlab.analysis.clog_structure import clog_location, density_rz, layer_peaks, wall_layers
-from hopperlab.analysis.snapshots import read_snapshot, snapshot_path, write_snapshot
 from hopperlab.errors import InputError
+from hopperlab.rundir.snapshots import read_snapshot, snapshot_path, write_snapshot
 
 GEO = {"outlet_d": 3.0, "cylinder_radius_d": 5.0, "cone_half_angle_deg": 30, "obstacle": "none",
        "obstacle_diameter_d": None, "obstacle_height_d": None}

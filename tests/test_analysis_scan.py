@@ -10,7 +10,8 @@ import pytest
 
 from hopperlab.analysis.compare import compare_runs
 from hopperlab.analysis.geometry import gap_sphere, h_model, h_model_tangent
-from hopperlab.analysis.rundir import load_run, new_run_meta, write_discharges, write_run_json
+from hopperlab.rundir.discharges import load_run, write_discharges
+from hopperlab.rundir.meta import new_run_meta, write_run_json
 from hopperlab.analysis.scan import (h_model_table, match_reference, peak_resolution, peak_table, scan_table,
                                      secondary_maximum)
 from hopperlab.errors import InputError
@@ -235,16 +236,17 @@ def test_beverloo_from_a_bench_log_and_from_runs(hopperlab, tmp_path):
 
 
 def rig_run(path, heights):
-    """An imaging-rig run reduced by rig-hclog: {h: (tip height, [h_clog...])}."""
+    """An imaging-rig run reduced by rig-hclog: {h: (tip height, [h_clog...])}; columns not needed here are blank."""
+    from hopperlab.rundir.rigtables import write_hclog_tables
+
     path.mkdir(parents=True)
     (path / "rig.json").write_text(json.dumps({"geometry": {"outlet_d": 5.0, "obstacle": "rod",
                                                             "obstacle_diameter_d": 0.5}}))
     rows = [{"obstacle_height_d": h, "n_measured": len(v), "mean_h_clog_d": float(np.mean(v)), "ci_low_d": 0.0,
              "ci_high_d": 1.0} for h, (tip, v) in heights.items()]
-    pd.DataFrame(rows).to_csv(path / "hclog_by_height.csv", index=False)
     images = [{"file": f"h{h}_{i}.png", "obstacle_height_d": h, "image": i, "stage_um": 0.0, "tip_height_d": tip,
                "h_clog_d": x, "error": ""} for h, (tip, v) in heights.items() for i, x in enumerate(v)]
-    pd.DataFrame(images).to_csv(path / "hclog_images.csv", index=False)
+    write_hclog_tables({"heights": rows, "images": images, "histograms": []}, path)
     return path
 
 

@@ -73,8 +73,8 @@ def test_every_config_takes_the_one_definitions_defaults():
 
 def test_the_three_obstacle_height_checks_are_one():
     """A non-positive or non-finite height is refused with the same words by bench, twin and run.json."""
-    from hopperlab.analysis.rundir import new_run_meta
     from hopperlab.errors import ConfigError, InputError
+    from hopperlab.rundir.meta import new_run_meta
 
     geo = {"outlet_d": 3.0, "obstacle": "sphere", "obstacle_diameter_d": 1.0}
     for bad in (0.0, -1.0, math.inf):

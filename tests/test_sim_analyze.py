@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from hopperlab.analysis.rundir import read_discharges
+from hopperlab.rundir.discharges import read_discharges
 
 from helpers import SMALL_TOML, check_snapshots_carry_the_weight
 

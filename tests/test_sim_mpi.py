@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.analysis.rundir import load_run, read_discharges
+from hopperlab.rundir.discharges import load_run, read_discharges
 
 from helpers import SMALL_TOML, check_snapshots_carry_the_weight
 

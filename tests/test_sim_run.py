@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from hopperlab.analysis.rundir import load_run, read_discharges
+from hopperlab.rundir.discharges import load_run, read_discharges
 from hopperlab.sim.config import validate_config
 from hopperlab.sim.deck import Z_EXIT, wall_radius
 from hopperlab.sim.hopper import HopperSim

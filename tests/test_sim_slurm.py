@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from hopperlab.analysis.rundir import load_run, read_discharges
+from hopperlab.rundir.discharges import load_run, read_discharges
 
 from slurm_cluster import SlurmCluster, missing_slurm
 

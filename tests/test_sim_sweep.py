@@ -10,8 +10,8 @@ import distributed
 import pandas as pd
 import pytest
 
-from hopperlab.analysis.rundir import load_run, read_discharges
 from hopperlab.errors import ConfigError
+from hopperlab.rundir.discharges import load_run, read_discharges
 from hopperlab.sim.sweep import expand_sweep, load_sweep, plan_sweep, run_sweep
 
 TINY = (Path(__file__).resolve().parent.parent / "data_samples" / "twin" / "tiny.toml").read_text()
@@ -152,8 +152,8 @@ def test_shipped_scan_record_is_refused_now(data_samples):
 def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
     """The shipped scan (a = 3 d, sphere D = 2 d, 40 discharges a point): the sphere plugs the
     outlet while its gap to the wall s < 1.9 d (the paper's s_pk) and no longer does beyond."""
-    from hopperlab.analysis.rundir import load_run
     from hopperlab.analysis.scan import scan_table
+    from hopperlab.rundir.discharges import load_run
 
     scan = data_samples / "twin" / "scan"
     runs = [load_run(p) for p in sorted(scan.glob("p0*"))]

@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hopperlab.analysis.rundir import read_discharges, read_run_json
 from hopperlab.analysis.scan import mean_ratio
 from hopperlab.analysis.stats import exponential_mean, usable_discharges
+from hopperlab.rundir.discharges import read_discharges
+from hopperlab.rundir.meta import read_run_json
 
 PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),

@@ -34,7 +34,8 @@ def keep(out, name, command, wall_s):
     dest.mkdir(parents=True)
     shutil.copy(out / "index.csv", dest / "index.csv")
     shutil.copy(out / "sweep.json", dest / "sweep.json")
-    from hopperlab.analysis.rundir import read_discharges, read_run_json
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.rundir.meta import read_run_json
     from hopperlab.sim.run import counted_discharges
 
     unfinished, discharges, cpu = [], 0, 0.0

@@ -2,16 +2,9 @@ import json
 
 import pytest
 
-from hopperlab.analysis.rundir import (
-    DischargeWriter,
-    load_run,
-    new_run_meta,
-    read_discharges,
-    run_param,
-    write_discharges,
-    write_run_json,
-)
 from hopperlab.errors import InputError
+from hopperlab.rundir.discharges import DischargeWriter, load_run, read_discharges, write_discharges
+from hopperlab.rundir.meta import new_run_meta, run_param, write_run_json
 
 GEOM = {"outlet_d": 3.0, "obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": 2.5}
 GRAIN = {"diameter_mm": 1.0, "density_kg_m3": 2500.0, "material": "glass"}

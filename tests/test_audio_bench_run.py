@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 
-from hopperlab.acquisition.analyze import reduce_bench_run, clock_offset
-from hopperlab.analysis.rundir import read_discharges
+from hopperlab.audio.bench_run import reduce_bench_run, clock_offset
 from hopperlab.audio.reader import probe_all
+from hopperlab.rundir.discharges import read_discharges
 
 from helpers import SR, STRIKES, build_run
 
@@ -29,7 +29,7 @@ def test_every_number_of_a_hand_built_run(tmp_path):
     assert summary["n_censored"] == 1 and summary["n_unattributed_events"] == 0
     # the recording's quality figure (clean synthetic audio) is in the summary and the report
     assert summary["audio_quality"]["verdict"] == "good" and summary["audio_quality"]["non_granular_share"] == 0
-    from hopperlab.acquisition.analyze import format_report
+    from hopperlab.audio.bench_run import format_report
 
     assert "audio quality: good" in format_report(summary)
 
@@ -55,8 +55,8 @@ def test_a_silent_strike_is_judged_by_the_balance(tmp_path, gain_g, duration, no
     is a failed release (τ = 0) whose mass stays out of ⟨m⟩."""
     from helpers import FLOWS
 
-    from hopperlab.acquisition.analyze import UNHEARD_FLOW_STEPS
     from hopperlab.analysis.stats import summarize_discharges
+    from hopperlab.audio.bench_run import UNHEARD_FLOW_STEPS
 
     assert 0.03 < UNHEARD_FLOW_STEPS * 0.01 < 0.64
     run = build_run(tmp_path, flows=[f for f in FLOWS if f[0] != 3.0], masses=(10.00, 10.48, 10.48 + gain_g))

@@ -1,8 +1,8 @@
-"""The run directory: ``run.json`` (metadata) + ``discharges.csv`` (one row per discharge).
+"""``discharges.csv``: one row per discharge (DESIGN §3), and :func:`load_run` (it with ``run.json``).
 
-DESIGN §3. Bench and twin write the same core, so one analysis reads both.
+Bench and twin write the same core, so one analysis reads both.
 
-``discharges.csv`` columns, in order:
+Columns, in order:
 
 ============  ======================================================================
 index         integer, unique, increasing: the discharge number within the run
@@ -14,114 +14,47 @@ clogged       true/false: false = flow still running when cut (right-censored)
 source        free text: "audio+balance", "sim", "virtual-bench", ...
 ============  ======================================================================
 
-Optional columns understood here: ``excluded`` (true = kept in the table but left out
-of the statistics, e.g. the start-up artefact of a simulation) and ``note``. Any other
-extra column is kept and ignored.
+Optional columns understood here (:data:`OPTIONAL_COLUMNS`): ``excluded`` (true = kept in the
+table but left out of the statistics, e.g. the start-up artefact of a simulation) and ``note``.
+The twin adds ``start_tau`` and ``duration_tau`` (the same times in sqrt(d/g),
+:data:`SIM_EXTRA_COLUMNS`). Any other extra column is kept and ignored.
+
+Written whole and atomically by a reduction (:func:`write_discharges`), or row by row, flushed,
+by a live run (:class:`DischargeWriter`: the twin); a torn last line left by a crash is cut off
+before appending again.
 """
 
 import csv
-import json
+import io
 import math
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from hopperlab import __version__
-from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, GEOMETRY_KEYS, GRAIN_KEYS, Geometry, Grain
 from hopperlab.errors import InputError
-from hopperlab.fileio import AppendCSV, atomic_write, atomic_write_json, read_text
+from hopperlab.fileio import AppendCSV, atomic_write, read_text
+from hopperlab.rundir.meta import read_run_json, run_param
 
 __all__ = [
     "DISCHARGE_COLUMNS",
     "OPTIONAL_COLUMNS",
-    "RUN_KINDS",
+    "SIM_EXTRA_COLUMNS",
     "Run",
-    "new_run_meta",
-    "read_run_json",
-    "write_run_json",
     "read_discharges",
     "write_discharges",
     "DischargeWriter",
     "load_run",
-    "run_param",
 ]
 
 DISCHARGE_COLUMNS = ["index", "start_s", "duration_s", "mass_g", "grains", "clogged", "source"]
 OPTIONAL_COLUMNS = ["excluded", "note"]
-RUN_KINDS = ("bench", "virtual-bench", "sim")
+#: The twin's columns after the DESIGN ones: the optional two and its times in sqrt(d/g).
+SIM_EXTRA_COLUMNS = [*OPTIONAL_COLUMNS, "start_tau", "duration_tau"]
 
 _TRUE = {"true", "1", "yes", "t", "y"}
 _FALSE = {"false", "0", "no", "f", "n"}
-
-
-def new_run_meta(kind, geometry, grain, **extra):
-    """Build the ``run.json`` dictionary of DESIGN §3.
-
-    Parameters
-    ----------
-    kind : {"bench", "virtual-bench", "sim"}
-    geometry : dict
-        ``outlet_d``, ``obstacle`` ("none"|"rod"|"sphere"), ``obstacle_diameter_d``,
-        ``obstacle_height_d``; ``cone_half_angle_deg`` defaults to
-        :data:`~hopperlab.analysis.geometry.CONE_HALF_ANGLE_DEG`. Checked by
-        :class:`~hopperlab.analysis.geometry.Geometry` (as is ``grain`` by ``Grain``).
-    grain : dict
-        ``diameter_mm``, ``density_kg_m3``, ``material``.
-    **extra
-        Kind-specific sections (``config``, ``devices``, ...), stored as given.
-    """
-    geometry = {"cone_half_angle_deg": CONE_HALF_ANGLE_DEG, **geometry}
-    meta = {
-        "kind": kind,
-        "hopperlab_version": __version__,
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "geometry": geometry,
-        "grain": dict(grain),
-    }
-    meta.update(extra)
-    _validate_meta(meta, "run.json")
-    return meta
-
-
-def _validate_meta(meta, where):
-    if not isinstance(meta, dict):
-        raise InputError(f"{where}: expected a JSON object")
-    kind = meta.get("kind")
-    if kind not in RUN_KINDS:
-        raise InputError(f"{where}: 'kind' must be one of {', '.join(RUN_KINDS)}, got {kind!r}")
-    geo = meta.get("geometry")
-    if not isinstance(geo, dict):
-        raise InputError(f"{where}: missing 'geometry' object")
-    # The shared keys are checked by their one definition; other keys are kept as they are.
-    Geometry.from_table({k: geo[k] for k in GEOMETRY_KEYS if k in geo}, where, error=InputError)
-    grain = meta.get("grain")
-    if not isinstance(grain, dict):
-        raise InputError(f"{where}: missing 'grain' object")
-    Grain.from_table({k: grain[k] for k in GRAIN_KEYS if k in grain}, where, error=InputError)
-
-
-def write_run_json(run_dir, meta):
-    """Validate and write ``run.json`` atomically."""
-    _validate_meta(meta, str(Path(run_dir) / "run.json"))
-    atomic_write_json(Path(run_dir) / "run.json", meta)
-
-
-def read_run_json(path):
-    """Read and validate ``run.json`` (``path`` is the file or its run directory)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "run.json"
-    if not path.exists():
-        raise InputError(f"{path}: no such file")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
-    _validate_meta(meta, str(path))
-    return meta
 
 
 def _parse_bool(text, where):
@@ -250,8 +183,6 @@ def write_discharges(run_dir, table):
     if missing:
         raise ValueError(f"discharge table lacks column(s) {missing}")
     columns = DISCHARGE_COLUMNS + [c for c in df.columns if c not in DISCHARGE_COLUMNS]
-    import io
-
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
@@ -267,7 +198,7 @@ class DischargeWriter:
     the last complete row, so numbering carries on with nothing lost or duplicated.
     """
 
-    def __init__(self, run_dir, extra_columns=("excluded", "note")):
+    def __init__(self, run_dir, extra_columns=OPTIONAL_COLUMNS):
         self.path = Path(run_dir) / "discharges.csv"
         self.columns = DISCHARGE_COLUMNS + [c for c in extra_columns if c not in DISCHARGE_COLUMNS]
         self.next_index = 0
@@ -325,26 +256,3 @@ def load_run(path):
         raise InputError(f"{path}: not a run directory (expected a folder with run.json and discharges.csv)")
     meta = read_run_json(path / "run.json")
     return Run(path=path, meta=meta, discharges=read_discharges(path / "discharges.csv"))
-
-
-def run_param(meta, key):
-    """Look up a parameter by name in ``run.json``: top level, then geometry, grain, any section.
-
-    A dotted key (``config.mu``) addresses a nested value directly. Returns None if absent.
-    """
-    if "." in key:
-        node = meta
-        for part in key.split("."):
-            if not isinstance(node, dict) or part not in node:
-                return None
-            node = node[part]
-        return node
-    if key in meta and not isinstance(meta[key], dict):
-        return meta[key]
-    for section in ("geometry", "grain"):
-        if key in meta.get(section, {}):
-            return meta[section][key]
-    for value in meta.values():
-        if isinstance(value, dict) and key in value and not isinstance(value[key], dict):
-            return value[key]
-    return None

@@ -1,5 +1,9 @@
 """``hopperlab analyze RUN``: raw bench data -> ``discharges.csv`` (DESIGN §3, §6).
 
+The bench's reduction lives here, beside the audio detection it drives: it reads the raw logs
+(:mod:`hopperlab.rundir.benchlogs`: strikes, balance reads, clock pairs, audio segments) and
+writes the discharge table (:mod:`hopperlab.rundir.discharges`) and ``analysis.json``.
+
 One row per strike:
 
 - ``start_s``: the strike, in audio time (seconds from the first frame of the first
@@ -43,17 +47,6 @@ _APPLY_OFFSET_S = 0.002  # offsets below this are left alone
 UNHEARD_FLOW_STEPS = 5
 #: By default a flow attaches to a strike up to this share of the shortest strike spacing after it.
 ATTACH_SPACING = 0.7
-
-
-def _rows(run_dir, name, required=True):
-    from hopperlab.acquisition.runner import read_rows
-
-    path = Path(run_dir) / name
-    if not path.exists():
-        if required:
-            raise InputError(f"{path}: no such file (not a bench run directory?)")
-        return []
-    return read_rows(path)
 
 
 def _float(text):
@@ -170,19 +163,20 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         ``discharges`` (list of row dicts), ``clock`` (offset statistics), counts, ``params``.
     """
     from hopperlab.acquisition.config import BALANCE_RESOLUTION_G
-    from hopperlab.acquisition.microphone import segment_paths
-    from hopperlab.analysis.rundir import read_run_json, write_discharges
     from hopperlab.audio import detect_avalanches
     from hopperlab.audio.reader import probe_all
     from hopperlab.fileio import atomic_write_json
+    from hopperlab.rundir.benchlogs import read_bench_log, segment_paths
+    from hopperlab.rundir.discharges import write_discharges
+    from hopperlab.rundir.meta import read_run_json
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise InputError(f"{run_dir}: no such run directory")
     meta = read_run_json(run_dir)
-    hammer = _rows(run_dir, "hammer.csv")
-    balance = _rows(run_dir, "balance.csv")
-    clock_rows = _rows(run_dir, "clock.csv")
+    hammer = read_bench_log(run_dir, "hammer.csv")
+    balance = read_bench_log(run_dir, "balance.csv")
+    clock_rows = read_bench_log(run_dir, "clock.csv")
     segments = segment_paths(run_dir / "audio")
     if not segments:
         raise InputError(f"{run_dir / 'audio'}: no WAV segments")
@@ -342,8 +336,9 @@ def reduce_bench_runs(paths, *, recursive=False, out=None, progress=True, **dete
     """
     from tqdm import tqdm
 
-    from hopperlab.analysis.rundir import read_run_json, write_discharges, write_run_json
     from hopperlab.fileio import atomic_write_json
+    from hopperlab.rundir.discharges import write_discharges
+    from hopperlab.rundir.meta import read_run_json, write_run_json
 
     runs = find_bench_runs(paths, recursive=recursive)
     roots = [Path(p) for p in paths]

@@ -27,12 +27,15 @@ wall_f              (W, 3)       force of that wall on the grain [m g]
 ==================  ===========  ==============================================================
 """
 
+import io
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from hopperlab.errors import InputError
+from hopperlab.fileio import atomic_write
 
 __all__ = ["SNAPSHOT_FORMAT", "WALL_PARTS", "snapshot_path", "write_snapshot", "read_snapshot", "list_snapshots"]
 
@@ -48,19 +51,15 @@ def snapshot_path(run_dir, index):
 
 
 def write_snapshot(path, *, index, time_tau, geometry, **arrays):
-    """Write one snapshot atomically (temp file + rename; no half-written ``.npz`` ever appears)."""
-    import os
-
+    """Write one snapshot atomically (temp file + fsync + rename; no half-written ``.npz`` ever appears)."""
     missing = [k for k in _ARRAYS if k not in arrays]
     if missing:
         raise ValueError(f"snapshot lacks {missing}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.npz")
-    np.savez_compressed(tmp, format=np.array(SNAPSHOT_FORMAT), version=np.array(1), index=np.array(int(index)),
+    buf = io.BytesIO()
+    np.savez_compressed(buf, format=np.array(SNAPSHOT_FORMAT), version=np.array(1), index=np.array(int(index)),
                         time_tau=np.array(float(time_tau)), geometry=np.array(json.dumps(geometry)),
                         **{k: np.asarray(arrays[k]) for k in _ARRAYS})
-    os.replace(tmp, path)
+    atomic_write(path, buf.getvalue())
 
 
 def read_snapshot(path):
@@ -77,7 +76,7 @@ def read_snapshot(path):
     try:
         with np.load(path, allow_pickle=False) as data:
             out = {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # a torn or foreign file
         raise InputError(f"{path}: not a readable .npz snapshot ({exc})") from None
     if str(out.get("format", "")) != SNAPSHOT_FORMAT:
         raise InputError(f"{path}: not a {SNAPSHOT_FORMAT} file")

@@ -4,25 +4,21 @@
 >>> [(h["obstacle_height_d"], round(h["mean_h_clog_d"], 2)) for h in doc["heights"]]  # doctest: +SKIP
 [(1.0, 1.41), (2.5, 2.2), (4.5, 0.31)]
 
-The images are measured by :func:`hopperlab.imaging.cli.run_hclog` (the same code as
+The images are measured by :func:`hopperlab.imaging.batch.hclog_batch` (the same code as
 ``hopperlab imaging hclog``) with the run's ``calibration.json``; only rows of
 ``images.csv`` with status ``ok`` are used.  ⟨h_clog⟩ carries a Student-t confidence
-interval over the images of its height.
+interval over the images of its height. The rig's reduction lives here, beside the imaging method;
+the tables it reads and writes are those of :mod:`hopperlab.rundir.rigtables`.
 """
 
 import math
 from pathlib import Path
 
 from hopperlab.analysis.arches import ZONE_D
-from hopperlab.imaging.distribution import BIN_WIDTH_D
 from hopperlab.errors import InputError
+from hopperlab.imaging.distribution import BIN_WIDTH_D
 
-__all__ = ["HEIGHT_COLUMNS", "IMAGE_RESULT_COLUMNS", "PHIST_COLUMNS", "rig_hclog", "write_rig_hclog"]
-
-HEIGHT_COLUMNS = ["obstacle_height_d", "imaging_tip_height_d", "n_images", "n_measured", "mean_h_clog_d", "ci_low_d", "ci_high_d",
-                  "std_d", "median_d", "p_at_orifice"]
-IMAGE_RESULT_COLUMNS = ["file", "obstacle_height_d", "image", "stage_um", "tip_height_d", "h_clog_d", "error"]
-PHIST_COLUMNS = ["obstacle_height_d", "h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"]
+__all__ = ["rig_hclog"]
 
 
 def _mean_ci(values, confidence):
@@ -59,13 +55,15 @@ def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_
     Returns
     -------
     dict
-        ``params``, ``images`` (IMAGE_RESULT_COLUMNS), ``heights`` (HEIGHT_COLUMNS, one per
-        height in the run's order; ``imaging_tip_height_d`` is where the tip was while imaged,
-        h + δh), ``histograms`` (PHIST_COLUMNS rows).
+        ``params``, ``images`` (:data:`~hopperlab.rundir.rigtables.HCLOG_IMAGE_COLUMNS`), ``heights``
+        (:data:`~hopperlab.rundir.rigtables.HCLOG_HEIGHT_COLUMNS`, one per height in the run's order;
+        ``imaging_tip_height_d`` is where the tip was while imaged, h + δh), ``histograms``
+        (:data:`~hopperlab.rundir.rigtables.PHIST_COLUMNS` rows); written by
+        :func:`~hopperlab.rundir.rigtables.write_hclog_tables`.
     """
-    from hopperlab.acquisition.rig import read_image_rows
-    from hopperlab.imaging.cli import run_hclog
+    from hopperlab.imaging.batch import hclog_batch
     from hopperlab.imaging.distribution import hclog_histogram
+    from hopperlab.rundir.rigtables import read_image_rows
 
     run = Path(run_dir)
     if not 0 < confidence < 1:
@@ -74,7 +72,7 @@ def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_
     if not rows:
         raise InputError(f"{run / 'images.csv'}: no image taken (no row with status ok)")
     files = [str(run / r["file"]) for r in rows]
-    doc = run_hclog(files, run / "calibration.json", bin_width_d=bin_width_d, progress=progress, **options)
+    doc = hclog_batch(files, run / "calibration.json", bin_width_d=bin_width_d, progress=progress, **options)
     images = []
     for r, m in zip(rows, doc["images"]):
         images.append({"file": r["file"], "obstacle_height_d": float(r["obstacle_height_d"]), "image": int(r["image"]),
@@ -98,17 +96,3 @@ def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_
     params = {"run": str(run), "bin_width_d": bin_width_d, "confidence": confidence, "orifice_cut_d": orifice_cut_d,
               "pipeline": doc["params"]}
     return {"params": params, "images": images, "heights": heights, "histograms": hists}
-
-
-def write_rig_hclog(doc, out_dir):
-    """Write ``hclog_images.csv``, ``hclog_by_height.csv`` and ``p_hclog_by_height.csv`` (atomically)."""
-    from hopperlab.fileio import atomic_write
-    from hopperlab.output import records_csv
-
-    out = Path(out_dir)
-    paths = {"images": out / "hclog_images.csv", "heights": out / "hclog_by_height.csv",
-             "histograms": out / "p_hclog_by_height.csv"}
-    atomic_write(paths["images"], records_csv(doc["images"], IMAGE_RESULT_COLUMNS))
-    atomic_write(paths["heights"], records_csv(doc["heights"], HEIGHT_COLUMNS))
-    atomic_write(paths["histograms"], records_csv(doc["histograms"], PHIST_COLUMNS))
-    return paths

@@ -1,0 +1,113 @@
+"""The bench's raw logs: ``hammer.csv``, ``balance.csv``, ``clock.csv``, ``virtual_truth.csv``, ``audio/``.
+
+Written by the bench runner (:mod:`hopperlab.acquisition.runner`) as things happen: one row
+appended and fsynced per event (:class:`~hopperlab.fileio.AppendCSV`), so a crash at any moment
+leaves every completed row readable and at most a torn last line, which :func:`read_rows` skips
+and the next append cuts off. Read by the bench reduction (:mod:`hopperlab.audio.bench_run`).
+
+- ``hammer.csv`` (:data:`HAMMER_COLUMNS`): one row per strike fired. ``strike`` is the run's
+  numbering (kept across ``--resume``), ``seq`` the board's counter (restarts with the board);
+  times in host monotonic seconds (``host_time_s``, ``host_off_s``), ``audio_time_s`` on the
+  audio timebase, ``board_on_us``/``board_off_us`` the board's own clock [µs]; ``status`` is
+  ``ok``, ``retried``, ``unconfirmed`` or ``interrupted``.
+- ``balance.csv`` (:data:`BALANCE_COLUMNS`): one row per balance read; ``strike`` is the strike
+  the read precedes, ``purpose`` ``pre-strike``, ``resume``, ``refill`` or ``final``;
+  ``mass_g`` empty when the read ``failed``; ``stable`` true/false; ``raw`` the balance's line.
+- ``clock.csv`` (:data:`CLOCK_COLUMNS`): (host monotonic time, audio stream time, audio frame)
+  pairs, at least every second; frames count from the first frame of the first segment.
+- ``virtual_truth.csv`` (:data:`BENCH_TRUTH_COLUMNS`, virtual bench only): the hopper model's
+  ground truth, one row per strike, numbered like ``hammer.csv``.
+- ``audio/audio_NNNN.wav``: the recording in segments cut on exact frames (:func:`segment_path`,
+  :func:`segment_paths`); their concatenation is the recording.
+
+Every ``session`` column counts the acquisition sessions of the run (0, then one more per
+``--resume``); ``note`` says what went wrong, if anything.
+"""
+
+import csv
+import re
+from pathlib import Path
+
+from hopperlab.errors import InputError
+from hopperlab.fileio import AppendCSV
+
+__all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS",
+           "read_rows", "read_bench_log", "open_bench_log", "segment_path", "segment_paths"]
+
+HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
+                  "strike", "host_off_s", "session", "attempts", "note"]
+BALANCE_COLUMNS = ["host_time_s", "audio_time_s", "mass_g", "stable", "purpose", "raw",
+                   "strike", "unit", "status", "session", "note"]
+CLOCK_COLUMNS = ["host_time_s", "stream_time_s", "frame", "session"]
+BENCH_TRUTH_COLUMNS = ["strike", "session", "strike_host_s", "broke", "flowing", "flow_start_s", "flow_end_s",
+                       "duration_s", "mass_g", "clogged"]
+#: file name -> its columns, for every append-only CSV log of a bench run
+BENCH_LOGS = {"hammer.csv": HAMMER_COLUMNS, "balance.csv": BALANCE_COLUMNS, "clock.csv": CLOCK_COLUMNS,
+              "virtual_truth.csv": BENCH_TRUTH_COLUMNS}
+
+
+def read_rows(path, columns=None):
+    """Rows of an append-only CSV log as dicts of strings ([] if the file does not exist).
+
+    A torn last line (a crash mid-write) is not a row and is skipped.
+
+    Parameters
+    ----------
+    path : path-like
+    columns : sequence of str, optional
+        Columns the header must hold.
+
+    Raises
+    ------
+    InputError
+        The file is not UTF-8 text, or its header lacks one of ``columns``.
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    try:
+        with open(path, encoding="utf-8", newline="") as fh:
+            text = fh.read()
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text CSV file") from None
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]  # a torn last line is not a row
+    if not text.strip():
+        return []  # created, but the crash came before its header was complete
+    reader = csv.DictReader(text.splitlines())
+    if columns is not None:
+        missing = [c for c in columns if c not in (reader.fieldnames or [])]
+        if missing:
+            raise InputError(f"{path}: line 1: missing column(s) {', '.join(missing)}")
+    return list(reader)
+
+
+def read_bench_log(run_dir, name):
+    """The rows of one of the bench's logs (``name`` a key of :data:`BENCH_LOGS`), checked.
+
+    Raises
+    ------
+    InputError
+        The file is missing (not a bench run directory), undecodable, or lacks a column.
+    """
+    path = Path(run_dir) / name
+    if not path.exists():
+        raise InputError(f"{path}: no such file (not a bench run directory?)")
+    return read_rows(path, BENCH_LOGS[name])
+
+
+def open_bench_log(run_dir, name):
+    """An :class:`~hopperlab.fileio.AppendCSV` on one of the bench's logs (continues an existing one)."""
+    return AppendCSV(Path(run_dir) / name, BENCH_LOGS[name])
+
+
+def segment_path(audio_dir, index, prefix="audio"):
+    """The file of audio segment ``index``: ``<audio_dir>/<prefix>_<index:04d>.wav``."""
+    return Path(audio_dir) / f"{prefix}_{int(index):04d}.wav"
+
+
+def segment_paths(audio_dir, prefix="audio"):
+    """The recording's WAV segments in ``audio_dir``, in order."""
+    pat = re.compile(rf"^{re.escape(prefix)}_(\d{{4,}})\.wav$")
+    found = [(int(m.group(1)), p) for p in Path(audio_dir).glob(f"{prefix}_*.wav") if (m := pat.match(p.name))]
+    return [p for _, p in sorted(found)]

@@ -1,0 +1,152 @@
+"""Run metadata: ``run.json`` (bench, virtual bench, twin) and ``rig.json`` (imaging rig).
+
+``run.json`` (DESIGN §3) is one JSON object::
+
+    {"kind": "bench" | "virtual-bench" | "sim", "hopperlab_version", "created_utc",
+     "geometry": {"outlet_d", "cone_half_angle_deg", "obstacle", "obstacle_diameter_d",
+                  "obstacle_height_d", ...},
+     "grain": {"diameter_mm", "density_kg_m3", "material", ...},
+     ...kind-specific sections (config, bench, devices, sessions, status...)}
+
+Lengths in grain diameters carry ``_d``. The geometry and grain keys are checked by their one
+definition, :class:`~hopperlab.analysis.geometry.Geometry` and
+:class:`~hopperlab.analysis.geometry.Grain`. It is written whole and atomically (temp + rename)
+each time it changes, so a reader never sees half of it.
+
+``rig.json`` is the imaging rig's counterpart (kind ``imaging-rig`` or ``virtual-imaging-rig``):
+the same ``geometry`` and ``grain`` objects (the rig scans the height, so it has no
+``obstacle_height_d``), ``config`` (the validated rig.toml), ``devices``, ``calibration_file``,
+``sessions``, ``status``, ``updated_utc``. The rig writes it atomically as it goes.
+"""
+
+import json
+from datetime import datetime, timezone
+from pathlib import Path
+
+from hopperlab import __version__
+from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, GEOMETRY_KEYS, GRAIN_KEYS, Geometry, Grain
+from hopperlab.errors import InputError
+from hopperlab.fileio import atomic_write_json
+
+__all__ = ["RUN_KINDS", "RIG_KINDS", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
+           "run_param"]
+
+RUN_KINDS = ("bench", "virtual-bench", "sim")
+RIG_KINDS = ("imaging-rig", "virtual-imaging-rig")
+
+
+def new_run_meta(kind, geometry, grain, **extra):
+    """Build the ``run.json`` dictionary of DESIGN §3.
+
+    Parameters
+    ----------
+    kind : {"bench", "virtual-bench", "sim"}
+    geometry : dict
+        ``outlet_d``, ``obstacle`` ("none"|"rod"|"sphere"), ``obstacle_diameter_d``,
+        ``obstacle_height_d``; ``cone_half_angle_deg`` defaults to
+        :data:`~hopperlab.analysis.geometry.CONE_HALF_ANGLE_DEG`. Checked by
+        :class:`~hopperlab.analysis.geometry.Geometry` (as is ``grain`` by ``Grain``).
+    grain : dict
+        ``diameter_mm``, ``density_kg_m3``, ``material``.
+    **extra
+        Kind-specific sections (``config``, ``devices``, ...), stored as given.
+    """
+    geometry = {"cone_half_angle_deg": CONE_HALF_ANGLE_DEG, **geometry}
+    meta = {
+        "kind": kind,
+        "hopperlab_version": __version__,
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "geometry": geometry,
+        "grain": dict(grain),
+    }
+    meta.update(extra)
+    _validate_meta(meta, "run.json")
+    return meta
+
+
+def _validate_meta(meta, where):
+    if not isinstance(meta, dict):
+        raise InputError(f"{where}: expected a JSON object")
+    kind = meta.get("kind")
+    if kind not in RUN_KINDS:
+        raise InputError(f"{where}: 'kind' must be one of {', '.join(RUN_KINDS)}, got {kind!r}")
+    geo = meta.get("geometry")
+    if not isinstance(geo, dict):
+        raise InputError(f"{where}: missing 'geometry' object")
+    # The shared keys are checked by their one definition; other keys are kept as they are.
+    Geometry.from_table({k: geo[k] for k in GEOMETRY_KEYS if k in geo}, where, error=InputError)
+    grain = meta.get("grain")
+    if not isinstance(grain, dict):
+        raise InputError(f"{where}: missing 'grain' object")
+    Grain.from_table({k: grain[k] for k in GRAIN_KEYS if k in grain}, where, error=InputError)
+
+
+def write_run_json(run_dir, meta):
+    """Validate and write ``run.json`` atomically."""
+    _validate_meta(meta, str(Path(run_dir) / "run.json"))
+    atomic_write_json(Path(run_dir) / "run.json", meta)
+
+
+def read_run_json(path):
+    """Read and validate ``run.json`` (``path`` is the file or its run directory)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "run.json"
+    meta = _read_json_object(path, "")
+    _validate_meta(meta, str(path))
+    return meta
+
+
+def run_param(meta, key):
+    """Look up a parameter by name in ``run.json``: top level, then geometry, grain, any section.
+
+    A dotted key (``config.mu``) addresses a nested value directly. Returns None if absent.
+    """
+    if "." in key:
+        node = meta
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                return None
+            node = node[part]
+        return node
+    if key in meta and not isinstance(meta[key], dict):
+        return meta[key]
+    for section in ("geometry", "grain"):
+        if key in meta.get(section, {}):
+            return meta[section][key]
+    for value in meta.values():
+        if isinstance(value, dict) and key in value and not isinstance(value[key], dict):
+            return value[key]
+    return None
+
+
+def _read_json_object(path, noun):
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file{noun}")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"{path}: expected a JSON object")
+    return meta
+
+
+def read_rig_json(path):
+    """Read ``rig.json`` (``path`` is the file or its rig run directory).
+
+    Raises
+    ------
+    InputError
+        No such file, not JSON, or no ``geometry`` object with ``obstacle_diameter_d`` (what the
+        arch analysis needs to label a run).
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "rig.json"
+    meta = _read_json_object(path, " (not an imaging-rig run?)")
+    geometry = meta.get("geometry")
+    if not isinstance(geometry, dict) or "obstacle_diameter_d" not in geometry:
+        raise InputError(f"{path}: missing geometry.obstacle_diameter_d")
+    return meta

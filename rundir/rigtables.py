@@ -1,0 +1,120 @@
+"""The imaging rig's tables: ``images.csv`` (raw, one row per image) and the h_clog tables.
+
+Raw, written by the rig (:mod:`hopperlab.acquisition.rig`) as it goes, one row appended and
+fsynced per image or fault (a crash leaves at most a torn last line, skipped when read):
+
+- ``images.csv`` (:data:`IMAGE_COLUMNS`): ``index`` (the run's numbering), ``height_index`` and
+  ``obstacle_height_d`` (the scanned height h [d]), ``image`` (its number at that height),
+  ``file`` (relative to the run directory, ``images/<height_dir_name(h)>/...png``; empty in a
+  fault row), ``host_time_s``, ``utc``, ``stage_um``/``target_um`` (stage position reached and
+  asked for [µm]), ``tip_height_d`` (rod tip while imaged, h + δh [d]), ``status`` (``ok`` or the
+  fault), ``session``, ``note``.
+- ``virtual_truth.csv`` (:data:`RIG_TRUTH_COLUMNS`, ``--simulate`` only): the virtual rig's
+  arch behind every image.
+
+Reduced, written whole and atomically by :func:`write_hclog_tables` (the reduction is
+:mod:`hopperlab.imaging.rig_run`), read by :func:`read_hclog_tables` (the arch analysis,
+:mod:`hopperlab.analysis.arches`):
+
+- ``hclog_images.csv`` (:data:`HCLOG_IMAGE_COLUMNS`): h_clog [d] of every ``ok`` image, or its error.
+- ``hclog_by_height.csv`` (:data:`HCLOG_HEIGHT_COLUMNS`): per height, ⟨h_clog⟩ with its
+  Student-t interval, spread, median and the share of arches at the orifice.
+- ``p_hclog_by_height.csv`` (:data:`PHIST_COLUMNS`): p(h_clog) per height, one row per bin
+  (the bins of :data:`HIST_COLUMNS`, also the columns of ``hopperlab imaging hclog --hist-csv``).
+"""
+
+from pathlib import Path
+
+from hopperlab.errors import InputError
+from hopperlab.fileio import atomic_write
+from hopperlab.rundir.benchlogs import read_rows
+
+__all__ = ["IMAGE_COLUMNS", "RIG_TRUTH_COLUMNS", "HIST_COLUMNS", "HCLOG_IMAGE_COLUMNS", "HCLOG_HEIGHT_COLUMNS",
+           "PHIST_COLUMNS", "HCLOG_FILES", "height_dir_name", "read_image_rows", "write_hclog_tables",
+           "read_hclog_tables"]
+
+IMAGE_COLUMNS = ["index", "height_index", "obstacle_height_d", "image", "file", "host_time_s", "utc",
+                 "stage_um", "target_um", "tip_height_d", "status", "session", "note"]
+RIG_TRUTH_COLUMNS = ["index", "file", "clog_id", "tip_height_d", "h_clog_d", "at_tip"]
+#: one bin of p(h_clog): edges and centre [d], count, density [1/d]
+HIST_COLUMNS = ["h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"]
+HCLOG_IMAGE_COLUMNS = ["file", "obstacle_height_d", "image", "stage_um", "tip_height_d", "h_clog_d", "error"]
+HCLOG_HEIGHT_COLUMNS = ["obstacle_height_d", "imaging_tip_height_d", "n_images", "n_measured", "mean_h_clog_d",
+                        "ci_low_d", "ci_high_d", "std_d", "median_d", "p_at_orifice"]
+PHIST_COLUMNS = ["obstacle_height_d", *HIST_COLUMNS]
+#: key of the reduction's document -> (file name, columns)
+HCLOG_FILES = {"images": ("hclog_images.csv", HCLOG_IMAGE_COLUMNS),
+               "heights": ("hclog_by_height.csv", HCLOG_HEIGHT_COLUMNS),
+               "histograms": ("p_hclog_by_height.csv", PHIST_COLUMNS)}
+
+
+def height_dir_name(h_d):
+    """Directory (and file prefix) of one obstacle height: ``h2.50d``."""
+    return f"h{h_d:.2f}d"
+
+
+def read_image_rows(run_dir):
+    """Rows of ``images.csv`` as dicts of strings (a torn last line left by a crash is skipped).
+
+    Raises
+    ------
+    InputError
+        No ``images.csv`` (not an imaging-rig run), not text, or a column missing.
+    """
+    path = Path(run_dir) / "images.csv"
+    if not path.exists():
+        raise InputError(f"{path}: no such file (not an imaging-rig run?)")
+    return read_rows(path, IMAGE_COLUMNS)
+
+
+def write_hclog_tables(doc, out_dir):
+    """Write the three h_clog tables of ``doc`` (keys of :data:`HCLOG_FILES`) into ``out_dir``, atomically.
+
+    Returns
+    -------
+    dict
+        The same keys -> the path written.
+    """
+    from hopperlab.output import records_csv
+
+    paths = {}
+    for key, (name, columns) in HCLOG_FILES.items():
+        paths[key] = Path(out_dir) / name
+        atomic_write(paths[key], records_csv(doc[key], columns))
+    return paths
+
+
+def read_hclog_tables(run_dir):
+    """The h_clog tables of a reduced rig run as DataFrames.
+
+    Returns
+    -------
+    dict
+        ``heights`` (required), ``histograms`` and ``images`` (None when the file is absent).
+
+    Raises
+    ------
+    InputError
+        No ``hclog_by_height.csv`` (the run was not reduced), a table that is not a readable CSV,
+        or one that lacks a column.
+    """
+    import pandas as pd
+
+    run_dir = Path(run_dir)
+    out = {}
+    for key, (name, columns) in HCLOG_FILES.items():
+        path = run_dir / name
+        if not path.exists():
+            if key == "heights":
+                raise InputError(f"{path}: no such file (run 'hopperlab rig-hclog {run_dir}' first)")
+            out[key] = None
+            continue
+        try:
+            table = pd.read_csv(path)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}: not a readable CSV ({exc})") from None
+        missing = [c for c in columns if c not in table]
+        if missing:
+            raise InputError(f"{path}: missing column(s) {', '.join(missing)}")
+        out[key] = table
+    return out
