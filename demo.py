@@ -122,9 +122,11 @@ def _rig(out, progress=False):
 
 
 def _twin_scan_runs():
+    from hopperlab.rundir.meta import read_run_json
+
     scan = DATA_SAMPLES / "twin" / "scan"
     runs = sorted(p for p in scan.iterdir() if (p / "run.json").exists()) if scan.exists() else []
-    ref = [p for p in runs if json.loads((p / "run.json").read_text())["geometry"]["obstacle"] == "none"]
+    ref = [p for p in runs if read_run_json(p)["geometry"]["obstacle"] == "none"]
     return runs, ref
 
 

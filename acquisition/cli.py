@@ -47,7 +47,7 @@ def analyze(run_dir, *, progress=False, **detect_kwargs):
 
 
 def _detect_options(args):
-    from hopperlab.audio.cli import DETECTION_OPTIONS
+    from hopperlab.audio.options import DETECTION_OPTIONS
 
     return {"channel": args.channel, **{name: getattr(args, name) for name in DETECTION_OPTIONS}}
 
@@ -112,7 +112,7 @@ def register(sub):
     p.add_argument("--format", choices=("text", "json"), default="text", help="summary format (stdout)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     from hopperlab.audio.bench_run import ATTACH_SPACING
-    from hopperlab.audio.cli import add_detection_options
+    from hopperlab.audio.options import add_detection_options
 
     add_detection_options(p, attach_default=None,
                           attach_help="a flow starting this long [s] after a strike belongs to it (default 1, "

@@ -12,6 +12,6 @@ Importing this package loads numpy only; soundfile, tqdm and matplotlib are impo
 when a function needs them.
 """
 
-from hopperlab.audio.detect import AvalancheResult, detect_avalanches, read_strikes
+from hopperlab.audio.detect import AvalancheResult, detect_avalanches
 
-__all__ = ["AvalancheResult", "detect_avalanches", "read_strikes"]
+__all__ = ["AvalancheResult", "detect_avalanches"]

@@ -38,7 +38,6 @@ Method (every parameter is echoed in :attr:`AvalancheResult.params`):
    :attr:`AvalancheResult.quality` (see :func:`_recording_quality`).
 """
 
-import csv
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,9 +48,9 @@ from hopperlab.audio.envelope import SILENCE_DB, EnvelopeStream, estimate_levels
 from hopperlab.audio.granular import GRANULAR_DEFAULTS, window_features
 from hopperlab.audio.reader import check_channel, full_scale, probe_all, segment_blocks, stream_dtype, to_mono
 from hopperlab.errors import InputError
-from hopperlab.fileio import read_text
+from hopperlab.rundir.benchlogs import read_strike_times
 
-__all__ = ["AvalancheResult", "detect_avalanches", "read_strikes", "EVENT_COLUMNS"]
+__all__ = ["AvalancheResult", "detect_avalanches", "EVENT_COLUMNS"]
 
 EVENT_COLUMNS = ["start_s", "end_s", "duration_s", "clogged", "kind", "level_db", "contrast_db", "granular_share"]
 STRIKE_EARLY_S = 0.05  # a pulse may start this much before its strike (clock jitter, smoothing)
@@ -112,55 +111,11 @@ class AvalancheResult:
         return EVENT_COLUMNS + (["strike_index"] if self.strikes_s is not None else [])
 
 
-def read_strikes(path):
-    """Strike times on the audio timebase from a bench ``hammer.csv`` (DESIGN §3).
-
-    Rows with an empty ``audio_time_s`` (strike not placed on the audio clock) and rows whose
-    ``status`` starts with ``ERR`` (the firmware refused: no strike) are skipped.
-
-    Returns
-    -------
-    ndarray, float64
-        Strike times [s], in file order (must be increasing).
-    """
-    path = Path(path)
-    text = read_text(path, "a text CSV file")
-    rows = csv.reader(text.splitlines())
-    header = [h.strip() for h in next(rows, [])]
-    if "audio_time_s" not in header:
-        raise InputError(f"{path}: line 1: no 'audio_time_s' column (expected the bench's hammer.csv)")
-    col = header.index("audio_time_s")
-    status_col = header.index("status") if "status" in header else None
-    times = []
-    for lineno, fields in enumerate(rows, start=2):
-        if not fields or all(not f.strip() for f in fields):
-            continue
-        if len(fields) != len(header):
-            if lineno == len(text.splitlines()) and not text.endswith("\n"):
-                break  # a torn last line left by a crash
-            raise InputError(f"{path}: line {lineno}: expected {len(header)} fields, got {len(fields)}")
-        if status_col is not None and fields[status_col].strip().upper().startswith("ERR"):
-            continue
-        value = fields[col].strip()
-        if value == "":
-            continue
-        try:
-            t = float(value)
-        except ValueError:
-            raise InputError(f"{path}: line {lineno}, column audio_time_s: expected a number, got {value!r}") from None
-        if not math.isfinite(t) or t < 0:
-            raise InputError(f"{path}: line {lineno}, column audio_time_s: expected a time >= 0, got {value!r}")
-        if times and t <= times[-1]:
-            raise InputError(f"{path}: line {lineno}, column audio_time_s: {t} is not after the previous strike {times[-1]}")
-        times.append(t)
-    return np.asarray(times, np.float64)
-
-
 def _strike_times(strikes):
     if strikes is None:
         return None, None
     if isinstance(strikes, (str, Path)):
-        return read_strikes(strikes), str(strikes)
+        return read_strike_times(strikes), str(strikes)
     t = np.asarray(strikes, np.float64).ravel()
     if len(t) and (not np.all(np.isfinite(t)) or np.any(t < 0)):
         raise InputError("strikes: every strike time must be a finite number >= 0 s")

@@ -25,14 +25,17 @@ Every ``session`` column counts the acquisition sessions of the run (0, then one
 """
 
 import csv
+import math
 import re
 from pathlib import Path
 
+import numpy as np
+
 from hopperlab.errors import InputError
-from hopperlab.fileio import AppendCSV
+from hopperlab.fileio import AppendCSV, read_text
 
 __all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS",
-           "read_rows", "read_bench_log", "open_bench_log", "segment_path", "segment_paths"]
+           "read_rows", "read_bench_log", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
 
 HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
                   "strike", "host_off_s", "session", "attempts", "note"]
@@ -99,6 +102,53 @@ def read_bench_log(run_dir, name):
 def open_bench_log(run_dir, name):
     """An :class:`~hopperlab.fileio.AppendCSV` on one of the bench's logs (continues an existing one)."""
     return AppendCSV(Path(run_dir) / name, BENCH_LOGS[name])
+
+
+def read_strike_times(path):
+    """Strike times on the audio timebase from a bench ``hammer.csv`` (DESIGN §3).
+
+    Only ``audio_time_s`` (and ``status``, if there) is needed, so a hand-made table of strike times
+    serves too (``hopperlab audio durations --strikes``).
+
+    Rows with an empty ``audio_time_s`` (strike not placed on the audio clock) and rows whose
+    ``status`` starts with ``ERR`` (the firmware refused: no strike) are skipped.
+
+    Returns
+    -------
+    ndarray, float64
+        Strike times [s], in file order (must be increasing).
+    """
+    path = Path(path)
+    text = read_text(path, "a text CSV file")
+    rows = csv.reader(text.splitlines())
+    header = [h.strip() for h in next(rows, [])]
+    if "audio_time_s" not in header:
+        raise InputError(f"{path}: line 1: no 'audio_time_s' column (expected the bench's hammer.csv)")
+    col = header.index("audio_time_s")
+    status_col = header.index("status") if "status" in header else None
+    times = []
+    for lineno, fields in enumerate(rows, start=2):
+        if not fields or all(not f.strip() for f in fields):
+            continue
+        if len(fields) != len(header):
+            if lineno == len(text.splitlines()) and not text.endswith("\n"):
+                break  # a torn last line left by a crash
+            raise InputError(f"{path}: line {lineno}: expected {len(header)} fields, got {len(fields)}")
+        if status_col is not None and fields[status_col].strip().upper().startswith("ERR"):
+            continue
+        value = fields[col].strip()
+        if value == "":
+            continue
+        try:
+            t = float(value)
+        except ValueError:
+            raise InputError(f"{path}: line {lineno}, column audio_time_s: expected a number, got {value!r}") from None
+        if not math.isfinite(t) or t < 0:
+            raise InputError(f"{path}: line {lineno}, column audio_time_s: expected a time >= 0, got {value!r}")
+        if times and t <= times[-1]:
+            raise InputError(f"{path}: line {lineno}, column audio_time_s: {t} is not after the previous strike {times[-1]}")
+        times.append(t)
+    return np.asarray(times, np.float64)
 
 
 def segment_path(audio_dir, index, prefix="audio"):

@@ -43,9 +43,9 @@ HCLOG_HEIGHT_COLUMNS = ["obstacle_height_d", "imaging_tip_height_d", "n_images",
                         "ci_low_d", "ci_high_d", "std_d", "median_d", "p_at_orifice"]
 PHIST_COLUMNS = ["obstacle_height_d", *HIST_COLUMNS]
 #: key of the reduction's document -> (file name, columns)
-HCLOG_FILES = {"images": ("hclog_images.csv", HCLOG_IMAGE_COLUMNS),
-               "heights": ("hclog_by_height.csv", HCLOG_HEIGHT_COLUMNS),
-               "histograms": ("p_hclog_by_height.csv", PHIST_COLUMNS)}
+HCLOG_FILES = {"heights": ("hclog_by_height.csv", HCLOG_HEIGHT_COLUMNS),
+               "histograms": ("p_hclog_by_height.csv", PHIST_COLUMNS),
+               "images": ("hclog_images.csv", HCLOG_IMAGE_COLUMNS)}
 
 
 def height_dir_name(h_d):

@@ -74,7 +74,7 @@ def read_snapshot(path):
     if not path.is_file():
         raise InputError(f"{path}: no such snapshot file")
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open(path, "rb") as fh, np.load(fh, allow_pickle=False) as data:  # our handle: closed on a bad file too
             out = {k: data[k] for k in data.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # a torn or foreign file
         raise InputError(f"{path}: not a readable .npz snapshot ({exc})") from None

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from hopperlab.audio import detect_avalanches, read_strikes
+from hopperlab.audio import detect_avalanches
+from hopperlab.rundir.benchlogs import read_strike_times
 from hopperlab.audio.reader import probe, probe_all, read_window
 from hopperlab.audio.synth import Scene
 from hopperlab.errors import InputError
@@ -194,15 +195,15 @@ def test_hammer_csv_errors_name_the_line(tmp_path):
     p = tmp_path / "hammer.csv"
     p.write_text("seq,host_time_s,status\n0,1.0,ok\n")
     with pytest.raises(InputError, match="line 1: no 'audio_time_s' column"):
-        read_strikes(p)
+        read_strike_times(p)
     p.write_text("seq,audio_time_s,status\n0,1.0,ok\n1,abc,ok\n")
     with pytest.raises(InputError, match="line 3, column audio_time_s: expected a number"):
-        read_strikes(p)
+        read_strike_times(p)
     p.write_text("seq,audio_time_s,status\n0,2.0,ok\n1,1.0,ok\n")
     with pytest.raises(InputError, match="line 3.*not after the previous strike"):
-        read_strikes(p)
+        read_strike_times(p)
     p.write_text("seq,audio_time_s,status\n0,1.0,ok\n1,2.0,ok\n2,3.")  # torn last line (crash)
-    assert read_strikes(p).tolist() == [1.0, 2.0]
+    assert read_strike_times(p).tolist() == [1.0, 2.0]
 
 
 def test_truncated_flac_is_a_one_line_error(tmp_path, samples):

@@ -86,3 +86,85 @@ def test_the_three_obstacle_height_checks_are_one():
             validate_config({"geometry": {**geo, "obstacle_height_d": bad}})
         with pytest.raises(InputError, match=words):
             new_run_meta("sim", {**geo, "obstacle_height_d": bad}, {})
+
+
+# -- the run directory's formats (hopperlab.rundir) and where the reductions live -----------------
+
+def _imports(path):
+    """Every module a file imports (module level and inside functions), as dotted names."""
+    import ast
+
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            found.add(node.module)
+            found.update(f"{node.module}.{a.name}" for a in node.names)
+    return found
+
+
+def _package_files(top):
+    return sorted(p for p in (ROOT / top).rglob("*.py") if ".venv" not in p.parts)
+
+
+REDUCTIONS = {"hopperlab.audio.bench_run", "hopperlab.imaging.rig_run"}
+#: the command groups `bench` and `rig` dispatch to acquisition and to its reductions
+ACQUISITION_CLI = {"acquisition/cli.py", "acquisition/rigcli.py", "acquisition/setupcli.py"}
+
+
+def test_acquisition_imports_no_cli_of_another_package_and_no_reduction():
+    cli = [(p.relative_to(ROOT).as_posix(), m) for p in _package_files("acquisition") for m in _imports(p)
+           if m.startswith(("hopperlab.imaging.cli", "hopperlab.audio.cli"))]
+    assert cli == []
+    reductions = [(rel, m) for p in _package_files("acquisition")
+                  if (rel := p.relative_to(ROOT).as_posix()) not in ACQUISITION_CLI
+                  for m in _imports(p) if m in REDUCTIONS or m.startswith(tuple(f"{r}." for r in REDUCTIONS))]
+    assert reductions == []
+    assert not (ROOT / "acquisition" / "analyze.py").exists() and not (ROOT / "acquisition" / "rig_hclog.py").exists()
+
+
+def test_the_rig_reduction_calls_the_imaging_library_not_its_cli():
+    imported = _imports(ROOT / "imaging" / "rig_run.py")
+    assert "hopperlab.imaging.batch.hclog_batch" in imported
+    assert not any(m.startswith("hopperlab.imaging.cli") for m in imported)
+
+
+#: column lists that are no file of a run directory (a command's output table, a report's column order)
+NOT_RUN_FILES = {"EVENT_COLUMNS": "audio/detect.py", "_PEAK_COLUMNS": "analysis/compare.py"}
+
+
+def test_every_column_list_is_defined_once_in_rundir():
+    defined = [(rel, m.group(1)) for rel, line in _code_lines()
+               if (m := re.match(r"\s*(\w*_COLUMNS)\s*=\s*[\[(]", line))]
+    names = [name for _, name in defined]
+    assert sorted(n for n in set(names) if names.count(n) > 1) == []
+    outside = {name: rel for rel, name in defined if not rel.startswith("rundir/")}
+    assert outside == NOT_RUN_FILES
+    from hopperlab.rundir import benchlogs, discharges, rigtables
+
+    assert {"HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS"} <= set(vars(benchlogs))
+    assert {"IMAGE_COLUMNS", "RIG_TRUTH_COLUMNS", "HCLOG_HEIGHT_COLUMNS", "HCLOG_IMAGE_COLUMNS",
+            "PHIST_COLUMNS", "HIST_COLUMNS"} <= set(vars(rigtables))
+    assert {"DISCHARGE_COLUMNS", "OPTIONAL_COLUMNS", "SIM_EXTRA_COLUMNS"} <= set(vars(discharges))
+
+
+def test_rundir_sits_below_the_packages_that_use_it():
+    """rundir imports, from hopperlab, only the shared bottom (errors, fileio, output), the version and
+    the Geometry/Grain checks of analysis.geometry (which import nothing of hopperlab but errors)."""
+    allowed = ("hopperlab", "hopperlab.errors", "hopperlab.fileio", "hopperlab.output", "hopperlab.analysis.geometry",
+               "hopperlab.rundir")
+    used = {m for p in _package_files("rundir") for m in _imports(p) if m.startswith("hopperlab")}
+    assert sorted(m for m in used if not m.startswith(allowed)) == []
+    assert sorted(m for m in _imports(ROOT / "analysis" / "geometry.py") if m.startswith("hopperlab")) == \
+        ["hopperlab.errors", "hopperlab.errors.ConfigError"]
+
+
+def test_no_module_keeps_a_second_reader_of_a_run_file():
+    """The old homes are gone (no re-exports), and run.json / the h_clog tables are parsed only in rundir."""
+    for gone in ("analysis/rundir.py", "analysis/snapshots.py"):
+        assert not (ROOT / gone).exists()
+    pattern = r"json\.loads\(.*(run|rig)\.json|read_csv\(.*hclog"
+    found = [(rel, line.strip()) for rel, line in _code_lines() if not rel.startswith("rundir/") and re.search(pattern, line)]
+    # the rig's own resume read of rig.json waits for the session engine (issue 16, helper `engine`)
+    assert found == [("acquisition/rig.py", 'self.meta = json.loads((d / "rig.json").read_text(encoding="utf-8"))')]

@@ -15,6 +15,8 @@ import json
 import shutil
 from pathlib import Path
 
+from hopperlab.rundir.meta import read_run_json, write_run_json
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -33,9 +35,9 @@ def main(argv=None):
     for point in sorted({r["point"] for r in rows}):
         merged = args.sweep_out / "points" / point / "merged"
         (dest / point).mkdir(parents=True)
-        meta = json.loads((merged / "run.json").read_text())
+        meta = read_run_json(merged)
         meta["merged_from"] = [f"points/{point}/{Path(p).name}" for p in meta.get("merged_from", [])]
-        (dest / point / "run.json").write_text(json.dumps(meta, indent=2) + "\n")
+        write_run_json(dest / point, meta)
         shutil.copy(merged / "discharges.csv", dest / point / "discharges.csv")
     shutil.copy(args.sweep_out / "index.csv", dest / "index.csv")
     cpu = sum(float(r["cpu_s"] or 0) for r in rows)
