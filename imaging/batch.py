@@ -5,7 +5,7 @@ from pathlib import Path
 
 from hopperlab.errors import InputError
 from hopperlab.imaging.distribution import BIN_WIDTH_D
-from hopperlab.imaging.hclog import RESULT_KEYS, measure_hclog_stages, read_image, to_gray
+from hopperlab.imaging.hclog import MEAN_FILTER_PX, RESULT_KEYS, measure_hclog_stages, read_image, to_gray
 
 __all__ = ["IMAGE_SUFFIXES", "expand_inputs", "measure_files", "error_entry", "hclog_batch"]
 
@@ -130,7 +130,7 @@ def hclog_batch(inputs, calibration_path, *, threshold=None, invert=False, n_the
     params = {"inputs": [str(i) for i in inputs], "calibration_file": str(calibration_path),
               "calibration": calibration.to_dict(), "threshold": threshold if threshold is not None else "otsu",
               "invert": invert, "n_theta": n_theta, "rho_step_px": rho_step_px, "bin_width_d": bin_width_d,
-              "group_by_dir": group_by_dir, "mean_filter_px": 5}
+              "group_by_dir": group_by_dir, "mean_filter_px": MEAN_FILTER_PX}
     n_ok = sum(r["error"] is None for r in images)
     return {"params": params, "n_images": len(images), "n_measured": n_ok, "images": images,
             "histogram": histogram, **extra}
