@@ -84,9 +84,9 @@ def prepare_out_dir(out):
 
 def _bench_point(args):
     """One virtual-bench run + its analysis (a process-pool task: the runner's log is per process)."""
-    from hopperlab.acquisition.analyze import reduce_bench_run
     from hopperlab.acquisition.config import load_bench_config
     from hopperlab.acquisition.virtual_bench import run_virtual_bench
+    from hopperlab.audio.bench_run import reduce_bench_run
 
     out, height, strikes, seed = args
     config = load_bench_config(DATA_SAMPLES / "bench.toml")
@@ -112,18 +112,21 @@ def _twin_live(out, discharges, progress=True):
 
 def _rig(out, progress=False):
     from hopperlab.acquisition.virtual_rig import run_virtual_rig
-    from hopperlab.acquisition.rig_hclog import rig_hclog, write_rig_hclog
     from hopperlab.acquisition.rigconfig import load_rig_config
+    from hopperlab.imaging.rig_run import rig_hclog
+    from hopperlab.rundir.rigtables import write_hclog_tables
 
     run_virtual_rig(load_rig_config(DATA_SAMPLES / "rig" / "rig.toml"), out, progress=progress)
-    write_rig_hclog(rig_hclog(out), out)
+    write_hclog_tables(rig_hclog(out), out)
     return out
 
 
 def _twin_scan_runs():
+    from hopperlab.rundir.meta import read_run_json
+
     scan = DATA_SAMPLES / "twin" / "scan"
     runs = sorted(p for p in scan.iterdir() if (p / "run.json").exists()) if scan.exists() else []
-    ref = [p for p in runs if json.loads((p / "run.json").read_text())["geometry"]["obstacle"] == "none"]
+    ref = [p for p in runs if read_run_json(p)["geometry"]["obstacle"] == "none"]
     return runs, ref
 
 

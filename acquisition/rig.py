@@ -26,47 +26,23 @@ overwrite, resume, ``status`` in ``rig.json``, ``log.txt``, Ctrl-C and SIGTERM) 
 session engine's (:mod:`hopperlab.acquisition.session`), shared with the bench.
 """
 
-import csv
-import json
 import logging
 import time
 from datetime import datetime, timezone
-from pathlib import Path
 
 from hopperlab import __version__
 from hopperlab.acquisition.camera import CameraError, CameraNoFrame
 from hopperlab.acquisition.rig_devices import RigDevices
 from hopperlab.acquisition.session import Session
 from hopperlab.acquisition.stage import StageDisconnected, StageError, StageNotHomed, StageRangeError
-from hopperlab.errors import ConfigError, DeviceError, InputError
+from hopperlab.errors import ConfigError, DeviceError
 from hopperlab.fileio import atomic_write, atomic_write_json
+from hopperlab.rundir.rigtables import IMAGE_COLUMNS, height_dir_name, read_image_rows
+from hopperlab.rundir.rigtables import RIG_TRUTH_COLUMNS as TRUTH_COLUMNS
 
-__all__ = ["IMAGE_COLUMNS", "TRUTH_COLUMNS", "acquire_images", "read_image_rows", "height_dir_name"]
+__all__ = ["acquire_images"]
 
 log = logging.getLogger(__name__)
-
-IMAGE_COLUMNS = ["index", "height_index", "obstacle_height_d", "image", "file", "host_time_s", "utc",
-                 "stage_um", "target_um", "tip_height_d", "status", "session", "note"]
-TRUTH_COLUMNS = ["index", "file", "clog_id", "tip_height_d", "h_clog_d", "at_tip"]
-
-
-def height_dir_name(h_d):
-    """Directory (and file prefix) of one obstacle height: ``h2.50d``."""
-    return f"h{h_d:.2f}d"
-
-
-def read_image_rows(run_dir):
-    """Rows of ``images.csv`` as dicts of strings (a torn last line left by a crash is skipped)."""
-    path = Path(run_dir) / "images.csv"
-    if not path.exists():
-        raise InputError(f"{path}: no such file (not an imaging-rig run?)")
-    text = path.read_text(encoding="utf-8")
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-    rows = list(csv.DictReader(text.splitlines()))
-    if rows and set(IMAGE_COLUMNS) - set(rows[0]):
-        raise InputError(f"{path}: line 1: missing column(s) {sorted(set(IMAGE_COLUMNS) - set(rows[0]))}")
-    return rows
 
 
 class _RigSession(Session):
@@ -89,7 +65,9 @@ class _RigSession(Session):
 
     # -- run directory -----------------------------------------------------------
     def read_meta(self):
-        return json.loads((self.dir / "rig.json").read_text(encoding="utf-8"))
+        from hopperlab.rundir.meta import read_rig_json
+
+        return read_rig_json(self.dir)
 
     def write_meta(self):
         self.meta["updated_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")

@@ -24,7 +24,6 @@ written on resume with status ``interrupted`` (it may or may not have hit the ho
 ``analyze`` decides from the audio).
 """
 
-import csv
 import threading
 import time
 from pathlib import Path
@@ -32,32 +31,11 @@ from pathlib import Path
 from hopperlab.acquisition.bench_devices import BenchDevices
 from hopperlab.acquisition.session import Session
 from hopperlab.errors import DeviceError
+from hopperlab.rundir.benchlogs import BALANCE_COLUMNS, CLOCK_COLUMNS, HAMMER_COLUMNS, read_rows
 
 __all__ = [
-    "HAMMER_COLUMNS",
-    "BALANCE_COLUMNS",
-    "CLOCK_COLUMNS",
     "run_bench",
-    "read_rows",
 ]
-
-HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
-                  "strike", "host_off_s", "session", "attempts", "note"]
-BALANCE_COLUMNS = ["host_time_s", "audio_time_s", "mass_g", "stable", "purpose", "raw",
-                   "strike", "unit", "status", "session", "note"]
-CLOCK_COLUMNS = ["host_time_s", "stream_time_s", "frame", "session"]
-
-
-def read_rows(path):
-    """Rows of a run's CSV log as dicts of strings ([] if the file does not exist)."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    with open(path, encoding="utf-8", newline="") as fh:
-        text = fh.read()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]  # a torn last line is not a row
-    return list(csv.DictReader(text.splitlines()))
 
 
 class _Clock:
@@ -105,17 +83,17 @@ class _BenchSession(Session):
 
     # -- run directory -----------------------------------------------------------------
     def read_meta(self):
-        from hopperlab.analysis.rundir import read_run_json
+        from hopperlab.rundir.meta import read_run_json
 
         return read_run_json(self.dir)
 
     def write_meta(self):
-        from hopperlab.analysis.rundir import write_run_json
+        from hopperlab.rundir.meta import write_run_json
 
         write_run_json(self.dir, self.meta)
 
     def new_meta(self):
-        from hopperlab.analysis.rundir import new_run_meta
+        from hopperlab.rundir.meta import new_run_meta
 
         c = self.c
         return new_run_meta(self.kind, c.geometry, c.grain, config=c.as_dict(),

@@ -241,7 +241,7 @@ def structure_section(runs, reference, h_pk_d, out_dir, *, resolved=True, confid
 
     Parameters
     ----------
-    runs : sequence of :class:`hopperlab.analysis.rundir.Run`
+    runs : sequence of :class:`hopperlab.rundir.discharges.Run`
         The scan points with an obstacle, each reduced (``analysis/`` beside it).
     reference : Run
         The point without obstacle (m∞).

@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 from hopperlab.acquisition.camera import Camera, CameraError, CameraNoFrame
-from hopperlab.acquisition.rig import acquire_images, read_image_rows
-from hopperlab.acquisition.rig_hclog import rig_hclog
+from hopperlab.acquisition.rig import acquire_images
 from hopperlab.acquisition.virtual_rig import run_virtual_rig
+from hopperlab.imaging.rig_run import rig_hclog
+from hopperlab.rundir.rigtables import read_image_rows
 from hopperlab.acquisition.rigconfig import load_rig_config, rig_config_from_dict
 from hopperlab.acquisition.virtual.rig import VirtualRig
 from hopperlab.errors import ConfigError, DeviceError, InputError

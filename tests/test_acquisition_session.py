@@ -21,7 +21,8 @@ import pytest
 from hopperlab.acquisition.config import load_bench_config
 from hopperlab.acquisition.rig import acquire_images, read_image_rows
 from hopperlab.acquisition.rigconfig import load_rig_config
-from hopperlab.acquisition.runner import read_rows, run_bench
+from hopperlab.acquisition.runner import run_bench
+from hopperlab.rundir.benchlogs import read_rows
 from hopperlab.acquisition.virtual.rig import VirtualRig
 from hopperlab.acquisition.virtual_bench import run_virtual_bench
 from hopperlab.acquisition.virtual_rig import VirtualRigDevices, run_virtual_rig

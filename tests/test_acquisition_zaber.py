@@ -5,8 +5,8 @@ import threading
 import pytest
 import serial
 
-from hopperlab.acquisition.rig import read_image_rows
 from hopperlab.acquisition.virtual_rig import run_virtual_rig
+from hopperlab.rundir.rigtables import read_image_rows
 from hopperlab.acquisition.rigconfig import rig_config_from_dict
 from hopperlab.acquisition.stage import StageDisconnected, StageLimitHit, StageNotHomed, StageRangeError, StageTimeout
 from hopperlab.acquisition.virtual.zaber import VirtualZaber, zaber_checksum

@@ -5,9 +5,10 @@ import pytest
 
 from hopperlab.analysis.clog_structure import analyze_clog_structure
 from hopperlab.analysis.geometry import gap
-from hopperlab.analysis.rundir import load_run, new_run_meta, write_discharges, write_run_json
+from hopperlab.rundir.discharges import load_run, write_discharges
+from hopperlab.rundir.meta import new_run_meta, write_run_json
 from hopperlab.analysis.scan_structure import fig5c_points, read_structure, structure_section, structure_table
-from hopperlab.analysis.snapshots import snapshot_path, write_snapshot
+from hopperlab.rundir.snapshots import snapshot_path, write_snapshot
 from hopperlab.analysis.stats import share
 from hopperlab.errors import InputError
 

@@ -2,16 +2,9 @@ import json
 
 import pytest
 
-from hopperlab.analysis.rundir import (
-    DischargeWriter,
-    load_run,
-    new_run_meta,
-    read_discharges,
-    run_param,
-    write_discharges,
-    write_run_json,
-)
 from hopperlab.errors import InputError
+from hopperlab.rundir.discharges import DischargeWriter, load_run, read_discharges, write_discharges
+from hopperlab.rundir.meta import new_run_meta, run_param, write_run_json
 
 GEOM = {"outlet_d": 3.0, "obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": 2.5}
 GRAIN = {"diameter_mm": 1.0, "density_kg_m3": 2500.0, "material": "glass"}
@@ -95,7 +88,7 @@ def test_discharge_writer_resumes_after_torn_line(tmp_path):
 
 def test_a_recorded_obstacle_that_cuts_the_wall_is_refused(tmp_path):
     """A 50 d rod in a 3.2 d outlet cannot exist: reading such a run.json is an error, not a scan point."""
-    from hopperlab.analysis.rundir import new_run_meta
+    from hopperlab.rundir.meta import new_run_meta
     from hopperlab.errors import InputError
 
     with pytest.raises(InputError, match="cuts the hopper wall"):
