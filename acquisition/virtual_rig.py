@@ -1,4 +1,4 @@
-"""The virtual imaging rig as devices of the real rig procedure (``acquire-images --simulate``).
+"""The virtual imaging rig as devices of the real rig procedure (``rig acquire --simulate``).
 
 :class:`VirtualRigDevices` hands :func:`~hopperlab.acquisition.rig.acquire_images` the
 real stage driver on the pty of a

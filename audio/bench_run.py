@@ -1,4 +1,4 @@
-"""``hopperlab analyze RUN``: raw bench data -> ``discharges.csv`` (DESIGN §3, §6).
+"""``hopperlab bench analyze RUN``: raw bench data -> ``discharges.csv`` (DESIGN §3, §6).
 
 The bench's reduction lives here, beside the audio detection it drives: it reads the raw logs
 (:mod:`hopperlab.rundir.benchlogs`: strikes, balance reads, clock pairs, audio segments) and
@@ -147,7 +147,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     Parameters
     ----------
     run_dir : path-like
-        A run directory written by ``hopperlab acquire``.
+        A run directory written by ``hopperlab bench acquire``.
     write : bool
         Write ``discharges.csv`` and ``analysis.json`` into the run directory.
     progress : bool

@@ -1,6 +1,6 @@
 """The audio detector's parameters as command-line options, for every command that runs it.
 
-``hopperlab audio durations`` and the bench reduction's command (``hopperlab analyze``) take the
+``hopperlab audio durations`` and the bench reduction's command (``hopperlab bench analyze``) take the
 same options, defined once here; :data:`DETECTION_OPTIONS` names the keyword arguments of
 :func:`hopperlab.audio.detect.detect_avalanches` they set. A module of its own, not part of
 :mod:`hopperlab.audio.cli`, so that the acquisition package's command line needs no other
@@ -31,7 +31,7 @@ def _channel(text):
 
 def add_detection_options(p, *, attach_default=1.0, attach_help=None):
     """The detection options of ``audio durations`` (``--channel``, ``--centre-hz``, ... ``--blocksize``),
-    shared with ``hopperlab analyze``; their names are :data:`DETECTION_OPTIONS`."""
+    shared with ``hopperlab bench analyze``; their names are :data:`DETECTION_OPTIONS`."""
     p.add_argument("--channel", type=_channel, default="mix", metavar="N|mix",
                    help="0-based channel to analyse, or mix = mean of all channels (default)")
     p.add_argument("--centre-hz", type=float, default=5000.0,

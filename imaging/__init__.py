@@ -2,7 +2,7 @@
 
 - :func:`measure_hclog` (one decoded image), :func:`measure_files` (a batch with per-image errors),
   :func:`~hopperlab.imaging.batch.hclog_batch` (a batch with p(h_clog): what ``imaging hclog`` prints)
-- :mod:`hopperlab.imaging.rig_run`: an imaging-rig run's images -> its h_clog tables (``rig-hclog``)
+- :mod:`hopperlab.imaging.rig_run`: an imaging-rig run's images -> its h_clog tables (``rig hclog``)
 - :func:`load_calibration` / :class:`Calibration` (JSON or TOML)
 - :mod:`hopperlab.imaging.synth`: synthetic side views with a known interface height
 - :func:`hclog_histogram`: p(h_clog) over a set of images

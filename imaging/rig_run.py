@@ -41,7 +41,7 @@ def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_
     Parameters
     ----------
     run_dir : path-like
-        Directory written by ``hopperlab acquire-images``.
+        Directory written by ``hopperlab rig acquire``.
     bin_width_d : float
         Bin width of p(h_clog) [d].
     confidence : float

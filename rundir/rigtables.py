@@ -106,7 +106,7 @@ def read_hclog_tables(run_dir):
         path = run_dir / name
         if not path.exists():
             if key == "heights":
-                raise InputError(f"{path}: no such file (run 'hopperlab rig-hclog {run_dir}' first)")
+                raise InputError(f"{path}: no such file (run 'hopperlab rig hclog {run_dir}' first)")
             out[key] = None
             continue
         try:
