@@ -15,7 +15,7 @@ from pathlib import Path
 
 from hopperlab.errors import InputError
 
-__all__ = ["atomic_write", "atomic_write_json", "check_outputs", "json_safe", "AppendCSV", "read_text", "parse_toml",
+__all__ = ["atomic_write", "atomic_write_json", "check_outputs", "check_output_dir", "json_safe", "AppendCSV", "read_text", "parse_toml",
            "load_toml"]
 
 
@@ -101,7 +101,7 @@ def check_outputs(outputs, *, inputs=(), force=False):
     ------
     InputError
         One line naming the path: a directory where a file is expected, an input of the same
-        command, an existing file without ``force``, or a place no file can be created in (a
+        command, the same file for two outputs, an existing file without ``force``, or a place no file can be created in (a
         missing or read-only directory, /proc): probed by creating and removing a temp file.
     """
     import tempfile
@@ -110,10 +110,15 @@ def check_outputs(outputs, *, inputs=(), force=False):
     for p in inputs:
         if p is not None and Path(p).exists():
             ins.add(Path(p).resolve())
+    seen = set()
     for out in outputs:
         if out is None or str(out) == "-":
             continue
         out = Path(out)
+        key = out.resolve()
+        if key in seen:
+            raise InputError(f"{out}: given for two outputs; each output needs its own file")
+        seen.add(key)
         if out.is_dir():
             raise InputError(f"{out}: is a directory; give a file name to write")
         if out.exists() and out.resolve() in ins:
@@ -128,6 +133,38 @@ def check_outputs(outputs, *, inputs=(), force=False):
                 pass
         except OSError as exc:
             raise InputError(f"{out}: cannot write there ({exc.strerror or exc})") from None
+
+
+def check_output_dir(directory, *, inputs=(), force=False):
+    """Refuse, before any work is done, an output directory that cannot or must not be written.
+
+    ``directory`` may not exist yet (it is created later, with its parents). It must not be a
+    file, nor one of ``inputs`` (or inside one); an existing directory that holds anything needs
+    ``force`` (the command then replaces the files of its own names there, atomically, and leaves
+    the rest). Raises :class:`~hopperlab.errors.InputError` with one line naming the path.
+    """
+    import tempfile
+
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise InputError(f"{d}: is a file; give a directory to write into")
+    resolved = d.resolve()
+    for p in inputs:
+        if p is not None and Path(p).exists() and (resolved == Path(p).resolve() or Path(p).resolve() in resolved.parents):
+            raise InputError(f"{d}: is an input of this command (or inside one); write the output elsewhere")
+    if d.is_dir() and any(d.iterdir()) and not force:
+        raise InputError(f"{d}: holds files already; use --force to replace what this command writes there, "
+                         "or give another directory")
+    probe = d
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(f"{d}: cannot write: {probe} is not a directory")
+    try:
+        with tempfile.NamedTemporaryFile(dir=probe, prefix=".hopperlab.probe"):
+            pass
+    except OSError as exc:
+        raise InputError(f"{d}: cannot write there ({exc.strerror or exc})") from None
 
 
 def _fsync_dir(directory):

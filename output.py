@@ -8,7 +8,7 @@ import sys
 
 from hopperlab.fileio import atomic_write, json_safe
 
-__all__ = ["records_csv", "json_text", "emit"]
+__all__ = ["records_csv", "json_text", "emit", "add_force_option"]
 
 
 def _cell(value):
@@ -46,3 +46,10 @@ def emit(text, path=None):
         sys.stdout.flush()
     else:
         atomic_write(path, text)
+
+
+def add_force_option(parser):
+    """``--force``: the one option, on every command that writes files a user names, that allows
+    replacing an existing output (checked by :func:`hopperlab.fileio.check_outputs`)."""
+    parser.add_argument("--force", action="store_true",
+                        help="replace output files that exist (always atomically; never an input)")

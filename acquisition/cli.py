@@ -69,7 +69,11 @@ def _acquire_main(args):
 def _analyze_main(args):
     from hopperlab.audio.bench_run import reduce_bench_runs, format_report, summary_json
 
+    from hopperlab.fileio import check_output_dir
+
     options = _detect_options(args)
+    if args.out is not None:  # without --out, a run's own discharges.csv and analysis.json are replaced
+        check_output_dir(args.out, inputs=args.runs, force=args.force)
     if len(args.runs) == 1 and not args.all and args.out is None:
         summary = analyze(args.runs[0], progress=not args.quiet, **options)
         if args.format == "json":
@@ -131,6 +135,9 @@ def register(sub):
     add_detection_options(p, attach_default=None,
                           attach_help="a flow starting this long [s] after a strike belongs to it (default 1, "
                                       f"capped at {ATTACH_SPACING:g} x the shortest strike spacing)")
+    from hopperlab.output import add_force_option
+
+    add_force_option(p)
     p.set_defaults(func=_analyze_main)
 
     for old, parser in (("init-bench", init), ("check", check), ("acquire", acquire), ("analyze", analyze)):

@@ -1,8 +1,10 @@
 """``hopperlab rig acquire`` (the imaging rig) and ``hopperlab rig hclog`` (its reduction); docs/decisions/0018."""
 
 import sys
+from pathlib import Path
 
 from hopperlab.imaging.distribution import BIN_WIDTH_D
+from hopperlab.output import add_force_option
 
 __all__ = ["register"]
 
@@ -34,6 +36,7 @@ def register(sub):
     r.add_argument("--confidence", type=float, default=0.95, help="level of the <h_clog> interval (default 0.95)")
     r.add_argument("--format", choices=("csv", "json"), default="csv",
                    help="stdout: the per-height table as CSV, or the whole document as JSON")
+    add_force_option(r)
     r.set_defaults(func=_rig_hclog)
     add_alias(sub, "acquire-images", p)
     add_alias(sub, "rig-hclog", r)
@@ -64,6 +67,10 @@ def _rig_hclog(args):
     from hopperlab.output import json_text, records_csv
     from hopperlab.rundir.rigtables import HCLOG_HEIGHT_COLUMNS, write_hclog_tables
 
+    from hopperlab.fileio import check_output_dir
+
+    if args.out is not None:  # RUN itself, the default, holds this command's own tables: replaced on a re-run
+        check_output_dir(args.out, inputs=[Path(args.run) / "images"], force=args.force)
     doc = rig_hclog(args.run, bin_width_d=args.bin_width_d, confidence=args.confidence, progress=True)
     write_hclog_tables(doc, args.out or args.run)
     sys.stdout.write(json_text(doc) if args.format == "json" else records_csv(doc["heights"], HCLOG_HEIGHT_COLUMNS))

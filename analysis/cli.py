@@ -6,6 +6,8 @@ __all__ = ["register"]
 
 
 def register(sub):
+    from hopperlab.output import add_force_option
+
     p = sub.add_parser("summarize", help="per-run <m>, <tau> with CIs, Q, exponential check",
                        description="Statistics of each run directory's discharges.csv.")
     p.add_argument("runs", nargs="+", metavar="RUN", help="run directories")
@@ -31,6 +33,7 @@ def register(sub):
                    help="imaging-rig run reduced by 'hopperlab rig hclog' (repeat): adds Fig. 5b")
     p.add_argument("--beverloo", metavar="LOG",
                    help="saved output of 'python bench/sim.py beverloo': adds the twin's Beverloo figure")
+    add_force_option(p)
     p.set_defaults(func=_compare)
 
 
@@ -58,9 +61,14 @@ def _compare(args):
     from hopperlab.analysis.compare import compare_runs
     from hopperlab.errors import InputError
 
+    from hopperlab.fileio import check_output_dir
+
     if args.bootstrap < 0:
         raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.seed < 0:
+        raise InputError(f"--seed must be >= 0, got {args.seed}")
     _check_confidence(args.confidence)
+    check_output_dir(args.out, inputs=[*args.runs, *args.reference, *args.arches, args.beverloo], force=args.force)
     result = compare_runs(args.runs, args.reference, args.by, args.out, n_boot=args.bootstrap, seed=args.seed,
                           arch_paths=args.arches, beverloo_log=args.beverloo, confidence=args.confidence)
     peaks = result["peaks"]

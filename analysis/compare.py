@@ -38,8 +38,9 @@ def format_summary_table(summaries):
         q = s["flow_rate_g_per_s"]["value"]
         k = s["weibull_shape_duration"]
         p = s["p_clog_per_grain"]["value"]
-        rows.append([Path(s["run"]).name, str(s["n"]), str(s["n_clogged"]), _fmt(s["mean_mass_g"]),
-                     _fmt(s["mean_duration_s"]), "n/a" if q is None else f"{q:.3g}", _fmt(k, 2),
+        n_of = lambda key: "" if s.get(key, s["n"]) == s["n"] else f" (n={s[key]})"  # noqa: E731
+        rows.append([Path(s["run"]).name, str(s["n"]), str(s["n_clogged"]), _fmt(s["mean_mass_g"]) + n_of("n_mass"),
+                     _fmt(s["mean_duration_s"]) + n_of("n_duration"), "n/a" if q is None else f"{q:.3g}", _fmt(k, 2),
                      "n/a" if p is None else f"{p:.3g}"])
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in [head] + rows]

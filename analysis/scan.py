@@ -277,6 +277,9 @@ def scan_table(runs, references, by, confidence=0.95, *, explicit=None):
         value = run.param(by)
         if value is None:
             raise InputError(f"{run.path}: run.json has no parameter {by!r} to scan by")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise InputError(f"{run.path}: parameter {by!r} is {value!r}, not a number to scan by "
+                             "(--by names a numeric key such as obstacle_height_d)")
         ref, diffs, label = assigned[id(run)]
         mine = _means(run.discharges)
         refm = ref_means[id(ref)]

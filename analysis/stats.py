@@ -248,7 +248,8 @@ def summarize_discharges(table, confidence=0.95):
     Returns
     -------
     dict
-        JSON-ready: ``n``, ``n_clogged``, ``n_excluded``, ``n_failed_releases``,
+        JSON-ready: ``n``, ``n_mass`` and ``n_duration`` (the rows each mean is over: a blank
+        mass or τ leaves its row out of that mean only), ``n_clogged``, ``n_excluded``, ``n_failed_releases``,
         ``mean_mass_g``, ``mean_grains``, ``mean_duration_s`` (each value/ci_low/ci_high),
         their ``naive_*`` means, ``flow_rate_g_per_s`` (Q = ⟨m/τ⟩), ``mass_duration_slope``,
         ``weibull_shape_mass``, ``weibull_shape_duration``, ``p_clog_per_grain``.
@@ -262,6 +263,8 @@ def summarize_discharges(table, confidence=0.95):
     dur, naive_dur, dur_rows = _mean_of(t, "duration_s", confidence)
     return {
         "n": int(len(t)),
+        "n_mass": int(len(mass_rows)),  # rows whose mass enters ⟨m⟩ (a failed reading is blank)
+        "n_duration": int(len(dur_rows)),  # rows whose τ enters ⟨τ⟩ (a flow too short to hear is blank)
         "n_clogged": int(t["clogged"].sum()),
         "n_excluded": n_excluded,
         "n_failed_releases": n_failed,

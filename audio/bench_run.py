@@ -182,6 +182,10 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         raise InputError(f"{run_dir / 'audio'}: no WAV segments")
     if not hammer:
         raise InputError(f"{run_dir / 'hammer.csv'}: no strikes recorded")
+    if not balance:
+        raise InputError(f"{run_dir / 'balance.csv'}: no balance reading recorded; the masses cannot be measured")
+    if not clock_rows:
+        raise InputError(f"{run_dir / 'clock.csv'}: no clock rows; the strikes cannot be placed on the audio")
     infos = probe_all(segments)
     sr = infos[0].sample_rate
     total_s = sum(i.frames for i in infos) / sr

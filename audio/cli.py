@@ -6,6 +6,7 @@ import json
 import sys
 
 from hopperlab.audio.options import DETECTION_OPTIONS, add_detection_options
+from hopperlab.output import add_force_option
 
 __all__ = ["register", "durations", "format_events"]
 
@@ -36,6 +37,7 @@ def register(subparsers):
     p.add_argument("--plot-window", nargs=2, type=float, metavar=("START", "END"),
                    help="time window of the figure [s] (default: around the first event)")
     add_detection_options(p)
+    add_force_option(p)
     p.set_defaults(func=_main)
 
 
@@ -84,6 +86,9 @@ def durations(recordings, *, strikes=None, channel="mix", fmt="csv", output=None
 
 
 def _main(args):
+    from hopperlab.fileio import check_outputs
+
+    check_outputs([args.output, args.plot], inputs=[*args.recordings, args.strikes], force=args.force)
     result, text = durations(
         args.recordings, strikes=args.strikes, channel=args.channel, fmt=args.format, output=args.output,
         plot=args.plot, plot_window=args.plot_window, progress=sys.stderr.isatty(),
@@ -91,6 +96,10 @@ def _main(args):
     )
     if not args.output:
         sys.stdout.write(text)
+    for seg in result.params["segments"]:
+        if seg["declared_frames"]:
+            print(f"hopperlab: warning: {seg['file']}: cut short: its header promises {seg['declared_frames']} "
+                  f"frames, the file holds {seg['frames']}; the frames present were analysed", file=sys.stderr)
     q = result.quality
     if q.get("verdict") in ("poor", "fair"):
         contrast = "n/a" if q.get("contrast_db") is None else f"{q['contrast_db']:.1f} dB"

@@ -390,7 +390,8 @@ def detect_avalanches(
         "method": "bandpass-rectify-mean envelope, Otsu levels, hysteresis, ring test, granular windows",
         "files": [str(i.path) for i in infos],
         "segments": [{"file": str(i.path), "frames": i.frames, "subtype": i.subtype,
-                      "recovered_header": i.raw is not None} for i in infos],
+                      "recovered_header": i.raw is not None, "declared_frames": i.declared_frames}
+                     for i in infos],
         "channels": infos[0].channels,
         "channel": channel,
         "filter": (f"{stream.decimation}-sample moving sum (decimation), then the lag-{stream.lag} "

@@ -41,6 +41,9 @@ class SegmentInfo:
     raw : tuple or None
         ``(data_offset, numpy dtype, bytes_per_sample)`` when the file is read by the RIFF
         reader (unfinalised WAV header), else None.
+    declared_frames : int or None
+        The frames a WAV header promises when the file holds fewer (cut short, e.g. by a copy
+        that stopped): the frames present are read, and the caller says so.
     """
 
     path: Path
@@ -49,6 +52,7 @@ class SegmentInfo:
     frames: int
     subtype: str
     raw: tuple = None
+    declared_frames: int = None
 
     @property
     def duration_s(self):
@@ -133,6 +137,17 @@ def _unfinalised_wav(path):
     return SegmentInfo(path, rate, channels, on_disk // block_align, subtype, (offset, dtype, dtype.itemsize))
 
 
+def _declared_frames(path, frames):
+    """Frames a WAV header declares if more than ``frames`` are promised, else None."""
+    layout = _riff_layout(path)
+    if layout is None or layout[0] is None:
+        return None
+    (_, _, _, block_align, _), _, declared, _, _ = layout
+    if declared == 0xFFFFFFFF or block_align <= 0 or declared // block_align <= frames:
+        return None
+    return declared // block_align
+
+
 def probe(path):
     """Describe one recording file; raise InputError if it is not readable audio.
 
@@ -159,7 +174,8 @@ def probe(path):
             si = sf.info(str(path))
         except (sf.LibsndfileError, RuntimeError, TypeError) as exc:
             raise InputError(f"{path}: not a readable audio file ({_short(exc)})") from None
-        info = SegmentInfo(path, int(si.samplerate), int(si.channels), int(si.frames), si.subtype)
+        info = SegmentInfo(path, int(si.samplerate), int(si.channels), int(si.frames), si.subtype,
+                           declared_frames=_declared_frames(path, int(si.frames)))
     if info.frames <= 0:
         raise InputError(f"{path}: no audio frames (empty or truncated recording)")
     return info

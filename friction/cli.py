@@ -7,6 +7,7 @@ __all__ = ["register", "run_mu"]
 
 def register(sub):
     from hopperlab.cli import add_group
+    from hopperlab.output import add_force_option
 
     m = add_group(sub, "friction", help="rod pull-out tests -> friction coefficient mu").add_parser(
         "mu", help="mu = F_T/F_N per test and the large-load asymptote mu_inf per material and rod",
@@ -20,6 +21,7 @@ def register(sub):
     m.add_argument("--tests-csv", metavar="FILE", help="also write mu of every test (one row per pull-out)")
     m.add_argument("--plot", metavar="FILE", help="PNG: mu vs F_N per diameter with the fit, and mu_inf vs D")
     m.add_argument("--confidence", type=float, default=0.95, help="level of the mu_inf interval (default 0.95)")
+    add_force_option(m)
     m.set_defaults(func=_mu)
 
 
@@ -56,6 +58,9 @@ def _mu(args):
     from hopperlab.friction.fit import GROUP_KEYS, TEST_KEYS
     from hopperlab.output import emit, json_text, records_csv
 
+    from hopperlab.fileio import check_outputs
+
+    check_outputs([args.output, args.tests_csv, args.plot], inputs=[args.table], force=args.force)
     doc = run_mu(args.table, confidence=args.confidence)
     emit(json_text(doc) if args.format == "json" else records_csv(doc["groups"], GROUP_KEYS), args.output)
     if args.tests_csv:

@@ -7,9 +7,14 @@ from hopperlab.errors import InputError
 from hopperlab.imaging.distribution import BIN_WIDTH_D
 from hopperlab.imaging.hclog import MEAN_FILTER_PX, RESULT_KEYS, measure_hclog_stages, read_image, to_gray
 
-__all__ = ["IMAGE_SUFFIXES", "expand_inputs", "measure_files", "error_entry", "hclog_batch"]
+__all__ = ["IMAGE_SUFFIXES", "MAX_N_THETA", "MIN_RHO_STEP_PX", "expand_inputs", "measure_files", "error_entry",
+           "hclog_batch"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+#: Bounds of the ray sampling: more rays than 0.05 degree apart, or samples closer than a tenth of
+#: a pixel, add nothing (the profiles are bilinear) and only cost memory (rays x samples floats).
+MAX_N_THETA = 3601
+MIN_RHO_STEP_PX = 0.1
 
 
 def error_entry(file, message):
@@ -110,10 +115,11 @@ def hclog_batch(inputs, calibration_path, *, threshold=None, invert=False, n_the
 
     if threshold is not None and not 0 < threshold < 1:
         raise InputError(f"--threshold must be a fraction of full scale in (0, 1), got {threshold!r}")
-    if n_theta < 2:
-        raise InputError(f"--n-theta must be >= 2, got {n_theta}")
-    if not rho_step_px > 0:
-        raise InputError(f"--rho-step-px must be > 0, got {rho_step_px}")
+    if not 2 <= n_theta <= MAX_N_THETA:
+        raise InputError(f"--n-theta must be in 2..{MAX_N_THETA}, got {n_theta}")
+    if not rho_step_px >= MIN_RHO_STEP_PX:
+        raise InputError(f"--rho-step-px must be >= {MIN_RHO_STEP_PX} px (finer adds nothing to bilinear "
+                         f"sampling and only costs memory), got {rho_step_px}")
     if not bin_width_d > 0:
         raise InputError(f"--bin-width-d must be > 0, got {bin_width_d}")
     calibration = load_calibration(calibration_path)

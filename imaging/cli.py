@@ -3,6 +3,7 @@
 import sys
 
 from hopperlab.imaging.distribution import BIN_WIDTH_D
+from hopperlab.output import add_force_option
 
 __all__ = ["register"]
 
@@ -31,30 +32,36 @@ def register(sub):
     h.add_argument("--bin-width-d", type=float, default=BIN_WIDTH_D, help="histogram bin width [d] (default %(default)s)")
     h.add_argument("--group-by-dir", action="store_true",
                    help="one p(h_clog) per image directory (e.g. one per obstacle height), overlaid in the PNG")
+    add_force_option(h)
     h.set_defaults(func=_hclog)
 
 
 def _hclog(args):
     from hopperlab.errors import InputError
-    from hopperlab.imaging.batch import hclog_batch
+    from hopperlab.fileio import check_output_dir, check_outputs
+    from hopperlab.imaging.batch import expand_inputs, hclog_batch
     from hopperlab.imaging.distribution import plot_histogram, write_histogram_csv
     from hopperlab.imaging.hclog import RESULT_KEYS
     from hopperlab.output import emit, json_text, records_csv
 
+    images_in = [path for path, problem in expand_inputs(args.inputs) if problem is None]
+    check_outputs([args.output, args.hist_csv, args.hist_png], inputs=[*images_in, args.calibration], force=args.force)
+    if args.debug_dir:
+        check_output_dir(args.debug_dir, inputs=[args.calibration], force=args.force)
     doc = hclog_batch(args.inputs, args.calibration, threshold=args.threshold, invert=args.invert,
                     n_theta=args.n_theta, rho_step_px=args.rho_step_px, debug_dir=args.debug_dir,
                     bin_width_d=args.bin_width_d, group_by_dir=args.group_by_dir, progress=True)
     images = doc["images"]
+    failed = [r for r in images if r["error"] is not None]
+    if doc["n_measured"] == 0:  # before any output is written; one line, not one per image
+        raise InputError(f"no image could be measured ({len(images)} input(s) failed; first: "
+                         f"{failed[0]['file']}: {failed[0]['error']})")
     emit(json_text(doc) if args.format == "json" else records_csv(images, RESULT_KEYS), args.output)
     histograms = doc.get("histograms", doc["histogram"])
     if args.hist_csv:
         write_histogram_csv(args.hist_csv, histograms)
     if args.hist_png:
         plot_histogram(args.hist_png, histograms)
-    failed = [r for r in images if r["error"] is not None]
     for r in failed:
-        print(f"hopperlab: {r['file']}: {r['error']}", file=sys.stderr)
-    if doc["n_measured"] == 0:
-        raise InputError(f"no image could be measured ({len(images)} input(s) failed; first: "
-                         f"{failed[0]['file']}: {failed[0]['error']})")
+        print(f"hopperlab: warning: {r['file']}: {r['error']} (left out)", file=sys.stderr)
     return 0

@@ -34,7 +34,7 @@ import numpy as np
 from hopperlab.errors import InputError
 from hopperlab.fileio import AppendCSV, read_text
 
-__all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS",
+__all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS", "MAX_READING_G",
            "read_rows", "read_bench_log", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
 
 HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
@@ -85,18 +85,57 @@ def read_rows(path, columns=None):
     return list(reader)
 
 
+#: The largest balance reading that can be real [g] (no lab balance for a hopper weighs 100 kg).
+MAX_READING_G = 1e5
+# file -> column -> (required, integer, (low, high) or None): the numbers the reduction uses
+_NUMBERS = {
+    "hammer.csv": {"host_time_s": (True, False, None), "strike": (True, True, (0, None)),
+                   "session": (False, True, (0, None))},
+    "balance.csv": {"host_time_s": (True, False, None), "strike": (True, True, (0, None)),
+                    "session": (False, True, (0, None)), "mass_g": (False, False, (-MAX_READING_G, MAX_READING_G))},
+    "clock.csv": {"host_time_s": (True, False, None), "stream_time_s": (True, False, None),
+                  "frame": (True, True, (0, None)), "session": (False, True, (0, None))},
+}
+
+
+def _check_numbers(path, name, rows):
+    for line, row in enumerate(rows, start=2):
+        for col, (required, integer, bounds) in _NUMBERS.get(name, {}).items():
+            text = (row.get(col) or "").strip()
+            if not text:
+                if required:
+                    raise InputError(f"{path}: line {line}: {col} is empty")
+                continue
+            try:
+                value = float(text)
+            except ValueError:
+                raise InputError(f"{path}: line {line}: {col} = {text!r} is not a number") from None
+            if not math.isfinite(value) or (integer and not value.is_integer()):
+                raise InputError(f"{path}: line {line}: {col} = {text!r} is not a finite "
+                                 f"{'integer' if integer else 'number'}")
+            low, high = bounds or (None, None)
+            if (low is not None and value < low) or (high is not None and value > high):
+                raise InputError(f"{path}: line {line}: {col} = {text} is out of range "
+                                 f"[{'-inf' if low is None else f'{low:g}'}, {'inf' if high is None else f'{high:g}'}]")
+
+
 def read_bench_log(run_dir, name):
-    """The rows of one of the bench's logs (``name`` a key of :data:`BENCH_LOGS`), checked.
+    """The rows of one of the bench's logs (``name`` a key of :data:`BENCH_LOGS`), checked: the
+    columns, and the numbers the reduction uses (finite; integers where counted; readings within
+    ±:data:`MAX_READING_G`).
 
     Raises
     ------
     InputError
-        The file is missing (not a bench run directory), undecodable, or lacks a column.
+        The file is missing (not a bench run directory), undecodable, lacks a column, or holds a
+        number that is not one (the message names the line and the column).
     """
     path = Path(run_dir) / name
     if not path.exists():
         raise InputError(f"{path}: no such file (not a bench run directory?)")
-    return read_rows(path, BENCH_LOGS[name])
+    rows = read_rows(path, BENCH_LOGS[name])
+    _check_numbers(path, name, rows)
+    return rows
 
 
 def open_bench_log(run_dir, name):

@@ -35,6 +35,7 @@ import pandas as pd
 
 from hopperlab.errors import InputError
 from hopperlab.fileio import AppendCSV, atomic_write, read_text
+from hopperlab.rundir.benchlogs import MAX_READING_G
 from hopperlab.rundir.meta import read_run_json, run_param
 
 __all__ = [
@@ -66,7 +67,17 @@ def _parse_bool(text, where):
     raise InputError(f"{where}: expected true/false, got {text!r}")
 
 
-def _parse_float(text, where, *, required, minimum=None):
+#: Bounds of a discharge that can be real: a mass may be slightly negative (balance noise on an
+#: empty discharge, kept for honesty) but not by more than this [g], and weighs at most the largest
+#: balance reading (:data:`~hopperlab.rundir.benchlogs.MAX_READING_G`); no discharge lasts longer
+#: than this [s] (eleven days).
+MIN_MASS_G = -1.0
+MAX_DURATION_S = 1e6
+#: ... and holds at most this many grains (100 kg of 0.1 mg grains)
+MAX_GRAINS = 1e12
+
+
+def _parse_float(text, where, *, required, minimum=None, maximum=None):
     t = text.strip()
     if t == "" or t.lower() in ("nan", "null", "none"):
         if required:
@@ -80,6 +91,8 @@ def _parse_float(text, where, *, required, minimum=None):
         raise InputError(f"{where}: expected a finite number, got {text!r}")
     if minimum is not None and value < minimum:
         raise InputError(f"{where}: must be >= {minimum}, got {value!r}")
+    if maximum is not None and value > maximum:
+        raise InputError(f"{where}: must be <= {maximum:g}, got {value!r}")
     return value
 
 
@@ -133,9 +146,12 @@ def read_discharges(path):
         row = {
             "index": idx,
             "start_s": _parse_float(fields[col["start_s"]], where("start_s"), required=False),
-            "duration_s": _parse_float(fields[col["duration_s"]], where("duration_s"), required=False, minimum=0.0),
-            "mass_g": _parse_float(fields[col["mass_g"]], where("mass_g"), required=False),
-            "grains": _parse_float(fields[col["grains"]], where("grains"), required=False, minimum=0.0),
+            "duration_s": _parse_float(fields[col["duration_s"]], where("duration_s"), required=False, minimum=0.0,
+                                       maximum=MAX_DURATION_S),
+            "mass_g": _parse_float(fields[col["mass_g"]], where("mass_g"), required=False, minimum=MIN_MASS_G,
+                                   maximum=MAX_READING_G),
+            "grains": _parse_float(fields[col["grains"]], where("grains"), required=False, minimum=0.0,
+                                   maximum=MAX_GRAINS),
             "clogged": _parse_bool(fields[col["clogged"]], where("clogged")),
             "source": fields[col["source"]].strip(),
         }

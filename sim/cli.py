@@ -2,8 +2,10 @@
 
 import json
 import sys
+from pathlib import Path
 
 from hopperlab.errors import InputError
+from hopperlab.output import add_force_option
 from hopperlab.sim.sweep import DEFAULT_EXECUTOR, EXECUTORS
 
 __all__ = ["register", "cmd_run", "cmd_sweep", "cmd_analyze"]
@@ -40,6 +42,7 @@ def register(subparsers):
     an.add_argument("run", metavar="RUN", help="run directory written by 'sim run'")
     an.add_argument("--out", metavar="DIR", help="where to write figures and clog_structure.json (default RUN/analysis)")
     an.add_argument("--format", choices=("json", "csv"), default="json", help="stdout format (default json)")
+    add_force_option(an)
     an.set_defaults(func=cmd_analyze)
 
 
@@ -88,7 +91,10 @@ def cmd_sweep(args):
 
 def cmd_analyze(args):
     from hopperlab.analysis.clog_structure import analyze_clog_structure
+    from hopperlab.fileio import check_output_dir
 
+    if args.out is not None:  # RUN/analysis, the default, is this command's own: replaced on a re-run
+        check_output_dir(args.out, inputs=[Path(args.run) / "snapshots"], force=args.force)
     result = analyze_clog_structure(args.run, out_dir=args.out)
     if args.format == "json":
         print(json.dumps(result["summary"], indent=2))

@@ -156,6 +156,13 @@ _RANGES = {
     ("protocol", "settle_tau"): (0.0, True),
     ("protocol", "checkpoint_every"): (1, True),
 }
+# (section, key): (maximum, why): values that parse but no run of this twin can use.
+_MAXIMA = {
+    ("grains", "count"): (2_000_000, "beyond any hopper the twin is made for"),
+    ("geometry", "cylinder_radius_d"): (100.0, "the paper's hoppers are 6-8 d; wider ones do not fit in memory"),
+    ("geometry", "outlet_d"): (50.0, "an outlet this wide never clogs"),
+    ("contacts", "timestep_s"): (1e-3, "far beyond any stable step for grain contacts"),
+}
 
 
 def load_twin_config(path):
@@ -210,6 +217,9 @@ def _check_shared(cfg, given, where):
     """Check the geometry and grain through their one definition (:mod:`hopperlab.analysis.geometry`)."""
     geo = Geometry.from_table(cfg["geometry"], where, keys=tuple(DEFAULTS["geometry"]))
     cfg["geometry"].update({k: getattr(geo, k) for k in DEFAULTS["geometry"]})
+    for (section, key), (high, why) in _MAXIMA.items():
+        if section == "geometry" and cfg["geometry"][key] is not None and cfg["geometry"][key] > high:
+            raise ConfigError(f"{where}: geometry.{key} must be <= {high:g} ({why}), got {cfg['geometry'][key]!r}")
     names = given.get("grains", {})
     section = next(iter(names.values()), "grain")
     grain = Grain.from_table({k: v for k, v in cfg["grains"].items() if k != "count"}, where, section=section)
@@ -242,6 +252,9 @@ def _check_value(section, key, value, where):
     low, inclusive = _RANGES.get((section, key), (None, None))
     if low is not None and (value < low or (value == low and not inclusive)):
         raise ConfigError(f"{where}: {name} must be {'>=' if inclusive else '>'} {low}, got {value!r}")
+    high, why = _MAXIMA.get((section, key), (None, None))
+    if high is not None and value > high:
+        raise ConfigError(f"{where}: {name} must be <= {high:g} ({why}), got {value!r}")
     return value if (section, key) in _INTS else float(value)
 
 

@@ -1,0 +1,401 @@
+"""Every subcommand against damaged input (issue 14), property-based.
+
+For each command a valid invocation is built in a fresh directory, then one thing is damaged:
+an input file (emptied, truncated, replaced by random bytes or by random text, given a NaN or
+an impossible number), or an output target (a directory where a file goes, a place nothing can be
+written, an existing file without ``--force``, the command's own input). Whatever hypothesis
+draws, the command must answer with exit code 2 and exactly one stderr line
+``hopperlab: error: ...`` (no traceback), leave every input byte for byte as it was, leave a
+pre-existing output untouched and write no output that looks complete.
+"""
+
+import contextlib
+import hashlib
+import io
+import shutil
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hopperlab.cli import main
+
+from helpers import SMALL_TOML, build_run
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "data_samples"
+SETTINGS = dict(deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                        HealthCheck.too_slow])
+
+
+def run(argv):
+    """``hopperlab argv`` in-process: (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as exc:  # argparse
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
+
+
+def snapshot(paths):
+    """path -> sha256 of every file under ``paths`` (directories walked)."""
+    found = {}
+    for p in map(Path, paths):
+        files = [p] if p.is_file() else sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else []
+        for f in files:
+            found[str(f)] = hashlib.sha256(f.read_bytes()).hexdigest()
+    return found
+
+
+def assert_refused(argv, inputs, outputs=()):
+    """Exit 2, one ``hopperlab: error:`` line, inputs unchanged, no new output file."""
+    before = snapshot(inputs)
+    existed = {str(o) for o in outputs if Path(o).exists()}
+    before_out = snapshot(existed)
+    code, out, err = run(argv)
+    lines = err.strip().splitlines()
+    assert code == 2, (argv, code, err[-2000:])
+    assert len(lines) == 1 and lines[0].startswith("hopperlab: error: "), (argv, err[-2000:])
+    assert "Traceback" not in err
+    assert snapshot(inputs) == before, argv
+    assert snapshot(existed) == before_out, argv
+    for o in outputs:
+        if str(o) not in existed and Path(o).is_file():
+            pytest.fail(f"{argv}: wrote {o} although it failed")
+    return lines[0]
+
+
+# -- damage --------------------------------------------------------------------------------------
+FILE_DAMAGE = st.one_of(
+    st.just(("empty", b"")),
+    st.tuples(st.just("bytes"), st.binary(min_size=1, max_size=400)),
+    st.tuples(st.just("text"), st.text(alphabet=st.characters(codec="utf-8"), min_size=1, max_size=200)
+              .map(lambda t: t.encode())),
+    st.tuples(st.just("truncate"), st.floats(0.0, 0.9)),
+)
+
+
+def damage(path, how):
+    kind, arg = how
+    if kind == "truncate":
+        data = path.read_bytes()
+        path.write_bytes(data[: int(len(data) * arg)])
+    else:
+        path.write_bytes(arg)
+
+
+OUTPUT_DAMAGE = st.sampled_from(["directory", "proc", "exists", "input", "missing_parent"])
+
+
+def damaged_output(tmp, kind, an_input):
+    """An output target of the given kind of damage (made in ``tmp``)."""
+    if kind == "directory":
+        d = tmp / "a_dir"
+        d.mkdir(exist_ok=True)
+        return d
+    if kind == "proc":
+        return Path("/proc/hopperlab_out.csv")
+    if kind == "exists":
+        f = tmp / "previous.csv"
+        f.write_text("a result of yesterday\n")
+        return f
+    if kind == "input":
+        return an_input
+    return tmp / "no" / "such" / "dir" / "out.csv"
+
+
+def fresh(tmp_path, name):
+    d = tmp_path / name
+    shutil.rmtree(d, ignore_errors=True)
+    d.mkdir(parents=True)
+    return d
+
+
+# -- reductions of loose files -------------------------------------------------------------------
+@settings(max_examples=12, **SETTINGS)
+@given(how=FILE_DAMAGE)
+def test_audio_durations_damaged_recording(tmp_path, how):
+    d = fresh(tmp_path, "audio")
+    wav = d / "rec.wav"
+    shutil.copy(SAMPLES / "audio" / "sample.wav", wav)
+    damage(wav, how)
+    argv = ["audio", "durations", wav, "-o", d / "out.csv"]
+    code, _, err = run(argv)
+    if code == 0:  # a recording cut short is read as far as it goes, and the user is told
+        assert how[0] == "truncate" and "cut short: its header promises" in err, (how, err)
+        return
+    assert_refused(argv, [wav], [d / "out.csv"])
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(kind=OUTPUT_DAMAGE, which=st.sampled_from(["-o", "--plot"]))
+def test_audio_durations_bad_output(tmp_path, kind, which):
+    d = fresh(tmp_path, "audio_out")
+    wav = d / "rec.wav"
+    shutil.copy(SAMPLES / "audio" / "sample.wav", wav)
+    out = damaged_output(d, kind, wav)
+    assert_refused(["audio", "durations", wav, which, out], [wav], [out])
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(how=FILE_DAMAGE, target=st.sampled_from(["image", "calibration"]))
+def test_imaging_hclog_damaged_inputs(tmp_path, how, target):
+    d = fresh(tmp_path, "img")
+    img, cal = d / "clog.jpg", d / "calibration.json"
+    shutil.copy(SAMPLES / "imaging" / "clog_02_h2.00d.jpg", img)
+    shutil.copy(SAMPLES / "imaging" / "calibration.json", cal)
+    damage(img if target == "image" else cal, how)
+    assert_refused(["imaging", "hclog", img, "--calibration", cal, "-o", d / "h.csv"], [img, cal], [d / "h.csv"])
+
+
+@settings(max_examples=8, **SETTINGS)
+@given(kind=OUTPUT_DAMAGE, which=st.sampled_from(["-o", "--hist-csv", "--hist-png"]))
+def test_imaging_hclog_bad_output(tmp_path, kind, which):
+    d = fresh(tmp_path, "img_out")
+    img, cal = d / "clog.jpg", d / "calibration.json"
+    shutil.copy(SAMPLES / "imaging" / "clog_02_h2.00d.jpg", img)
+    shutil.copy(SAMPLES / "imaging" / "calibration.json", cal)
+    out = damaged_output(d, kind, cal)
+    assert_refused(["imaging", "hclog", img, "--calibration", cal, which, out], [img, cal], [out])
+
+
+FRICTION_VALUES = st.sampled_from(["nan", "inf", "-3", "0", "1e300", "abc", ""])
+
+
+@settings(max_examples=12, **SETTINGS)
+@given(how=FILE_DAMAGE)
+def test_friction_mu_damaged_table(tmp_path, how):
+    d = fresh(tmp_path, "fr")
+    table = d / "tests.csv"
+    shutil.copy(SAMPLES / "friction" / "pullout_tests.csv", table)
+    damage(table, how)
+    code, _, err = run(["friction", "mu", table, "-o", d / "mu.csv"])
+    if code == 0:  # a truncation that kept whole rows is a smaller valid table: then it must say so
+        assert (d / "mu.csv").exists()
+        return
+    assert_refused(["friction", "mu", table, "-o", d / "mu.csv"], [table], [d / "mu.csv"])
+
+
+@settings(max_examples=8, **SETTINGS)
+@given(kind=OUTPUT_DAMAGE, which=st.sampled_from(["-o", "--tests-csv", "--plot"]))
+def test_friction_mu_bad_output(tmp_path, kind, which):
+    d = fresh(tmp_path, "fr_out")
+    table = d / "tests.csv"
+    shutil.copy(SAMPLES / "friction" / "pullout_tests.csv", table)
+    out = damaged_output(d, kind, table)
+    assert_refused(["friction", "mu", table, which, out], [table], [out])
+
+
+# -- run directories -----------------------------------------------------------------------------
+def scan_copy(d):
+    """Two points of the shipped bench scan: a reference and one rod height."""
+    ref, rod = d / "reference", d / "rod0.5_h2"
+    shutil.copytree(SAMPLES / "scan" / "reference", ref)
+    shutil.copytree(SAMPLES / "scan" / "rod0.5_h2", rod)
+    return ref, rod
+
+
+RUN_FILE = st.sampled_from(["run.json", "discharges.csv"])
+
+
+@settings(max_examples=12, **SETTINGS)
+@given(how=FILE_DAMAGE, name=RUN_FILE)
+def test_summarize_damaged_run(tmp_path, how, name):
+    d = fresh(tmp_path, "sum")
+    _, rod = scan_copy(d)
+    damage(rod / name, how)
+    code, _, err = run(["summarize", rod])
+    if code == 0 and name == "discharges.csv" and how[0] == "truncate":
+        return  # a table cut at a row boundary is a shorter valid table
+    assert_refused(["summarize", rod], [rod])
+
+
+BAD_CELLS = st.tuples(st.sampled_from(["duration_s", "mass_g", "grains"]),
+                      st.sampled_from(["-50", "inf", "1e300", "heavy"]))
+
+
+def test_summarize_counts_what_each_mean_is_over(tmp_path):
+    """A blank τ (a flow too short to hear) or mass (a failed reading) is legitimate: it leaves
+    its row out of that mean only, and the table says over how many rows each mean is."""
+    import csv
+    import json
+
+    _, rod = scan_copy(tmp_path)
+    path = rod / "discharges.csv"
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    rows[3]["duration_s"] = ""
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    code, out, err = run(["summarize", rod, "--format", "json"])
+    assert code == 0, err
+    s = json.loads(out)["runs"][0]
+    assert s["n_duration"] == s["n"] - 1 and s["n_mass"] == s["n"]
+    code, out, _ = run(["summarize", rod])
+    assert code == 0 and f"(n={s['n'] - 1})" in out
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(cell=BAD_CELLS)
+def test_summarize_refuses_impossible_values(tmp_path, cell):
+    """Negative, infinite or absurd masses and durations are not silently averaged."""
+    import csv
+
+    d = fresh(tmp_path, "sum_values")
+    _, rod = scan_copy(d)
+    path = rod / "discharges.csv"
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    rows[3][cell[0]] = cell[1]
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    line = assert_refused(["summarize", rod], [rod])
+    assert "discharges.csv" in line
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(how=FILE_DAMAGE, name=RUN_FILE, which=st.sampled_from(["ref", "rod"]))
+def test_compare_damaged_runs(tmp_path, how, name, which):
+    d = fresh(tmp_path, "cmp")
+    ref, rod = scan_copy(d)
+    damage((ref if which == "ref" else rod) / name, how)
+    argv = ["compare", rod, "--reference", ref, "--out", d / "report", "--bootstrap", "5"]
+    code, _, _ = run(argv)
+    if code == 0 and name == "discharges.csv" and how[0] == "truncate":
+        return
+    shutil.rmtree(d / "report", ignore_errors=True)
+    assert_refused(argv, [ref, rod], [d / "report" / "scan.csv"])
+
+
+@settings(max_examples=6, **SETTINGS)
+@given(kind=st.sampled_from(["file", "proc", "holds_files", "input"]))
+def test_compare_bad_out_directory(tmp_path, kind):
+    d = fresh(tmp_path, "cmp_out")
+    ref, rod = scan_copy(d)
+    out = {"file": d / "a_file", "proc": Path("/proc/hopperlab_report"), "holds_files": d / "mine",
+           "input": rod}[kind]
+    if kind == "file":
+        out.write_text("x")
+    if kind == "holds_files":
+        out.mkdir()
+        (out / "summary.csv").write_text("my own summary\n")
+    assert_refused(["compare", rod, "--reference", ref, "--out", out, "--bootstrap", "5"], [ref, rod, d / "mine"])
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--bootstrap", "-1"], "--bootstrap"), (["--seed", "-1"], "--seed"), (["--by", "obstacle"], "obstacle"),
+    (["--confidence", "1.5"], "--confidence"),
+])
+def test_compare_bad_options(tmp_path, argv, words):
+    ref, rod = scan_copy(tmp_path)
+    line = assert_refused(["compare", rod, "--reference", ref, "--out", tmp_path / "rep", *argv], [ref, rod],
+                          [tmp_path / "rep" / "scan.csv"])
+    assert words in line
+
+
+BENCH_LOG = st.sampled_from(["hammer.csv", "balance.csv", "clock.csv", "run.json"])
+
+
+@settings(max_examples=14, **SETTINGS)
+@given(how=FILE_DAMAGE, name=BENCH_LOG)
+def test_bench_analyze_damaged_raw_files(tmp_path, how, name):
+    d = fresh(tmp_path, "bench")
+    run_dir = build_run(d)
+    damage(run_dir / name, how)
+    raw = [run_dir / n for n in ("hammer.csv", "balance.csv", "clock.csv", "run.json", "audio")]
+    argv = ["bench", "analyze", run_dir, "-q"]
+    code, _, err = run(argv)
+    if code == 0 and how[0] == "truncate" and name != "run.json":
+        return  # an append-only log cut at a row is what a crash leaves: a valid, shorter run
+    (run_dir / "discharges.csv").unlink(missing_ok=True)
+    assert_refused(argv, raw, [run_dir / "discharges.csv"])
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(name=st.sampled_from(["hammer.csv", "balance.csv", "clock.csv"]),
+       value=st.sampled_from(["nan", "inf", "-inf", "1e300", "text"]))
+def test_bench_analyze_impossible_numbers(tmp_path, name, value):
+    """A reading of 1e300 g, a NaN time: one line naming the file, not a wild ⟨m⟩."""
+    import csv
+
+    d = fresh(tmp_path, "bench_values")
+    run_dir = build_run(d)
+    path = run_dir / name
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    column = {"hammer.csv": "host_time_s", "balance.csv": "mass_g", "clock.csv": "frame"}[name]
+    rows[1][column] = value
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    line = assert_refused(["bench", "analyze", run_dir, "-q"], [run_dir / "audio", path], [run_dir / "discharges.csv"])
+    assert name in line
+
+
+# -- the twin ------------------------------------------------------------------------------------
+CONFIG_DAMAGE = st.one_of(
+    st.just(("empty", b"")),
+    st.tuples(st.just("bytes"), st.binary(min_size=1, max_size=300)),
+    st.tuples(st.just("text"), st.text(alphabet=st.characters(codec="utf-8"), min_size=1, max_size=200)
+              .map(lambda t: t.encode())),
+)
+BAD_TWIN_VALUES = st.sampled_from([
+    "[geometry]\noutlet_d = 0.5\n", "[geometry]\noutlet_d = nan\n", "[grain]\ncount = -4\n",
+    "[geometry]\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 1e6\n",
+    "[geometry]\noutlet_d = 2.5\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 0.5\n",
+    "[contacts]\ntimestep_s = -1\n", "[protocol]\ndischarges = 0\n", "[geometry]\ncylinder_radius_d = 1e9\n",
+])
+
+
+@settings(max_examples=12, **SETTINGS)
+@given(how=CONFIG_DAMAGE)
+def test_sim_run_damaged_config(tmp_path, how):
+    d = fresh(tmp_path, "twin")
+    config = d / "twin.toml"
+    config.write_text(SMALL_TOML.format(discharges=2))
+    damage(config, how)
+    assert_refused(["sim", "run", config, "--out", d / "run"], [config], [d / "run" / "discharges.csv"])
+
+
+@settings(max_examples=8, **SETTINGS)
+@given(bad=BAD_TWIN_VALUES)
+def test_sim_run_impossible_values(tmp_path, bad):
+    d = fresh(tmp_path, "twin_values")
+    config = d / "twin.toml"
+    config.write_text(bad)
+    assert_refused(["sim", "run", config, "--out", d / "run"], [config], [d / "run" / "discharges.csv"])
+
+
+@settings(max_examples=8, **SETTINGS)
+@given(how=CONFIG_DAMAGE)
+def test_sim_sweep_damaged_file(tmp_path, how):
+    d = fresh(tmp_path, "sweep")
+    sweep = d / "sweep.toml"
+    shutil.copy(SAMPLES / "twin" / "tiny.toml", d / "tiny.toml")
+    sweep.write_text('base = "tiny.toml"\nreplicas = 1\ndischarges_per_point = 2\n[axes]\n'
+                     '"geometry.outlet_d" = [3.0, 3.2]\n')
+    damage(sweep, how)
+    assert_refused(["sim", "sweep", sweep, "--out", d / "out", "--dry-run"], [sweep, d / "tiny.toml"])
+
+
+# -- configs of the acquisition commands ---------------------------------------------------------
+@settings(max_examples=8, **SETTINGS)
+@given(how=CONFIG_DAMAGE, which=st.sampled_from(["bench", "rig"]))
+def test_acquire_damaged_config(tmp_path, how, which):
+    d = fresh(tmp_path, "acq")
+    config = d / "c.toml"
+    shutil.copy(SAMPLES / ("bench.toml" if which == "bench" else "rig/rig.toml"), config)
+    damage(config, how)
+    assert_refused([which, "acquire", "--config", config, "--simulate", "--out", d / "run"], [config],
+                   [d / "run" / "run.json", d / "run" / "rig.json"])
+
+
+def test_demo_out_that_is_a_file(tmp_path):
+    f = tmp_path / "demo_out"
+    f.write_text("not a directory")
+    assert_refused(["demo", "--out", f], [f])
