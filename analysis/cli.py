@@ -46,7 +46,6 @@ def _check_confidence(level):
 
 def _summarize(args):
     from hopperlab.analysis.compare import format_summary_table, summarize_runs, summary_json
-    from hopperlab.errors import InputError
 
     _check_confidence(args.confidence)
     summaries = summarize_runs(args.runs, args.confidence)
