@@ -54,8 +54,16 @@ def add_alias(sub, old, parser):
     return alias
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the project's error convention: a usage error is one line on stderr naming
+    the command and where its help is, exit 2 (argparse prints the whole usage block)."""
+
+    def error(self, message):
+        self.exit(2, f"hopperlab: error: {self.prog}: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hopperlab",
         description="Granular hopper clogging lab: acquisition, reduction, LAMMPS twin, analysis.",
         formatter_class=argparse.RawDescriptionHelpFormatter,

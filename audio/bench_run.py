@@ -224,7 +224,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     resolution_g = float(meta.get("config", {}).get("balance", {}).get("resolution_g") or BALANCE_RESOLUTION_G)
     by_strike = _balance_by_strike(balance)
     n_planned = int(meta.get("strikes_planned", strikes[-1] + 1))
-    rows = []
+    rows, readings = [], []
     for i, (r, k, t) in enumerate(zip(hammer, strikes, times)):
         notes = []
         if r["status"] not in ("ok", "retried"):
@@ -254,7 +254,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
             note = _reading_note(row, what)
             if note:
                 notes.append(note)
-        if mass < 0:
+        if -UNHEARD_FLOW_STEPS * resolution_g <= mass < 0:
             notes.append("negative increment (balance noise); grains set to 0")
         if duration == 0 and not excluded and mass > UNHEARD_FLOW_STEPS * resolution_g:
             duration = math.nan
@@ -266,6 +266,8 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
                      "grains": max(mass, 0.0) / grain_mass if grain_mass and math.isfinite(mass) else math.nan,
                      "clogged": bool(clogged), "source": f"{meta['kind']}:audio+balance",
                      "excluded": bool(excluded), "note": "; ".join(notes)})
+        readings.append((base, end_row))
+    _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
 
     summary = {
         "params": {"run": str(run_dir), "detect": result.params},
@@ -283,6 +285,33 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         atomic_write_json(run_dir / "analysis.json", summary)
     summary["discharges"] = rows
     return summary
+
+
+def _blank_balance_glitches(rows, readings, tolerance_g):
+    """Blank the masses a balance glitch makes (a reading that jumps away and back: −50 g then +50 g).
+
+    A mass below −``tolerance_g`` cannot be a discharge. If the increment next to it, through the
+    reading they share, comes back by at least half of it, that reading is the glitch and both
+    masses are blank; otherwise only the negative one is. Blank masses leave ⟨m⟩ (τ is kept); the
+    note names the reading.
+    """
+    blank = {}
+    for j, row in enumerate(rows):
+        m = row["mass_g"]
+        if not (math.isfinite(m) and m < -tolerance_g):
+            continue
+        base, end = readings[j]
+        if j + 1 < len(rows) and readings[j + 1][0] is end and rows[j + 1]["mass_g"] > -m / 2:
+            blank.update({j: end, j + 1: end})
+        elif j > 0 and readings[j - 1][1] is base and rows[j - 1]["mass_g"] > -m / 2:
+            blank.update({j - 1: base, j: base})
+        else:
+            blank.setdefault(j, None)
+    for j, reading in blank.items():
+        what = (f"the reading {reading['mass_g']} g at host time {reading['host_time_s']} s jumps away and back"
+                if reading is not None else f"an increment of {rows[j]['mass_g']:g} g")
+        rows[j]["note"] = "; ".join(filter(None, [rows[j]["note"], f"balance glitch ({what}): mass left blank"]))
+        rows[j]["mass_g"] = rows[j]["grains"] = math.nan
 
 
 def find_bench_runs(paths, *, recursive=False):

@@ -3,6 +3,8 @@
 - :func:`build_run`: a hand-built bench run directory whose every answer is known (the
   ``analyze`` tests and the re-processing tests).
 - :data:`SMALL_TOML`: the smallest twin config that clogs and releases in seconds.
+- :func:`build_twin_point`: a hand-built twin run with clog snapshots of known structure (the
+  scan-structure and the bad-input tests).
 - :func:`check_snapshots_carry_the_weight`: the force balance of a twin run's clog snapshots
   (one rank and two MPI ranks must both pass it).
 """
@@ -12,7 +14,8 @@ import numpy as np
 from hopperlab.audio.synth import Scene
 from hopperlab.rundir.benchlogs import open_bench_log
 from hopperlab.rundir.meta import new_run_meta, write_run_json
-from hopperlab.rundir.snapshots import list_snapshots, read_snapshot
+from hopperlab.rundir.discharges import write_discharges
+from hopperlab.rundir.snapshots import list_snapshots, read_snapshot, snapshot_path, write_snapshot
 
 SR = 16000
 STRIKES = [1.0, 3.0, 5.0, 7.0]  # audio time; session 1 starts at 6 s
@@ -112,3 +115,49 @@ def check_snapshots_carry_the_weight(run_dir, discharges, grains=250):
     # Net force on a still grain: a fraction of its weight (the bed still rings a little); with the
     # tangential forces of the wrong sign it would be ~1.3 weights.
     assert max(residuals) < 0.25, residuals  # in units of one grain weight
+
+
+TWIN_GRAIN = {"diameter_mm": 2.0, "density_kg_m3": 2500, "material": "glass"}
+# Three arch grains over the outlet (r = 0.9 < a/2) and three beside it; six grains of weight 1.
+_OTHERS = [[3.0, 0.0, 3.0], [-3.0, 0.0, 3.0], [0.0, 3.0, 3.0]]
+
+
+def twin_geometry(h):
+    base = {"outlet_d": 3.0, "cylinder_radius_d": 5.0, "cone_half_angle_deg": 30.0}
+    if h is None:
+        return {**base, "obstacle": "none", "obstacle_diameter_d": None, "obstacle_height_d": None}
+    return {**base, "obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": h}
+
+
+def build_twin_point(root, h, *, on_obstacle, load, arch_z, masses, analyze=True):
+    """A twin-like run: discharges (row 0 the excluded start-up) and clogs 1-4, in ``on_obstacle``
+    of which arch grain 1 touches the obstacle; the obstacle pushes up ``load`` × the weight.
+    With ``analyze`` its reduced structure is written too (``analysis/``)."""
+    run = root / ("ref" if h is None else f"h{h:g}")
+    geo = twin_geometry(h)
+    meta = new_run_meta("sim", {k: v for k, v in geo.items() if k != "cylinder_radius_d"}, TWIN_GRAIN)
+    meta["geometry"]["cylinder_radius_d"] = 5.0
+    write_run_json(run, meta)
+    rows = [{"index": i, "start_s": float(i), "duration_s": 1.0, "mass_g": m * 1e-5, "grains": float(m),
+             "clogged": True, "source": "test", "excluded": i == 0} for i, m in enumerate([1.0] + masses)]
+    write_discharges(run, rows)
+    for i in range(1, 5):
+        x = np.array([[0.9, 0.0, arch_z], [-0.9, 0.0, arch_z + 0.1], [0.0, 0.9, arch_z + 0.05]] + _OTHERS)
+        touching = i <= on_obstacle
+        wall_id = [1, 4, 5] if touching else [4, 5, 6]
+        wall_part = [2, 0, 0] if touching else [0, 0, 0]
+        wall_f = np.zeros((3, 3))
+        if touching and load:
+            wall_f[0, 2] = 6 * load  # the obstacle's push; the cone's rest is irrelevant here
+        if geo["obstacle"] == "sphere" and not touching and load:  # the load on a grain beside the arch
+            wall_id, wall_part = [4, 5, 6], [2, 0, 0]  # grain 4 is not in the arch
+            wall_f[0, 2] = 6 * load
+        write_snapshot(snapshot_path(run, i), index=i, time_tau=float(i), geometry=geo, id=np.arange(1, 7), x=x,
+                       radius=np.full(6, 0.5), v=np.zeros((6, 3)), pair_id=np.zeros((0, 2), int),
+                       pair_fn=np.zeros((0, 3)), pair_ft=np.zeros((0, 3)), wall_id=np.array(wall_id),
+                       wall_part=np.array(wall_part), wall_f=wall_f)
+    if analyze:
+        from hopperlab.analysis.clog_structure import analyze_clog_structure
+
+        analyze_clog_structure(run)
+    return run

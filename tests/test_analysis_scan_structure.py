@@ -1,66 +1,23 @@
 """Where a scan's clogs form (issue 12's report section) on hand-built scan points with known answers."""
 
-import numpy as np
 import pytest
 
-from hopperlab.analysis.clog_structure import analyze_clog_structure
 from hopperlab.analysis.geometry import gap
-from hopperlab.rundir.discharges import load_run, write_discharges
-from hopperlab.rundir.meta import new_run_meta, write_run_json
+from hopperlab.rundir.discharges import load_run
 from hopperlab.analysis.scan_structure import fig5c_points, read_structure, structure_section, structure_table
-from hopperlab.rundir.snapshots import snapshot_path, write_snapshot
 from hopperlab.analysis.stats import share
 from hopperlab.errors import InputError
 
-GRAIN = {"diameter_mm": 2.0, "density_kg_m3": 2500, "material": "glass"}
-# Three arch grains over the outlet (r = 0.9 < a/2) and three beside it; six grains of weight 1.
-OTHERS = [[3.0, 0.0, 3.0], [-3.0, 0.0, 3.0], [0.0, 3.0, 3.0]]
-
-
-def geometry(h):
-    base = {"outlet_d": 3.0, "cylinder_radius_d": 5.0, "cone_half_angle_deg": 30.0}
-    if h is None:
-        return {**base, "obstacle": "none", "obstacle_diameter_d": None, "obstacle_height_d": None}
-    return {**base, "obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": h}
-
-
-def make_point(root, h, *, on_obstacle, load, arch_z, masses):
-    """A twin-like run: discharges (row 0 the excluded start-up) and clogs 1-4, in ``on_obstacle``
-    of which arch grain 1 touches the obstacle; the obstacle pushes up ``load`` × the weight."""
-    run = root / ("ref" if h is None else f"h{h:g}")
-    geo = geometry(h)
-    meta = new_run_meta("sim", {k: v for k, v in geo.items() if k != "cylinder_radius_d"}, GRAIN)
-    meta["geometry"]["cylinder_radius_d"] = 5.0
-    write_run_json(run, meta)
-    rows = [{"index": i, "start_s": float(i), "duration_s": 1.0, "mass_g": m * 1e-5, "grains": float(m),
-             "clogged": True, "source": "test", "excluded": i == 0} for i, m in enumerate([1.0] + masses)]
-    write_discharges(run, rows)
-    for i in range(1, 5):
-        x = np.array([[0.9, 0.0, arch_z], [-0.9, 0.0, arch_z + 0.1], [0.0, 0.9, arch_z + 0.05]] + OTHERS)
-        touching = i <= on_obstacle
-        wall_id = [1, 4, 5] if touching else [4, 5, 6]
-        wall_part = [2, 0, 0] if touching else [0, 0, 0]
-        wall_f = np.zeros((3, 3))
-        if touching and load:
-            wall_f[0, 2] = 6 * load  # the obstacle's push; the cone's rest is irrelevant here
-        if geo["obstacle"] == "sphere" and not touching and load:  # the load on a grain beside the arch
-            wall_id, wall_part = [4, 5, 6], [2, 0, 0]  # grain 4 is not in the arch
-            wall_f[0, 2] = 6 * load
-        write_snapshot(snapshot_path(run, i), index=i, time_tau=float(i), geometry=geo, id=np.arange(1, 7), x=x,
-                       radius=np.full(6, 0.5), v=np.zeros((6, 3)), pair_id=np.zeros((0, 2), int),
-                       pair_fn=np.zeros((0, 3)), pair_ft=np.zeros((0, 3)), wall_id=np.array(wall_id),
-                       wall_part=np.array(wall_part), wall_f=wall_f)
-    analyze_clog_structure(run)
-    return run
+from helpers import build_twin_point
 
 
 @pytest.fixture(scope="module")
 def scan(tmp_path_factory):
     root = tmp_path_factory.mktemp("scan")
-    ref = make_point(root, None, on_obstacle=0, load=0.0, arch_z=1.2, masses=[100.0, 200.0, 300.0, 400.0])
-    points = [make_point(root, 2.6, on_obstacle=4, load=0.5, arch_z=1.2, masses=[50.0, 60.0, 70.0, 80.0]),
-              make_point(root, 3.2, on_obstacle=2, load=0.25, arch_z=1.2, masses=[400.0, 500.0, 600.0, 700.0]),
-              make_point(root, 4.0, on_obstacle=0, load=0.1, arch_z=4.5, masses=[200.0, 250.0, 300.0, 350.0])]
+    ref = build_twin_point(root, None, on_obstacle=0, load=0.0, arch_z=1.2, masses=[100.0, 200.0, 300.0, 400.0])
+    points = [build_twin_point(root, 2.6, on_obstacle=4, load=0.5, arch_z=1.2, masses=[50.0, 60.0, 70.0, 80.0]),
+              build_twin_point(root, 3.2, on_obstacle=2, load=0.25, arch_z=1.2, masses=[400.0, 500.0, 600.0, 700.0]),
+              build_twin_point(root, 4.0, on_obstacle=0, load=0.1, arch_z=4.5, masses=[200.0, 250.0, 300.0, 350.0])]
     return root, ref, points
 
 

@@ -72,3 +72,15 @@ def test_a_silent_strike_is_judged_by_the_balance(tmp_path, gain_g, duration, no
     else:
         assert d.loc[1, "duration_s"] == 0 and summary["n_unheard_flows"] == 0
         assert stats["n"] == 3 and stats["n_failed_releases"] == 1
+
+
+def test_a_balance_glitch_blanks_the_two_masses_it_makes(tmp_path):
+    """The reading before strike 1 glitches to -40 g: m0 = -50 g and m1 = +51.12 g would follow.
+    Both are blank (out of ⟨m⟩), named in the notes; the other masses and every τ stay."""
+    run = build_run(tmp_path, masses=(10.00, -40.0, 11.12))
+    reduce_bench_run(run)
+    d = read_discharges(run)
+    assert np.isnan(d.loc[0, "mass_g"]) and np.isnan(d.loc[1, "mass_g"]) and np.isnan(d.loc[1, "grains"])
+    assert "balance glitch (the reading -40.0 g" in d.loc[0, "note"] and "jumps away and back" in d.loc[1, "note"]
+    assert d.loc[2:, "mass_g"].tolist() == pytest.approx([0.95, 0.55], abs=1e-9)
+    assert d["duration_s"].tolist() == pytest.approx([0.5, 0.8, 1.0, 0.6], abs=0.02)

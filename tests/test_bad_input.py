@@ -399,3 +399,63 @@ def test_demo_out_that_is_a_file(tmp_path):
     f = tmp_path / "demo_out"
     f.write_text("not a directory")
     assert_refused(["demo", "--out", f], [f])
+
+
+@pytest.mark.parametrize("argv", [["compare"], ["sim"], ["bogus"], ["friction", "mu"], ["bench", "acquire"],
+                                  ["compare", "x", "--out", "y", "--bootstrap", "abc"], ["audio", "durations"]])
+def test_usage_errors_are_one_line(argv):
+    """argparse's usage block becomes the project's one line, naming where the help is."""
+    code, out, err = run(argv)
+    lines = err.strip().splitlines()
+    assert code == 2 and out == "" and len(lines) == 1, err
+    assert lines[0].startswith("hopperlab: error: hopperlab") and "--help')" in lines[0]
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(how=FILE_DAMAGE, target=st.sampled_from(["snapshot", "discharges.csv"]))  # run.json: not read
+def test_sim_analyze_damaged_run(tmp_path, how, target):
+    from helpers import build_twin_point
+
+    d = fresh(tmp_path, "simrun")
+    run_dir = build_twin_point(d, 3.2, on_obstacle=2, load=0.25, arch_z=1.2, masses=[1.0, 2.0, 3.0, 4.0],
+                               analyze=False)
+    damage(run_dir / ("snapshots/clog_00002.npz" if target == "snapshot" else target), how)
+    argv = ["sim", "analyze", run_dir, "--out", d / "an"]
+    code, _, _ = run(argv)
+    if code == 0 and target == "discharges.csv" and how[0] == "truncate":
+        return  # a table cut at a row: fewer rows marked, still a valid table
+    shutil.rmtree(d / "an", ignore_errors=True)
+    assert_refused(argv, [run_dir], [d / "an" / "clog_structure.json"])
+
+
+@pytest.fixture(scope="module")
+def rig_run(tmp_path_factory):
+    """One virtual imaging-rig run (12 images), copied for each damaged case."""
+    out = tmp_path_factory.mktemp("rig") / "run"
+    code, _, err = run(["rig", "acquire", "--config", SAMPLES / "rig" / "rig.toml", "--simulate", "--out", out])
+    assert code == 0, err
+    return out
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(how=FILE_DAMAGE, target=st.sampled_from(["images.csv", "calibration.json"]))  # rig.json: not read
+def test_rig_hclog_damaged_run(tmp_path, rig_run, how, target):
+    d = fresh(tmp_path, "rigcopy")
+    run_dir = d / "run"
+    shutil.copytree(rig_run, run_dir)
+    damage(run_dir / target, how)
+    argv = ["rig", "hclog", run_dir, "--out", d / "tables"]
+    code, _, _ = run(argv)
+    if code == 0 and target == "images.csv" and how[0] == "truncate":
+        return  # an append-only table cut at a row is what a crash leaves
+    shutil.rmtree(d / "tables", ignore_errors=True)
+    assert_refused(argv, [run_dir], [d / "tables" / "hclog_by_height.csv"])
+
+
+@pytest.mark.parametrize("scheduler", ["tcp://127.0.0.1:1", "not a url", "tcp://"])
+def test_sweep_with_an_unreachable_or_malformed_scheduler(tmp_path, scheduler):
+    shutil.copy(SAMPLES / "twin" / "tiny.toml", tmp_path / "tiny.toml")
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text('base = "tiny.toml"\nreplicas = 1\ndischarges_per_point = 1\n')
+    assert_refused(["sim", "sweep", sweep, "--out", tmp_path / "out", "--executor", "dask", "--scheduler",
+                    scheduler], [sweep], [tmp_path / "out" / "index.csv"])
