@@ -139,7 +139,7 @@ def check_output_dir(directory, *, inputs=(), force=False):
     """Refuse, before any work is done, an output directory that cannot or must not be written.
 
     ``directory`` may not exist yet (it is created later, with its parents). It must not be a
-    file, nor one of ``inputs`` (or inside one); an existing directory that holds anything needs
+    file, nor one of ``inputs``, nor hold one; an existing directory that holds anything needs
     ``force`` (the command then replaces the files of its own names there, atomically, and leaves
     the rest). Raises :class:`~hopperlab.errors.InputError` with one line naming the path.
     """
@@ -149,9 +149,9 @@ def check_output_dir(directory, *, inputs=(), force=False):
     if d.exists() and not d.is_dir():
         raise InputError(f"{d}: is a file; give a directory to write into")
     resolved = d.resolve()
-    for p in inputs:
-        if p is not None and Path(p).exists() and (resolved == Path(p).resolve() or Path(p).resolve() in resolved.parents):
-            raise InputError(f"{d}: is an input of this command (or inside one); write the output elsewhere")
+    for p in inputs:  # the output may not be an input, nor hold one (--force could replace it)
+        if p is not None and Path(p).exists() and (resolved == Path(p).resolve() or resolved in Path(p).resolve().parents):
+            raise InputError(f"{d}: is an input of this command (or holds one); write the output elsewhere")
     if d.is_dir() and any(d.iterdir()) and not force:
         raise InputError(f"{d}: holds files already; use --force to replace what this command writes there, "
                          "or give another directory")

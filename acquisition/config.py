@@ -54,7 +54,7 @@ from pathlib import Path
 from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout
 from hopperlab.errors import ConfigError
 from hopperlab.acquisition.hammer import PULSE_MAX_MS
-from hopperlab.audio.reader import MIN_SAMPLE_RATE_HZ
+from hopperlab.audio.envelope import MIN_SAMPLE_RATE_HZ
 from hopperlab import fileio
 
 __all__ = [

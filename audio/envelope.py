@@ -27,7 +27,12 @@ import numpy as np
 
 from hopperlab.errors import InputError
 
-__all__ = ["EnvelopeStream", "smooth_db", "estimate_levels", "SILENCE_DB"]
+#: The lowest sample rate the audio analysis accepts [Hz]: below it the band-pass (centred near
+#: 5 kHz, at most the Nyquist frequency) cannot reach the granular collision band above the mains
+#: hum and its low harmonics. The lab records at 44.1 kHz; the virtual bench at 8 kHz.
+MIN_SAMPLE_RATE_HZ = 8000
+
+__all__ = ["EnvelopeStream", "smooth_db", "estimate_levels", "SILENCE_DB", "MIN_SAMPLE_RATE_HZ"]
 
 SILENCE_DB = -200.0  # dB value given to digital silence (envelope exactly 0)
 
@@ -53,8 +58,8 @@ class EnvelopeStream:
     """
 
     def __init__(self, sample_rate, centre_hz=5000.0, hop_s=0.001, *, integer=False, input_scale=1.0):
-        if sample_rate < 8000:
-            raise InputError(f"sample rate {sample_rate} Hz is below the 8000 Hz this analysis needs")
+        if sample_rate < MIN_SAMPLE_RATE_HZ:
+            raise InputError(f"sample rate {sample_rate} Hz is below the {MIN_SAMPLE_RATE_HZ} Hz this analysis needs")
         self.sample_rate = int(sample_rate)
         self.decimation = max(1, int(round(self.sample_rate / 22050)))
         rate_d = self.sample_rate / self.decimation

@@ -18,7 +18,7 @@ import numpy as np
 from hopperlab.errors import InputError
 
 __all__ = ["SegmentInfo", "probe", "probe_all", "stream_dtype", "full_scale", "to_mono", "segment_blocks",
-           "read_window", "check_channel", "check_sample_rate", "MIN_SAMPLE_RATE_HZ"]
+           "read_window", "check_channel", "check_sample_rate"]
 
 # WAVE format tags understood by the raw reader.
 _PCM, _FLOAT, _EXTENSIBLE = 1, 3, 0xFFFE
@@ -300,14 +300,11 @@ def read_window(infos, start_frame, stop_frame, channel="mix", blocksize=1 << 19
     return np.concatenate(out).astype(np.float32) if out else np.zeros(0, np.float32)
 
 
-#: The lowest sample rate the audio analysis accepts [Hz]: below it the band-pass (centred near
-#: 5 kHz, at most the Nyquist frequency) cannot reach the granular collision band above the mains
-#: hum and its low harmonics. The lab records at 44.1 kHz; the virtual bench at 8 kHz.
-MIN_SAMPLE_RATE_HZ = 8000
-
-
 def check_sample_rate(info):
-    """Refuse a recording sampled below :data:`MIN_SAMPLE_RATE_HZ` (InputError naming the file)."""
+    """Refuse a recording sampled below :data:`hopperlab.audio.envelope.MIN_SAMPLE_RATE_HZ`
+    (InputError naming the file)."""
+    from hopperlab.audio.envelope import MIN_SAMPLE_RATE_HZ
+
     if info.sample_rate < MIN_SAMPLE_RATE_HZ:
         raise InputError(f"{info.path}: sampled at {info.sample_rate} Hz; the audio analysis needs at least "
                          f"{MIN_SAMPLE_RATE_HZ} Hz (the lab records at 44100 Hz)")

@@ -265,12 +265,13 @@ def _check_consistency(cfg, where):
         z_cone = math.sqrt(3.0) * (big_r - a / 2)
         sphere = geo["obstacle"] == "sphere"
         top = geo["obstacle_height_d"] + (geo["obstacle_diameter_d"] / 2 if sphere else 0.0)
-        if top + 1.0 > z_cone:
+        margin = 1.0 if sphere else 0.0  # a rod's tip only needs to be in the cone
+        if top + margin > z_cone:
             # The paper's obstacle sits in the cone: its gap to the wall, s(h), is measured to the cone.
-            what = f"the sphere (top at {top:g} d)" if sphere else f"the rod's tip (at {top:g} d)"
-            raise ConfigError(f"{where}: {what} must stay a grain below the cone's junction "
+            what = "the sphere (top at {:g} d) must stay a grain below" if sphere else "the rod's tip (at {:g} d) must be below"
+            raise ConfigError(f"{where}: {what.format(top)} the cone's junction "
                               f"with the cylinder at z = {z_cone:.3g} d: raise geometry.cylinder_radius_d to at least "
-                              f"{a / 2 + (top + 1.0) / math.sqrt(3.0):.3g}")
+                              f"{a / 2 + (top + margin) / math.sqrt(3.0):.3g}")
     if cfg["protocol"]["clog_patience_tau"] < cfg["protocol"]["clog_quiet_tau"]:
         raise ConfigError(f"{where}: protocol.clog_patience_tau must be >= protocol.clog_quiet_tau")
     _resolve_preset(cfg["contacts"], where)

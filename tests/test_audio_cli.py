@@ -92,7 +92,11 @@ def test_segments_plot_and_window(hopperlab, tmp_path):
     assert out == one
     table = tmp_path / "t.csv"
     code, _, err = hopperlab("audio", "durations", SAMPLE, "-o", table, "--plot", png, "--plot-window", 30, 40)
-    assert code == 2 and "after the recording's end" in err and not table.exists()
+    assert code == 2 and "audio.png: exists; use --force" in err and not table.exists()  # never replaced unasked
+    before = png.read_bytes()
+    code, _, err = hopperlab("audio", "durations", SAMPLE, "-o", table, "--plot", png, "--plot-window", 30, 40,
+                             "--force")
+    assert code == 2 and "after the recording's end" in err and not table.exists() and png.read_bytes() == before
 
 
 def test_fixed_levels_and_channel_on_the_command_line(hopperlab):
@@ -159,7 +163,7 @@ def test_a_recording_sampled_too_slowly_is_refused(hopperlab, tmp_path):
     import numpy as np
     import soundfile as sf
 
-    from hopperlab.audio.reader import MIN_SAMPLE_RATE_HZ
+    from hopperlab.audio.envelope import MIN_SAMPLE_RATE_HZ
 
     wav = tmp_path / "slow.wav"
     sf.write(str(wav), np.random.default_rng(0).normal(0, 0.1, 4000 * 3), 4000, subtype="PCM_16")

@@ -162,7 +162,7 @@ def test_recording_shorter_than_the_analysis_window(tmp_path):
 def test_low_sample_rate_and_mismatched_segments(tmp_path, samples):
     low = tmp_path / "low.wav"
     sf.write(str(low), samples[:8000], 4000, subtype="PCM_16")
-    with pytest.raises(InputError, match="below the 8000 Hz"):
+    with pytest.raises(InputError, match="needs at least 8000 Hz"):
         detect_avalanches(low)
     a, b = tmp_path / "a.wav", tmp_path / "b.wav"
     sf.write(str(a), samples, 22050, subtype="PCM_16")

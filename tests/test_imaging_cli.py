@@ -98,10 +98,9 @@ def test_nothing_measured_exits_2_with_one_line(hopperlab, sample_dir, tmp_path)
     d, _ = sample_dir
     cv2.imwrite(str(tmp_path / "blank.png"), np.zeros((240, 320), np.uint8))
     rc, out, err = hopperlab("imaging", "hclog", tmp_path / "blank.png", "--calibration", d / "calibration.json")
-    assert rc == 2
-    assert "blank" in out  # the error entry is still written
-    last = err.strip().splitlines()[-1]
-    assert last.startswith("hopperlab: error: no image could be measured") and "Traceback" not in err
+    assert rc == 2 and out == ""  # nothing that looks like a result
+    (line,) = err.strip().splitlines()  # one line, naming the first image and why
+    assert line.startswith("hopperlab: error: no image could be measured") and "blank.png" in line
 
 
 def test_16bit_tiff_colour_and_toml_calibration(hopperlab, tmp_path):
@@ -179,9 +178,8 @@ def test_debug_panels_also_for_an_image_without_packing(hopperlab, sample_dir, t
     cv2.imwrite(str(tmp_path / "empty.png"), image)
     rc, out, err = hopperlab("imaging", "hclog", tmp_path / "empty.png", "--calibration", d / "calibration.json",
                              "--debug-dir", tmp_path / "dbg", "--format", "json")
-    assert rc == 2 and "no image could be measured" in err
-    (entry,) = json.loads(out)["images"]
-    assert "no packing found" in entry["error"] and entry["threshold"] is not None
+    assert rc == 2 and out == "" and "no image could be measured" in err and "no packing found" in err
+    # the debug panel is what tells why: it is written even so
     assert cv2.imread(str(tmp_path / "dbg" / "empty_hclog.png")) is not None
 
 

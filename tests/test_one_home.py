@@ -143,7 +143,8 @@ def test_the_rig_reduction_calls_the_imaging_library_not_its_cli():
 
 
 #: column lists that are no file of a run directory (a command's output table, a report's column order)
-NOT_RUN_FILES = {"EVENT_COLUMNS": "audio/detect.py", "_PEAK_COLUMNS": "analysis/compare.py"}
+NOT_RUN_FILES = {"EVENT_COLUMNS": "audio/detect.py", "_PEAK_COLUMNS": "analysis/compare.py",
+                 "STRUCTURE_COLUMNS": "analysis/scan_structure.py"}  # a report's structure.csv
 
 
 def test_every_column_list_is_defined_once_in_rundir():

@@ -241,13 +241,14 @@ def test_a_lammps_error_is_one_line_naming_the_setting(tmp_path, cli):
     """A time step far too long for the contacts: LAMMPS loses every grain; the user gets one line
     naming contacts.timestep_s (not LAMMPS's traceback), exit 2, and can start again in the same place."""
     config = tmp_path / "dt.toml"
-    config.write_text(SMALL_TOML.format(discharges=2).replace("timestep_s = 1.2e-5", "timestep_s = 1.0"))
+    config.write_text(SMALL_TOML.format(discharges=2).replace("timestep_s = 1.2e-5", "timestep_s = 5e-4"))
     done = cli("sim", "run", config, "--out", tmp_path / "run")
     err = done.stderr.strip().splitlines()
     assert done.returncode == 2 and len(err) == 1, done.stderr
     assert err[0].startswith("hopperlab: error:") and "LAMMPS lost grains" in err[0]
-    assert "contacts.timestep_s = 1 s" in err[0] and "Traceback" not in done.stderr
-    assert len(read_discharges(tmp_path / "run")) == 0  # nothing that looks like a result
+    assert "contacts.timestep_s = 0.0005 s" in err[0] and "Traceback" not in done.stderr
+    table = tmp_path / "run" / "discharges.csv"
+    assert not table.exists() or len(read_discharges(table)) == 0  # nothing that looks like a result
     from hopperlab.sim.run import _start_run_dir
 
     _start_run_dir(small_cfg(), tmp_path / "run")  # nothing was recorded: the directory is free again
