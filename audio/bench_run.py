@@ -16,7 +16,13 @@ One row per strike:
   discharge); ``grains`` = m_i / grain mass;
 - a strike after which nothing flowed (the clog held) is kept with τ = 0 (a failed release,
   which the statistics leave out), so every strike is accounted for; ``note`` says why a
-  row is flagged (unstable or missing reading, strike without reply, no flow...).
+  row is flagged (unstable or missing reading, strike without reply, no flow...);
+- a strike is judged on the audio of its own session only: where that session's recording
+  stops (kill -9, Ctrl-C) less than the attach window (``attach_s``, the longest a flow may
+  take to start after its strike) after the strike, or before it, the release cannot be
+  told from a failed one: τ is left blank (out of ⟨τ⟩; ``n_unjudged``), the row is not
+  clogged, its mass (ended by the restart's reading) is kept, and the next session's
+  audio is never attached to it.
 
 The audio/serial clock alignment is checked against the strikes' audible transients: the
 offset (audio onset − serial strike time) is reported with its spread, and when at least
@@ -198,6 +204,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     # Where each session's recording ends (a crash or a stop cuts the flow there).
     starts = sorted((int(s["session"]), s["first_frame"] / sr) for s in meta.get("audio_sessions", []))
     session_end = {s: (starts[i + 1][1] if i + 1 < len(starts) else total_s) for i, (s, _) in enumerate(starts)}
+    stops = np.array([session_end.get(int(r["session"] or 0), total_s) for r in hammer])
 
     # The audio is the master timebase: strike times move onto the audible rings when they are off.
     offsets = clock_offset(infos, times, sr)
@@ -216,30 +223,45 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
 
         default = inspect.signature(detect_avalanches).parameters["attach_s"].default
         detect_kwargs["attach_s"] = min(default, ATTACH_SPACING * spacing)
-    result = detect_avalanches([str(p) for p in segments], strikes=times, progress=progress, **detect_kwargs)
-    by_index = {e["strike_index"]: e for e in result.events if e.get("strike_index") is not None}
+    # A strike is judged on its own session's audio only: one placed after that recording stopped
+    # (killed before the last frames were written) is not given to the detector, whose audio
+    # there is the next session's.
+    heard = stops - times
+    audible = np.flatnonzero(heard > 0)
+    result = detect_avalanches([str(p) for p in segments], strikes=times[audible], progress=progress,
+                               **detect_kwargs)
+    by_index = {int(audible[e["strike_index"]]): e for e in result.events if e.get("strike_index") is not None}
     unattributed = sum(e.get("strike_index") is None for e in result.events)
+    judge_s = float(detect_kwargs["attach_s"])  # a flow may start this long after its strike
 
     grain_mass = meta.get("bench", {}).get("grain_mass_g")
     resolution_g = float(meta.get("config", {}).get("balance", {}).get("resolution_g") or BALANCE_RESOLUTION_G)
     by_strike = _balance_by_strike(balance)
     n_planned = int(meta.get("strikes_planned", strikes[-1] + 1))
     rows = []
+    n_unjudged = 0
     for i, (r, k, t) in enumerate(zip(hammer, strikes, times)):
         notes = []
         if r["status"] not in ("ok", "retried"):
             notes.append(f"strike {r['status']}")
         ev = by_index.get(i)
-        excluded = ev is None  # a strike beyond the end of the recording
         duration, clogged = (math.nan, False) if ev is None else (ev["duration_s"], ev["clogged"])
-        stop = session_end.get(int(r["session"] or 0), total_s)
-        if ev is not None and duration > 0 and ev["end_s"] > stop - _CUT_TOL_S:
+        stop = stops[i]
+        if heard[i] < judge_s:
+            # Its session's recording stopped (crash, Ctrl-C) before a flow could be heard: neither a
+            # failed release (τ = 0) nor a flow; τ is left blank, the mass (read on restart) kept.
+            n_unjudged += 1
+            duration, clogged = math.nan, False
+            session = r["session"] or 0
+            where = (f"{-heard[i]:.3f} s after the recording of session {session} stopped" if heard[i] <= 0
+                     else f"{heard[i]:.3f} s before the recording of session {session} stopped")
+            notes.append(f"strike {where}, within the {judge_s:.3g} s a flow needs to be heard: τ unknown "
+                         "(left out of ⟨τ⟩), mass kept")
+        elif ev is not None and duration > 0 and ev["end_s"] > stop - _CUT_TOL_S:
             duration, clogged = max(stop - t, 0.0), False  # the session's recording stopped mid-flow
-        if excluded:
-            notes.append("strike outside the recording")
-        elif duration == 0:  # the clog held: a failed release, kept in the table (τ = 0)
+        if duration == 0:  # the clog held: a failed release, kept in the table (τ = 0)
             notes.append("no flow after strike")
-        elif not clogged:
+        elif duration > 0 and not clogged:
             notes.append("flow still audible at the next strike or where the recording stopped")
         # m_i: end reading (before strike k+1, before any refill) minus baseline (last before strike k).
         here = by_strike.get(k, [])
@@ -256,7 +278,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
                 notes.append(note)
         if mass < 0:
             notes.append("negative increment (balance noise); grains set to 0")
-        if duration == 0 and not excluded and mass > UNHEARD_FLOW_STEPS * resolution_g:
+        if duration == 0 and mass > UNHEARD_FLOW_STEPS * resolution_g:
             duration = math.nan
             notes[notes.index("no flow after strike")] = (
                 f"the balance gained {mass:.3g} g but the audio heard no flow: a discharge shorter than the "
@@ -265,7 +287,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
                      "mass_g": round(mass, 6) if math.isfinite(mass) else math.nan,
                      "grains": max(mass, 0.0) / grain_mass if grain_mass and math.isfinite(mass) else math.nan,
                      "clogged": bool(clogged), "source": f"{meta['kind']}:audio+balance",
-                     "excluded": bool(excluded), "note": "; ".join(notes)})
+                     "excluded": False, "note": "; ".join(notes)})
 
     summary = {
         "params": {"run": str(run_dir), "detect": result.params},
@@ -273,7 +295,8 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         "n_flows": sum(r["duration_s"] > 0 and not r["excluded"] for r in rows),
         "n_censored": sum((not r["clogged"]) and r["duration_s"] > 0 and not r["excluded"] for r in rows),
         "n_no_flow": sum(r["duration_s"] == 0 for r in rows),
-        "n_unheard_flows": sum(math.isnan(r["duration_s"]) and not r["excluded"] for r in rows),
+        "n_unheard_flows": sum(math.isnan(r["duration_s"]) and not r["excluded"] for r in rows) - n_unjudged,
+        "n_unjudged": n_unjudged,
         "n_unattributed_events": unattributed,
         "sample_rate": sr, "audio_duration_s": total_s, "clock": clock,
         "audio_quality": result.quality, "n_noise_segments": len(result.noise),
@@ -391,6 +414,7 @@ def format_report(summary):
         f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; flows: {summary['n_flows']} "
         f"({summary['n_censored']} censored), no flow: {summary['n_no_flow']}, "
         f"too short to hear (mass only): {summary.get('n_unheard_flows', 0)}, "
+        f"cut by the end of a session's recording (mass only): {summary.get('n_unjudged', 0)}, "
         f"unattributed audio events: {summary['n_unattributed_events']}",
         f"<tau> = {fmt(tau, 's')}; <m> = {fmt(mass, 'g')} (censored exponential means, 95% CI)",
     ]

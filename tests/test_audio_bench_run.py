@@ -72,3 +72,74 @@ def test_a_silent_strike_is_judged_by_the_balance(tmp_path, gain_g, duration, no
     else:
         assert d.loc[1, "duration_s"] == 0 and summary["n_unheard_flows"] == 0
         assert stats["n"] == 3 and stats["n_failed_releases"] == 1
+
+
+def _run_cut_by_a_stop(tmp_path, strike_2_s, flows, rings):
+    """Two sessions (audio 0-6 s, 6-10 s); strikes at 1, 3 and ``strike_2_s`` in session 0, 7 and 8.5 in
+    session 1; strike 2's time comes from session 0's clock although its recording stops at 6 s."""
+    import soundfile as sf
+
+    from hopperlab.audio.synth import Scene
+    from hopperlab.rundir.benchlogs import open_bench_log
+    from hopperlab.rundir.meta import new_run_meta, write_run_json
+
+    strikes = [(1.0, 0), (3.0, 0), (strike_2_s, 0), (7.0, 1), (8.5, 1)]
+    host = lambda t, s: 100.0 + t if s == 0 else 200.0 + t - 6.0  # noqa: E731
+    run = tmp_path / "run"
+    (run / "audio").mkdir(parents=True)
+    scene = Scene(flows, rings, SR, seed=5, duration_s=10.0, ring_decay_s=0.01)
+    sf.write(str(run / "audio" / "audio_0000.wav"), scene.render(0, 6 * SR), SR, subtype="PCM_16")
+    sf.write(str(run / "audio" / "audio_0001.wav"), scene.render(6 * SR, 10 * SR), SR, subtype="PCM_16")
+    write_run_json(run, new_run_meta(
+        "bench", {"outlet_d": 3.2, "obstacle": "none"}, {"diameter_mm": 2.5, "density_kg_m3": 2500, "material": "glass"},
+        bench={"grain_mass_g": 0.02}, strikes_planned=5, status="complete", sessions=2,
+        audio_sessions=[{"session": 0, "first_frame": 0}, {"session": 1, "first_frame": 6 * SR}]))
+    with open_bench_log(run, "clock.csv") as clock:
+        for t in (0.5 * i for i in range(20)):
+            s = int(t >= 6.0)
+            clock.write({"host_time_s": host(t, s), "stream_time_s": t, "frame": int(t * SR), "session": s})
+    with open_bench_log(run, "hammer.csv") as hammer:
+        for k, (t, s) in enumerate(strikes):
+            hammer.write({"strike": k, "seq": k + 1, "host_time_s": host(t, s), "audio_time_s": t, "pulse_ms": 40,
+                          "status": "interrupted" if k == 2 else "ok", "session": s})
+    readings = [(0, "pre-strike", 10.00, 0), (1, "pre-strike", 10.48, 0), (2, "pre-strike", 11.12, 0),
+                (3, "resume", 11.80, 1), (3, "pre-strike", 11.80, 1), (4, "pre-strike", 12.30, 1),
+                (5, "final", 12.70, 1)]
+    with open_bench_log(run, "balance.csv") as balance:
+        for k, purpose, mass, s in readings:
+            balance.write({"strike": k, "purpose": purpose, "mass_g": mass, "stable": True, "status": "ok",
+                           "session": s, "host_time_s": 0.0})
+    return run
+
+
+@pytest.mark.parametrize("case", ["killed after the strike", "stopped during the pulse"])
+def test_a_strike_is_judged_on_its_own_session_only(tmp_path, case):
+    """Issue 15.1. Killed: strike 2's time lies 19 ms past the end of session 0's recording (its last
+    frames never reached the disk), and session 1 opens with a flow (the hopper heard at the restart):
+    it must not become strike 2's. Stopped: strike 2 rang 10 ms before the recording stopped, its
+    ring cut. Either way the release of strike 2 cannot be judged: τ blank, not clogged, mass kept."""
+    from hopperlab.analysis.stats import summarize_discharges
+
+    base = [(1.0, 1.5), (3.0, 3.8), (7.0, 7.6), (8.5, 9.0)]
+    if case == "killed after the strike":
+        t2, flows, rings, where = 6.019, base + [(6.1, 6.5)], [1.0, 3.0, 7.0, 8.5], "0.019 s after"
+    else:
+        t2, flows, rings, where = 5.99, base, [1.0, 3.0, 5.99, 7.0, 8.5], "0.010 s before"
+    run = _run_cut_by_a_stop(tmp_path, t2, sorted(flows), rings)
+    summary = reduce_bench_run(run)
+    d = read_discharges(run)
+    assert np.isnan(d.loc[2, "duration_s"]) and not d.loc[2, "clogged"] and not d.loc[2, "excluded"]
+    assert f"strike {where} the recording of session 0 stopped" in d.loc[2, "note"]
+    assert "no flow after strike" not in d.loc[2, "note"]
+    assert d.loc[2, "mass_g"] == pytest.approx(11.80 - 11.12)  # ended by the restart's reading
+    # the other strikes are judged as before, on their own audio
+    assert d["duration_s"].drop(index=2).tolist() == pytest.approx([0.5, 0.8, 0.6, 0.5], abs=0.02)
+    assert d["clogged"].drop(index=2).tolist() == [True, True, True, True]
+    assert summary["n_unjudged"] == 1 and summary["n_no_flow"] == 0 and summary["n_unheard_flows"] == 0
+    # the restart's flow is nobody's strike's (a spontaneous flow), never strike 2's
+    assert summary["n_unattributed_events"] == (1 if case == "killed after the strike" else 0)
+    stats = summarize_discharges(d)
+    assert stats["n_failed_releases"] == 0
+    # ⟨m⟩ over all five masses, strike 2's censored: Σm / 4 clogs; ⟨τ⟩ over the four heard flows
+    assert stats["mean_mass_g"]["value"] == pytest.approx((12.70 - 10.00) / 4)
+    assert stats["mean_duration_s"]["value"] == pytest.approx((0.5 + 0.8 + 0.6 + 0.5) / 4, abs=0.01)
