@@ -255,6 +255,9 @@ class Hammer(BoardDriver):
         self.pulse_max_ms = None
         self.min_gap_ms = None
         self.fires = None  # the board's counter as last seen
+        #: ``(seq, board_on_us, host_on_s)`` of a pulse acknowledged (OK FIRE) whose DONE has not been
+        #: read yet, else None: what an interrupted :meth:`fire` (Ctrl-C) leaves for its caller to record.
+        self.in_flight = None
         # self.resets: board reboots seen: reconnects, and READY while a command was pending
 
     # -- connection (open/close/context manager and _reconnect from BoardDriver) ----
@@ -345,6 +348,7 @@ class Hammer(BoardDriver):
         if not 1 <= pulse_ms <= (self.pulse_max_ms or PULSE_MAX_MS):
             raise HammerRangeError(f"hammer: pulse_ms={pulse_ms} outside 1..{self.pulse_max_ms or PULSE_MAX_MS}")
         command = f"FIRE {pulse_ms}"
+        self.in_flight = None
         try:
             self.link.discard_input()
             host_sent = self.link.write_line(command)
@@ -388,6 +392,7 @@ class Hammer(BoardDriver):
         seq, on_us = int(m.group(1)), int(m.group(2))
         self.fires = seq
         self.clock.observe(on_us, host_sent, recv_on)
+        self.in_flight = (seq, on_us, self.clock.to_host(on_us, recv_on))
         deadline = recv_on + pulse_ms / 1000.0 + self.timeout
         while True:
             line, recv_off = self.link.read_line(deadline)
@@ -405,6 +410,7 @@ class Hammer(BoardDriver):
                                   fired=True, seq=seq, host_sent=host_sent) from exc
         off_us = int(m.group(2))
         self.clock.observe(off_us, None, recv_off)
+        self.in_flight = None
         return Strike(seq, pulse_ms, on_us, off_us, self.clock.to_host(on_us, recv_on),
                       self.clock.to_host(off_us, recv_off), host_sent, self.clock.uncertainty_s)
 

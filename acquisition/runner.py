@@ -21,7 +21,9 @@ SIGTERM) is the session engine's (:mod:`hopperlab.acquisition.session`), shared 
 imaging rig. A session that dies (``kill -9``) leaves every completed row; ``resume=True``
 continues at the next strike. A strike whose FIRE was sent but whose reply was never recorded is
 written on resume with status ``interrupted`` (it may or may not have hit the hopper;
-``analyze`` decides from the audio).
+``analyze`` decides from the audio). Ctrl-C or SIGTERM during a strike writes that row at
+once, before the session ends: with the board's ``seq`` and on-time when its ``OK FIRE`` had
+been read (the pulse went out), with the host's send time otherwise.
 """
 
 import threading
@@ -283,12 +285,17 @@ class _BenchSession(Session):
         delay = r["backoff_s"]
         problems = []
         for attempt in range(1, r["attempts"] + 1):
-            sent = time.monotonic()
+            sent = None
             try:
                 if self.hammer is None:
                     self._open("hammer")
+                sent = time.monotonic()
                 self.log(f"FIRE-SENT strike={strike} pulse_ms={pulse}", host_time=sent, echo=False)
                 s = self.hammer.fire(pulse)
+            except KeyboardInterrupt:  # Ctrl-C or SIGTERM while the strike is in flight: write it first
+                if sent is not None:
+                    self._write_interrupted(strike, sent, attempt, problems)
+                raise
             except HammerRangeError as exc:
                 raise DeviceError(f"hammer refused the pulse width: {exc}") from None
             except HammerCooldown as exc:
@@ -329,6 +336,18 @@ class _BenchSession(Session):
         self.log(f"FIRE-FAILED strike={strike} ", echo=False)
         raise DeviceError(f"hammer: strike {strike} failed after {r['attempts']} attempts "
                           f"({', '.join(problems)}); the run is saved, continue it with --resume")
+
+    def _write_interrupted(self, strike, sent, attempt, problems):
+        """The row of a strike whose :meth:`fire` was interrupted: acknowledged (OK FIRE read, the
+        pulse went out) or not (it may or may not have; ``bench analyze`` decides from the audio)."""
+        flight = getattr(self.hammer, "in_flight", None)
+        if flight is not None:
+            seq, on_us, host_on = flight
+            why = "interrupted after OK FIRE, before DONE: the pulse went out"
+        else:
+            seq, on_us, host_on = None, None, sent
+            why = "interrupted after FIRE was sent, before its reply: the pulse may not have gone out"
+        self._write_strike(strike, seq, host_on, None, on_us, None, "interrupted", attempt, problems + [why])
 
     def _write_strike(self, strike, seq, host_on, host_off, on_us, off_us, status, attempts, problems):
         row = {"seq": seq, "host_time_s": host_on, "audio_time_s": self.clock.audio_time(host_on),

@@ -3,9 +3,16 @@
 - :func:`build_run`: a hand-built bench run directory whose every answer is known (the
   ``analyze`` tests and the re-processing tests).
 - :data:`SMALL_TOML`: the smallest twin config that clogs and releases in seconds.
+- :func:`start_acquire`, :func:`wait_for`: the real ``bench acquire`` CLI as a child process (crash and
+  Ctrl-C tests).
 - :func:`check_snapshots_carry_the_weight`: the force balance of a twin run's clog snapshots
   (one rank and two MPI ranks must both pass it).
 """
+
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 
@@ -112,3 +119,22 @@ def check_snapshots_carry_the_weight(run_dir, discharges, grains=250):
     # Net force on a still grain: a fraction of its weight (the bed still rings a little); with the
     # tangential forces of the wrong sign it would be ~1.3 weights.
     assert max(residuals) < 0.25, residuals  # in units of one grain weight
+
+
+def start_acquire(config, run, *extra):
+    """`hopperlab bench acquire --simulate` on ``config`` into ``run`` as a child process (pipes, text)."""
+    # SIGINT back to its default in the child (a test run in the background inherits it ignored)
+    return subprocess.Popen([sys.executable, "-m", "hopperlab", "bench", "acquire", "--config", str(config),
+                             "--simulate", "--out", str(run), "-q", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def wait_for(path, text, proc, timeout=60):
+    """Poll until ``text`` is in the file ``path`` (``proc`` must stay alive meanwhile)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.002)
+    raise AssertionError(f"{text!r} never appeared in {path}")

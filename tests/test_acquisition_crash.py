@@ -1,18 +1,17 @@
 """Crash safety of `hopperlab bench acquire`: Ctrl-C stops cleanly, SIGKILL mid-strike loses nothing
 completed, `--resume` finishes the run with the same numbering and no row duplicated or lost."""
 
+import math
 import os
 import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 from hopperlab.audio.bench_run import reduce_bench_run
 from hopperlab.audio.reader import probe_all
 from hopperlab.rundir.benchlogs import read_rows, segment_paths
 from hopperlab.rundir.discharges import read_discharges
 from hopperlab.rundir.meta import read_run_json
+
+from helpers import start_acquire as start, wait_for
 
 N = 14
 CONFIG = f"""
@@ -29,23 +28,6 @@ obstacle_height_d = 3.0
 seed = 4
 strike_period_s = 0.5
 """
-
-
-def start(config, run, *extra):
-    # SIGINT back to its default in the child (a test run in the background inherits it ignored)
-    return subprocess.Popen([sys.executable, "-m", "hopperlab", "bench", "acquire", "--config", str(config),
-                             "--simulate", "--out", str(run), "-q", *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-
-
-def wait_for(path, text, proc, timeout=60):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors="replace"):
-            return
-        assert proc.poll() is None, proc.communicate()
-        time.sleep(0.002)
-    raise AssertionError(f"{text!r} never appeared in {path}")
 
 
 def snapshot(run):
@@ -65,6 +47,8 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path):
     assert p.returncode == 130 and "interrupted" in err
     assert read_run_json(run)["status"] == "interrupted"
     assert "devices closed, files saved" in (run / "log.txt").read_text()
+    # the strike in flight at the Ctrl-C is written before the process exits (issue 15.2)
+    assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == [0, 1, 2, 3]
     before = snapshot(run)
 
     # Session 1: resumed, then killed -9 right after the FIRE of strike 8 went out.
@@ -114,3 +98,7 @@ def test_ctrl_c_then_kill_9_then_resume(tmp_path):
     d = read_discharges(run)
     assert list(d["index"]) == list(range(N))
     assert summary["n_strikes"] == N
+    # Strike 8 was killed a few ms after its FIRE: its session's audio stops before a flow could be
+    # heard, so no verdict on its release (issue 15.1): neither τ = 0 nor the next session's audio.
+    assert math.isnan(d.loc[8, "duration_s"]) and not d.loc[8, "clogged"]
+    assert "before the recording of session 1 stopped" in d.loc[8, "note"] or "after the recording" in d.loc[8, "note"]
