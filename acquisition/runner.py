@@ -32,12 +32,28 @@ from pathlib import Path
 
 from hopperlab.acquisition.bench_devices import BenchDevices
 from hopperlab.acquisition.session import Session
-from hopperlab.errors import DeviceError
+from hopperlab.errors import ConfigError, DeviceError
 from hopperlab.rundir.benchlogs import BALANCE_COLUMNS, CLOCK_COLUMNS, HAMMER_COLUMNS, read_rows
 
 __all__ = [
+    "IDENTITY_KEYS",
     "run_bench",
 ]
+
+#: The ``bench.toml`` keys that make a run what it is (None: the whole section). ``--resume`` with
+#: any of them changed is refused, naming it: the strikes of one run must be alike. Ports may change
+#: (a re-plugged adapter gets another name), and so may ``[run] strikes`` (a run may be extended),
+#: the retries, the refill rule and the notes. A virtual run adds its hopper model (``[simulate]``
+#: but its seed, faults and operator delay).
+IDENTITY_KEYS = {
+    "geometry": None,
+    "grain": None,
+    "run": ("strike_period_s", "pulse_ms"),
+    "balance": ("protocol", "resolution_g", "read_lead_s"),
+    "microphone": ("device", "samplerate", "channels"),
+    "metadata": ("rod_material", "clamping"),
+}
+_VIRTUAL_FREE_KEYS = ("seed", "faults", "operator_delay_s")
 
 
 class _Clock:
@@ -111,9 +127,35 @@ class _BenchSession(Session):
         hammer_rows = read_rows(self.dir / "hammer.csv")
         done = {int(r["strike"]) for r in hammer_rows}
         self.next_strike = max(done) + 1 if done else 0
+        n = self.c.run["strikes"]
+        if self.resume and not (self.meta.get("status") == "complete" and self.next_strike >= n):
+            # (a complete run with nothing left of the plan is refused by the engine)
+            self._check_identity()
+            if self.next_strike > n:
+                raise ConfigError(f"{self.dir}: [run] strikes = {n} in {self.c.source}, but {self.next_strike} "
+                                  "strikes are already recorded; resume with at least that many")
         self.interrupted_fire = self._unrecorded_fire(self.next_strike) if self.resume else None
         self._init_refill_state(read_rows(self.dir / "balance.csv"))
         return self.next_strike, self.c.run["strikes"]
+
+    def _check_identity(self):
+        """Refuse (ConfigError, one line) a resume whose config changes an :data:`IDENTITY_KEYS` value."""
+        old, new = self.meta.get("config") or {}, self.c.as_dict()
+        keys = dict(IDENTITY_KEYS)
+        if self.kind.startswith("virtual-"):
+            keys["simulate"] = tuple(k for k in new["simulate"] if k not in _VIRTUAL_FREE_KEYS)
+        diffs = []
+        for section, names in keys.items():
+            was, now = old.get(section), new.get(section) or {}
+            if not isinstance(was, dict):
+                continue  # a run written before this section existed
+            for key in sorted(set(was) | set(now)) if names is None else names:
+                if key in was and was.get(key) != now.get(key):
+                    diffs.append(f"[{section}] {key} was {was.get(key)!r}, now {now.get(key)!r}")
+        if diffs:
+            more = f" (and {len(diffs) - 1} more)" if len(diffs) > 1 else ""
+            raise ConfigError(f"{self.dir}: {self.c.source} changes the run: {diffs[0]}{more}; resume with the "
+                              "run's own config, or start a new run with another --out")
 
     def open_files(self):
         self.hammer_csv = self.table("hammer.csv", HAMMER_COLUMNS)

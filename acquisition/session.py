@@ -189,7 +189,7 @@ class Session:
             (d / sub).mkdir(exist_ok=True)
         self.plan_done, self.plan_total = self.plan()
         if was_complete and self.plan_done >= self.plan_total:
-            raise InputError(f"{d}: the run is complete ({self.plan_total} {self.unit[1]}); nothing to resume")
+            raise InputError(f"{d}: the run is complete ({self.plan_done} {self.unit[1]}); nothing to resume")
         self.meta["sessions"] = previous + 1
         self.meta["status"] = "running"
         self.write_meta()

@@ -61,3 +61,66 @@ def test_ctrl_c_during_an_acknowledged_pulse_writes_the_strike(tmp_path):
         assert math.isnan(d.loc[2, "duration_s"]) and not d.loc[2, "clogged"]
         assert "before the recording of session 0 stopped" in d.loc[2, "note"]
         assert math.isfinite(d.loc[2, "mass_g"])
+
+
+def _config(tmp_path, strikes=3, name="bench.toml", extra="", balance="", simulate=""):
+    path = tmp_path / name
+    path.write_text(f"[run]\nstrikes = {strikes}\n[balance]\nprotocol = \"and\"\n{balance}\n{GEOMETRY}{extra}\n"
+                    f"[simulate]\nseed = 3\nstrike_period_s = 0.45\n{simulate}\n")
+    return path
+
+
+def _files(run):
+    return {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+
+
+@pytest.mark.parametrize("change, named", [
+    (("obstacle_height_d = 3.0", "obstacle_height_d = 4.0"), "[geometry] obstacle_height_d was 3.0, now 4.0"),
+    (("strike_period_s = 0.45", "strike_period_s = 0.5"), "[run] strike_period_s was 0.45, now 0.5"),
+    (("protocol = \"and\"", "protocol = \"ohaus\""), "[balance] protocol was 'and', now 'ohaus'"),
+])
+def test_resume_with_a_config_that_changes_the_run_is_refused(tmp_path, capsys, change, named):
+    """Issue 15.7: extending a run (more strikes) on its own config is a resume; with its geometry, its
+    strike period or its balance changed it is one line naming the difference, exit 2, nothing written."""
+    from hopperlab.cli import main
+
+    run = tmp_path / "run"
+    assert main(["bench", "acquire", "--config", str(_config(tmp_path)), "--simulate", "--out", str(run), "-q"]) == 0
+    before = _files(run)
+    other = _config(tmp_path, strikes=5, name="other.toml")
+    other.write_text(other.read_text().replace(*change))
+    assert main(["bench", "acquire", "--config", str(other), "--simulate", "--out", str(run), "-q", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"hopperlab: error: {run}: {other} changes the run: {named}")
+    assert _files(run) == before
+    # the run's own config with more strikes extends it
+    same = _config(tmp_path, strikes=5, name="more.toml")
+    assert main(["bench", "acquire", "--config", str(same), "--simulate", "--out", str(run), "-q", "--resume"]) == 0
+    meta = read_run_json(run)
+    assert meta["status"] == "complete" and meta["strikes_planned"] == 5 and meta["sessions"] == 2
+    assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == list(range(5))
+
+
+def test_a_complete_run_is_not_resumed_with_fewer_strikes_nor_an_unfinished_one_cut_short(tmp_path, capsys):
+    """Issue 15.7: the report's case, a complete run of 3 resumed with `strikes = 2` and another geometry:
+    refused (complete), nothing written; an unfinished run resumed with fewer strikes than it holds too."""
+    import json
+
+    from hopperlab.cli import main
+
+    run = tmp_path / "run"
+    assert main(["bench", "acquire", "--config", str(_config(tmp_path)), "--simulate", "--out", str(run), "-q"]) == 0
+    before = _files(run)
+    fewer = _config(tmp_path, strikes=2, name="fewer.toml")
+    fewer.write_text(fewer.read_text().replace("obstacle_height_d = 3.0", "obstacle_height_d = 4.0"))
+    assert main(["bench", "acquire", "--config", str(fewer), "--simulate", "--out", str(run), "-q", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"hopperlab: error: {run}: the run is complete (3 strikes); nothing to resume"]
+    assert _files(run) == before and read_run_json(run)["strikes_planned"] == 3
+    meta = read_run_json(run)
+    meta["status"] = "interrupted"  # as if its last session had been stopped before the final read
+    (run / "run.json").write_text(json.dumps(meta))
+    fewer.write_text(fewer.read_text().replace("obstacle_height_d = 4.0", "obstacle_height_d = 3.0"))
+    assert main(["bench", "acquire", "--config", str(fewer), "--simulate", "--out", str(run), "-q", "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[run] strikes = 2" in err[0] and "3 strikes are already recorded" in err[0]
