@@ -123,6 +123,33 @@ class _BenchSession(Session):
     def check_resume(self, meta):
         meta["strikes_planned"] = self.c.run["strikes"]
 
+    #: What a start writes before its first strike or reading (besides ``log.txt``, which is kept).
+    _START_FILES = ("run.json", "hammer.csv", "balance.csv", "clock.csv", "virtual_truth.csv")
+
+    def replace_empty_start(self):
+        """A start that ended (``stopped``, ``interrupted``) with no strike and no balance reading
+        recorded leaves a directory a new start may use: its files go (its audio holds no strike),
+        ``log.txt`` keeps its story. A run still ``running`` (perhaps alive) is never touched."""
+        from hopperlab.errors import InputError
+        from hopperlab.rundir.benchlogs import segment_paths
+
+        try:
+            meta = self.read_meta()
+            if read_rows(self.dir / "hammer.csv") or read_rows(self.dir / "balance.csv"):
+                return None
+        except InputError:
+            return None
+        status = meta.get("status")
+        if status not in ("stopped", "interrupted"):
+            return None
+        for name in self._START_FILES:
+            (self.dir / name).unlink(missing_ok=True)
+        for wav in segment_paths(self.dir / "audio"):
+            wav.unlink()
+        why = f": {meta['stop_reason']}" if meta.get("stop_reason") else ""
+        return (f"the previous start recorded no strike and no reading ({status}{why}); "
+                "its files were removed and this start replaces it")
+
     def plan(self):
         hammer_rows = read_rows(self.dir / "hammer.csv")
         done = {int(r["strike"]) for r in hammer_rows}

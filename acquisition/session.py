@@ -5,7 +5,8 @@ height scan in :mod:`hopperlab.acquisition.rig`) is a subclass of :class:`Sessio
 engine owns the run directory's life; the procedure owns its devices, its tables and its
 steps. What the engine guarantees, the same for both:
 
-- **The run directory.** A new run refuses a directory that already holds one; a resume
+- **The run directory.** A new run refuses a directory that already holds one (unless the
+  procedure finds it a failed start that recorded nothing, :meth:`Session.replace_empty_start`); a resume
   needs the run's metadata file, refuses a run of the other kind (virtual vs. hardware)
   and a run that is complete with nothing left of its plan.
 - **The metadata file** (``run.json`` / ``rig.json``): ``sessions`` counts the sessions;
@@ -170,8 +171,11 @@ class Session:
         self._tables = []
         if resume and not (d / self.meta_file).exists():
             raise InputError(f"{d}: nothing to resume (no {self.meta_file})")
+        self._replaced = None
         if not resume and any((d / name).exists() for name in self.holds):
-            raise InputError(f"{d}: already holds a {self.label}; use --resume to continue it or choose another --out")
+            self._replaced = self.replace_empty_start()
+            if self._replaced is None:
+                raise InputError(f"{d}: already holds a {self.label}; use --resume to continue it or choose another --out")
         if resume:
             self.meta = self.read_meta()
             old = self.meta.get("kind")
@@ -195,6 +199,8 @@ class Session:
         self.write_meta()
         self.log = Log(d / "log.txt", echo, stamp_host_time=self.stamp_host_time)
         self.open_files()
+        if self._replaced:
+            self.log(self._replaced)
         self.log(f"session {self.session} {'resumed' if resume else 'started'}: {self.plan_done} of {self.plan_total} "
                  f"{self.unit[1]} done, kind={kind}")
 
@@ -210,6 +216,14 @@ class Session:
     def new_meta(self):
         """The metadata of a new run (a dict with ``kind``)."""
         raise NotImplementedError
+
+    def replace_empty_start(self):
+        """A new run where one is already: if the one there is a start that failed having recorded
+        nothing, remove its files and return a line for the log saying so; else None (refused).
+
+        The default refuses always; a procedure that can tell an empty start overrides it.
+        """
+        return None
 
     def check_resume(self, meta):
         """Refuse (ConfigError) a resume the run on disk cannot take; update ``meta`` for it."""

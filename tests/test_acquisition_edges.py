@@ -124,3 +124,37 @@ def test_a_complete_run_is_not_resumed_with_fewer_strikes_nor_an_unfinished_one_
     assert main(["bench", "acquire", "--config", str(fewer), "--simulate", "--out", str(run), "-q", "--resume"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "[run] strikes = 2" in err[0] and "3 strikes are already recorded" in err[0]
+
+
+def test_a_start_that_recorded_nothing_does_not_occupy_the_directory(tmp_path, capsys):
+    """Issue 15.8: a start that stopped before its first strike and reading (no such sound card) leaves
+    a directory a new start may use; a run that recorded a strike still refuses a new start."""
+    from hopperlab.cli import main
+
+    bad = _config(tmp_path, name="bad.toml", extra="[microphone]\ndevice = \"no such sound card\"\n",
+                  balance=f"port = \"{tmp_path / 'ttyUSB-unplugged'}\"")
+    bad.write_text(bad.read_text() + f"[hammer]\nport = \"{tmp_path / 'ttyACM-unplugged'}\"\n")
+    run = tmp_path / "run"
+    for _ in range(2):  # the second start meets the same fault, not "already holds a run"
+        assert main(["bench", "acquire", "--config", str(bad), "--out", str(run), "-q"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("hopperlab: error: microphone: "), err
+        assert read_run_json(run)["status"] == "stopped" and read_run_json(run)["sessions"] == 1
+    good = _config(tmp_path)
+    assert main(["bench", "acquire", "--config", str(good), "--simulate", "--out", str(run), "-q"]) == 0
+    meta = read_run_json(run)
+    assert meta["kind"] == "virtual-bench" and meta["status"] == "complete" and meta["sessions"] == 1
+    assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == [0, 1, 2]
+    assert {r["session"] for r in read_rows(run / "clock.csv")} == {"0"}
+    log = (run / "log.txt").read_text()
+    assert log.count("the previous start recorded no strike and no reading (stopped: microphone: ") == 2
+
+    # A run that recorded strikes before it stopped (the hammer's port gone for good) holds a run.
+    faults = "[[simulate.faults]]\ndevice = \"hammer\"\nkind = \"vanish\"\nat_strike = 1\nduration_s = -1\n"
+    stopped = _config(tmp_path, name="stopped.toml", simulate=faults)
+    other = tmp_path / "other"
+    assert main(["bench", "acquire", "--config", str(stopped), "--simulate", "--out", str(other), "-q"]) == 2
+    capsys.readouterr()
+    assert read_run_json(other)["status"] == "stopped" and read_rows(other / "hammer.csv")
+    assert main(["bench", "acquire", "--config", str(good), "--simulate", "--out", str(other), "-q"]) == 2
+    assert "already holds a run; use --resume" in capsys.readouterr().err
