@@ -18,7 +18,10 @@ Sections (all keys are optional unless marked; defaults in brackets):
     :data:`hopperlab.acquisition.balance.PROTOCOLS`], ``read_lead_s``
     [3.0: the pre-strike read starts this long before the strike], ``stable_timeout_s``
     [2.0: wait that long for a stable reading, then fall back to an immediate one marked
-    unstable], ``resolution_g`` [0.01].
+    unstable], ``resolution_g`` [0.01]; a balance that keeps failing stops the run (saved, to
+    be continued with ``--resume``) when ``max_failed_in_row`` [5; 0 = never] readings in a row
+    failed, or more than ``max_failed_share`` [0.2; 1 = never] of a session's readings (judged
+    from :data:`FAILED_SHARE_MIN_READS` readings on).
 ``[microphone]``
     ``device`` [system default], ``samplerate`` [44100], ``channels`` [1], ``blocksize`` [1024],
     ``segment_s`` [600: a new WAV segment every 10 min].
@@ -60,6 +63,7 @@ from hopperlab import fileio
 __all__ = [
     "BALANCE_RESOLUTION_G",
     "BALANCE_PROTOCOLS",
+    "FAILED_SHARE_MIN_READS",
     "FAULT_KINDS",
     "BenchConfig",
     "Fault",
@@ -72,6 +76,9 @@ __all__ = [
 BALANCE_PROTOCOLS = ("mt-sics", "and", "ohaus")
 #: The readability of the balance [g] when the config does not give ``[balance] resolution_g``.
 BALANCE_RESOLUTION_G = 0.01
+#: ``[balance] max_failed_share`` is judged once a session has made this many readings (before, one
+#: failure would be a large share; ``max_failed_in_row`` covers a balance dead from the start).
+FAILED_SHARE_MIN_READS = 10
 # Faults the virtual bench can inject: device -> kinds.
 FAULT_KINDS = {
     "balance": ("silence", "garbage", "unstable", "error", "overload", "vanish"),
@@ -296,7 +303,11 @@ def parse_config(raw, source="bench.toml"):
         "read_lead_s": s.number("read_lead_s", 3.0, minimum=0),
         "stable_timeout_s": s.number("stable_timeout_s", 2.0, positive=True),
         "resolution_g": s.number("resolution_g", BALANCE_RESOLUTION_G, positive=True),
+        "max_failed_in_row": s.number("max_failed_in_row", 5, integer=True, minimum=0),
+        "max_failed_share": s.number("max_failed_share", 0.2, minimum=0),
     }
+    if balance["max_failed_share"] > 1:
+        s.fail("max_failed_share", f"must be a share in [0, 1], got {balance['max_failed_share']}")
     if balance["bytesize"] not in (None, 5, 6, 7, 8):
         s.fail("bytesize", f"must be 5, 6, 7 or 8, got {balance['bytesize']}")
     if balance["stopbits"] not in (None, 1, 1.5, 2):

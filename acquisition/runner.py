@@ -26,6 +26,7 @@ once, before the session ends: with the board's ``seq`` and on-time when its ``O
 been read (the pulse went out), with the host's send time otherwise.
 """
 
+import itertools
 import threading
 import time
 from pathlib import Path
@@ -162,7 +163,13 @@ class _BenchSession(Session):
                 raise ConfigError(f"{self.dir}: [run] strikes = {n} in {self.c.source}, but {self.next_strike} "
                                   "strikes are already recorded; resume with at least that many")
         self.interrupted_fire = self._unrecorded_fire(self.next_strike) if self.resume else None
-        self._init_refill_state(read_rows(self.dir / "balance.csv"))
+        balance_rows = read_rows(self.dir / "balance.csv")
+        self._init_refill_state(balance_rows)
+        # readings and failed readings: [in the run, this session]; failures in a row at the end
+        failed = [r["status"] == "failed" for r in balance_rows]
+        self.reads, self.failed = [len(failed), 0], [sum(failed), 0]
+        self.failed_in_row = sum(1 for _ in itertools.takewhile(bool, reversed(failed)))
+        self.strikes_on_disk = len(hammer_rows)
         return self.next_strike, self.c.run["strikes"]
 
     def _check_identity(self):
@@ -280,17 +287,23 @@ class _BenchSession(Session):
         """One balance read, its row written; returns the Reading or None.
 
         A stable reading within ``stable_timeout_s``; else the last unstable one, marked so.
-        Silence and garbage are retried with back-off (until ``deadline`` when given); the
-        row then says ``failed``. A port that vanished and does not come back stops the run.
+        Silence and garbage are retried with back-off; with a ``deadline`` (the strike's time,
+        monotonic s) every attempt ends by it, so a dead balance never holds a strike back.
+        The row then says ``failed``. A port that vanished and does not come back stops the
+        run, and so does a balance that keeps failing (:meth:`_count_reading`).
         """
         from hopperlab.acquisition.balance import BalanceDisconnected, BalanceError, BalanceTimeout
 
         r = self.c.retry
-        timeout = self.c.balance["stable_timeout_s"]
+        stable_timeout = self.c.balance["stable_timeout_s"]
         delay = r["backoff_s"]
         problems = []
         reading, status = None, "ok"
         for attempt in range(r["attempts"]):
+            timeout = stable_timeout if deadline is None else min(stable_timeout, deadline - time.monotonic())
+            if timeout <= 0:
+                problems.append("no time left before the strike")
+                break
             try:
                 if self.balance is None:
                     self._open("balance")
@@ -334,7 +347,36 @@ class _BenchSession(Session):
         if status != "ok":
             self.log(f"balance: {purpose} read for strike {strike}: {status}"
                      + (f" ({reading.mass_g} g)" if reading is not None else ""))
+        self._count_reading(status == "failed")
         return reading
+
+    def _count_reading(self, failed):
+        """Count a reading; stop the run (DeviceError) when the balance keeps failing: more than
+        ``[balance] max_failed_in_row`` in a row, or more than ``max_failed_share`` of this
+        session's readings (judged from :data:`~hopperlab.acquisition.config.FAILED_SHARE_MIN_READS` on)."""
+        from hopperlab.acquisition.config import FAILED_SHARE_MIN_READS
+
+        self.reads = [n + 1 for n in self.reads]
+        if failed:
+            self.failed = [n + 1 for n in self.failed]
+            self.failed_in_row += 1
+        else:
+            self.failed_in_row = 0
+        b = self.c.balance
+        why = None
+        if b["max_failed_in_row"] and self.failed_in_row >= b["max_failed_in_row"]:
+            why = f"{self.failed_in_row} readings in a row failed ([balance] max_failed_in_row = {b['max_failed_in_row']})"
+        elif failed and self.reads[1] >= FAILED_SHARE_MIN_READS and self.failed[1] > b["max_failed_share"] * self.reads[1]:
+            why = (f"{self.failed[1]} of this session's {self.reads[1]} readings failed ([balance] max_failed_share = "
+                   f"{b['max_failed_share']:g})")
+        if why:
+            raise DeviceError(f"balance: {why}: no answer or garbage, check its cable and settings; "
+                              "the run is saved, continue it with --resume")
+
+    def summary(self):
+        fired = len(read_rows(self.dir / "hammer.csv")) - self.strikes_on_disk
+        return (f"summary: {fired} strike(s) this session; balance readings failed: {self.failed[1]} of "
+                f"{self.reads[1]} this session, {self.failed[0]} of {self.reads[0]} in the run")
 
     # -- hammer ------------------------------------------------------------------------
     def fire(self, strike):
@@ -475,8 +517,8 @@ class _BenchSession(Session):
         t_strike = time.monotonic() + max(rc["first_strike_delay_s"], lead)
         for strike in range(self.next_strike, n):
             _sleep_until(t_strike - lead)
-            # retries may hold the strike back by up to half a period: m_i needs this reading
-            reading = self.read_balance("pre-strike", strike, deadline=t_strike + period / 2)
+            # the reading gives up at the strike's time: a dead balance must not push strikes late
+            reading = self.read_balance("pre-strike", strike, deadline=t_strike)
             why = self._refill_due(strike, reading)
             if why:
                 self._refill(strike, why)

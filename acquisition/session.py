@@ -28,6 +28,7 @@ hooks, called in this order: :meth:`~Session.read_meta` (resume) or
 """
 
 import logging
+import math
 import os
 import signal
 import threading
@@ -81,14 +82,38 @@ class Log:
 
 
 class DriverLog(logging.Handler):
-    """Copies the drivers' warnings (garbage lines, reconnects...) into ``log.txt``."""
+    """Copies the drivers' warnings (garbage lines, reconnects...) into ``log.txt``.
+
+    A warning seen before (a balance answering the same garbage to every request) is counted,
+    not written again: it is written the first time, again with its count at 10, 100, 1000...
+    repeats, and :meth:`close_counts` writes the final count of each repeated one.
+    """
+
+    MAX_COUNTED = 200
+    """Distinct warnings counted (beyond, new ones are written every time)."""
 
     def __init__(self, log):
         super().__init__(logging.WARNING)
         self._log = log
+        self._seen = {}
 
     def emit(self, record):
-        self._log(f"{record.name.rsplit('.', 1)[-1]}: {record.getMessage()}", echo=False)
+        msg = f"{record.name.rsplit('.', 1)[-1]}: {record.getMessage()}"
+        if msg not in self._seen and len(self._seen) >= self.MAX_COUNTED:
+            self._log(msg, echo=False)
+            return
+        n = self._seen[msg] = self._seen.get(msg, 0) + 1
+        if n == 1:
+            self._log(msg, echo=False)
+        elif math.log10(n).is_integer():
+            self._log(f"{msg} (seen {n} times so far; repeats are counted, not written)", echo=False)
+
+    def close_counts(self):
+        """Write how often each repeated warning was seen in all."""
+        for msg, n in self._seen.items():
+            if n > 1:
+                self._log(f"{msg} (seen {n} times in all)", echo=False)
+        self._seen.clear()
 
 
 class _StopOnSigterm:
@@ -245,6 +270,10 @@ class Session:
     def close_devices(self, status):
         """Close the devices; ``status`` is how the session ends (``complete``...)."""
 
+    def summary(self):
+        """One line for the log (and its echo) when the session ends, whatever the end; None: none."""
+        return None
+
     # -- the engine ----------------------------------------------------------------------
     def table(self, name, columns):
         """An append-only CSV of the run directory (every row fsynced), closed when the session ends."""
@@ -292,7 +321,11 @@ class Session:
                         t.close()
                     self.meta["status"] = status
                     self.write_meta()
-                    self.log(f"session {self.session} ended: {status}")
+                    line = self.summary()
+                    if line:
+                        self.log(line)
                     drivers.removeHandler(driver_log)
+                    driver_log.close_counts()
+                    self.log(f"session {self.session} ended: {status}")
                     self.log.close()
         return status

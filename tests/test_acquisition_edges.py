@@ -158,3 +158,82 @@ def test_a_start_that_recorded_nothing_does_not_occupy_the_directory(tmp_path, c
     assert read_run_json(other)["status"] == "stopped" and read_rows(other / "hammer.csv")
     assert main(["bench", "acquire", "--config", str(good), "--simulate", "--out", str(other), "-q"]) == 2
     assert "already holds a run; use --resume" in capsys.readouterr().err
+
+
+def _dead_balance(kind, strikes, balance, period=0.45):
+    from hopperlab.acquisition.config import parse_config
+
+    return parse_config({
+        "run": {"strikes": strikes}, "balance": {"protocol": "mt-sics", **balance},
+        "geometry": {"outlet_d": 3.2, "obstacle": "rod", "obstacle_diameter_d": 0.5, "obstacle_height_d": 10.0},
+        "simulate": {"seed": 11, "strike_period_s": period,
+                     "faults": [{"device": "balance", "kind": kind, "at_strike": 2, "count": 100_000}]},
+    }, "dead.toml")
+
+
+def test_a_balance_garbled_for_good_stops_the_run_saved_with_one_line(tmp_path, capsys):
+    """Issue 15.4: garbage on every reading from strike 2 on: after [balance] max_failed_in_row (3 here)
+    failed readings the run stops, saved, with one line naming --resume; the log says how many readings
+    failed and writes the repeated garbage line once (then counts it); --resume continues the run."""
+    from hopperlab.acquisition.virtual_bench import run_virtual_bench
+    from hopperlab.cli import main
+
+    config = tmp_path / "dead.toml"
+    config.write_text(f"[run]\nstrikes = 8\n[balance]\nprotocol = \"mt-sics\"\nmax_failed_in_row = 3\n{GEOMETRY}"
+                      "[simulate]\nseed = 11\nstrike_period_s = 0.45\n[[simulate.faults]]\ndevice = \"balance\"\n"
+                      "kind = \"garbage\"\nat_strike = 2\ncount = 100000\n")
+    run = tmp_path / "run"
+    assert main(["bench", "acquire", "--config", str(config), "--simulate", "--out", str(run), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["hopperlab: error: balance: 3 readings in a row failed ([balance] max_failed_in_row = 3): no "
+                   "answer or garbage, check its cable and settings; the run is saved, continue it with --resume"]
+    meta = read_run_json(run)
+    assert meta["status"] == "stopped" and "3 readings in a row failed" in meta["stop_reason"]
+    balance = read_rows(run / "balance.csv")
+    assert [r["status"] == "failed" for r in balance] == [False, False, True, True, True]
+    assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == [0, 1, 2, 3]  # stopped before strike 4
+    log = (run / "log.txt").read_text()
+    assert "summary: 4 strike(s) this session; balance readings failed: 3 of 5 this session, 3 of 5 in the run" in log
+    garbage = [line for line in log.splitlines() if ": garbage '" in line and "balance: balance " in line]
+    # written once, once more at 10 repeats, and its total at the end (it came back ~10 times a reading)
+    assert len(garbage) <= 4 and garbage[-1].endswith(" times in all)"), garbage
+    assert int(garbage[-1].rsplit("(seen ", 1)[1].split()[0]) >= 10
+
+    # the balance mended: --resume finishes the run, the summary counting the run's failures
+    run_virtual_bench(config, run, resume=True, faults=[])
+    meta = read_run_json(run)
+    assert meta["status"] == "complete" and meta["sessions"] == 2
+    assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == list(range(8))
+    assert "balance readings failed: 0 of 6 this session, 3 of 11 in the run" in (run / "log.txt").read_text()
+
+
+def test_a_balance_failing_for_a_share_of_the_session_stops_it(tmp_path):
+    """Issue 15.4: with the in-a-row rule off, the share rule stops a balance silent from strike 2 at
+    the tenth reading (8 of 10 failed > 0.2)."""
+    from hopperlab.acquisition.virtual_bench import run_virtual_bench
+    from hopperlab.errors import DeviceError
+
+    config = _dead_balance("silence", 15, {"max_failed_in_row": 0})
+    with pytest.raises(DeviceError, match=r"8 of this session's 10 readings failed \(\[balance\] max_failed_share = "
+                                          r"0.2\).*continue it with --resume"):
+        run_virtual_bench(config, tmp_path / "run")
+    assert len(read_rows(tmp_path / "run" / "balance.csv")) == 10
+
+
+def test_a_dead_balance_does_not_push_strikes_late(tmp_path):
+    """Issue 15.5: the balance silent from strike 2 on, both stop rules off: every pre-strike reading
+    gives up by its strike's time, so the strikes keep the configured period (they were ~30% late)."""
+    import numpy as np
+
+    from hopperlab.acquisition.virtual_bench import run_virtual_bench
+
+    period = 0.45
+    config = _dead_balance("silence", 8, {"max_failed_in_row": 0, "max_failed_share": 1.0}, period)
+    run = run_virtual_bench(config, tmp_path / "run").run_dir
+    assert read_run_json(run)["status"] == "complete"
+    pre = [r for r in read_rows(run / "balance.csv") if r["purpose"] == "pre-strike"]
+    assert [r["status"] for r in pre] == ["ok", "ok"] + ["failed"] * 6
+    t = np.array([float(r["host_time_s"]) for r in read_rows(run / "hammer.csv")])
+    spacing = np.diff(t)
+    assert np.all(np.abs(spacing - period) < 0.2 * period), spacing  # before: 0.59 s (silence), 0.45 s (ok)
+    assert "balance readings failed: 7 of 9 this session" in (run / "log.txt").read_text()
