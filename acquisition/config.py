@@ -23,8 +23,9 @@ Sections (all keys are optional unless marked; defaults in brackets):
     failed, or more than ``max_failed_share`` [0.2; 1 = never] of a session's readings (judged
     from :data:`FAILED_SHARE_MIN_READS` readings on).
 ``[microphone]``
-    ``device`` [system default], ``samplerate`` [44100], ``channels`` [1], ``blocksize`` [1024],
-    ``segment_s`` [600: a new WAV segment every 10 min].
+    ``device`` [system default; a name or index as ``hopperlab bench devices`` lists them, or
+    ``"none"``: a balance-only run, no audio], ``samplerate`` [44100], ``channels`` [1],
+    ``blocksize`` [1024], ``segment_s`` [600: a new WAV segment every 10 min].
 ``[refill]``
     ``column_mass_g`` [0 = not tracked], ``refill_below_g`` [0], ``every_strikes`` [0 = never]:
     pause, prompt the operator, resume, when the column drops below ``refill_below_g``
@@ -64,6 +65,7 @@ __all__ = [
     "BALANCE_RESOLUTION_G",
     "BALANCE_PROTOCOLS",
     "FAILED_SHARE_MIN_READS",
+    "NO_MICROPHONE",
     "FAULT_KINDS",
     "BenchConfig",
     "Fault",
@@ -74,6 +76,8 @@ __all__ = [
 ]
 
 BALANCE_PROTOCOLS = ("mt-sics", "and", "ohaus")
+#: ``[microphone] device`` of a balance-only run: no audio is recorded, the masses are all it measures.
+NO_MICROPHONE = "none"
 #: The readability of the balance [g] when the config does not give ``[balance] resolution_g``.
 BALANCE_RESOLUTION_G = 0.01
 #: ``[balance] max_failed_share`` is judged once a session has made this many readings (before, one
@@ -328,6 +332,8 @@ def parse_config(raw, source="bench.toml"):
         "blocksize": s.number("blocksize", 1024, integer=True, positive=True),
         "segment_s": s.number("segment_s", 600.0, positive=True),
     }
+    if isinstance(microphone["device"], str) and microphone["device"].strip().lower() == NO_MICROPHONE:
+        microphone["device"] = NO_MICROPHONE
     s.done()
 
     s = _Section(raw, "refill", source)
@@ -449,7 +455,8 @@ def simulated(config):
     run["final_read_delay_s"] = min(config.run["final_read_delay_s"], sim["strike_period_s"])
     run["audio_tail_s"] = min(config.run["audio_tail_s"], 0.3)
     balance = {**config.balance, "read_lead_s": sim["read_lead_s"], "stable_timeout_s": sim["stable_timeout_s"]}
-    microphone = {**config.microphone, "device": None, "samplerate": sim["samplerate"],
+    device = NO_MICROPHONE if config.microphone["device"] == NO_MICROPHONE else None  # else the virtual one
+    microphone = {**config.microphone, "device": device, "samplerate": sim["samplerate"],
                   "blocksize": sim["blocksize"]}
     hammer = {**config.hammer, "ready_timeout_s": min(config.hammer["ready_timeout_s"], 1.0)}
     retry = {**config.retry, "backoff_s": min(config.retry["backoff_s"], 0.05),

@@ -230,7 +230,12 @@ class _BenchSession(Session):
 
     # -- clock and audio ---------------------------------------------------------------
     def _start_audio(self):
+        from hopperlab.acquisition.config import NO_MICROPHONE
+
         self.clock = _Clock(self.c.microphone["samplerate"])
+        if self.c.microphone["device"] == NO_MICROPHONE:
+            self.log("audio: none ([microphone] device = \"none\"): a balance-only run, no τ will be measured")
+            return
         self.mic = self.devices.open_microphone(self.dir / "audio", self.session > 0, self._on_clock)
         first = int(self.mic.start_frame)
         self.meta.setdefault("audio_sessions", []).append(
@@ -528,7 +533,8 @@ class _BenchSession(Session):
                 _sleep_until(t_strike)
             row = self.fire(strike)
             bar.update(1)
-            self.mic.check()  # a failed recording stops the run (MicrophoneError)
+            if self.mic is not None:
+                self.mic.check()  # a failed recording stops the run (MicrophoneError)
             t_strike = max(row["host_time_s"] + period, time.monotonic() + lead)
         if not any(r["purpose"] == "final" for r in read_rows(self.dir / "balance.csv")):
             _sleep_until(time.monotonic() + rc["final_read_delay_s"])

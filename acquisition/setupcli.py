@@ -447,7 +447,12 @@ def _check_microphone(config, seconds, device):
     from hopperlab.errors import DeviceError
     from hopperlab.rundir.benchlogs import segment_paths
 
+    from hopperlab.acquisition.config import NO_MICROPHONE
+
     c = config.microphone
+    if device == NO_MICROPHONE:
+        return CheckResult("microphone", "none", True, '[microphone] device = "none": a balance-only run, no audio '
+                           "(bench analyze measures masses only)")
     where = "virtual microphone" if hasattr(device, "open_stream") else (
         f"device {device!r}" if device not in (None, "") else "default input")
     with tempfile.TemporaryDirectory(prefix="hopperlab-check-") as tmp:

@@ -17,6 +17,10 @@ One row per strike:
 - a strike after which nothing flowed (the clog held) is kept with τ = 0 (a failed release,
   which the statistics leave out), so every strike is accounted for; ``note`` says why a
   row is flagged (unstable or missing reading, strike without reply, no flow...);
+- a run without a microphone (``[microphone] device = "none"``) is reduced from the balance
+  alone: ``start_s`` is the strike's host time from the first strike [s], τ is blank, a strike
+  whose increment is at most :data:`UNHEARD_FLOW_STEPS` resolution steps is a failed release
+  (τ = 0), a row whose end reading was unstable (grains still landing) is censored;
 - a strike is judged on the audio of its own session only: where that session's recording
   stops (kill -9, Ctrl-C) less than the attach window (``attach_s``, the longest a flow may
   take to start after its strike) after the strike, or before it, the release cannot be
@@ -147,6 +151,64 @@ def _reading_note(row, what):
     return None
 
 
+def _strike_mass(k, by_strike, n_planned, notes):
+    """m_k [g]: the end reading (before strike k+1, before any refill; the final one after the last
+    strike) minus the baseline (the last before strike k); returns (m_k, end row), flags in ``notes``."""
+    base = _last_valid(by_strike.get(k, []))
+    nxt = by_strike.get(k + 1, [])
+    first_refill = next((j for j, x in enumerate(nxt) if x["purpose"] == "refill"), len(nxt))
+    end_row = _last_valid(nxt[:first_refill])  # the pan is emptied at a refill
+    if k + 1 >= n_planned:
+        end_row = _last_valid([x for x in by_strike.get(n_planned, []) if x["purpose"] == "final"]) or end_row
+    mass = _mass(end_row) - _mass(base)
+    for row, what in ((base, "baseline"), (end_row, "end")):
+        note = _reading_note(row, what)
+        if note:
+            notes.append(note)
+    if mass < 0:
+        notes.append("negative increment (balance noise); grains set to 0")
+    return mass, end_row
+
+
+def _row(k, start_s, duration, mass, clogged, grain_mass, source, notes):
+    return {"index": k, "start_s": float(start_s), "duration_s": float(duration),
+            "mass_g": round(mass, 6) if math.isfinite(mass) else math.nan,
+            "grains": max(mass, 0.0) / grain_mass if grain_mass and math.isfinite(mass) else math.nan,
+            "clogged": bool(clogged), "source": source, "excluded": False, "note": "; ".join(notes)}
+
+
+def _balance_only(run_dir, meta, hammer, balance, resolution_g):
+    """The discharge table of a run without a microphone: masses only (module docstring)."""
+    grain_mass = meta.get("bench", {}).get("grain_mass_g")
+    by_strike = _balance_by_strike(balance)
+    n_planned = int(meta.get("strikes_planned", int(hammer[-1]["strike"]) + 1))
+    t0 = _float(hammer[0]["host_time_s"])
+    rows = []
+    for r in hammer:
+        k = int(r["strike"])
+        notes = ["balance-only run: no audio, τ unknown"]
+        if r["status"] not in ("ok", "retried"):
+            notes.append(f"strike {r['status']}")
+        mass, end_row = _strike_mass(k, by_strike, n_planned, notes)
+        duration = math.nan
+        if mass <= UNHEARD_FLOW_STEPS * resolution_g:  # nothing came out: the clog held
+            duration = 0.0
+            notes.append(f"no mass discharged (at most {UNHEARD_FLOW_STEPS} resolution steps): a failed release")
+        clogged = end_row is not None and end_row["stable"] == "true"  # grains still landing: censored
+        rows.append(_row(k, _float(r["host_time_s"]) - t0, duration, mass, clogged, grain_mass,
+                         f"{meta['kind']}:balance", notes))
+    return {
+        "params": {"run": str(run_dir), "detect": None, "balance_only": True},
+        "balance_only": True, "n_strikes": len(rows), "n_planned": n_planned,
+        "n_flows": sum(math.isnan(r["duration_s"]) and math.isfinite(r["mass_g"]) for r in rows),
+        "n_censored": sum(not r["clogged"] and r["duration_s"] != 0 for r in rows),
+        "n_no_flow": sum(r["duration_s"] == 0 for r in rows), "n_unheard_flows": 0, "n_unjudged": 0,
+        "n_unattributed_events": 0, "sample_rate": None, "audio_duration_s": None,
+        "clock": {"offset_s": None, "spread_s": None, "n_transients": 0, "n_strikes": len(rows), "applied": False},
+        "audio_quality": None, "n_noise_segments": 0, "discharges": rows,
+    }
+
+
 def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     """Join strikes, audio and balance of a bench run into its discharge table.
 
@@ -168,7 +230,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     dict
         ``discharges`` (list of row dicts), ``clock`` (offset statistics), counts, ``params``.
     """
-    from hopperlab.acquisition.config import BALANCE_RESOLUTION_G
+    from hopperlab.acquisition.config import BALANCE_RESOLUTION_G, NO_MICROPHONE
     from hopperlab.audio import detect_avalanches
     from hopperlab.audio.reader import probe_all
     from hopperlab.fileio import atomic_write_json
@@ -184,21 +246,29 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     balance = read_bench_log(run_dir, "balance.csv")
     clock_rows = read_bench_log(run_dir, "clock.csv")
     segments = segment_paths(run_dir / "audio")
-    if not segments:
+    balance_only = (meta.get("config", {}).get("microphone") or {}).get("device") == NO_MICROPHONE
+    if not segments and not balance_only:
         raise InputError(f"{run_dir / 'audio'}: no WAV segments")
     if not hammer:
         raise InputError(f"{run_dir / 'hammer.csv'}: no strikes recorded")
     if not balance:
         raise InputError(f"{run_dir / 'balance.csv'}: no balance reading recorded; the masses cannot be measured")
+    hammer.sort(key=lambda r: int(r["strike"]))
+    strikes = [int(r["strike"]) for r in hammer]
+    if len(set(strikes)) != len(strikes):
+        raise InputError(f"{run_dir / 'hammer.csv'}: strike numbers repeat")
+    resolution_g = float(meta.get("config", {}).get("balance", {}).get("resolution_g") or BALANCE_RESOLUTION_G)
+    if balance_only:
+        summary = _balance_only(run_dir, meta, hammer, balance, resolution_g)
+        if write:
+            write_discharges(run_dir, summary["discharges"])
+            atomic_write_json(run_dir / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+        return summary
     if not clock_rows:
         raise InputError(f"{run_dir / 'clock.csv'}: no clock rows; the strikes cannot be placed on the audio")
     infos = probe_all(segments)
     sr = infos[0].sample_rate
     total_s = sum(i.frames for i in infos) / sr
-    hammer.sort(key=lambda r: int(r["strike"]))
-    strikes = [int(r["strike"]) for r in hammer]
-    if len(set(strikes)) != len(strikes):
-        raise InputError(f"{run_dir / 'hammer.csv'}: strike numbers repeat")
     times = strike_audio_times(hammer, clock_rows, sr)
 
     # Where each session's recording ends (a crash or a stop cuts the flow there).
@@ -235,7 +305,6 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     judge_s = float(detect_kwargs["attach_s"])  # a flow may start this long after its strike
 
     grain_mass = meta.get("bench", {}).get("grain_mass_g")
-    resolution_g = float(meta.get("config", {}).get("balance", {}).get("resolution_g") or BALANCE_RESOLUTION_G)
     by_strike = _balance_by_strike(balance)
     n_planned = int(meta.get("strikes_planned", strikes[-1] + 1))
     rows = []
@@ -263,31 +332,13 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
             notes.append("no flow after strike")
         elif duration > 0 and not clogged:
             notes.append("flow still audible at the next strike or where the recording stopped")
-        # m_i: end reading (before strike k+1, before any refill) minus baseline (last before strike k).
-        here = by_strike.get(k, [])
-        base = _last_valid(here)
-        nxt = by_strike.get(k + 1, [])
-        first_refill = next((j for j, x in enumerate(nxt) if x["purpose"] == "refill"), len(nxt))
-        end_row = _last_valid(nxt[:first_refill])  # the pan is emptied at a refill
-        if k + 1 >= n_planned:
-            end_row = _last_valid([x for x in by_strike.get(n_planned, []) if x["purpose"] == "final"]) or end_row
-        mass = _mass(end_row) - _mass(base)
-        for row, what in ((base, "baseline"), (end_row, "end")):
-            note = _reading_note(row, what)
-            if note:
-                notes.append(note)
-        if mass < 0:
-            notes.append("negative increment (balance noise); grains set to 0")
+        mass, end_row = _strike_mass(k, by_strike, n_planned, notes)
         if duration == 0 and mass > UNHEARD_FLOW_STEPS * resolution_g:
             duration = math.nan
             notes[notes.index("no flow after strike")] = (
                 f"the balance gained {mass:.3g} g but the audio heard no flow: a discharge shorter than the "
                 "audio resolves, τ left blank")
-        rows.append({"index": k, "start_s": float(t), "duration_s": float(duration),
-                     "mass_g": round(mass, 6) if math.isfinite(mass) else math.nan,
-                     "grains": max(mass, 0.0) / grain_mass if grain_mass and math.isfinite(mass) else math.nan,
-                     "clogged": bool(clogged), "source": f"{meta['kind']}:audio+balance",
-                     "excluded": False, "note": "; ".join(notes)})
+        rows.append(_row(k, t, duration, mass, clogged, grain_mass, f"{meta['kind']}:audio+balance", notes))
 
     summary = {
         "params": {"run": str(run_dir), "detect": result.params},
@@ -410,6 +461,13 @@ def format_report(summary):
     with_mass = [r for r in discharged if math.isfinite(r["mass_g"])]
     mass = exponential_mean([r["mass_g"] for r in with_mass], [r["clogged"] for r in with_mass])
     fmt = lambda e, unit: "n/a" if e.value is None else f"{e.value:.3f} {unit} [{e.ci_low:.3f}, {e.ci_high:.3f}]"  # noqa: E731
+    if summary.get("balance_only"):
+        return "\n".join([
+            "balance-only run ([microphone] device = \"none\"): balance times and masses only, no τ, no clock check",
+            f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; discharges weighed: "
+            f"{summary['n_flows']} ({summary['n_censored']} censored: grains still landing at the end reading), "
+            f"no mass discharged: {summary['n_no_flow']}",
+            f"<m> = {fmt(mass, 'g')} (censored exponential mean, 95% CI)"]) + "\n"
     lines = [
         f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; flows: {summary['n_flows']} "
         f"({summary['n_censored']} censored), no flow: {summary['n_no_flow']}, "

@@ -237,3 +237,43 @@ def test_a_dead_balance_does_not_push_strikes_late(tmp_path):
     spacing = np.diff(t)
     assert np.all(np.abs(spacing - period) < 0.2 * period), spacing  # before: 0.59 s (silence), 0.45 s (ok)
     assert "balance readings failed: 7 of 9 this session" in (run / "log.txt").read_text()
+
+
+def test_a_balance_only_run_without_a_microphone(tmp_path, capsys):
+    """Issue 15.6: `[microphone] device = "none"`: the run records hammer and balance only (no audio, no
+    clock rows); `bench analyze` says it is balance-only and gives the masses, matching the virtual
+    hopper's truth to the balance resolution, and τ = 0 exactly for the strikes that released nothing."""
+    from hopperlab.cli import main
+    from hopperlab.rundir.benchlogs import segment_paths
+
+    config = tmp_path / "bench.toml"
+    config.write_text("[run]\nstrikes = 8\n[balance]\nprotocol = \"ohaus\"\n[microphone]\ndevice = \"none\"\n"
+                      "[geometry]\noutlet_d = 3.2\nobstacle = \"rod\"\nobstacle_diameter_d = 0.5\nobstacle_height_d = 10.0\n"
+                      "[simulate]\nseed = 7\nstrike_period_s = 0.45\np_break = 0.6\n")
+    run = tmp_path / "run"
+    assert main(["bench", "acquire", "--config", str(config), "--simulate", "--out", str(run), "-q"]) == 0
+    assert read_run_json(run)["status"] == "complete" and "audio_sessions" not in read_run_json(run)
+    assert segment_paths(run / "audio") == [] and read_rows(run / "clock.csv") == []
+    hammer = read_rows(run / "hammer.csv")
+    assert len(hammer) == 8 and all(r["audio_time_s"] == "" for r in hammer)
+    assert "a balance-only run" in (run / "log.txt").read_text()
+    capsys.readouterr()
+
+    assert main(["bench", "analyze", str(run)]) == 0
+    report = capsys.readouterr().out
+    assert report.startswith("balance-only run ([microphone] device = \"none\"): balance times and masses only")
+    d = read_discharges(run)
+    truth = read_rows(run / "virtual_truth.csv")
+    assert list(d["index"]) == [int(t["strike"]) for t in truth] == list(range(8))
+    t0 = float(hammer[0]["host_time_s"])
+    assert d["start_s"].tolist() == pytest.approx([float(r["host_time_s"]) - t0 for r in hammer])
+    failed = [t["flowing"] == "false" for t in truth]
+    assert 0 < sum(failed) < 8  # both kinds of strike were seen
+    for row, t, no_flow in zip(d.itertuples(), truth, failed):
+        assert "balance-only run" in row.note
+        if "unstable" not in row.note:
+            assert abs(row.mass_g - float(t["mass_g"])) <= 0.01 + 1e-9, (row.index, row.mass_g, t["mass_g"])
+        if no_flow:
+            assert row.duration_s == 0, row
+        elif float(t["mass_g"]) > 0.06:
+            assert math.isnan(row.duration_s), row
