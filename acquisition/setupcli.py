@@ -1,4 +1,7 @@
-"""From the demo to a first bench day: ``hopperlab bench init DIR`` and ``hopperlab bench check --config bench.toml``.
+"""From the demo to a first bench day: ``hopperlab bench init DIR``, ``bench devices`` and ``bench check --config bench.toml``.
+
+``bench devices`` lists what ``bench init`` finds (serial ports, each probed, audio inputs,
+cameras) and writes nothing.
 
 ``bench init`` lists the serial ports and audio inputs of this computer, asks every port
 (with the project's own drivers, read-only commands only: nothing moves, nothing fires)
@@ -27,7 +30,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["register", "list_serial_ports", "list_audio_inputs", "probe_port", "init_bench", "check_bench",
+__all__ = ["register", "list_serial_ports", "list_audio_inputs", "probe_port", "find_devices", "format_devices",
+           "init_bench", "check_bench",
            "CheckResult", "audio_level_dbfs", "CLIPPING_DBFS", "SILENT_DBFS"]
 
 CLIPPING_DBFS = -1.0  # a peak above this: the input gain is too high (the strike transient clips)
@@ -254,7 +258,7 @@ Written by `hopperlab bench init` next to bench.toml and rig.toml. Tick each lin
 
 @dataclass
 class InitResult:
-    """What :func:`init_bench` found and wrote."""
+    """What :func:`find_devices` found (and :func:`init_bench` wrote)."""
 
     ports: list
     audio: list
@@ -262,6 +266,21 @@ class InitResult:
     cameras: list
     found: list
     written: list = field(default_factory=list)
+
+
+def find_devices(*, extra_ports=(), scan=True, echo=None, timeout_s=0.5, ready_timeout_s=2.5):
+    """This computer's serial ports (each probed read-only: what answers, :func:`probe_port`), audio
+    inputs and cameras -> :class:`InitResult` (nothing written). Parameters as :func:`init_bench`."""
+    ports = list_serial_ports() if scan else []
+    todo = [p["port"] for p in ports] + [str(p) for p in extra_ports if str(p) not in {q["port"] for q in ports}]
+    found = []
+    for port in todo:
+        if echo:
+            echo(f"probing {port}")
+        found.append(probe_port(port, timeout_s=timeout_s, ready_timeout_s=ready_timeout_s))
+    audio, audio_problem = list_audio_inputs()
+    listed = ports + [{"port": p, "description": "", "by_id": None} for p in todo[len(ports):]]
+    return InitResult(listed, audio, audio_problem, list_cameras(), found)
 
 
 def init_bench(directory, *, extra_ports=(), scan=True, force=False, echo=None, timeout_s=0.5, ready_timeout_s=2.5):
@@ -295,28 +314,19 @@ def init_bench(directory, *, extra_ports=(), scan=True, force=False, echo=None, 
         exists = [n for n in names if (directory / n).exists()]
         if exists:
             raise InputError(f"{directory}: {', '.join(exists)} exist(s) already; use --force to overwrite")
-    ports = list_serial_ports() if scan else []
-    todo = [p["port"] for p in ports] + [str(p) for p in extra_ports if str(p) not in {q["port"] for q in ports}]
-    found = []
-    for port in todo:
-        if echo:
-            echo(f"probing {port}")
-        found.append(probe_port(port, timeout_s=timeout_s, ready_timeout_s=ready_timeout_s))
-    audio, audio_problem = list_audio_inputs()
-    cameras = list_cameras()
-    listed = ports + [{"port": p, "description": "", "by_id": None} for p in todo[len(ports):]]
+    result = find_devices(extra_ports=extra_ports, scan=scan, echo=echo, timeout_s=timeout_s,
+                          ready_timeout_s=ready_timeout_s)
     directory.mkdir(parents=True, exist_ok=True)
-    files = {"bench.toml": _bench_toml(found, listed, audio), "rig.toml": _rig_toml(found, listed, cameras),
-             "CHECKLIST.md": _CHECKLIST}
-    result = InitResult(listed, audio, audio_problem, cameras, found)
+    files = {"bench.toml": _bench_toml(result.found, result.ports, result.audio),
+             "rig.toml": _rig_toml(result.found, result.ports, result.cameras), "CHECKLIST.md": _CHECKLIST}
     for name, text in files.items():
         atomic_write(directory / name, text)
         result.written.append(directory / name)
     return result
 
 
-def format_init(result):
-    """The plain-words account of :func:`init_bench` for the terminal."""
+def format_devices(result):
+    """The devices of :func:`find_devices` in plain words, one per line (no trailing newline)."""
     out = ["Serial ports:"]
     by_port = {f["port"]: f for f in result.found}
     for p in result.ports:
@@ -333,6 +343,12 @@ def format_init(result):
     if not result.audio:
         out.append(f"  none found{': ' + result.audio_problem if result.audio_problem else ''}")
     out.append(f"Cameras: {', '.join(result.cameras) if result.cameras else 'none found'}")
+    return "\n".join(out)
+
+
+def format_init(result):
+    """The plain-words account of :func:`init_bench` for the terminal."""
+    out = [format_devices(result)]
     kinds = {f["kind"] for f in result.found}
     missing = [k for k in ("hammer", "balance") if k not in kinds]
     out.append("Wrote " + ", ".join(str(p) for p in result.written))
@@ -534,6 +550,15 @@ def _init_main(args):
     return 0
 
 
+def _devices_main(args):
+    result = find_devices(extra_ports=args.port, scan=not args.no_scan,
+                          echo=lambda m: print(f"bench devices: {m}", file=sys.stderr, flush=True))
+    sys.stdout.write(format_devices(result) + "\n"
+                     "Name them in bench.toml: [hammer] port, [balance] port and protocol, [microphone] device "
+                     '(a name or [index] above; "none": a balance-only run).\n')
+    return 0
+
+
 def _check_main(args):
     from hopperlab.errors import InputError
 
@@ -557,6 +582,16 @@ def register(bench):
     p.add_argument("--no-scan", action="store_true", help="probe only the --port paths, not the ports the OS lists")
     p.add_argument("--force", action="store_true", help="overwrite files already in DIR")
     p.set_defaults(func=_init_main)
+
+    d = bench.add_parser(
+        "devices", help="list the serial ports (each asked, read-only, what it is) and the audio inputs",
+        description="List this computer's serial ports, asking each (read-only commands: nothing moves, nothing "
+                    "fires) whether a hopperlab hammer, an MT-SICS/A&D/Ohaus balance or a stage answers, and its "
+                    "audio inputs and cameras; writes nothing.")
+    d.add_argument("--port", action="append", default=[], metavar="PATH",
+                   help="also probe this port (repeatable), e.g. a /dev/serial/by-id/... link")
+    d.add_argument("--no-scan", action="store_true", help="probe only the --port paths, not the ports the OS lists")
+    d.set_defaults(func=_devices_main)
 
     c = bench.add_parser(
         "check", help="exercise each bench device once (PING, a stable reading, 2 s of audio) and say what works",

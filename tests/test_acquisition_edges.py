@@ -277,3 +277,29 @@ def test_a_balance_only_run_without_a_microphone(tmp_path, capsys):
             assert row.duration_s == 0, row
         elif float(t["mass_g"]) > 0.06:
             assert math.isnan(row.duration_s), row
+
+
+def test_bench_devices_lists_the_ports_with_what_answers(tmp_path, capsys):
+    """Issue 15.6: `hopperlab bench devices` says what each serial port is (virtual hammer and balance on
+    ptys, and a port where nothing answers) and lists the audio inputs; it fires and writes nothing."""
+    import os
+
+    from hopperlab.acquisition.virtual.balance import VirtualBalance
+    from hopperlab.acquisition.virtual.hammer import VirtualHammer
+    from hopperlab.acquisition.virtual.ptydevice import PtyDevice
+    from hopperlab.cli import main
+
+    with VirtualHammer(boot_delay_s=0.02) as hammer, VirtualBalance("ohaus", lambda: (12.5, True)) as balance, \
+            PtyDevice("silent").start() as silent:
+        before = os.listdir(tmp_path)
+        assert main(["bench", "devices", "--no-scan", "--port", hammer.port, "--port", balance.port,
+                     "--port", silent.port]) == 0
+        assert hammer.fires == 0 and os.listdir(tmp_path) == before
+        ports = (hammer.port, balance.port, silent.port)
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "Serial ports:"
+    assert out[1:4] == [f"  {ports[0]}: hopperlab board: PONG hopperlab-hammer 1",
+                        f"  {ports[1]}: ohaus balance: 12.5 g (stable)",
+                        f"  {ports[2]}: no hopperlab device answered"]
+    assert out[4] == "Audio inputs:" and any(line.startswith("Cameras: ") for line in out)
+    assert "[microphone] device" in out[-1] and '"none": a balance-only run' in out[-1]
