@@ -303,3 +303,23 @@ def test_bench_devices_lists_the_ports_with_what_answers(tmp_path, capsys):
                         f"  {ports[2]}: no hopperlab device answered"]
     assert out[4] == "Audio inputs:" and any(line.startswith("Cameras: ") for line in out)
     assert "[microphone] device" in out[-1] and '"none": a balance-only run' in out[-1]
+
+
+def test_bench_check_of_a_balance_only_config_skips_the_microphone():
+    """Issue 15.6: `bench check` on a `[microphone] device = "none"` config checks hammer and balance and
+    says the run is balance-only, without opening any audio input."""
+    from hopperlab.acquisition.config import parse_config
+    from hopperlab.acquisition.setupcli import check_bench
+    from hopperlab.acquisition.virtual.balance import VirtualBalance
+    from hopperlab.acquisition.virtual.hammer import VirtualHammer
+
+    with VirtualHammer(boot_delay_s=0.02) as hammer, VirtualBalance("mt-sics", lambda: (250.0, True)) as balance:
+        config = parse_config({"run": {"strikes": 3}, "hammer": {"port": hammer.port},
+                               "balance": {"port": balance.port, "protocol": "mt-sics", "stable_timeout_s": 0.5,
+                                           "read_lead_s": 1.0},
+                               "microphone": {"device": "None"}, "geometry": {"outlet_d": 3.2}}, "bench.toml")
+        assert config.microphone["device"] == "none"
+        results = check_bench(config, seconds=0.2)
+    by = {r.device: r for r in results}
+    assert all(r.ok for r in results), [r.text for r in results]
+    assert by["microphone"].where == "none" and "balance-only run, no audio" in by["microphone"].text
