@@ -18,10 +18,14 @@ Sections (all keys are optional unless marked; defaults in brackets):
     :data:`hopperlab.acquisition.balance.PROTOCOLS`], ``read_lead_s``
     [3.0: the pre-strike read starts this long before the strike], ``stable_timeout_s``
     [2.0: wait that long for a stable reading, then fall back to an immediate one marked
-    unstable], ``resolution_g`` [0.01].
+    unstable], ``resolution_g`` [0.01]; a balance that keeps failing stops the run (saved, to
+    be continued with ``--resume``) when ``max_failed_in_row`` [5; 0 = never] readings in a row
+    failed, or more than ``max_failed_share`` [0.2; 1 = never] of a session's readings (judged
+    from :data:`FAILED_SHARE_MIN_READS` readings on).
 ``[microphone]``
-    ``device`` [system default], ``samplerate`` [44100], ``channels`` [1], ``blocksize`` [1024],
-    ``segment_s`` [600: a new WAV segment every 10 min].
+    ``device`` [system default; a name or index as ``hopperlab bench devices`` lists them, or
+    ``"none"``: a balance-only run, no audio], ``samplerate`` [44100], ``channels`` [1],
+    ``blocksize`` [1024], ``segment_s`` [600: a new WAV segment every 10 min].
 ``[refill]``
     ``column_mass_g`` [0 = not tracked], ``refill_below_g`` [0], ``every_strikes`` [0 = never]:
     pause, prompt the operator, resume, when the column drops below ``refill_below_g``
@@ -60,6 +64,8 @@ from hopperlab import fileio
 __all__ = [
     "BALANCE_RESOLUTION_G",
     "BALANCE_PROTOCOLS",
+    "FAILED_SHARE_MIN_READS",
+    "NO_MICROPHONE",
     "FAULT_KINDS",
     "BenchConfig",
     "Fault",
@@ -70,8 +76,13 @@ __all__ = [
 ]
 
 BALANCE_PROTOCOLS = ("mt-sics", "and", "ohaus")
+#: ``[microphone] device`` of a balance-only run: no audio is recorded, the masses are all it measures.
+NO_MICROPHONE = "none"
 #: The readability of the balance [g] when the config does not give ``[balance] resolution_g``.
 BALANCE_RESOLUTION_G = 0.01
+#: ``[balance] max_failed_share`` is judged once a session has made this many readings (before, one
+#: failure would be a large share; ``max_failed_in_row`` covers a balance dead from the start).
+FAILED_SHARE_MIN_READS = 10
 # Faults the virtual bench can inject: device -> kinds.
 FAULT_KINDS = {
     "balance": ("silence", "garbage", "unstable", "error", "overload", "vanish"),
@@ -296,7 +307,11 @@ def parse_config(raw, source="bench.toml"):
         "read_lead_s": s.number("read_lead_s", 3.0, minimum=0),
         "stable_timeout_s": s.number("stable_timeout_s", 2.0, positive=True),
         "resolution_g": s.number("resolution_g", BALANCE_RESOLUTION_G, positive=True),
+        "max_failed_in_row": s.number("max_failed_in_row", 5, integer=True, minimum=0),
+        "max_failed_share": s.number("max_failed_share", 0.2, minimum=0),
     }
+    if balance["max_failed_share"] > 1:
+        s.fail("max_failed_share", f"must be a share in [0, 1], got {balance['max_failed_share']}")
     if balance["bytesize"] not in (None, 5, 6, 7, 8):
         s.fail("bytesize", f"must be 5, 6, 7 or 8, got {balance['bytesize']}")
     if balance["stopbits"] not in (None, 1, 1.5, 2):
@@ -317,6 +332,8 @@ def parse_config(raw, source="bench.toml"):
         "blocksize": s.number("blocksize", 1024, integer=True, positive=True),
         "segment_s": s.number("segment_s", 600.0, positive=True),
     }
+    if isinstance(microphone["device"], str) and microphone["device"].strip().lower() == NO_MICROPHONE:
+        microphone["device"] = NO_MICROPHONE
     s.done()
 
     s = _Section(raw, "refill", source)
@@ -438,7 +455,8 @@ def simulated(config):
     run["final_read_delay_s"] = min(config.run["final_read_delay_s"], sim["strike_period_s"])
     run["audio_tail_s"] = min(config.run["audio_tail_s"], 0.3)
     balance = {**config.balance, "read_lead_s": sim["read_lead_s"], "stable_timeout_s": sim["stable_timeout_s"]}
-    microphone = {**config.microphone, "device": None, "samplerate": sim["samplerate"],
+    device = NO_MICROPHONE if config.microphone["device"] == NO_MICROPHONE else None  # else the virtual one
+    microphone = {**config.microphone, "device": device, "samplerate": sim["samplerate"],
                   "blocksize": sim["blocksize"]}
     hammer = {**config.hammer, "ready_timeout_s": min(config.hammer["ready_timeout_s"], 1.0)}
     retry = {**config.retry, "backoff_s": min(config.retry["backoff_s"], 0.05),

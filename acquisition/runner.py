@@ -21,21 +21,40 @@ SIGTERM) is the session engine's (:mod:`hopperlab.acquisition.session`), shared 
 imaging rig. A session that dies (``kill -9``) leaves every completed row; ``resume=True``
 continues at the next strike. A strike whose FIRE was sent but whose reply was never recorded is
 written on resume with status ``interrupted`` (it may or may not have hit the hopper;
-``analyze`` decides from the audio).
+``analyze`` decides from the audio). Ctrl-C or SIGTERM during a strike writes that row at
+once, before the session ends: with the board's ``seq`` and on-time when its ``OK FIRE`` had
+been read (the pulse went out), with the host's send time otherwise.
 """
 
+import itertools
 import threading
 import time
 from pathlib import Path
 
 from hopperlab.acquisition.bench_devices import BenchDevices
 from hopperlab.acquisition.session import Session
-from hopperlab.errors import DeviceError
+from hopperlab.errors import ConfigError, DeviceError
 from hopperlab.rundir.benchlogs import BALANCE_COLUMNS, CLOCK_COLUMNS, HAMMER_COLUMNS, read_rows
 
 __all__ = [
+    "IDENTITY_KEYS",
     "run_bench",
 ]
+
+#: The ``bench.toml`` keys that make a run what it is (None: the whole section). ``--resume`` with
+#: any of them changed is refused, naming it: the strikes of one run must be alike. Ports may change
+#: (a re-plugged adapter gets another name), and so may ``[run] strikes`` (a run may be extended),
+#: the retries, the refill rule and the notes. A virtual run adds its hopper model (``[simulate]``
+#: but its seed, faults and operator delay).
+IDENTITY_KEYS = {
+    "geometry": None,
+    "grain": None,
+    "run": ("strike_period_s", "pulse_ms"),
+    "balance": ("protocol", "resolution_g", "read_lead_s"),
+    "microphone": ("device", "samplerate", "channels"),
+    "metadata": ("rod_material", "clamping"),
+}
+_VIRTUAL_FREE_KEYS = ("seed", "faults", "operator_delay_s")
 
 
 class _Clock:
@@ -105,13 +124,72 @@ class _BenchSession(Session):
     def check_resume(self, meta):
         meta["strikes_planned"] = self.c.run["strikes"]
 
+    #: What a start writes before its first strike or reading (besides ``log.txt``, which is kept).
+    _START_FILES = ("run.json", "hammer.csv", "balance.csv", "clock.csv", "virtual_truth.csv")
+
+    def replace_empty_start(self):
+        """A start that ended (``stopped``, ``interrupted``) with no strike and no balance reading
+        recorded leaves a directory a new start may use: its files go (its audio holds no strike),
+        ``log.txt`` keeps its story. A run still ``running`` (perhaps alive) is never touched."""
+        from hopperlab.errors import InputError
+        from hopperlab.rundir.benchlogs import segment_paths
+
+        try:
+            meta = self.read_meta()
+            if read_rows(self.dir / "hammer.csv") or read_rows(self.dir / "balance.csv"):
+                return None
+        except InputError:
+            return None
+        status = meta.get("status")
+        if status not in ("stopped", "interrupted"):
+            return None
+        for name in self._START_FILES:
+            (self.dir / name).unlink(missing_ok=True)
+        for wav in segment_paths(self.dir / "audio"):
+            wav.unlink()
+        why = f": {meta['stop_reason']}" if meta.get("stop_reason") else ""
+        return (f"the previous start recorded no strike and no reading ({status}{why}); "
+                "its files were removed and this start replaces it")
+
     def plan(self):
         hammer_rows = read_rows(self.dir / "hammer.csv")
         done = {int(r["strike"]) for r in hammer_rows}
         self.next_strike = max(done) + 1 if done else 0
+        n = self.c.run["strikes"]
+        if self.resume and not (self.meta.get("status") == "complete" and self.next_strike >= n):
+            # (a complete run with nothing left of the plan is refused by the engine)
+            self._check_identity()
+            if self.next_strike > n:
+                raise ConfigError(f"{self.dir}: [run] strikes = {n} in {self.c.source}, but {self.next_strike} "
+                                  "strikes are already recorded; resume with at least that many")
         self.interrupted_fire = self._unrecorded_fire(self.next_strike) if self.resume else None
-        self._init_refill_state(read_rows(self.dir / "balance.csv"))
+        balance_rows = read_rows(self.dir / "balance.csv")
+        self._init_refill_state(balance_rows)
+        # readings and failed readings: [in the run, this session]; failures in a row at the end
+        failed = [r["status"] == "failed" for r in balance_rows]
+        self.reads, self.failed = [len(failed), 0], [sum(failed), 0]
+        self.failed_in_row = sum(1 for _ in itertools.takewhile(bool, reversed(failed)))
+        self.strikes_on_disk = len(hammer_rows)
         return self.next_strike, self.c.run["strikes"]
+
+    def _check_identity(self):
+        """Refuse (ConfigError, one line) a resume whose config changes an :data:`IDENTITY_KEYS` value."""
+        old, new = self.meta.get("config") or {}, self.c.as_dict()
+        keys = dict(IDENTITY_KEYS)
+        if self.kind.startswith("virtual-"):
+            keys["simulate"] = tuple(k for k in new["simulate"] if k not in _VIRTUAL_FREE_KEYS)
+        diffs = []
+        for section, names in keys.items():
+            was, now = old.get(section), new.get(section) or {}
+            if not isinstance(was, dict):
+                continue  # a run written before this section existed
+            for key in sorted(set(was) | set(now)) if names is None else names:
+                if key in was and was.get(key) != now.get(key):
+                    diffs.append(f"[{section}] {key} was {was.get(key)!r}, now {now.get(key)!r}")
+        if diffs:
+            more = f" (and {len(diffs) - 1} more)" if len(diffs) > 1 else ""
+            raise ConfigError(f"{self.dir}: {self.c.source} changes the run: {diffs[0]}{more}; resume with the "
+                              "run's own config, or start a new run with another --out")
 
     def open_files(self):
         self.hammer_csv = self.table("hammer.csv", HAMMER_COLUMNS)
@@ -152,7 +230,12 @@ class _BenchSession(Session):
 
     # -- clock and audio ---------------------------------------------------------------
     def _start_audio(self):
+        from hopperlab.acquisition.config import NO_MICROPHONE
+
         self.clock = _Clock(self.c.microphone["samplerate"])
+        if self.c.microphone["device"] == NO_MICROPHONE:
+            self.log("audio: none ([microphone] device = \"none\"): a balance-only run, no τ will be measured")
+            return
         self.mic = self.devices.open_microphone(self.dir / "audio", self.session > 0, self._on_clock)
         first = int(self.mic.start_frame)
         self.meta.setdefault("audio_sessions", []).append(
@@ -209,17 +292,23 @@ class _BenchSession(Session):
         """One balance read, its row written; returns the Reading or None.
 
         A stable reading within ``stable_timeout_s``; else the last unstable one, marked so.
-        Silence and garbage are retried with back-off (until ``deadline`` when given); the
-        row then says ``failed``. A port that vanished and does not come back stops the run.
+        Silence and garbage are retried with back-off; with a ``deadline`` (the strike's time,
+        monotonic s) every attempt ends by it, so a dead balance never holds a strike back.
+        The row then says ``failed``. A port that vanished and does not come back stops the
+        run, and so does a balance that keeps failing (:meth:`_count_reading`).
         """
         from hopperlab.acquisition.balance import BalanceDisconnected, BalanceError, BalanceTimeout
 
         r = self.c.retry
-        timeout = self.c.balance["stable_timeout_s"]
+        stable_timeout = self.c.balance["stable_timeout_s"]
         delay = r["backoff_s"]
         problems = []
         reading, status = None, "ok"
         for attempt in range(r["attempts"]):
+            timeout = stable_timeout if deadline is None else min(stable_timeout, deadline - time.monotonic())
+            if timeout <= 0:
+                problems.append("no time left before the strike")
+                break
             try:
                 if self.balance is None:
                     self._open("balance")
@@ -263,7 +352,36 @@ class _BenchSession(Session):
         if status != "ok":
             self.log(f"balance: {purpose} read for strike {strike}: {status}"
                      + (f" ({reading.mass_g} g)" if reading is not None else ""))
+        self._count_reading(status == "failed")
         return reading
+
+    def _count_reading(self, failed):
+        """Count a reading; stop the run (DeviceError) when the balance keeps failing: more than
+        ``[balance] max_failed_in_row`` in a row, or more than ``max_failed_share`` of this
+        session's readings (judged from :data:`~hopperlab.acquisition.config.FAILED_SHARE_MIN_READS` on)."""
+        from hopperlab.acquisition.config import FAILED_SHARE_MIN_READS
+
+        self.reads = [n + 1 for n in self.reads]
+        if failed:
+            self.failed = [n + 1 for n in self.failed]
+            self.failed_in_row += 1
+        else:
+            self.failed_in_row = 0
+        b = self.c.balance
+        why = None
+        if b["max_failed_in_row"] and self.failed_in_row >= b["max_failed_in_row"]:
+            why = f"{self.failed_in_row} readings in a row failed ([balance] max_failed_in_row = {b['max_failed_in_row']})"
+        elif failed and self.reads[1] >= FAILED_SHARE_MIN_READS and self.failed[1] > b["max_failed_share"] * self.reads[1]:
+            why = (f"{self.failed[1]} of this session's {self.reads[1]} readings failed ([balance] max_failed_share = "
+                   f"{b['max_failed_share']:g})")
+        if why:
+            raise DeviceError(f"balance: {why}: no answer or garbage, check its cable and settings; "
+                              "the run is saved, continue it with --resume")
+
+    def summary(self):
+        fired = len(read_rows(self.dir / "hammer.csv")) - self.strikes_on_disk
+        return (f"summary: {fired} strike(s) this session; balance readings failed: {self.failed[1]} of "
+                f"{self.reads[1]} this session, {self.failed[0]} of {self.reads[0]} in the run")
 
     # -- hammer ------------------------------------------------------------------------
     def fire(self, strike):
@@ -283,12 +401,17 @@ class _BenchSession(Session):
         delay = r["backoff_s"]
         problems = []
         for attempt in range(1, r["attempts"] + 1):
-            sent = time.monotonic()
+            sent = None
             try:
                 if self.hammer is None:
                     self._open("hammer")
+                sent = time.monotonic()
                 self.log(f"FIRE-SENT strike={strike} pulse_ms={pulse}", host_time=sent, echo=False)
                 s = self.hammer.fire(pulse)
+            except KeyboardInterrupt:  # Ctrl-C or SIGTERM while the strike is in flight: write it first
+                if sent is not None:
+                    self._write_interrupted(strike, sent, attempt, problems)
+                raise
             except HammerRangeError as exc:
                 raise DeviceError(f"hammer refused the pulse width: {exc}") from None
             except HammerCooldown as exc:
@@ -329,6 +452,18 @@ class _BenchSession(Session):
         self.log(f"FIRE-FAILED strike={strike} ", echo=False)
         raise DeviceError(f"hammer: strike {strike} failed after {r['attempts']} attempts "
                           f"({', '.join(problems)}); the run is saved, continue it with --resume")
+
+    def _write_interrupted(self, strike, sent, attempt, problems):
+        """The row of a strike whose :meth:`fire` was interrupted: acknowledged (OK FIRE read, the
+        pulse went out) or not (it may or may not have; ``bench analyze`` decides from the audio)."""
+        flight = getattr(self.hammer, "in_flight", None)
+        if flight is not None:
+            seq, on_us, host_on = flight
+            why = "interrupted after OK FIRE, before DONE: the pulse went out"
+        else:
+            seq, on_us, host_on = None, None, sent
+            why = "interrupted after FIRE was sent, before its reply: the pulse may not have gone out"
+        self._write_strike(strike, seq, host_on, None, on_us, None, "interrupted", attempt, problems + [why])
 
     def _write_strike(self, strike, seq, host_on, host_off, on_us, off_us, status, attempts, problems):
         row = {"seq": seq, "host_time_s": host_on, "audio_time_s": self.clock.audio_time(host_on),
@@ -387,8 +522,8 @@ class _BenchSession(Session):
         t_strike = time.monotonic() + max(rc["first_strike_delay_s"], lead)
         for strike in range(self.next_strike, n):
             _sleep_until(t_strike - lead)
-            # retries may hold the strike back by up to half a period: m_i needs this reading
-            reading = self.read_balance("pre-strike", strike, deadline=t_strike + period / 2)
+            # the reading gives up at the strike's time: a dead balance must not push strikes late
+            reading = self.read_balance("pre-strike", strike, deadline=t_strike)
             why = self._refill_due(strike, reading)
             if why:
                 self._refill(strike, why)
@@ -398,7 +533,8 @@ class _BenchSession(Session):
                 _sleep_until(t_strike)
             row = self.fire(strike)
             bar.update(1)
-            self.mic.check()  # a failed recording stops the run (MicrophoneError)
+            if self.mic is not None:
+                self.mic.check()  # a failed recording stops the run (MicrophoneError)
             t_strike = max(row["host_time_s"] + period, time.monotonic() + lead)
         if not any(r["purpose"] == "final" for r in read_rows(self.dir / "balance.csv")):
             _sleep_until(time.monotonic() + rc["final_read_delay_s"])

@@ -5,7 +5,8 @@ height scan in :mod:`hopperlab.acquisition.rig`) is a subclass of :class:`Sessio
 engine owns the run directory's life; the procedure owns its devices, its tables and its
 steps. What the engine guarantees, the same for both:
 
-- **The run directory.** A new run refuses a directory that already holds one; a resume
+- **The run directory.** A new run refuses a directory that already holds one (unless the
+  procedure finds it a failed start that recorded nothing, :meth:`Session.replace_empty_start`); a resume
   needs the run's metadata file, refuses a run of the other kind (virtual vs. hardware)
   and a run that is complete with nothing left of its plan.
 - **The metadata file** (``run.json`` / ``rig.json``): ``sessions`` counts the sessions;
@@ -27,6 +28,7 @@ hooks, called in this order: :meth:`~Session.read_meta` (resume) or
 """
 
 import logging
+import math
 import os
 import signal
 import threading
@@ -80,14 +82,38 @@ class Log:
 
 
 class DriverLog(logging.Handler):
-    """Copies the drivers' warnings (garbage lines, reconnects...) into ``log.txt``."""
+    """Copies the drivers' warnings (garbage lines, reconnects...) into ``log.txt``.
+
+    A warning seen before (a balance answering the same garbage to every request) is counted,
+    not written again: it is written the first time, again with its count at 10, 100, 1000...
+    repeats, and :meth:`close_counts` writes the final count of each repeated one.
+    """
+
+    MAX_COUNTED = 200
+    """Distinct warnings counted (beyond, new ones are written every time)."""
 
     def __init__(self, log):
         super().__init__(logging.WARNING)
         self._log = log
+        self._seen = {}
 
     def emit(self, record):
-        self._log(f"{record.name.rsplit('.', 1)[-1]}: {record.getMessage()}", echo=False)
+        msg = f"{record.name.rsplit('.', 1)[-1]}: {record.getMessage()}"
+        if msg not in self._seen and len(self._seen) >= self.MAX_COUNTED:
+            self._log(msg, echo=False)
+            return
+        n = self._seen[msg] = self._seen.get(msg, 0) + 1
+        if n == 1:
+            self._log(msg, echo=False)
+        elif math.log10(n).is_integer():
+            self._log(f"{msg} (seen {n} times so far; repeats are counted, not written)", echo=False)
+
+    def close_counts(self):
+        """Write how often each repeated warning was seen in all."""
+        for msg, n in self._seen.items():
+            if n > 1:
+                self._log(f"{msg} (seen {n} times in all)", echo=False)
+        self._seen.clear()
 
 
 class _StopOnSigterm:
@@ -170,8 +196,11 @@ class Session:
         self._tables = []
         if resume and not (d / self.meta_file).exists():
             raise InputError(f"{d}: nothing to resume (no {self.meta_file})")
+        self._replaced = None
         if not resume and any((d / name).exists() for name in self.holds):
-            raise InputError(f"{d}: already holds a {self.label}; use --resume to continue it or choose another --out")
+            self._replaced = self.replace_empty_start()
+            if self._replaced is None:
+                raise InputError(f"{d}: already holds a {self.label}; use --resume to continue it or choose another --out")
         if resume:
             self.meta = self.read_meta()
             old = self.meta.get("kind")
@@ -189,12 +218,14 @@ class Session:
             (d / sub).mkdir(exist_ok=True)
         self.plan_done, self.plan_total = self.plan()
         if was_complete and self.plan_done >= self.plan_total:
-            raise InputError(f"{d}: the run is complete ({self.plan_total} {self.unit[1]}); nothing to resume")
+            raise InputError(f"{d}: the run is complete ({self.plan_done} {self.unit[1]}); nothing to resume")
         self.meta["sessions"] = previous + 1
         self.meta["status"] = "running"
         self.write_meta()
         self.log = Log(d / "log.txt", echo, stamp_host_time=self.stamp_host_time)
         self.open_files()
+        if self._replaced:
+            self.log(self._replaced)
         self.log(f"session {self.session} {'resumed' if resume else 'started'}: {self.plan_done} of {self.plan_total} "
                  f"{self.unit[1]} done, kind={kind}")
 
@@ -210,6 +241,14 @@ class Session:
     def new_meta(self):
         """The metadata of a new run (a dict with ``kind``)."""
         raise NotImplementedError
+
+    def replace_empty_start(self):
+        """A new run where one is already: if the one there is a start that failed having recorded
+        nothing, remove its files and return a line for the log saying so; else None (refused).
+
+        The default refuses always; a procedure that can tell an empty start overrides it.
+        """
+        return None
 
     def check_resume(self, meta):
         """Refuse (ConfigError) a resume the run on disk cannot take; update ``meta`` for it."""
@@ -230,6 +269,10 @@ class Session:
 
     def close_devices(self, status):
         """Close the devices; ``status`` is how the session ends (``complete``...)."""
+
+    def summary(self):
+        """One line for the log (and its echo) when the session ends, whatever the end; None: none."""
+        return None
 
     # -- the engine ----------------------------------------------------------------------
     def table(self, name, columns):
@@ -278,7 +321,11 @@ class Session:
                         t.close()
                     self.meta["status"] = status
                     self.write_meta()
-                    self.log(f"session {self.session} ended: {status}")
+                    line = self.summary()
+                    if line:
+                        self.log(line)
                     drivers.removeHandler(driver_log)
+                    driver_log.close_counts()
+                    self.log(f"session {self.session} ended: {status}")
                     self.log.close()
         return status

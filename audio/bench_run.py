@@ -16,7 +16,17 @@ One row per strike:
   discharge); ``grains`` = m_i / grain mass;
 - a strike after which nothing flowed (the clog held) is kept with τ = 0 (a failed release,
   which the statistics leave out), so every strike is accounted for; ``note`` says why a
-  row is flagged (unstable or missing reading, strike without reply, no flow...).
+  row is flagged (unstable or missing reading, strike without reply, no flow...);
+- a run without a microphone (``[microphone] device = "none"``) is reduced from the balance
+  alone: ``start_s`` is the strike's host time from the first strike [s], τ is blank, a strike
+  whose increment is at most :data:`UNHEARD_FLOW_STEPS` resolution steps is a failed release
+  (τ = 0), a row whose end reading was unstable (grains still landing) is censored;
+- a strike is judged on the audio of its own session only: where that session's recording
+  stops (kill -9, Ctrl-C) less than the attach window (``attach_s``, the longest a flow may
+  take to start after its strike) after the strike, or before it, the release cannot be
+  told from a failed one: τ is left blank (out of ⟨τ⟩; ``n_unjudged``), the row is not
+  clogged, its mass (ended by the restart's reading) is kept, and the next session's
+  audio is never attached to it.
 
 The audio/serial clock alignment is checked against the strikes' audible transients: the
 offset (audio onset − serial strike time) is reported with its spread, and when at least
@@ -141,6 +151,67 @@ def _reading_note(row, what):
     return None
 
 
+def _strike_mass(k, by_strike, n_planned, notes, tolerance_g):
+    """m_k [g]: the end reading (before strike k+1, before any refill; the final one after the last
+    strike) minus the baseline (the last before strike k); returns (m_k, baseline row, end row),
+    flags in ``notes`` (a negative m_k within ``tolerance_g`` is balance noise)."""
+    base = _last_valid(by_strike.get(k, []))
+    nxt = by_strike.get(k + 1, [])
+    first_refill = next((j for j, x in enumerate(nxt) if x["purpose"] == "refill"), len(nxt))
+    end_row = _last_valid(nxt[:first_refill])  # the pan is emptied at a refill
+    if k + 1 >= n_planned:
+        end_row = _last_valid([x for x in by_strike.get(n_planned, []) if x["purpose"] == "final"]) or end_row
+    mass = _mass(end_row) - _mass(base)
+    for row, what in ((base, "baseline"), (end_row, "end")):
+        note = _reading_note(row, what)
+        if note:
+            notes.append(note)
+    if -tolerance_g <= mass < 0:
+        notes.append("negative increment (balance noise); grains set to 0")
+    return mass, base, end_row
+
+
+def _row(k, start_s, duration, mass, clogged, grain_mass, source, notes):
+    return {"index": k, "start_s": float(start_s), "duration_s": float(duration),
+            "mass_g": round(mass, 6) if math.isfinite(mass) else math.nan,
+            "grains": max(mass, 0.0) / grain_mass if grain_mass and math.isfinite(mass) else math.nan,
+            "clogged": bool(clogged), "source": source, "excluded": False, "note": "; ".join(notes)}
+
+
+def _balance_only(run_dir, meta, hammer, balance, resolution_g):
+    """The discharge table of a run without a microphone: masses only (module docstring)."""
+    grain_mass = meta.get("bench", {}).get("grain_mass_g")
+    by_strike = _balance_by_strike(balance)
+    n_planned = int(meta.get("strikes_planned", int(hammer[-1]["strike"]) + 1))
+    t0 = _float(hammer[0]["host_time_s"])
+    rows, readings = [], []
+    for r in hammer:
+        k = int(r["strike"])
+        notes = ["balance-only run: no audio, τ unknown"]
+        if r["status"] not in ("ok", "retried"):
+            notes.append(f"strike {r['status']}")
+        mass, base, end_row = _strike_mass(k, by_strike, n_planned, notes, UNHEARD_FLOW_STEPS * resolution_g)
+        duration = math.nan
+        if mass <= UNHEARD_FLOW_STEPS * resolution_g:  # nothing came out: the clog held
+            duration = 0.0
+            notes.append(f"no mass discharged (at most {UNHEARD_FLOW_STEPS} resolution steps): a failed release")
+        clogged = end_row is not None and end_row["stable"] == "true"  # grains still landing: censored
+        rows.append(_row(k, _float(r["host_time_s"]) - t0, duration, mass, clogged, grain_mass,
+                         f"{meta['kind']}:balance", notes))
+        readings.append((base, end_row))
+    _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
+    return {
+        "params": {"run": str(run_dir), "detect": None, "balance_only": True},
+        "balance_only": True, "n_strikes": len(rows), "n_planned": n_planned,
+        "n_flows": sum(math.isnan(r["duration_s"]) and math.isfinite(r["mass_g"]) for r in rows),
+        "n_censored": sum(not r["clogged"] and r["duration_s"] != 0 for r in rows),
+        "n_no_flow": sum(r["duration_s"] == 0 for r in rows), "n_unheard_flows": 0, "n_unjudged": 0,
+        "n_unattributed_events": 0, "sample_rate": None, "audio_duration_s": None,
+        "clock": {"offset_s": None, "spread_s": None, "n_transients": 0, "n_strikes": len(rows), "applied": False},
+        "audio_quality": None, "n_noise_segments": 0, "discharges": rows,
+    }
+
+
 def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     """Join strikes, audio and balance of a bench run into its discharge table.
 
@@ -162,7 +233,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     dict
         ``discharges`` (list of row dicts), ``clock`` (offset statistics), counts, ``params``.
     """
-    from hopperlab.acquisition.config import BALANCE_RESOLUTION_G
+    from hopperlab.acquisition.config import BALANCE_RESOLUTION_G, NO_MICROPHONE
     from hopperlab.audio import detect_avalanches
     from hopperlab.audio.reader import probe_all
     from hopperlab.fileio import atomic_write_json
@@ -178,26 +249,35 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     balance = read_bench_log(run_dir, "balance.csv")
     clock_rows = read_bench_log(run_dir, "clock.csv")
     segments = segment_paths(run_dir / "audio")
-    if not segments:
+    balance_only = (meta.get("config", {}).get("microphone") or {}).get("device") == NO_MICROPHONE
+    if not segments and not balance_only:
         raise InputError(f"{run_dir / 'audio'}: no WAV segments")
     if not hammer:
         raise InputError(f"{run_dir / 'hammer.csv'}: no strikes recorded")
     if not balance:
         raise InputError(f"{run_dir / 'balance.csv'}: no balance reading recorded; the masses cannot be measured")
+    hammer.sort(key=lambda r: int(r["strike"]))
+    strikes = [int(r["strike"]) for r in hammer]
+    if len(set(strikes)) != len(strikes):
+        raise InputError(f"{run_dir / 'hammer.csv'}: strike numbers repeat")
+    resolution_g = float(meta.get("config", {}).get("balance", {}).get("resolution_g") or BALANCE_RESOLUTION_G)
+    if balance_only:
+        summary = _balance_only(run_dir, meta, hammer, balance, resolution_g)
+        if write:
+            write_discharges(run_dir, summary["discharges"])
+            atomic_write_json(run_dir / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+        return summary
     if not clock_rows:
         raise InputError(f"{run_dir / 'clock.csv'}: no clock rows; the strikes cannot be placed on the audio")
     infos = probe_all(segments)
     sr = infos[0].sample_rate
     total_s = sum(i.frames for i in infos) / sr
-    hammer.sort(key=lambda r: int(r["strike"]))
-    strikes = [int(r["strike"]) for r in hammer]
-    if len(set(strikes)) != len(strikes):
-        raise InputError(f"{run_dir / 'hammer.csv'}: strike numbers repeat")
     times = strike_audio_times(hammer, clock_rows, sr)
 
     # Where each session's recording ends (a crash or a stop cuts the flow there).
     starts = sorted((int(s["session"]), s["first_frame"] / sr) for s in meta.get("audio_sessions", []))
     session_end = {s: (starts[i + 1][1] if i + 1 < len(starts) else total_s) for i, (s, _) in enumerate(starts)}
+    stops = np.array([session_end.get(int(r["session"] or 0), total_s) for r in hammer])
 
     # The audio is the master timebase: strike times move onto the audible rings when they are off.
     offsets = clock_offset(infos, times, sr)
@@ -216,56 +296,52 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
 
         default = inspect.signature(detect_avalanches).parameters["attach_s"].default
         detect_kwargs["attach_s"] = min(default, ATTACH_SPACING * spacing)
-    result = detect_avalanches([str(p) for p in segments], strikes=times, progress=progress, **detect_kwargs)
-    by_index = {e["strike_index"]: e for e in result.events if e.get("strike_index") is not None}
+    # A strike is judged on its own session's audio only: one placed after that recording stopped
+    # (killed before the last frames were written) is not given to the detector, whose audio
+    # there is the next session's.
+    heard = stops - times
+    audible = np.flatnonzero(heard > 0)
+    result = detect_avalanches([str(p) for p in segments], strikes=times[audible], progress=progress,
+                               **detect_kwargs)
+    by_index = {int(audible[e["strike_index"]]): e for e in result.events if e.get("strike_index") is not None}
     unattributed = sum(e.get("strike_index") is None for e in result.events)
+    judge_s = float(detect_kwargs["attach_s"])  # a flow may start this long after its strike
 
     grain_mass = meta.get("bench", {}).get("grain_mass_g")
-    resolution_g = float(meta.get("config", {}).get("balance", {}).get("resolution_g") or BALANCE_RESOLUTION_G)
     by_strike = _balance_by_strike(balance)
     n_planned = int(meta.get("strikes_planned", strikes[-1] + 1))
     rows, readings = [], []
+    n_unjudged = 0
     for i, (r, k, t) in enumerate(zip(hammer, strikes, times)):
         notes = []
         if r["status"] not in ("ok", "retried"):
             notes.append(f"strike {r['status']}")
         ev = by_index.get(i)
-        excluded = ev is None  # a strike beyond the end of the recording
         duration, clogged = (math.nan, False) if ev is None else (ev["duration_s"], ev["clogged"])
-        stop = session_end.get(int(r["session"] or 0), total_s)
-        if ev is not None and duration > 0 and ev["end_s"] > stop - _CUT_TOL_S:
+        stop = stops[i]
+        if heard[i] < judge_s:
+            # Its session's recording stopped (crash, Ctrl-C) before a flow could be heard: neither a
+            # failed release (τ = 0) nor a flow; τ is left blank, the mass (read on restart) kept.
+            n_unjudged += 1
+            duration, clogged = math.nan, False
+            session = r["session"] or 0
+            where = (f"{-heard[i]:.3f} s after the recording of session {session} stopped" if heard[i] <= 0
+                     else f"{heard[i]:.3f} s before the recording of session {session} stopped")
+            notes.append(f"strike {where}, within the {judge_s:.3g} s a flow needs to be heard: τ unknown "
+                         "(left out of ⟨τ⟩), mass kept")
+        elif ev is not None and duration > 0 and ev["end_s"] > stop - _CUT_TOL_S:
             duration, clogged = max(stop - t, 0.0), False  # the session's recording stopped mid-flow
-        if excluded:
-            notes.append("strike outside the recording")
-        elif duration == 0:  # the clog held: a failed release, kept in the table (τ = 0)
+        if duration == 0:  # the clog held: a failed release, kept in the table (τ = 0)
             notes.append("no flow after strike")
-        elif not clogged:
+        elif duration > 0 and not clogged:
             notes.append("flow still audible at the next strike or where the recording stopped")
-        # m_i: end reading (before strike k+1, before any refill) minus baseline (last before strike k).
-        here = by_strike.get(k, [])
-        base = _last_valid(here)
-        nxt = by_strike.get(k + 1, [])
-        first_refill = next((j for j, x in enumerate(nxt) if x["purpose"] == "refill"), len(nxt))
-        end_row = _last_valid(nxt[:first_refill])  # the pan is emptied at a refill
-        if k + 1 >= n_planned:
-            end_row = _last_valid([x for x in by_strike.get(n_planned, []) if x["purpose"] == "final"]) or end_row
-        mass = _mass(end_row) - _mass(base)
-        for row, what in ((base, "baseline"), (end_row, "end")):
-            note = _reading_note(row, what)
-            if note:
-                notes.append(note)
-        if -UNHEARD_FLOW_STEPS * resolution_g <= mass < 0:
-            notes.append("negative increment (balance noise); grains set to 0")
-        if duration == 0 and not excluded and mass > UNHEARD_FLOW_STEPS * resolution_g:
+        mass, base, end_row = _strike_mass(k, by_strike, n_planned, notes, UNHEARD_FLOW_STEPS * resolution_g)
+        if duration == 0 and mass > UNHEARD_FLOW_STEPS * resolution_g:
             duration = math.nan
             notes[notes.index("no flow after strike")] = (
                 f"the balance gained {mass:.3g} g but the audio heard no flow: a discharge shorter than the "
                 "audio resolves, τ left blank")
-        rows.append({"index": k, "start_s": float(t), "duration_s": float(duration),
-                     "mass_g": round(mass, 6) if math.isfinite(mass) else math.nan,
-                     "grains": max(mass, 0.0) / grain_mass if grain_mass and math.isfinite(mass) else math.nan,
-                     "clogged": bool(clogged), "source": f"{meta['kind']}:audio+balance",
-                     "excluded": bool(excluded), "note": "; ".join(notes)})
+        rows.append(_row(k, t, duration, mass, clogged, grain_mass, f"{meta['kind']}:audio+balance", notes))
         readings.append((base, end_row))
     _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
 
@@ -275,7 +351,8 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         "n_flows": sum(r["duration_s"] > 0 and not r["excluded"] for r in rows),
         "n_censored": sum((not r["clogged"]) and r["duration_s"] > 0 and not r["excluded"] for r in rows),
         "n_no_flow": sum(r["duration_s"] == 0 for r in rows),
-        "n_unheard_flows": sum(math.isnan(r["duration_s"]) and not r["excluded"] for r in rows),
+        "n_unheard_flows": sum(math.isnan(r["duration_s"]) and not r["excluded"] for r in rows) - n_unjudged,
+        "n_unjudged": n_unjudged,
         "n_unattributed_events": unattributed,
         "sample_rate": sr, "audio_duration_s": total_s, "clock": clock,
         "audio_quality": result.quality, "n_noise_segments": len(result.noise),
@@ -416,10 +493,18 @@ def format_report(summary):
     with_mass = [r for r in discharged if math.isfinite(r["mass_g"])]
     mass = exponential_mean([r["mass_g"] for r in with_mass], [r["clogged"] for r in with_mass])
     fmt = lambda e, unit: "n/a" if e.value is None else f"{e.value:.3f} {unit} [{e.ci_low:.3f}, {e.ci_high:.3f}]"  # noqa: E731
+    if summary.get("balance_only"):
+        return "\n".join([
+            "balance-only run ([microphone] device = \"none\"): balance times and masses only, no τ, no clock check",
+            f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; discharges weighed: "
+            f"{summary['n_flows']} ({summary['n_censored']} censored: grains still landing at the end reading), "
+            f"no mass discharged: {summary['n_no_flow']}",
+            f"<m> = {fmt(mass, 'g')} (censored exponential mean, 95% CI)"]) + "\n"
     lines = [
         f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; flows: {summary['n_flows']} "
         f"({summary['n_censored']} censored), no flow: {summary['n_no_flow']}, "
         f"too short to hear (mass only): {summary.get('n_unheard_flows', 0)}, "
+        f"cut by the end of a session's recording (mass only): {summary.get('n_unjudged', 0)}, "
         f"unattributed audio events: {summary['n_unattributed_events']}",
         f"<tau> = {fmt(tau, 's')}; <m> = {fmt(mass, 'g')} (censored exponential means, 95% CI)",
     ]
