@@ -60,9 +60,38 @@ def _echo(msg):
 
 
 def _acquire_main(args):
-    run_dir = acquire(args.config, args.out, simulate=args.simulate, resume=args.resume,
-                      progress=not args.quiet, echo=None if args.quiet else _echo)
+    live = None
+    quiet = args.quiet
+    if args.live or args.live_png:
+        from hopperlab.acquisition.live import start_live
+
+        out = run_dir_arg(args.out, args.resume, lambda: Path(f"run-{datetime.now().strftime('%Y%m%d-%H%M%S')}"))
+        args.out, live = out, start_live(out, table=args.live, png=args.live_png)
+        quiet = quiet or live.view_kwargs["table"]  # the table shows the strikes and the log's faults
+    try:
+        run_dir = acquire(args.config, args.out, simulate=args.simulate, resume=args.resume,
+                          progress=not quiet, echo=None if quiet else _echo)
+    finally:
+        if live is not None:
+            live.stop()
     print(run_dir)
+    return 0
+
+
+def _watch_main(args):
+    from hopperlab.acquisition.live import check_png, format_table, watch
+    from hopperlab.output import json_text
+
+    check_png(args.run, args.png)
+    if not args.interval > 0:
+        from hopperlab.errors import InputError
+
+        raise InputError(f"--interval must be > 0 s, got {args.interval:g}")
+    run = watch(args.run, png=args.png, once=args.once, interval_s=args.interval)
+    if args.format == "json":
+        sys.stdout.write(json_text(run.summary()))
+    elif args.once:
+        sys.stdout.write("\n".join(format_table(run, rows=None)) + "\n")
     return 0
 
 
@@ -101,7 +130,7 @@ def add_run_options(p, *, config_metavar, out_default, simulate_help):
 
 
 def register(sub):
-    """Add ``hopperlab bench init|check|acquire|analyze`` and the old names of these four."""
+    """Add ``hopperlab bench init|check|acquire|watch|analyze`` and the old names of four of them."""
     from hopperlab.acquisition import setupcli
     from hopperlab.cli import add_alias, add_group
 
@@ -114,7 +143,25 @@ def register(sub):
     add_run_options(p, config_metavar="BENCH.toml", out_default="run-YYYYmmdd-HHMMSS",
                     simulate_help="run on the virtual bench (virtual devices on pseudo-terminals + hopper model)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no log echo")
+    p.add_argument("--live", action="store_true",
+                   help="live table on stderr (strike, τ, m, balance check, faults, next refill, warnings); "
+                        "one line per strike when stderr is not a terminal")
+    p.add_argument("--live-png", metavar="FILE",
+                   help="live figure of m and τ per strike, replaced atomically at every strike")
     p.set_defaults(func=_acquire_main)
+
+    p = bench.add_parser(
+        "watch", help="follow a bench run from a second terminal: the live table and figure",
+        description="Read a run directory as hopperlab bench acquire writes it (never the devices) and show "
+                    "per strike τ (audio), m (balance), the balance check, faults, the next refill and warnings "
+                    "(microphone hears nothing, balance drifting); until the session ends.")
+    p.add_argument("run", metavar="RUN", help="the run directory")
+    p.add_argument("--png", metavar="FILE", help="live figure of m and τ per strike, replaced atomically at every strike")
+    p.add_argument("--once", action="store_true", help="read the run once, print the table on stdout and exit")
+    p.add_argument("--format", choices=("text", "json"), default="text",
+                   help="json: the state per strike on stdout at the end")
+    p.add_argument("--interval", type=float, default=1.0, metavar="S", help="seconds between polls (default 1)")
+    p.set_defaults(func=_watch_main)
 
     p = analyze = bench.add_parser(
         "analyze", help="raw bench data -> discharges.csv (+ summary)",

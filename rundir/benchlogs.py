@@ -35,7 +35,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import AppendCSV, read_text
 
 __all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS", "MAX_READING_G",
-           "read_rows", "read_bench_log", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
+           "read_rows", "read_bench_log", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
 
 HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
                   "strike", "host_off_s", "session", "attempts", "note"]
@@ -98,8 +98,8 @@ _NUMBERS = {
 }
 
 
-def _check_numbers(path, name, rows):
-    for line, row in enumerate(rows, start=2):
+def _check_numbers(path, name, rows, first_line=2):
+    for line, row in enumerate(rows, start=first_line):
         for col, (required, integer, bounds) in _NUMBERS.get(name, {}).items():
             text = (row.get(col) or "").strip()
             if not text:
@@ -136,6 +136,64 @@ def read_bench_log(run_dir, name):
     rows = read_rows(path, BENCH_LOGS[name])
     _check_numbers(path, name, rows)
     return rows
+
+
+class BenchLogTail:
+    """Follows one of the bench's logs as it grows (the live view, :mod:`hopperlab.acquisition.live`).
+
+    Each :meth:`read` returns the rows completed since the previous call, checked as
+    :func:`read_bench_log` checks them, at a cost proportional to what was appended (a log of
+    hours is not re-read every poll). A line still being written is left for the next call.
+
+    Parameters
+    ----------
+    run_dir : path-like
+    name : str
+        A key of :data:`BENCH_LOGS`.
+    """
+
+    def __init__(self, run_dir, name):
+        self.path = Path(run_dir) / name
+        self.name = name
+        self._offset = 0
+        self._header = None
+        self._line = 1  # lines consumed, the header included
+
+    def read(self):
+        """The rows appended since the last call (dicts of strings; [] while the file is missing).
+
+        Raises
+        ------
+        InputError
+            Undecodable text, a header without the log's columns, or a number that is not one.
+        """
+        if not self.path.exists():
+            return []
+        if self.path.stat().st_size < self._offset:  # replaced by a shorter file: start again
+            self._offset, self._header, self._line = 0, None, 1
+        with open(self.path, "rb") as fh:
+            fh.seek(self._offset)
+            data = fh.read()
+        end = data.rfind(b"\n") + 1
+        if end == 0:
+            return []
+        try:
+            lines = data[:end].decode("utf-8").splitlines()
+        except UnicodeDecodeError:
+            raise InputError(f"{self.path}: not a text CSV file") from None
+        self._offset += end
+        if self._header is None:
+            if not lines[0].strip():
+                return []
+            self._header = next(csv.reader(lines[:1]))
+            missing = [c for c in BENCH_LOGS[self.name] if c not in self._header]
+            if missing:
+                raise InputError(f"{self.path}: line 1: missing column(s) {', '.join(missing)}")
+            lines = lines[1:]
+        rows = list(csv.DictReader(lines, fieldnames=self._header))
+        _check_numbers(self.path, self.name, rows, first_line=self._line + 1)
+        self._line += len(lines)
+        return rows
 
 
 def open_bench_log(run_dir, name):
