@@ -503,14 +503,14 @@ def write_png(run, path):
     ax_t.plot(k[~cens], tau[~cens], "o", color="C0", label="clogged")
     ax_t.plot(k[cens], tau[cens], "o", mfc="none", color="C0", label="still flowing / censored")
     ax_t.set_ylabel("τ [s] (audio)")
-    ax_t.legend(loc="upper left", fontsize=8)
+    ax_t.legend(loc="best", fontsize=8)
     ax_m.plot(k, m, "s", color="C1", label="m (balance)")
     q = run.flow_rate_g_per_s(run.strikes)
     if q is not None:
         ax_m.plot(k, q * tau, "_", color="0.3", ms=10, label=f"Q̂·τ (Q̂ = {q:.2f} g/s)")
     ax_m.set_ylabel("m [g]")
     ax_m.set_xlabel("strike")
-    ax_m.legend(loc="upper left", fontsize=8)
+    ax_m.legend(loc="best", fontsize=8)
     warn = "; ".join(run.warnings.values())
     fig.suptitle(f"{run.dir.name}: strike {len(run.strikes)}/{run.planned or '?'} ({run.status})"
                  + (f"\nWARNING {warn}" if warn else ""), fontsize=9, color="C3" if warn else "black")
@@ -575,20 +575,20 @@ class LiveThread(threading.Thread):
         self.interval_s = interval_s
         self.since = time.time() if since is None else since
         self.view = None
-        self._stop = threading.Event()
+        self._halt = threading.Event()
 
-    def _started(self):
+    def _run_began(self):
         p = self.run_dir / "run.json"
         return p.exists() and p.stat().st_mtime >= self.since - 1.0
 
     def run(self):
         try:
-            while not self._stop.is_set():
-                if self.view is None and self._started():
+            while not self._halt.is_set():
+                if self.view is None and self._run_began():
                     self.view = LiveView(LiveRun(self.run_dir), **self.view_kwargs)
                 if self.view is not None:
                     self.view.update()
-                self._stop.wait(self.interval_s)
+                self._halt.wait(self.interval_s)
             if self.view is not None:
                 self.view.update()  # the end of the run
         except Exception as exc:  # the view must never stop the acquisition
@@ -596,7 +596,7 @@ class LiveThread(threading.Thread):
 
     def stop(self):
         """Last poll, then end (returns when the thread has)."""
-        self._stop.set()
+        self._halt.set()
         self.join()
 
 

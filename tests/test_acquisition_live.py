@@ -1,0 +1,225 @@
+"""The live view (issue 15, docs/decisions/0020): it reads the run directory as it grows, never the devices.
+
+- One virtual bench run with ``--live --live-png`` (real drivers on ptys, a real process): one line per
+  strike, no false alarm; ``bench watch RUN --once`` gives the masses of ``bench analyze`` and the
+  model's truth within the balance resolution, τ within :data:`TAU_TOL_S` of the truth.
+- Run directories grown by hand, poll by poll (the audio segment's WAV header left unfinalised as a
+  recorder leaves it): a microphone that goes dead is reported within the strike it goes dead at, a
+  balance that drifts at the first strike it drifts over.
+"""
+
+import json
+import math
+import os
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hopperlab.acquisition.live import TAU_TOL_S, LiveRun, LiveView, write_png
+from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
+from hopperlab.audio.synth import Scene
+from hopperlab.rundir.benchlogs import open_bench_log, read_rows
+from hopperlab.rundir.discharges import read_discharges
+from hopperlab.rundir.meta import new_run_meta, write_run_json
+
+SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "bench.toml"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory):
+    """The sample config on the virtual bench with the live view attached (stderr is a pipe: plain lines)."""
+    from conftest import run_cli
+
+    base = tmp_path_factory.mktemp("live")
+    run, png = base / "run", base / "live.png"
+    proc = run_cli("bench", "acquire", "--config", SAMPLE, "--simulate", "--out", run, "--live", "--live-png", png,
+                   "-q")
+    assert proc.returncode == 0, proc.stderr
+    return run, png, proc.stderr
+
+
+def _watch_json(hopperlab, run):
+    rc, out, err = hopperlab("bench", "watch", run, "--once", "--format", "json")
+    assert rc == 0, err
+    return json.loads(out)
+
+
+def test_acquire_live_prints_one_line_per_strike_and_no_false_alarm(live_run):
+    run, png, err = live_run
+    lines = [line for line in err.splitlines() if line.startswith("live: ")]
+    strikes = [int(line.split()[2]) for line in lines if line.startswith("live: strike ")]
+    assert strikes == list(range(30)), err  # every strike once, in order, the last ones at the end of the run
+    assert not [line for line in lines if "WARNING" in line], err  # a healthy run raises no warning
+    assert png.read_bytes()[:8] == PNG_MAGIC
+
+
+def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
+    run, _, err = live_run
+    state = _watch_json(hopperlab, run)
+    assert state["status"] == "complete" and state["strikes_done"] == 30 and state["warnings"] == {}
+    assert state["faults"]["hammer"] == 0 and state["faults"]["balance"] == 0
+    rc, _, _ = hopperlab("bench", "analyze", run)
+    assert rc == 0
+    d = read_discharges(run)
+    truth = read_rows(run / "virtual_truth.csv")
+    resolution = 0.01
+    resolvable_s = RING_HEAD_S + SHORT_MIN_WINDOWS * WINDOW_HOP_S  # shorter flows may go unheard (bench analyze)
+    for s, row, t in zip(state["strikes"], d.itertuples(), truth):
+        assert s["strike"] == row.index == int(t["strike"])
+        assert s["tau_final"]
+        # the same increment rule as bench analyze: the same masses
+        assert abs(s["mass_g"] - row.mass_g) <= resolution / 2, (s, row)
+        tau = float(t["duration_s"])
+        if s["tau_s"] == 0 and tau > 0:
+            assert tau < resolvable_s, (s, t)
+        else:
+            assert abs(s["tau_s"] - tau) <= TAU_TOL_S, (s, t)
+            if math.isfinite(row.duration_s) and row.duration_s > 0:
+                assert abs(s["tau_s"] - row.duration_s) <= 0.01, (s, row)  # a window judges like the whole
+        assert abs(s["mass_g"] - float(t["mass_g"])) <= resolution + 0.02, (s, t)  # landing vs reading times
+        assert s["heard"] != "nothing"
+    # what the live lines said while the run grew is what a reading of the finished run says
+    said = {int(line.split()[2]): line for line in err.splitlines() if line.startswith("live: strike ")}
+    for s in state["strikes"]:
+        assert f"m {s['mass_g']:.2f} g" in said[s["strike"]] and f"τ {s['tau_s']:.3f}" in said[s["strike"]]
+    assert state["flow_rate_g_per_s"] == pytest.approx(3.21, rel=0.05)  # the model's Beverloo rate
+    assert max(state["poll_s"]) < 10  # sanity only; the costs are measured in the decision note
+
+
+def test_watch_once_text_and_bad_input(live_run, hopperlab, tmp_path):
+    run, _, _ = live_run
+    rc, out, _ = hopperlab("bench", "watch", run, "--once")
+    assert rc == 0
+    lines = out.splitlines()
+    assert lines[0].startswith("run: complete, strike 30/30") and lines[1].split()[0] == "strike"
+    assert len(lines) == 2 + 30 + 2 and lines[-1] == "warnings: none"
+    rc, _, err = hopperlab("bench", "watch", tmp_path, "--once")
+    assert rc == 2 and err.startswith("hopperlab: error:") and "no run.json" in err
+    rc, _, err = hopperlab("bench", "watch", run, "--once", "--png", run / "live.png")
+    assert rc == 2 and "inside the run directory" in err and not (run / "live.png").exists()
+
+
+def test_png_is_valid_and_replaced_atomically(live_run, tmp_path):
+    run, _, _ = live_run
+    state = LiveRun(run)
+    state.poll()
+    png = tmp_path / "fig.png"
+    write_png(state, png)
+    first = png.stat().st_ino
+    write_png(state, png)
+    assert png.stat().st_ino != first  # a new file renamed over the old: a viewer never reads half a PNG
+    assert os.listdir(tmp_path) == ["fig.png"]  # no temp file left
+    import matplotlib.image
+
+    img = matplotlib.image.imread(str(png))
+    assert img.shape[0] > 100 and img.shape[1] > 100
+
+
+# -- run directories grown by hand ---------------------------------------------------------------
+SR = 16000
+PERIOD = 2.0
+Q = 10.0  # g/s
+TAUS = [0.6, 0.3, 0.9, 0.0, 0.5, 0.7, 0.4, 0.8, 0.6, 0.5]  # the flow after each strike [s]; 0: the clog held
+
+
+class GrowingRun:
+    """A bench run directory written step by step as the runner would (append-only logs, one growing WAV
+    segment whose header says 0 data bytes, as a recorder killed or still writing leaves it)."""
+
+    def __init__(self, root, *, dead_from=None, drift_from=None, drift_g=0.0):
+        self.dir = root / "run"
+        (self.dir / "audio").mkdir(parents=True)
+        strikes = [1.0 + PERIOD * k for k in range(len(TAUS))]
+        flows = [(t, t + tau) for t, tau in zip(strikes, TAUS) if tau > 0]
+        self.strikes = strikes
+        self.audio = Scene(flows, strikes, SR, seed=5, duration_s=strikes[-1] + PERIOD).render(
+            0, int((strikes[-1] + PERIOD) * SR))
+        if dead_from is not None:  # the microphone is unplugged just before strike dead_from
+            self.audio[int((strikes[dead_from] - 0.5) * SR):] = 0.0
+        pan = np.concatenate([[0.0], np.cumsum([Q * tau for tau in TAUS])])
+        self.readings = [round(m + (drift_g * (k - drift_from + 1) if drift_from is not None and k >= drift_from
+                                    else 0.0), 2) for k, m in enumerate(pan)]  # before strike k
+        meta = new_run_meta("virtual-bench", {"outlet_d": 3.2, "obstacle": "none"},
+                            {"diameter_mm": 2.5, "density_kg_m3": 2500, "material": "glass"},
+                            config={"balance": {"resolution_g": 0.01}, "microphone": {"samplerate": SR},
+                                    "run": {"strike_period_s": PERIOD}, "refill": {"every_strikes": 0}},
+                            strikes_planned=len(TAUS), status="running", sessions=1,
+                            audio_sessions=[{"session": 0, "first_frame": 0}])
+        write_run_json(self.dir, meta)
+        self.hammer = open_bench_log(self.dir, "hammer.csv")
+        self.balance = open_bench_log(self.dir, "balance.csv")
+
+    def record_until(self, t):
+        """The audio up to ``t`` [s], in a WAV whose header was never finalised (data size 0)."""
+        import io
+
+        import soundfile as sf
+
+        buf = io.BytesIO()
+        sf.write(buf, self.audio[: int(t * SR)], SR, subtype="PCM_16", format="WAV")
+        data = bytearray(buf.getvalue())
+        pos = data.index(b"data")
+        data[pos + 4: pos + 8] = struct.pack("<I", 0)
+        data[4:8] = struct.pack("<I", 36)
+        (self.dir / "audio" / "audio_0000.wav").write_bytes(bytes(data))
+
+    def strike(self, k):
+        """The pre-strike read of strike k, then its FIRE."""
+        t = self.strikes[k]
+        self.balance.write({"strike": k, "purpose": "pre-strike", "mass_g": self.readings[k], "stable": True,
+                            "status": "ok", "session": 0, "host_time_s": 100 + t - 0.3, "audio_time_s": t - 0.3})
+        self.hammer.write({"strike": k, "seq": k + 1, "host_time_s": 100 + t, "audio_time_s": t, "pulse_ms": 40,
+                           "status": "ok", "session": 0})
+
+    def close(self):
+        self.hammer.close()
+        self.balance.close()
+
+
+def _grow(run, view, k):
+    """Strike k, then audio up to 1.2 s after it (its attach window recorded), polled."""
+    run.strike(k)
+    run.record_until(run.strikes[k] + 1.2)
+    view.update()
+    return dict(view.run.warnings)
+
+
+def test_a_dead_microphone_is_reported_within_its_strike(tmp_path):
+    import io
+
+    run = GrowingRun(tmp_path, dead_from=5)
+    out = io.StringIO()
+    view = LiveView(LiveRun(run.dir), stream=out, table=False)
+    for k in range(5):
+        assert "microphone" not in _grow(run, view, k), (k, out.getvalue())
+    warnings = _grow(run, view, 5)  # 1.2 s after the first strike the microphone did not hear
+    assert "microphone hears nothing" in warnings["microphone"] and "strike 5" in warnings["microphone"]
+    assert "live: WARNING microphone hears nothing" in out.getvalue()
+    assert "audio silent" in warnings["audio"]
+    judged = {s.strike: s for s in view.run.strikes}
+    assert judged[3].heard == "ring" and judged[3].tau_s == 0.0  # a clog that held is heard (its ring)
+    for k in range(5):
+        if TAUS[k] > 0:
+            assert abs(judged[k].tau_s - TAUS[k]) <= TAU_TOL_S, k
+    run.close()
+
+
+@pytest.mark.parametrize("drift_g", [2.5, -2.5])
+def test_a_drifting_balance_is_reported_at_the_first_strike_it_drifts_over(tmp_path, drift_g):
+    import io
+
+    run = GrowingRun(tmp_path, drift_from=6, drift_g=drift_g)  # the reading before strike 6 is off by drift_g
+    view = LiveView(LiveRun(run.dir), stream=io.StringIO(), table=False)
+    for k in range(6):
+        assert "balance" not in _grow(run, view, k), (k, view.run.warnings)
+    # strike 5's increment ends with the first drifted reading, taken before strike 6
+    warnings = _grow(run, view, 6)
+    assert "balance drifting" in warnings["balance"] and "strike 5" in warnings["balance"], warnings
+    assert "microphone" not in warnings
+    s5 = next(s for s in view.run.strikes if s.strike == 5)
+    assert s5.residual_g == pytest.approx(drift_g, abs=Q * TAU_TOL_S + 0.02)
+    assert view.run.flow_rate_g_per_s(view.run.strikes[:5]) == pytest.approx(Q, rel=0.05)
+    run.close()
