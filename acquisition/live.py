@@ -465,7 +465,7 @@ def format_table(run, rows=12):
     faults, warnings."""
     nr = run.next_refill()
     q = run.flow_rate_g_per_s(run.strikes)
-    head = (f"{run.dir.name}: {run.status or '?'}, strike {len(run.strikes)}/{run.planned or '?'}, "
+    head = (f"{run.dir.name}: {run.status or '?'}, strikes {len(run.strikes)}/{run.planned or '?'}, "
             f"audio {run.audio_s:.1f} s at {_fmt(run.level_dbfs, '.0f', '?')} dBFS, "
             f"Q {_fmt(q, '.2f', '?')} g/s, next refill: "
             + ("none" if nr is None else f"before strike {nr[0]} ({nr[1]})"))

@@ -11,17 +11,17 @@ time and fsynced), so a crash at any moment leaves every completed row readable.
 file                      written by                   read by                                     owner
 ========================  ===========================  ==========================================  =============
 **every run**
-``run.json``              acquisition.runner, sim.run  audio.bench_run, analysis, sim.sweep         ``meta``
+``run.json``              acquisition.runner, sim.run  audio.bench_run, analysis, sim.sweep, live   ``meta``
 ``discharges.csv``        audio.bench_run, sim.run,    analysis (stats, compare, merge, report),   ``discharges``
                           analysis.merge               sim.sweep
 **bench** (and virtual bench)
-``hammer.csv``            acquisition.runner           audio.bench_run                             ``benchlogs``
-``balance.csv``           acquisition.runner           audio.bench_run                             ``benchlogs``
-``clock.csv``             acquisition.runner           audio.bench_run                             ``benchlogs``
-``audio/audio_NNNN.wav``  acquisition.microphone       audio.bench_run                             ``benchlogs``
+``hammer.csv``            acquisition.runner           audio.bench_run, acquisition.live           ``benchlogs``
+``balance.csv``           acquisition.runner           audio.bench_run, acquisition.live           ``benchlogs``
+``clock.csv``             acquisition.runner           audio.bench_run, acquisition.live           ``benchlogs``
+``audio/audio_NNNN.wav``  acquisition.microphone       audio.bench_run, acquisition.live           ``benchlogs``
 ``virtual_truth.csv``     acquisition.virtual_bench    tests                                       ``benchlogs``
 ``analysis.json``         audio.bench_run              the operator (summary of the reduction)     —
-``log.txt``               acquisition.runner           the operator; the runner on ``--resume``    —
+``log.txt``               acquisition.runner           the operator; the runner; acquisition.live  —
 **imaging rig**
 ``rig.json``              acquisition.rig              analysis.arches                             ``meta``
 ``calibration.json``      acquisition.rig              imaging.rig_run                             imaging.calibration

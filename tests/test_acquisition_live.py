@@ -94,7 +94,7 @@ def test_watch_once_text_and_bad_input(live_run, hopperlab, tmp_path):
     rc, out, _ = hopperlab("bench", "watch", run, "--once")
     assert rc == 0
     lines = out.splitlines()
-    assert lines[0].startswith("run: complete, strike 30/30") and lines[1].split()[0] == "strike"
+    assert lines[0].startswith("run: complete, strikes 30/30") and lines[1].split()[0] == "strike"
     assert len(lines) == 2 + 30 + 2 and lines[-1] == "warnings: none"
     rc, _, err = hopperlab("bench", "watch", tmp_path, "--once")
     assert rc == 2 and err.startswith("hopperlab: error:") and "no run.json" in err

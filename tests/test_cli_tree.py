@@ -16,7 +16,7 @@ from helpers import build_run
 ALIASES = {"init-bench": ("bench", "init"), "check": ("bench", "check"), "acquire": ("bench", "acquire"),
            "analyze": ("bench", "analyze"), "acquire-images": ("rig", "acquire"), "rig-hclog": ("rig", "hclog")}
 #: every group and its commands, in --help order.
-GROUPS = {"bench": ["init", "check", "acquire", "analyze"], "rig": ["acquire", "hclog"],
+GROUPS = {"bench": ["init", "check", "acquire", "watch", "analyze"], "rig": ["acquire", "hclog"],
           "sim": ["run", "sweep", "analyze"], "audio": ["durations"], "imaging": ["hclog"], "friction": ["mu"]}
 TOP = ["demo", "bench", "rig", "summarize", "compare", "sim", "audio", "imaging", "friction"]
 
