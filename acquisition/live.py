@@ -274,14 +274,20 @@ class LiveRun:
             return
         ended = self.status != "running"
         attach = self.attach_s()
+        # a strike is judged on its own session's audio only (issue 15, point 1): cut where the next session starts
+        starts = sorted((int(a["session"]), a["first_frame"] / self.sample_rate)
+                        for a in self.meta.get("audio_sessions", []))
+        session_end = {a: b[1] for a, b in zip((x[0] for x in starts), starts[1:])}
         for i, s in enumerate(self.strikes):
             if s.tau_final or not math.isfinite(s.time_s):
                 continue
             nxt = self.strikes[i + 1].time_s if i + 1 < len(self.strikes) else None
+            if s.session in session_end and (nxt is None or nxt > session_end[s.session]):
+                nxt = session_end[s.session]
             end = self.audio_s if nxt is None else min(nxt, self.audio_s)
-            if end < s.time_s + max(attach, _RING_WINDOW_S) + 0.05 and not ended:
-                continue  # the strike's attach window is not recorded yet
             final = (nxt is not None and self.audio_s >= nxt) or ended
+            if end < s.time_s + max(attach, _RING_WINDOW_S) + 0.05 and not final:
+                continue  # the strike's attach window is not recorded yet
             if not final and s.flowing is False and s.tau_s is not None:
                 continue  # judged, and its flow had ended: only the next strike changes it
             if not final and end - s._detected_at_s < REDETECT_S:
