@@ -91,7 +91,8 @@ class StrikeView:
     tau_s: float = None  # None: not judged yet
     flowing: bool = False  # the flow was still audible at the end of the window (censored when final)
     tau_final: bool = False
-    heard: str = None  # "ring", "flow", "ring+flow", "masked" (a flow hid the ring), "nothing"; None: not judged
+    heard: str = None  # "ring", "flow", "ring+flow", "masked" (a flow hid the ring), "cut" (the recording
+    # stopped before the ring could be heard), "nothing"; None: not judged yet
     mass_g: float = None
     stable: bool = None
     reading: str = None  # why the increment is doubtful (a reading failed, unstable...)
@@ -338,7 +339,8 @@ class LiveRun:
         masked = not ring and any(e["duration_s"] > 0 and e["end_s"] + w0 / sr > s.time_s - _RING_WINDOW_S - 0.1
                                   and e.get("strike_index") != len(strikes) - 1 for e in result.events)
         s.tau_s, s.flowing = tau, flowing and tau > 0
-        s.heard = "+".join(w for w, yes in (("ring", ring), ("masked", masked), ("flow", tau > 0)) if yes) or "nothing"
+        s.heard = "+".join(w for w, yes in (("ring", ring), ("masked", masked), ("flow", tau > 0)) if yes) or (
+            "cut" if end < s.time_s + _RING_WINDOW_S else "nothing")  # "cut": the session's recording stopped
 
     # -- balance ---------------------------------------------------------------------------
     @staticmethod
