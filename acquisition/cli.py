@@ -63,7 +63,7 @@ def _acquire_main(args):
     live = None
     quiet = args.quiet
     if args.live or args.live_png:
-        from hopperlab.acquisition.live import start_live
+        from hopperlab.audio.live import start_live
 
         out = run_dir_arg(args.out, args.resume, lambda: Path(f"run-{datetime.now().strftime('%Y%m%d-%H%M%S')}"))
         args.out, live = out, start_live(out, table=args.live, png=args.live_png)
@@ -79,7 +79,7 @@ def _acquire_main(args):
 
 
 def _watch_main(args):
-    from hopperlab.acquisition.live import check_png, format_table, watch
+    from hopperlab.audio.live import check_png, format_table, watch
     from hopperlab.output import json_text
 
     check_png(args.run, args.png)

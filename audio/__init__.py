@@ -5,7 +5,8 @@
 - :mod:`hopperlab.audio.synth`: synthetic recordings with known avalanche intervals;
   :mod:`hopperlab.audio.labnoise`: the lab's other sounds (speech, fan, steps, a second hopper).
 - :mod:`hopperlab.audio.bench_run`: a bench run's raw logs and audio -> its ``discharges.csv``
-  (``hopperlab bench analyze``).
+  (``hopperlab bench analyze``); :mod:`hopperlab.audio.live`: the same, live, on a run still being
+  written (``hopperlab bench watch``, ``bench acquire --live``).
 - ``hopperlab audio durations``: the command line (:mod:`hopperlab.audio.cli`).
 
 Importing this package loads numpy only; soundfile, tqdm and matplotlib are imported

@@ -1,4 +1,4 @@
-"""What the live view (:mod:`hopperlab.acquisition.live`) costs while a bench run grows.
+"""What the live view (:mod:`hopperlab.audio.live`) costs while a bench run grows.
 
 Two runs, both measured in this process:
 
@@ -31,7 +31,7 @@ def _wav_header(sr):
 
 
 def grow_and_poll(root, strikes, period, sr=44100, seed=1):
-    from hopperlab.acquisition.live import LiveRun, LiveView
+    from hopperlab.audio.live import LiveRun, LiveView
     from hopperlab.audio.synth import Scene
     from hopperlab.rundir.benchlogs import open_bench_log
     from hopperlab.rundir.meta import new_run_meta, write_run_json
@@ -44,8 +44,9 @@ def grow_and_poll(root, strikes, period, sr=44100, seed=1):
     scene = Scene([(t, t + tau) for t, tau in zip(times, taus)], times, sr, seed=seed,
                   duration_s=times[-1] + period)
     pan = np.concatenate([[0.0], np.cumsum(20.0 * taus)])
-    write_run_json(run, new_run_meta("bench", {"outlet_d": 3.2, "obstacle": "none"},
-                                     {"diameter_mm": 2.5, "density_kg_m3": 2500, "material": "glass"},
+    from hopperlab.analysis.geometry import Grain
+
+    write_run_json(run, new_run_meta("bench", {"outlet_d": 3.2, "obstacle": "none"}, Grain().as_dict(),
                                      config={"balance": {"resolution_g": 0.01}, "microphone": {"samplerate": sr},
                                              "run": {"strike_period_s": period}},
                                      strikes_planned=strikes, status="running", sessions=1))

@@ -11,17 +11,18 @@ time and fsynced), so a crash at any moment leaves every completed row readable.
 file                      written by                   read by                                     owner
 ========================  ===========================  ==========================================  =============
 **every run**
-``run.json``              acquisition.runner, sim.run  audio.bench_run, analysis, sim.sweep, live   ``meta``
+``run.json``              acquisition.runner, sim.run  audio.bench_run, audio.live, analysis,      ``meta``
+                                                       sim.sweep
 ``discharges.csv``        audio.bench_run, sim.run,    analysis (stats, compare, merge, report),   ``discharges``
                           analysis.merge               sim.sweep
 **bench** (and virtual bench)
-``hammer.csv``            acquisition.runner           audio.bench_run, acquisition.live           ``benchlogs``
-``balance.csv``           acquisition.runner           audio.bench_run, acquisition.live           ``benchlogs``
-``clock.csv``             acquisition.runner           audio.bench_run, acquisition.live           ``benchlogs``
-``audio/audio_NNNN.wav``  acquisition.microphone       audio.bench_run, acquisition.live           ``benchlogs``
+``hammer.csv``            acquisition.runner           audio.bench_run, audio.live                 ``benchlogs``
+``balance.csv``           acquisition.runner           audio.bench_run, audio.live                 ``benchlogs``
+``clock.csv``             acquisition.runner           audio.bench_run, audio.live                 ``benchlogs``
+``audio/audio_NNNN.wav``  acquisition.microphone       audio.bench_run, audio.live                 ``benchlogs``
 ``virtual_truth.csv``     acquisition.virtual_bench    tests                                       ``benchlogs``
 ``analysis.json``         audio.bench_run              the operator (summary of the reduction)     —
-``log.txt``               acquisition.runner           the operator; the runner; acquisition.live  —
+``log.txt``               acquisition.runner           the operator; the runner; audio.live        —
 **imaging rig**
 ``rig.json``              acquisition.rig              analysis.arches                             ``meta``
 ``calibration.json``      acquisition.rig              imaging.rig_run                             imaging.calibration

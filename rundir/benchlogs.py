@@ -139,7 +139,7 @@ def read_bench_log(run_dir, name):
 
 
 class BenchLogTail:
-    """Follows one of the bench's logs as it grows (the live view, :mod:`hopperlab.acquisition.live`).
+    """Follows one of the bench's logs as it grows (the live view, :mod:`hopperlab.audio.live`).
 
     Each :meth:`read` returns the rows completed since the previous call, checked as
     :func:`read_bench_log` checks them, at a cost proportional to what was appended (a log of

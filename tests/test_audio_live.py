@@ -1,4 +1,4 @@
-"""The live view (issue 15, docs/decisions/0020): it reads the run directory as it grows, never the devices.
+"""The live view of a bench run, hopperlab.audio.live (issue 15, docs/decisions/0020): it reads the run directory as it grows, never the devices.
 
 - One virtual bench run with ``--live --live-png`` (real drivers on ptys, a real process): one line per
   strike, no false alarm; ``bench watch RUN --once`` gives the masses of ``bench analyze`` and the
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hopperlab.acquisition.live import TAU_TOL_S, LiveRun, LiveView, write_png
+from hopperlab.audio.live import TAU_TOL_S, LiveRun, LiveView, write_png
 from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
 from hopperlab.audio.synth import Scene
 from hopperlab.rundir.benchlogs import open_bench_log, read_rows

@@ -6,7 +6,9 @@ through :class:`~hopperlab.rundir.benchlogs.BenchLogTail`, ``log.txt``, the grow
 segment, whose unfinalised WAV header :mod:`hopperlab.audio.reader` copes with); it never
 talks to a device and writes nothing into the run. So the same view runs in a thread of
 ``hopperlab bench acquire --live`` and from a second terminal (``hopperlab bench watch RUN``),
-and a crash of the view cannot touch the acquisition.
+and a crash of the view cannot touch the acquisition. It lives beside :mod:`hopperlab.audio.bench_run`
+because it is a reduction of a bench run like that one (it drives the same audio detection and
+takes its masses by the same rule), only incremental; acquisition imports no reduction.
 
 Per strike (:class:`StrikeView`):
 
