@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hopperlab.audio.bench_run import _float  # a number of a log cell, NaN when empty or not one
 from hopperlab.errors import InputError
 
 __all__ = ["LiveRun", "StrikeView", "LiveView", "LiveThread", "watch", "start_live", "check_png", "format_table",
@@ -72,14 +73,6 @@ _RING_WINDOW_S = 0.25  # clock_offset searches a strike's ring this far around i
 _MIN_RATE_FLOWS = 3  # clean flows needed before Q̂ is used
 _ROUTINE = re.compile(r"session \d+ (started|resumed|ended: complete)|audio: recording from|FIRE-SENT|"
                       r"refill: (pausing|resumed)|run complete")
-
-
-def _float(text):
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        return math.nan
-    return v if math.isfinite(v) else math.nan
 
 
 @dataclass
@@ -196,20 +189,23 @@ class LiveRun:
         return [s for s in self.strikes if s.done and s.strike not in before]
 
     def _read_logs(self):
+        self._clock_rows += self._tails["clock.csv"].read()
+        del self._clock_rows[:-1000]  # the fallback fit needs the recent pairs only
         for r in self._tails["hammer.csv"].read():
             self.faults["hammer"] += r["status"] != "ok"
             t = _float(r["audio_time_s"])
             if math.isnan(t) and self._clock_rows:  # not placed by the runner: its session's clock
                 from hopperlab.audio.bench_run import strike_audio_times
 
-                t = float(strike_audio_times([r], self._clock_rows, self._rate())[0])
+                try:
+                    t = float(strike_audio_times([r], self._clock_rows, self._rate())[0])
+                except InputError:  # no clock pair of its session: the strike stays unplaced
+                    pass
             self.strikes.append(StrikeView(int(r["strike"]), int(r["session"] or 0), r["status"], t))
         self.strikes.sort(key=lambda s: s.strike)
         for r in self._tails["balance.csv"].read():
             self.faults["balance"] += r["status"] != "ok"
             self.balance.setdefault(int(r["strike"]), []).append(r)
-        self._clock_rows += self._tails["clock.csv"].read()
-        del self._clock_rows[:-1000]  # the fallback fit needs the recent pairs only
         path = self.dir / "log.txt"
         if path.exists():
             with open(path, "rb") as fh:
@@ -263,14 +259,17 @@ class LiveRun:
         return float(self.config.get("run", {}).get("strike_period_s") or 20.0)
 
     def attach_s(self):
-        """How long after a strike a flow may start and still be its own [s] (the rule of ``bench analyze``)."""
+        """How long after a strike a flow may start and still be its own [s]: the rule of ``bench analyze``
+        (the detector's default, at most :data:`~hopperlab.audio.bench_run.ATTACH_SPACING` × the strike
+        spacing) on the configured strike period, so that it does not change as strikes come in."""
         import inspect
 
         from hopperlab.audio import detect_avalanches
         from hopperlab.audio.bench_run import ATTACH_SPACING
 
         default = inspect.signature(detect_avalanches).parameters["attach_s"].default
-        return min(default, ATTACH_SPACING * self._spacing())
+        period = self.config.get("run", {}).get("strike_period_s")
+        return min(default, ATTACH_SPACING * (float(period) if period else self._spacing()))
 
     def _judge(self, infos):
         if not infos:

@@ -79,14 +79,23 @@ def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
             assert abs(s["tau_s"] - tau) <= TAU_TOL_S, (s, t)
             if math.isfinite(row.duration_s) and row.duration_s > 0:
                 assert abs(s["tau_s"] - row.duration_s) <= 0.01, (s, row)  # a window judges like the whole
-        assert abs(s["mass_g"] - float(t["mass_g"])) <= resolution + 0.02, (s, t)  # landing vs reading times
-        assert s["heard"] != "nothing"
+        # the truth, where the balance itself said both readings were stable (a reading taken while grains
+        # land, late on a loaded machine, is marked unstable: bench analyze's test makes the same cut)
+        if s["stable"]:
+            assert abs(s["mass_g"] - float(t["mass_g"])) <= resolution + 1e-9 or _landing(truth, s["strike"]), (s, t)
+        assert s["heard"] != "nothing", s
     # what the live lines said while the run grew is what a reading of the finished run says
     said = {int(line.split()[2]): line for line in err.splitlines() if line.startswith("live: strike ")}
     for s in state["strikes"]:
         assert f"m {s['mass_g']:.2f} g" in said[s["strike"]] and f"τ {s['tau_s']:.3f}" in said[s["strike"]]
     assert state["flow_rate_g_per_s"] == pytest.approx(3.21, rel=0.05)  # the model's Beverloo rate
     assert max(state["poll_s"]) < 10  # sanity only; the costs are measured in the decision note
+
+
+def _landing(truth, k, landed_s=0.02 + 0.04 + 0.005):
+    """Grains of strike k-1 or k were still landing (fall + settle of the model) near a bracketing read."""
+    return any(truth[j]["flowing"] == "true" and float(truth[j + 1]["strike_host_s"]) - float(truth[j]["flow_end_s"])
+               < landed_s + 0.2 for j in (k - 1, k) if 0 <= j < len(truth) - 1)
 
 
 def test_watch_once_text_and_bad_input(live_run, hopperlab, tmp_path):
