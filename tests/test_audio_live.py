@@ -109,6 +109,13 @@ def test_watch_once_text_and_bad_input(live_run, hopperlab, tmp_path):
     assert rc == 2 and err.startswith("hopperlab: error:") and "no run.json" in err
     rc, _, err = hopperlab("bench", "watch", run, "--once", "--png", run / "live.png")
     assert rc == 2 and "inside the run directory" in err and not (run / "live.png").exists()
+    rc, _, err = hopperlab("bench", "watch", run, "--interval", "0")
+    assert rc == 2 and "--interval must be > 0" in err
+    # a figure that cannot be written is refused before anything is acquired
+    rc, _, err = hopperlab("bench", "acquire", "--config", SAMPLE, "--simulate", "--out", tmp_path / "new",
+                           "--live-png", tmp_path / "no" / "such" / "dir.png", "-q")
+    assert rc == 2 and err.startswith("hopperlab: error:") and "cannot write" in err
+    assert not (tmp_path / "new").exists()
 
 
 def test_png_is_valid_and_replaced_atomically(live_run, tmp_path):
