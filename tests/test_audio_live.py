@@ -239,3 +239,28 @@ def test_a_drifting_balance_is_reported_at_the_first_strike_it_drifts_over(tmp_p
     assert s5.residual_g == pytest.approx(drift_g, abs=Q * TAU_TOL_S + 0.02)
     assert view.run.flow_rate_g_per_s(view.run.strikes[:5]) == pytest.approx(Q, rel=0.05)
     run.close()
+
+
+def test_the_log_tail_returns_each_completed_row_once(tmp_path):
+    """BenchLogTail: rows appended since the last read, a line still being written left for the next, bad
+    numbers refused with the file's own line number."""
+    from hopperlab.errors import InputError
+    from hopperlab.rundir.benchlogs import HAMMER_COLUMNS, BenchLogTail
+
+    path = tmp_path / "hammer.csv"
+    tail = BenchLogTail(tmp_path, "hammer.csv")
+    assert tail.read() == []  # not there yet
+    row = {c: "" for c in HAMMER_COLUMNS} | {"host_time_s": "1.5", "strike": "0", "status": "ok", "session": "0"}
+    line = ",".join(row[c] for c in HAMMER_COLUMNS)
+    second = line.replace("1.5", "2.5")
+    path.write_text(",".join(HAMMER_COLUMNS) + "\n" + line + "\n" + second[:10])  # a row being written
+    got = tail.read()
+    assert [r["strike"] for r in got] == ["0"] and got[0]["host_time_s"] == "1.5"
+    with open(path, "a") as fh:  # the torn line is completed, one more row follows
+        fh.write(second[10:] + "\n" + line.replace("1.5", "3.5") + "\n")
+    assert [r["host_time_s"] for r in tail.read()] == ["2.5", "3.5"]
+    assert tail.read() == []
+    with open(path, "a") as fh:
+        fh.write(line.replace("1.5", "nan?") + "\n")
+    with pytest.raises(InputError, match=r"hammer.csv: line 5: host_time_s = 'nan\?' is not a number"):
+        tail.read()
