@@ -105,7 +105,7 @@ def main(argv=None):
               f"{len(polls)} polls (one per second of audio)")
         print(f"  poll: median {statistics.median(p) * 1e3:.1f} ms, 95th percentile "
               f"{p[int(0.95 * (len(p) - 1))] * 1e3:.1f} ms, max {p[-1] * 1e3:.1f} ms")
-        print(f"  view per strike: {total / n * 1e3:.0f} ms of CPU (polls, PNG included), "
+        print(f"  view per strike: {total / n * 1e3:.0f} ms (poll wall time, PNG included), "
               f"{100 * total / n / args.period:.1f}% of the strike period")
         print(f"  PNG per strike: median {statistics.median(view.png_s) * 1e3:.0f} ms ({len(view.png_s)} written)")
         err = [abs(s.tau_s - t) for s, t in zip(view.run.strikes, taus)]
