@@ -60,7 +60,9 @@ def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
     run, _, err = live_run
     state = _watch_json(hopperlab, run)
     assert state["status"] == "complete" and state["strikes_done"] == 30 and state["warnings"] == {}
-    assert state["faults"]["hammer"] == 0 and state["faults"]["balance"] == 0
+    # the faults it counts are the run's own records (a loaded machine can fail a virtual reading)
+    for device, name in (("hammer", "hammer.csv"), ("balance", "balance.csv")):
+        assert state["faults"][device] == sum(r["status"] != "ok" for r in read_rows(run / name))
     rc, _, _ = hopperlab("bench", "analyze", run)
     assert rc == 0
     d = read_discharges(run)
