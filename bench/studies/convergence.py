@@ -29,7 +29,8 @@ from hopperlab.rundir.meta import read_run_json
 PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
          ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref"),
-         ("the physics: sphere h = 3.2 d against the reference, soft", "soft_sphere", "soft_ref")]
+         ("the physics: sphere h = 3.2 d against the reference, soft", "soft_sphere", "soft_ref"),
+         ("the physics: sphere h = 3.2 d against the reference, paper", "paper_sphere", "paper_ref")]
 #: The no-obstacle soft arms at several outlets (same contacts, N, R and release height).
 OUTLET_ARMS = ("outlet2.5", "outlet2.75", "soft_ref")
 
@@ -79,6 +80,15 @@ def main(argv):
             print(f"{label},-,-,-")
             continue
         print(f"{label},{r:.2f},{lo:.2f}-{hi:.2f},{100 * (max(hi, 1 / lo) - 1):.0f} %")
+    # Does the cheap preset keep the physics? The ratio of the two enhancements m(h)/m_inf, with
+    # var ln = 1/d summed over the four arms.
+    arms = ("soft_sphere", "soft_ref", "paper_sphere", "paper_ref")
+    if all(a in rows and rows[a]["clogs"] for a in arms):
+        lr = (np.log(rows["soft_sphere"]["m"] / rows["soft_ref"]["m"])
+              - np.log(rows["paper_sphere"]["m"] / rows["paper_ref"]["m"]))
+        se = np.sqrt(sum(1 / rows[a]["clogs"] for a in arms))
+        print(f"enhancement soft / enhancement paper,{np.exp(lr):.2f},{np.exp(lr - 1.959964 * se):.2f}-"
+              f"{np.exp(lr + 1.959964 * se):.2f},")
     fit = thomas_durian_fit([rows[a] for a in OUTLET_ARMS if a in rows])
     if fit is not None:
         print("\nThomas-Durian: ln<m> = c0 + c1 (a/d)^3 over a = "
