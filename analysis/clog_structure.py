@@ -210,10 +210,15 @@ def plot_density_rz(r_edges, z_edges, phi, geometry, out_png, title=None):
     mesh = ax.pcolormesh(full_r, z_edges, full_phi.T, cmap="viridis", vmin=0, vmax=max(0.7, float(phi.max())))
     fig.colorbar(mesh, ax=ax, label="packing fraction")
     draw_hopper(ax, geometry, z_edges[-1], plt)
-    ax.set_xlabel("r / d")
+    _finish(fig, ax, "r / d", title or "clogged state", out_png, plt)
+
+
+def _finish(fig, ax, xlabel, title, out_png, plt):
+    """Equal axes in d, labels and title; write the PNG and close the figure."""
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("z / d")
     ax.set_aspect("equal")
-    ax.set_title(title or "clogged state")
+    ax.set_title(title)
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
     plt.close(fig)
@@ -244,13 +249,7 @@ def plot_cross_section(section, geometry, out_png, z_max_d=None, title=None):
     draw_hopper(ax, geometry, z_max, plt, colour="k")
     ax.set_xlim(-geometry["cylinder_radius_d"], geometry["cylinder_radius_d"])
     ax.set_ylim(-1, z_max)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x / d")
-    ax.set_ylabel("z / d")
-    ax.set_title(title or "a clog, |y| < d/2")
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=120)
-    plt.close(fig)
+    _finish(fig, ax, "x / d", title or "a clog, |y| < d/2", out_png, plt)
 
 
 def plot_wall_layers(centres, density, peaks, out_png):

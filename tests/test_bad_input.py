@@ -352,22 +352,14 @@ BAD_TWIN_VALUES = st.sampled_from([
 ])
 
 
-@settings(max_examples=12, **SETTINGS)
-@given(how=CONFIG_DAMAGE)
+@settings(max_examples=20, **SETTINGS)
+@given(how=st.one_of(CONFIG_DAMAGE, BAD_TWIN_VALUES.map(lambda text: ("text", text.encode()))))
 def test_sim_run_damaged_config(tmp_path, how):
+    """A damaged config, or one whose values parse but no run can use."""
     d = fresh(tmp_path, "twin")
     config = d / "twin.toml"
     config.write_text(SMALL_TOML.format(discharges=2))
     damage(config, how)
-    assert_refused(["sim", "run", config, "--out", d / "run"], [config], [d / "run" / "discharges.csv"])
-
-
-@settings(max_examples=8, **SETTINGS)
-@given(bad=BAD_TWIN_VALUES)
-def test_sim_run_impossible_values(tmp_path, bad):
-    d = fresh(tmp_path, "twin_values")
-    config = d / "twin.toml"
-    config.write_text(bad)
     assert_refused(["sim", "run", config, "--out", d / "run"], [config], [d / "run" / "discharges.csv"])
 
 
