@@ -23,6 +23,7 @@ from hopperlab.errors import InputError
 from hopperlab.imaging.rays import ray_grid, sample_rays
 
 __all__ = [
+    "MIN_HCLOG_D",
     "RESULT_KEYS",
     "read_image",
     "to_gray",
@@ -39,6 +40,9 @@ RESULT_KEYS = ["file", "h_clog_d", "h_clog_px", "rho_clog_px", "rho_orifice_px",
                "rho_orifice_source", "error"]
 
 MEAN_FILTER_PX = 5
+#: The lowest arch height an image can show [d]: the arch rests on the orifice's rim, its grains at
+#: most half a grain below the orifice plane; an edge found lower is not a clog.
+MIN_HCLOG_D = -0.5
 
 
 class Stages(NamedTuple):
@@ -286,6 +290,11 @@ def measure_hclog_stages(gray, calibration, *, threshold=None, invert=False, n_t
         exc.stages, exc.threshold = stages, thr  # for the debug panels of a failed image
         raise
     h_px = rho_clog - rho_orifice
+    if h_px / calibration.px_per_d < MIN_HCLOG_D:
+        exc = InputError(f"the packing's edge lies {-h_px / calibration.px_per_d:.2f} d below the orifice plane: "
+                         "not a clog (an image of noise, or a calibration that does not fit this image)")
+        exc.stages, exc.threshold = stages, thr
+        raise exc
     result = {
         "file": None,
         "h_clog_d": h_px / calibration.px_per_d,

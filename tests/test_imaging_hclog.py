@@ -1,6 +1,7 @@
 """h_clog pipeline against analytic masks and synthetic side views with a known interface."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,3 +191,21 @@ def test_debug_panels_for_a_detected_orifice(tmp_path):
     assert result["rho_orifice_source"] == "knee"
     plot_debug_panels(tmp_path / "p.png", result, stages, no_orifice)
     assert cv2.imread(str(tmp_path / "p.png")).shape[0] > 400
+
+
+def test_an_edge_far_below_the_orifice_is_not_a_clog():
+    """A packing edge 1.5 d below the orifice plane (what noise or a wrong calibration gives) is an
+    error for that image, not h_clog = -1.4 d; 0.3 d below is still measured (grains dip into it)."""
+    from hopperlab.imaging.calibration import load_calibration
+    from hopperlab.imaging.hclog import MIN_HCLOG_D, measure_hclog_stages
+
+    cal = load_calibration(Path(__file__).resolve().parents[1] / "data_samples" / "imaging" / "calibration.json")
+    masks = {}
+    for h in (-1.5, -0.3):
+        mask = np.zeros((800, 640), np.uint8)
+        mask[: int(round(400 - h * cal.px_per_d)), :] = 255  # packing above the edge (the orifice is at y = 400)
+        masks[h] = mask
+    with pytest.raises(InputError, match="below the orifice plane: not a clog"):
+        measure_hclog_stages(masks[-1.5], cal, binary=masks[-1.5])
+    result, _ = measure_hclog_stages(masks[-0.3], cal, binary=masks[-0.3])
+    assert MIN_HCLOG_D == -0.5 and MIN_HCLOG_D < result["h_clog_d"] < 0
