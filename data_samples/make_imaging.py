@@ -16,7 +16,7 @@ OUT = Path(__file__).resolve().parent / "imaging"
 SEED = 0
 HEIGHTS_D = [0.3, 1.2, 2.0, 3.1, 4.5, 6.0]
 CALIBRATION = {"px_per_mm": 8.0, "diameter_mm": 2.5, "orifice_center_px": [320, 400], "orifice_diameter_d": 5,
-               "cone_half_angle_deg": 30, "theta_deg": [-25, 25],
+               "cone_half_angle_deg": 30, "theta_deg": [-25, 25], "image_size_px": [640, 480],
                "notes": "synthetic side views rendered by hopperlab.imaging.synth.write_sample_set (seed 0)"}
 
 

@@ -13,6 +13,8 @@ origin_px              [x, y] ray origin (default: the cone's virtual apex below
 theta_deg              [min, max] ray angles from the upward vertical, positive to the
                        right (default ±(half-angle - 5))
 roi                    optional [x, y, width, height]: only this part of the image is analysed
+image_size_px          optional [width, height] of the images it was made on: an image of
+                       another size is refused (its pixels would not be these)
 notes                  optional free text, ignored
 =====================  ==============================================================
 
@@ -33,7 +35,7 @@ __all__ = ["Calibration", "load_calibration", "calibration_from_dict"]
 
 _KEYS = {
     "px_per_d", "px_per_mm", "diameter_mm", "orifice_center_px", "orifice_diameter_d",
-    "cone_half_angle_deg", "origin_px", "theta_deg", "roi", "notes",
+    "cone_half_angle_deg", "origin_px", "theta_deg", "roi", "image_size_px", "notes",
 }
 
 
@@ -69,6 +71,15 @@ class Calibration:
     cone_half_angle_deg: float = CONE_HALF_ANGLE_DEG
     roi: tuple = None
     source: str = "<calibration>"
+    image_size_px: tuple = None
+
+    def check_image(self, shape, where="image"):
+        """Refuse an image (numpy ``shape``) of another size than the calibration's own, when known."""
+        from hopperlab.errors import InputError
+
+        if self.image_size_px is not None and (shape[1], shape[0]) != tuple(self.image_size_px):
+            raise InputError(f"{where}: {shape[1]}x{shape[0]} px, but the calibration {self.source} was made on "
+                             f"{self.image_size_px[0]}x{self.image_size_px[1]} px images: its pixels are not these")
 
     @property
     def rho_orifice_px(self):
@@ -199,5 +210,13 @@ def calibration_from_dict(data, source="<calibration>"):
                               f" width, height > 0), got {value!r}")
         roi = tuple(value)
 
+    size = None
+    if "image_size_px" in data:
+        value = data["image_size_px"]
+        if (not isinstance(value, (list, tuple)) or len(value) != 2
+                or any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in value)):
+            raise ConfigError(f"{where}: 'image_size_px' must be [width, height] in whole pixels > 0, got {value!r}")
+        size = tuple(value)
+
     return Calibration(px_per_d=px_per_d, origin_px=origin, theta_deg=theta, orifice_center_px=orifice,
-                       orifice_diameter_d=a_d, cone_half_angle_deg=half, roi=roi, source=source)
+                       orifice_diameter_d=a_d, cone_half_angle_deg=half, roi=roi, source=source, image_size_px=size)

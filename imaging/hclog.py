@@ -265,6 +265,7 @@ def measure_hclog_stages(gray, calibration, *, threshold=None, invert=False, n_t
 
     ``binary`` (a 0/255 mask) skips the filter and the threshold: the method on a given mask.
     """
+    calibration.check_image(gray.shape)
     grid = ray_grid(calibration, gray.shape, int(n_theta), float(rho_step_px))
     x0, y0, w, h = grid.region
     gray = gray[y0:y0 + h, x0:x0 + w]

@@ -202,10 +202,26 @@ def test_an_edge_far_below_the_orifice_is_not_a_clog():
     cal = load_calibration(Path(__file__).resolve().parents[1] / "data_samples" / "imaging" / "calibration.json")
     masks = {}
     for h in (-1.5, -0.3):
-        mask = np.zeros((800, 640), np.uint8)
+        mask = np.zeros((480, 640), np.uint8)
         mask[: int(round(400 - h * cal.px_per_d)), :] = 255  # packing above the edge (the orifice is at y = 400)
         masks[h] = mask
     with pytest.raises(InputError, match="below the orifice plane: not a clog"):
         measure_hclog_stages(masks[-1.5], cal, binary=masks[-1.5])
     result, _ = measure_hclog_stages(masks[-0.3], cal, binary=masks[-0.3])
     assert MIN_HCLOG_D == -0.5 and MIN_HCLOG_D < result["h_clog_d"] < 0
+
+
+def test_an_image_of_another_size_than_the_calibration_is_refused(tmp_path):
+    """Twice the calibration's size: its pixels are not the calibration's (h would be 1.25 d, not 1.84 d)."""
+    import cv2
+
+    from hopperlab.imaging.calibration import load_calibration
+    from hopperlab.imaging.hclog import measure_hclog_stages
+
+    samples = Path(__file__).resolve().parents[1] / "data_samples" / "imaging"
+    cal = load_calibration(samples / "calibration.json")
+    image = cv2.imread(str(samples / "clog_02_h2.00d.jpg"), cv2.IMREAD_GRAYSCALE)
+    assert (image.shape[1], image.shape[0]) == cal.image_size_px == (640, 480)
+    measure_hclog_stages(image, cal)  # its own size: measured
+    with pytest.raises(InputError, match="1280x960 px, but the calibration .* was made on 640x480 px images"):
+        measure_hclog_stages(cv2.resize(image, (1280, 960)), cal)

@@ -33,9 +33,10 @@ VIRTUAL_CALIBRATION = {
     "orifice_diameter_d": 5.0,
     "cone_half_angle_deg": CONE_HALF_ANGLE_DEG,
     "theta_deg": [-25, 25],
+    "image_size_px": [320, 240],
     "notes": "virtual imaging rig (hopperlab.acquisition.virtual.rig)",
 }
-VIRTUAL_SHAPE = (240, 320)
+VIRTUAL_SHAPE = (240, 320)  # numpy (rows, columns) of the calibration's image_size_px
 
 CAMERA_FAULTS = {"no_frame": "read() returns (False, None)"}
 
