@@ -306,10 +306,11 @@ def init_bench(directory, *, extra_ports=(), scan=True, force=False, echo=None, 
         A file would be overwritten without ``force``.
     """
     from hopperlab.errors import InputError
-    from hopperlab.fileio import atomic_write
+    from hopperlab.fileio import atomic_write, check_output_dir
 
     directory = Path(directory)
     names = ("bench.toml", "rig.toml", "CHECKLIST.md")
+    check_output_dir(directory, force=True)  # a file, or an unwritable place: refused before any probing
     if not force:
         exists = [n for n in names if (directory / n).exists()]
         if exists:

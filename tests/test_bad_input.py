@@ -451,3 +451,50 @@ def test_sweep_with_an_unreachable_or_malformed_scheduler(tmp_path, scheduler):
     sweep.write_text('base = "tiny.toml"\nreplicas = 1\ndischarges_per_point = 1\n')
     assert_refused(["sim", "sweep", sweep, "--out", tmp_path / "out", "--executor", "dask", "--scheduler",
                     scheduler], [sweep], [tmp_path / "out" / "index.csv"])
+
+
+@settings(max_examples=6, **SETTINGS)
+@given(kind=st.sampled_from(["file", "proc", "missing_parent_of_proc"]))
+def test_bench_init_bad_directory(tmp_path, kind):
+    d = fresh(tmp_path, "init")
+    target = {"file": d / "a_file", "proc": Path("/proc/hopperlab_cfg"),
+              "missing_parent_of_proc": Path("/proc/no/such/dir")}[kind]
+    if kind == "file":
+        target.write_text("mine")
+    assert_refused(["bench", "init", target],
+                   [d], [target / "bench.toml"])
+
+
+@settings(max_examples=6, **SETTINGS)
+@given(how=CONFIG_DAMAGE)
+def test_bench_check_damaged_config(tmp_path, how):
+    d = fresh(tmp_path, "check")
+    config = d / "bench.toml"
+    shutil.copy(SAMPLES / "bench.toml", config)
+    damage(config, how)
+    assert_refused(["bench", "check", "--config", config], [config])
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(how=FILE_DAMAGE, name=BENCH_LOG)
+def test_bench_watch_damaged_run(tmp_path, how, name):
+    d = fresh(tmp_path, "watch")
+    run_dir = build_run(d)
+    damage(run_dir / name, how)
+    argv = ["bench", "watch", run_dir, "--once"]
+    code, _, _ = run(argv)
+    torn = how[0] in ("truncate", "empty") or b"\n" not in (run_dir / name).read_bytes()
+    if code == 0 and torn and name != "run.json":
+        return  # an empty log, a torn first line or a log cut at a row: what a running acquisition leaves
+    assert_refused(argv, [run_dir])
+
+
+@settings(max_examples=6, **SETTINGS)
+@given(kind=OUTPUT_DAMAGE)
+def test_bench_watch_bad_png(tmp_path, kind):
+    d = fresh(tmp_path, "watch_png")
+    run_dir = build_run(d)
+    out = damaged_output(d, kind, run_dir / "hammer.csv")
+    if kind == "exists":
+        return  # the live figure is rewritten at every strike (decision 0020): an existing PNG is its own
+    assert_refused(["bench", "watch", run_dir, "--once", "--png", out], [run_dir], [out])
