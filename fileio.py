@@ -15,7 +15,7 @@ from pathlib import Path
 
 from hopperlab.errors import InputError
 
-__all__ = ["atomic_write", "atomic_write_json", "check_outputs", "check_output_dir", "json_safe", "AppendCSV", "read_text", "parse_toml",
+__all__ = ["atomic_write", "atomic_write_json", "check_outputs", "check_output_dir", "csv_rows", "json_safe", "AppendCSV", "read_text", "parse_toml",
            "load_toml"]
 
 
@@ -47,6 +47,19 @@ def read_text(path, what="a text file", *, noun="file", error=InputError, encodi
         raise error(f"{path}: not {what}") from None
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def csv_rows(lines, path, *, dicts=False, fieldnames=None):
+    """Every row of CSV ``lines`` (lists of fields, or dicts with ``dicts``/``fieldnames``, like
+    ``csv.DictReader``); a line the csv module refuses (a field over its size limit, a NUL byte)
+    is one :class:`InputError` naming the file and the line, not a traceback."""
+    import csv
+
+    reader = csv.DictReader(lines, fieldnames=fieldnames) if dicts or fieldnames else csv.reader(lines)
+    try:
+        return list(reader)
+    except csv.Error as exc:
+        raise InputError(f"{path}: line {reader.line_num}: not a CSV row ({exc})") from None
 
 
 def parse_toml(text, source, error=InputError):

@@ -14,12 +14,11 @@ load is left out with its reason (a rod among beads slides at μ ~ 0.01-0.1; the
 swapped columns).
 """
 
-import csv
 import math
 from pathlib import Path
 
 from hopperlab.errors import InputError
-from hopperlab.fileio import read_text
+from hopperlab.fileio import csv_rows, read_text
 
 __all__ = ["STANDARD_GRAVITY", "MAX_FORCE_N", "MU_MAX", "read_pullouts"]
 
@@ -73,7 +72,7 @@ def read_pullouts(path):
     if not lines or not lines[0].strip():
         raise InputError(f"{path}: empty file (expected a header with material, rod_diameter_mm, "
                          "normal_force_N|normal_mass_g, tension_N|tension_mass_g)")
-    reader = csv.reader(lines)
+    reader = iter(csv_rows(lines, path))
     header = [h.strip() for h in next(reader)]
     if len(set(header)) != len(header):
         raise InputError(f"{path}: line 1: duplicate column names")

@@ -24,7 +24,6 @@ Every ``session`` column counts the acquisition sessions of the run (0, then one
 ``--resume``); ``note`` says what went wrong, if anything.
 """
 
-import csv
 import math
 import re
 from pathlib import Path
@@ -32,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.errors import InputError
-from hopperlab.fileio import AppendCSV, read_text
+from hopperlab.fileio import AppendCSV, csv_rows, read_text
 
 __all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS", "MAX_READING_G",
            "read_rows", "read_bench_log", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
@@ -77,12 +76,13 @@ def read_rows(path, columns=None):
         text = text[: text.rfind("\n") + 1]  # a torn last line is not a row
     if not text.strip():
         return []  # created, but the crash came before its header was complete
-    reader = csv.DictReader(text.splitlines())
+    lines = text.splitlines()
+    header = csv_rows(lines[:1], path)[0]
     if columns is not None:
-        missing = [c for c in columns if c not in (reader.fieldnames or [])]
+        missing = [c for c in columns if c not in header]
         if missing:
             raise InputError(f"{path}: line 1: missing column(s) {', '.join(missing)}")
-    return list(reader)
+    return csv_rows(lines, path, dicts=True)
 
 
 #: The largest balance reading that can be real [g] (no lab balance for a hopper weighs 100 kg).
@@ -185,12 +185,12 @@ class BenchLogTail:
         if self._header is None:
             if not lines[0].strip():
                 return []
-            self._header = next(csv.reader(lines[:1]))
+            self._header = csv_rows(lines[:1], self.path)[0]
             missing = [c for c in BENCH_LOGS[self.name] if c not in self._header]
             if missing:
                 raise InputError(f"{self.path}: line 1: missing column(s) {', '.join(missing)}")
             lines = lines[1:]
-        rows = list(csv.DictReader(lines, fieldnames=self._header))
+        rows = csv_rows(lines, self.path, fieldnames=self._header)
         _check_numbers(self.path, self.name, rows, first_line=self._line + 1)
         self._line += len(lines)
         return rows
@@ -217,7 +217,7 @@ def read_strike_times(path):
     """
     path = Path(path)
     text = read_text(path, "a text CSV file")
-    rows = csv.reader(text.splitlines())
+    rows = iter(csv_rows(text.splitlines(), path))
     header = [h.strip() for h in next(rows, [])]
     if "audio_time_s" not in header:
         raise InputError(f"{path}: line 1: no 'audio_time_s' column (expected the bench's hammer.csv)")

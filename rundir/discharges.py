@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from hopperlab.errors import InputError
-from hopperlab.fileio import AppendCSV, atomic_write, read_text
+from hopperlab.fileio import AppendCSV, atomic_write, csv_rows, read_text
 from hopperlab.rundir.benchlogs import MAX_READING_G
 from hopperlab.rundir.meta import read_run_json, run_param
 
@@ -116,7 +116,7 @@ def read_discharges(path):
     lines = read_text(path, "a text CSV file").splitlines()
     if not lines or not lines[0].strip():
         raise InputError(f"{path}: empty file (expected header {','.join(DISCHARGE_COLUMNS)})")
-    reader = csv.reader(lines)
+    reader = iter(csv_rows(lines, path))
     header = [h.strip() for h in next(reader)]
     missing = [c for c in DISCHARGE_COLUMNS if c not in header]
     if missing:

@@ -498,3 +498,24 @@ def test_bench_watch_bad_png(tmp_path, kind):
     if kind == "exists":
         return  # the live figure is rewritten at every strike (decision 0020): an existing PNG is its own
     assert_refused(["bench", "watch", run_dir, "--once", "--png", out], [run_dir], [out])
+
+
+@pytest.mark.parametrize("command", ["friction", "summarize", "bench"])
+def test_a_megabyte_field_is_one_line(tmp_path, command):
+    """A 1 MB field (beyond the csv module's limit): one line naming the file and line, no traceback."""
+    if command == "friction":
+        table = tmp_path / "t.csv"
+        table.write_text("material,rod_diameter_mm,normal_force_N,tension_N\nglass,1," + "1" * 1_000_000 + ",0.1\n")
+        line = assert_refused(["friction", "mu", table], [table])
+    elif command == "summarize":
+        _, rod = scan_copy(tmp_path)
+        text = (rod / "discharges.csv").read_text().splitlines()
+        (rod / "discharges.csv").write_text("\n".join(text[:2] + ["9,0,1,1," + "1" * 1_000_000 + ",true,x"]) + "\n")
+        line = assert_refused(["summarize", rod], [rod])
+    else:
+        run_dir = build_run(tmp_path)
+        with (run_dir / "balance.csv").open("a") as fh:
+            fh.write("0.0,," + "1" * 1_000_000 + ",true,final,,4,g,ok,1,\n")
+        line = assert_refused(["bench", "analyze", run_dir, "-q"], [run_dir / "balance.csv", run_dir / "audio"],
+                              [run_dir / "discharges.csv"])
+    assert "not a CSV row (field larger than field limit" in line
