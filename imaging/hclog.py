@@ -13,7 +13,10 @@ cos θ_outer is the axial distance. Packing resting on the rim of the outlet sta
 slightly above the plane, so the knee estimate tends to sit a little high.
 """
 
+import contextlib
 import math
+import os
+import sys
 
 from typing import NamedTuple
 
@@ -74,13 +77,36 @@ def read_image(path):
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as exc:
         raise InputError(f"cannot read image ({exc.strerror or exc})") from None
-    try:
-        image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    except cv2.error:
-        image = None
+    with _native_stderr() as said:
+        try:
+            image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        except cv2.error:
+            image = None
     if image is None:
-        raise InputError("not a readable PNG/JPEG/TIFF image")
+        why = said[0].splitlines()[0].strip() if said and said[0].strip() else ""
+        raise InputError("not a readable PNG/JPEG/TIFF image" + (f" ({why})" if why else ""))
     return image
+
+
+@contextlib.contextmanager
+def _native_stderr():
+    """Capture what C libraries (libpng, libjpeg) print on file descriptor 2 during the block, so a
+    damaged image gives one error line that quotes them instead of their lines on the terminal.
+    Yields a list that holds the captured text afterwards."""
+    import tempfile
+
+    said = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            said.append(tmp.read().decode("utf-8", "replace"))
 
 
 def to_gray(image):

@@ -199,3 +199,16 @@ def test_one_histogram_per_directory(hopperlab, tmp_path):
     assert {r["group"] for r in rows} == {str(low), str(high)}
     assert sum(int(r["count"]) for r in rows if r["group"] == str(high)) == 3
     assert cv2.imread(str(tmp_path / "p.png")) is not None
+
+
+def test_a_damaged_png_is_one_line_quoting_libpng(cli, tmp_path):
+    """libpng prints its complaint on the process's stderr itself; it becomes part of the one line."""
+    image = cv2.imread(str(Path(__file__).resolve().parents[1] / "data_samples" / "imaging" / "clog_02_h2.00d.jpg"))
+    cv2.imwrite(str(tmp_path / "ok.png"), image)
+    data = (tmp_path / "ok.png").read_bytes()
+    (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
+    done = cli("imaging", "hclog", tmp_path / "cut.png", "--calibration",
+               Path(__file__).resolve().parents[1] / "data_samples" / "imaging" / "calibration.json")
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and done.stdout == "" and len(lines) == 1, done.stderr
+    assert lines[0].startswith("hopperlab: error:") and "(libpng error:" in lines[0]
