@@ -34,7 +34,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import AppendCSV, csv_rows, read_text
 
 __all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS", "MAX_READING_G",
-           "read_rows", "read_bench_log", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
+           "read_rows", "read_bench_log", "check_numbers", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
 
 HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
                   "strike", "host_off_s", "session", "attempts", "note"]
@@ -99,8 +99,14 @@ _NUMBERS = {
 
 
 def _check_numbers(path, name, rows, first_line=2):
+    check_numbers(path, _NUMBERS.get(name, {}), rows, first_line)
+
+
+def check_numbers(path, spec, rows, first_line=2):
+    """Refuse a row whose numbers are not numbers: ``spec`` maps a column to (required, integer,
+    (low, high) or None); the one-line :class:`InputError` names the file, the line and the column."""
     for line, row in enumerate(rows, start=first_line):
-        for col, (required, integer, bounds) in _NUMBERS.get(name, {}).items():
+        for col, (required, integer, bounds) in spec.items():
             text = (row.get(col) or "").strip()
             if not text:
                 if required:

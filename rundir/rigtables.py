@@ -27,7 +27,7 @@ from pathlib import Path
 
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write
-from hopperlab.rundir.benchlogs import read_rows
+from hopperlab.rundir.benchlogs import check_numbers, read_rows
 
 __all__ = ["IMAGE_COLUMNS", "RIG_TRUTH_COLUMNS", "HIST_COLUMNS", "HCLOG_IMAGE_COLUMNS", "HCLOG_HEIGHT_COLUMNS",
            "PHIST_COLUMNS", "HCLOG_FILES", "height_dir_name", "read_image_rows", "write_hclog_tables",
@@ -54,7 +54,8 @@ def height_dir_name(h_d):
 
 
 def read_image_rows(run_dir):
-    """Rows of ``images.csv`` as dicts of strings (a torn last line left by a crash is skipped).
+    """Rows of ``images.csv`` as dicts of strings (a torn last line left by a crash is skipped),
+    their numbers checked (finite; integers where counted).
 
     Raises
     ------
@@ -64,7 +65,16 @@ def read_image_rows(run_dir):
     path = Path(run_dir) / "images.csv"
     if not path.exists():
         raise InputError(f"{path}: no such file (not an imaging-rig run?)")
-    return read_rows(path, IMAGE_COLUMNS)
+    rows = read_rows(path, IMAGE_COLUMNS)
+    check_numbers(path, _IMAGE_NUMBERS, rows)
+    return rows
+
+
+# the numbers of images.csv the reduction uses: (required, integer, bounds); a failed capture has
+# no stage position or tip height
+_IMAGE_NUMBERS = {"index": (True, True, (0, None)), "height_index": (True, True, (0, None)),
+                  "obstacle_height_d": (True, False, None), "image": (True, True, (0, None)),
+                  "stage_um": (False, False, None), "tip_height_d": (False, False, None)}
 
 
 def write_hclog_tables(doc, out_dir):

@@ -519,3 +519,24 @@ def test_a_megabyte_field_is_one_line(tmp_path, command):
         line = assert_refused(["bench", "analyze", run_dir, "-q"], [run_dir / "balance.csv", run_dir / "audio"],
                               [run_dir / "discharges.csv"])
     assert "not a CSV row (field larger than field limit" in line
+
+
+@settings(max_examples=8, **SETTINGS)
+@given(column=st.sampled_from(["obstacle_height_d", "index", "height_index", "stage_um", "tip_height_d"]),
+       value=st.sampled_from(["nan", "inf", "abc", "1.5e"]))
+def test_rig_hclog_impossible_numbers(tmp_path, rig_run, column, value):
+    """A NaN height in images.csv was a ZeroDivisionError; now one line naming the line and column."""
+    import csv
+
+    d = fresh(tmp_path, "rig_values")
+    run_dir = d / "run"
+    shutil.copytree(rig_run, run_dir)
+    path = run_dir / "images.csv"
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    rows[2][column] = value
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    line = assert_refused(["rig", "hclog", run_dir, "--out", d / "tables"], [run_dir], [d / "tables" / "hclog_by_height.csv"])
+    assert f"images.csv: line 4: {column} = '{value}'" in line
