@@ -171,7 +171,10 @@ def test_port_gone_for_good_stops_saved_and_resume_completes(tmp_path, hopperlab
 
 def _start_and_stop(cmd, run, n_lines, sig):
     """Start the CLI, send ``sig`` once images.csv has ``n_lines`` lines; return the exit code."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    # SIGINT back to its default in the child: a test run started in the background inherits it
+    # ignored, and the rig, like any background job, then rightly ignores Ctrl-C
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and proc.poll() is None:
