@@ -235,6 +235,10 @@ def test_twin_on_two_ranks_under_srun(tmp_path, slurm):
     assert "2 by 1 by 1 MPI processor grid" in (tmp_path / "srun" / "log.lammps").read_text()
     jobs = slurm.run("squeue", "-h", "-t", "all", "-n", "twin2", "-o", "%i").stdout.split()
     info = slurm.job_info(jobs[-1])
+    deadline = time.monotonic() + 30  # srun returns while slurmctld may still say COMPLETING (epilog)
+    while info["JobState"] == "COMPLETING" and time.monotonic() < deadline:
+        time.sleep(0.2)
+        info = slurm.job_info(jobs[-1])
     assert info["JobState"] == "COMPLETED" and info["NumTasks"] == "2"
     hydra = subprocess.run([str(Path(sys.executable).with_name("mpiexec")), "-n", "2", *cmd, str(tmp_path / "hydra")],
                            capture_output=True, text=True, timeout=300)
