@@ -27,6 +27,7 @@ hooks, called in this order: :meth:`~Session.read_meta` (resume) or
 :meth:`~Session.procedure`, and always :meth:`~Session.close_devices`.
 """
 
+import abc
 import logging
 import math
 import os
@@ -144,7 +145,7 @@ class _StopOnSigterm:
             signal.signal(signal.SIGTERM, self._old)
 
 
-class Session:
+class Session(abc.ABC):
     """One acquisition session (a fresh run, or a ``resume`` of one) over a run directory.
 
     Constructing it checks the directory and reads or creates the metadata, works out the
@@ -230,17 +231,17 @@ class Session:
                  f"{self.unit[1]} done, kind={kind}")
 
     # -- hooks of a procedure ----------------------------------------------------------
+    @abc.abstractmethod
     def read_meta(self):
         """The metadata of the run being resumed (a dict)."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def write_meta(self):
         """Write ``self.meta`` atomically to :attr:`meta_file`."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def new_meta(self):
         """The metadata of a new run (a dict with ``kind``)."""
-        raise NotImplementedError
 
     def replace_empty_start(self):
         """A new run where one is already: if the one there is a start that failed having recorded
@@ -253,9 +254,9 @@ class Session:
     def check_resume(self, meta):
         """Refuse (ConfigError) a resume the run on disk cannot take; update ``meta`` for it."""
 
+    @abc.abstractmethod
     def plan(self):
         """``(done, planned)``: units already on disk (0 for a new run) and units in the plan."""
-        raise NotImplementedError
 
     def open_files(self):
         """Open the procedure's tables (:meth:`table`); ``self.log`` is open."""
@@ -263,9 +264,9 @@ class Session:
     def open_devices(self):
         """Open the devices (first step of :meth:`run`)."""
 
+    @abc.abstractmethod
     def procedure(self, bar):
         """The steps of the plan; ``bar.update(1)`` after each unit."""
-        raise NotImplementedError
 
     def close_devices(self, status):
         """Close the devices; ``status`` is how the session ends (``complete``...)."""
