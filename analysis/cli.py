@@ -58,12 +58,14 @@ def _summarize(args):
 
 def _compare(args):
     from hopperlab.analysis.compare import compare_runs
+    from hopperlab.analysis.scan import MIN_BOOTSTRAP
     from hopperlab.errors import InputError
 
     from hopperlab.fileio import check_output_dir
 
-    if args.bootstrap < 0:
-        raise InputError(f"--bootstrap must be >= 0, got {args.bootstrap}")
+    if args.bootstrap < MIN_BOOTSTRAP:
+        raise InputError(f"--bootstrap must be >= {MIN_BOOTSTRAP} (h_pk's error and whether a peak is resolved "
+                         f"come from the resamples), got {args.bootstrap}")
     if args.seed < 0:
         raise InputError(f"--seed must be >= 0, got {args.seed}")
     _check_confidence(args.confidence)
@@ -73,7 +75,7 @@ def _compare(args):
     peaks = result["peaks"]
     for _, p in peaks.iterrows():
         if p["resolved"]:
-            se = "" if p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
+            se = "" if p["h_pk_se"] is None or p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
             text = f"h_pk = {p['h_pk_d']:.2f}{se} d, peak = {p['peak_norm']:.2f}"
         else:
             text = f"plateau / not resolved at these counts (highest {p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d)"

@@ -76,9 +76,11 @@ def load_scan_runs(run_paths, reference_paths):
     loaded = []
     for p in run_paths:
         key = str(Path(p).resolve())
-        if key not in seen:
-            seen.add(key)
-            loaded.append(load_run(p))
+        if key in seen:  # the same run twice would count its discharges twice
+            _warn_stderr(f"{p}: given more than once (as a run or a --reference); counted once")
+            continue
+        seen.add(key)
+        loaded.append(load_run(p))
     auto = [r for r in loaded if r.geometry.get("obstacle", "none") == "none"]
     runs = [r for r in loaded if r.geometry.get("obstacle", "none") != "none"]
     if not explicit and not auto:

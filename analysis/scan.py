@@ -48,7 +48,7 @@ from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_dischar
 from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
-__all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "mean_ratio", "reference_key", "match_reference", "scan_table",
+__all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "MIN_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
            "locate_peak", "peak_resolution", "secondary_maximum", "peak_table", "h_model_table",
            "describe_differences"]
 
@@ -56,6 +56,8 @@ __all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "mean_ratio", "reference_key", "ma
 CONTACT_KEYS = ("mu", "mu_wall", "mu_obstacle", "kn_N_m", "kt_N_m", "gamma_n_per_s", "gamma_t_per_s", "timestep_s")
 #: A peak whose bootstrap 16–84 % range of h_pk covers more than this share of the scan is not resolved.
 MAX_PEAK_SPREAD = 0.5
+#: Fewest bootstrap resamples of a peak table: h_pk's standard error and that spread need two.
+MIN_BOOTSTRAP = 2
 QUANTITIES = {"mass": "mass_g", "duration": "duration_s"}
 
 
@@ -481,6 +483,8 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
         ``h_pk_spread``; ``second_h_d``, ``second_norm``, ``second_z``, ``second_p``,
         ``second_resolved`` (from :func:`secondary_maximum`).
     """
+    if n_boot < MIN_BOOTSTRAP:
+        raise ValueError(f"n_boot must be >= {MIN_BOOTSTRAP}: h_pk's error and its spread need resamples")
     rng = np.random.default_rng(seed)
     assigned = _assign(runs, references, explicit)
     groups = {}

@@ -42,8 +42,9 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.errors import InputError
+from hopperlab.rundir.benchlogs import cell_float
 
-__all__ = ["ATTACH_SPACING", "reduce_bench_run", "reduce_bench_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
+__all__ = ["ATTACH_SPACING", "UNHEARD_FLOW_STEPS", "is_unheard_flow", "reduce_bench_run", "reduce_bench_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
            "format_report", "summary_json"]
 
 _TRANSIENT_SEARCH_S = 0.25  # look for a strike's ring this far around its serial time
@@ -59,19 +60,20 @@ UNHEARD_FLOW_STEPS = 5
 ATTACH_SPACING = 0.7
 
 
-def _float(text):
-    try:
-        v = float(text)
-    except (TypeError, ValueError):
-        return math.nan
-    return v if math.isfinite(v) else math.nan
+def is_unheard_flow(mass_g, resolution_g):
+    """Whether a strike the audio heard no flow after still discharged (see :data:`UNHEARD_FLOW_STEPS`).
+
+    ``mass_g``: the strike's increment; ``resolution_g``: the balance's resolution [g]. True means
+    a flow too short for the audio: its mass counts, its τ is blank. False means a failed release.
+    """
+    return mass_g > UNHEARD_FLOW_STEPS * resolution_g
 
 
 def _session_fits(clock_rows, samplerate):
     """Per session: (host_time -> global frame) linear fit from clock.csv."""
     by = {}
     for r in clock_rows:
-        by.setdefault(int(r["session"] or 0), []).append((_float(r["host_time_s"]), _float(r["frame"])))
+        by.setdefault(int(r["session"] or 0), []).append((cell_float(r["host_time_s"]), cell_float(r["frame"])))
     fits = {}
     for s, pairs in by.items():
         h, f = np.array(pairs, float).T
@@ -92,7 +94,7 @@ def strike_audio_times(hammer_rows, clock_rows, samplerate):
         if s not in fits:
             raise InputError(f"hammer.csv: strike {r['strike']}: no clock.csv rows for session {s}")
         h0, f0, rate = fits[s]
-        out.append((f0 + (_float(r["host_time_s"]) - h0) * rate) / samplerate)
+        out.append((f0 + (cell_float(r["host_time_s"]) - h0) * rate) / samplerate)
     return np.array(out)
 
 
@@ -133,7 +135,7 @@ def _balance_by_strike(balance_rows):
 
 
 def _mass(row):
-    return _float(row["mass_g"]) if row is not None else math.nan
+    return cell_float(row["mass_g"]) if row is not None else math.nan
 
 
 def _last_valid(rows):
@@ -183,7 +185,7 @@ def _balance_only(run_dir, meta, hammer, balance, resolution_g):
     grain_mass = meta.get("bench", {}).get("grain_mass_g")
     by_strike = _balance_by_strike(balance)
     n_planned = int(meta.get("strikes_planned", int(hammer[-1]["strike"]) + 1))
-    t0 = _float(hammer[0]["host_time_s"])
+    t0 = cell_float(hammer[0]["host_time_s"])
     rows, readings = [], []
     for r in hammer:
         k = int(r["strike"])
@@ -196,7 +198,7 @@ def _balance_only(run_dir, meta, hammer, balance, resolution_g):
             duration = 0.0
             notes.append(f"no mass discharged (at most {UNHEARD_FLOW_STEPS} resolution steps): a failed release")
         clogged = end_row is not None and end_row["stable"] == "true"  # grains still landing: censored
-        rows.append(_row(k, _float(r["host_time_s"]) - t0, duration, mass, clogged, grain_mass,
+        rows.append(_row(k, cell_float(r["host_time_s"]) - t0, duration, mass, clogged, grain_mass,
                          f"{meta['kind']}:balance", notes))
         readings.append((base, end_row))
     _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
@@ -336,7 +338,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         elif duration > 0 and not clogged:
             notes.append("flow still audible at the next strike or where the recording stopped")
         mass, base, end_row = _strike_mass(k, by_strike, n_planned, notes, UNHEARD_FLOW_STEPS * resolution_g)
-        if duration == 0 and mass > UNHEARD_FLOW_STEPS * resolution_g:
+        if duration == 0 and is_unheard_flow(mass, resolution_g):
             duration = math.nan
             notes[notes.index("no flow after strike")] = (
                 f"the balance gained {mass:.3g} g but the audio heard no flow: a discharge shorter than the "

@@ -22,7 +22,10 @@ Per strike (:class:`StrikeView`):
   A strike with neither raises the warning "microphone hears nothing" as soon as its attach
   window has been recorded, within the strike.
 - m: the balance increment, with the rule of ``bench analyze`` (reading before the next strike,
-  before any refill, minus the last reading before this one); stable or not.
+  before any refill, minus the last reading before this one); stable or not. A strike after
+  which the audio heard no flow but the pan gained more than ``UNHEARD_FLOW_STEPS`` resolution
+  steps (:func:`hopperlab.audio.bench_run.is_unheard_flow`) shows τ as ``·``: a flow too short
+  to hear, whose τ ``bench analyze`` leaves blank too.
 - the balance check: m − Q̂·τ, with Q̂ the run's flow rate so far (median m/τ of its clean
   clogged flows). A balance whose reading moves without grains falling (drift, a touched pan)
   shows up here; beyond the tolerance (:meth:`LiveRun.drift_tolerance_g`), or an increment below
@@ -47,8 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.audio.bench_run import _float  # a number of a log cell, NaN when empty or not one
+from hopperlab.audio.bench_run import is_unheard_flow
 from hopperlab.errors import InputError
+from hopperlab.rundir.benchlogs import cell_float
 
 __all__ = ["LiveRun", "StrikeView", "LiveView", "LiveThread", "watch", "start_live", "check_png", "format_table",
            "strike_line", "write_png", "CONTEXT_STRIKES", "STALL_S", "SILENT_DBFS",
@@ -93,6 +97,7 @@ class StrikeView:
     reading: str = None  # why the increment is doubtful (a reading failed, unstable...)
     residual_g: float = None  # m − Q̂·τ
     residual_ok: bool = None  # the balance check: False when this strike raised a warning
+    unheard: bool = False  # heard no flow, but the balance says grains came out: τ unknown, as bench analyze
     _detected_at_s: float = field(default=-math.inf, repr=False)
 
     @property
@@ -193,7 +198,7 @@ class LiveRun:
         del self._clock_rows[:-1000]  # the fallback fit needs the recent pairs only
         for r in self._tails["hammer.csv"].read():
             self.faults["hammer"] += r["status"] != "ok"
-            t = _float(r["audio_time_s"])
+            t = cell_float(r["audio_time_s"])
             if math.isnan(t) and self._clock_rows:  # not placed by the runner: its session's clock
                 from hopperlab.audio.bench_run import strike_audio_times
 
@@ -389,6 +394,8 @@ class LiveRun:
         for i, s in enumerate(self.strikes):
             if s.mass_g is None and s.reading is None:
                 s.mass_g, s.stable, s.reading = self._increment(s.strike)
+            if s.tau_final and s.tau_s == 0 and s.mass_g is not None and is_unheard_flow(s.mass_g, self.resolution_g):
+                s.tau_s, s.unheard = None, True  # a flow too short to hear: bench analyze leaves its τ blank
             if s.residual_g is not None or s.mass_g is None or not s.tau_final or s.tau_s is None:
                 continue
             rate = self.flow_rate_g_per_s(self.strikes[:i])
@@ -456,7 +463,9 @@ def _fmt(value, spec, none="·"):
 
 def strike_cells(s):
     """The table cells of one strike: strike, t, τ, m, balance, m − Q̂τ, heard."""
-    if s.tau_s is None:
+    if s.unheard:
+        tau = "·"
+    elif s.tau_s is None:
         tau = "…"
     else:
         tau = _fmt(s.tau_s, ".3f") + ("+" if s.flowing else "") + ("" if s.tau_final else "…")

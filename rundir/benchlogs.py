@@ -34,7 +34,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import AppendCSV, csv_rows, read_text
 
 __all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS", "MAX_READING_G",
-           "read_rows", "read_bench_log", "check_numbers", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
+           "cell_float", "read_rows", "read_bench_log", "check_numbers", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
 
 HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
                   "strike", "host_off_s", "session", "attempts", "note"]
@@ -46,6 +46,24 @@ BENCH_TRUTH_COLUMNS = ["strike", "session", "strike_host_s", "broke", "flowing",
 #: file name -> its columns, for every append-only CSV log of a bench run
 BENCH_LOGS = {"hammer.csv": HAMMER_COLUMNS, "balance.csv": BALANCE_COLUMNS, "clock.csv": CLOCK_COLUMNS,
               "virtual_truth.csv": BENCH_TRUTH_COLUMNS}
+
+
+def cell_float(text):
+    """The number in one cell of a bench log; NaN when the cell is empty or holds no finite number.
+
+    The logs leave a cell empty for what was not measured (a failed balance read, a strike
+    without audio time), so a missing number is NaN rather than an error.
+
+    Examples
+    --------
+    >>> cell_float("1.25"), cell_float(""), cell_float("inf")
+    (1.25, nan, nan)
+    """
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        return math.nan
+    return v if math.isfinite(v) else math.nan
 
 
 def read_rows(path, columns=None):

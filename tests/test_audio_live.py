@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hopperlab.audio.live import TAU_TOL_S, LiveRun, LiveView, write_png
+from hopperlab.audio.live import TAU_TOL_S, LiveRun, LiveView, strike_cells, write_png
 from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
 from hopperlab.audio.synth import Scene
 from hopperlab.rundir.benchlogs import open_bench_log, read_rows
@@ -75,7 +75,13 @@ def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
         # the same increment rule as bench analyze: the same masses
         assert abs(s["mass_g"] - row.mass_g) <= resolution / 2, (s, row)
         tau = float(t["duration_s"])
-        if s["tau_s"] == 0 and tau > 0:
+        # where neither heard a flow, both tell a flow too short to hear (τ blank, mass kept) from a failed
+        # release (τ = 0) by the same rule (a window and the whole recording may differ on a flow this short)
+        if (s["unheard"] or s["tau_s"] == 0) and (math.isnan(row.duration_s) or row.duration_s == 0):
+            assert s["unheard"] == math.isnan(row.duration_s), (s, row)
+        if s["unheard"]:
+            assert 0 < tau < resolvable_s, (s, t)
+        elif s["tau_s"] == 0 and tau > 0:
             assert tau < resolvable_s, (s, t)
         else:
             assert abs(s["tau_s"] - tau) <= TAU_TOL_S, (s, t)
@@ -89,7 +95,8 @@ def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
     # what the live lines said while the run grew is what a reading of the finished run says
     said = {int(line.split()[2]): line for line in err.splitlines() if line.startswith("live: strike ")}
     for s in state["strikes"]:
-        assert f"m {s['mass_g']:.2f} g" in said[s["strike"]] and f"τ {s['tau_s']:.3f}" in said[s["strike"]]
+        tau_text = "·" if s["unheard"] else f"{s['tau_s']:.3f}"
+        assert f"m {s['mass_g']:.2f} g" in said[s["strike"]] and f"τ {tau_text} s" in said[s["strike"]]
     assert state["flow_rate_g_per_s"] == pytest.approx(3.21, rel=0.05)  # the model's Beverloo rate
     assert max(state["poll_s"]) < 10  # sanity only; the costs are measured in the decision note
 
@@ -147,7 +154,7 @@ class GrowingRun:
     """A bench run directory written step by step as the runner would (append-only logs, one growing WAV
     segment whose header says 0 data bytes, as a recorder killed or still writing leaves it)."""
 
-    def __init__(self, root, *, dead_from=None, drift_from=None, drift_g=0.0):
+    def __init__(self, root, *, dead_from=None, drift_from=None, drift_g=0.0, unheard_g=None):
         self.dir = root / "run"
         (self.dir / "audio").mkdir(parents=True)
         strikes = [1.0 + PERIOD * k for k in range(len(TAUS))]
@@ -157,7 +164,8 @@ class GrowingRun:
             0, int((strikes[-1] + PERIOD) * SR))
         if dead_from is not None:  # the microphone is unplugged just before strike dead_from
             self.audio[int((strikes[dead_from] - 0.5) * SR):] = 0.0
-        pan = np.concatenate([[0.0], np.cumsum([Q * tau for tau in TAUS])])
+        unheard_g = unheard_g or {}  # strike -> grams the pan gains without a sound (a flow too short to hear)
+        pan = np.concatenate([[0.0], np.cumsum([Q * tau + unheard_g.get(k, 0.0) for k, tau in enumerate(TAUS)])])
         self.readings = [round(m + (drift_g * (k - drift_from + 1) if drift_from is not None and k >= drift_from
                                     else 0.0), 2) for k, m in enumerate(pan)]  # before strike k
         meta = new_run_meta("virtual-bench", {"outlet_d": 3.2, "obstacle": "none"},
@@ -169,6 +177,7 @@ class GrowingRun:
         write_run_json(self.dir, meta)
         self.hammer = open_bench_log(self.dir, "hammer.csv")
         self.balance = open_bench_log(self.dir, "balance.csv")
+        self.clock = open_bench_log(self.dir, "clock.csv")
 
     def record_until(self, t):
         """The audio up to ``t`` [s], in a WAV whose header was never finalised (data size 0)."""
@@ -191,10 +200,12 @@ class GrowingRun:
                             "status": "ok", "session": 0, "host_time_s": 100 + t - 0.3, "audio_time_s": t - 0.3})
         self.hammer.write({"strike": k, "seq": k + 1, "host_time_s": 100 + t, "audio_time_s": t, "pulse_ms": 40,
                            "status": "ok", "session": 0})
+        self.clock.write({"host_time_s": 100 + t, "stream_time_s": t, "frame": int(t * SR), "session": 0})
 
     def close(self):
         self.hammer.close()
         self.balance.close()
+        self.clock.close()
 
 
 def _grow(run, view, k):
@@ -223,6 +234,28 @@ def test_a_dead_microphone_is_reported_within_its_strike(tmp_path):
         if TAUS[k] > 0:
             assert abs(judged[k].tau_s - TAUS[k]) <= TAU_TOL_S, k
     run.close()
+
+
+@pytest.mark.parametrize("gain_g, unheard", [(0.30, True), (0.04, False)])
+def test_a_flow_too_short_to_hear_shows_a_blank_tau_like_bench_analyze(tmp_path, hopperlab, gain_g, unheard):
+    """Strike 3 heard no flow. A pan gain above 5 resolution steps (0.05 g) is a flow too short to
+    hear (τ blank, mass kept); at most 5 steps it is a failed release (τ = 0). bench analyze agrees."""
+    import io
+
+    run = GrowingRun(tmp_path, unheard_g={3: gain_g})
+    view = LiveView(LiveRun(run.dir), stream=io.StringIO(), table=False)
+    for k in range(6):
+        _grow(run, view, k)
+    s3 = next(s for s in view.run.strikes if s.strike == 3)
+    assert s3.mass_g == pytest.approx(gain_g, abs=1e-9) and s3.heard == "ring"
+    assert s3.unheard is unheard and s3.tau_s == (None if unheard else 0.0)
+    assert strike_cells(s3)[2] == ("·" if unheard else "0.000")
+    run.close()
+    rc, _, err = hopperlab("bench", "analyze", run.dir)
+    assert rc == 0, err
+    row = read_discharges(run.dir).iloc[3]
+    assert math.isnan(row.duration_s) is unheard and (unheard or row.duration_s == 0.0)
+    assert row.mass_g == pytest.approx(gain_g, abs=1e-9)
 
 
 @pytest.mark.parametrize("drift_g", [2.5, -2.5])

@@ -288,7 +288,8 @@ def test_compare_bad_out_directory(tmp_path, kind):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--bootstrap", "-1"], "--bootstrap"), (["--seed", "-1"], "--seed"), (["--by", "obstacle"], "obstacle"),
+    (["--bootstrap", "-1"], "--bootstrap"), (["--bootstrap", "0"], "--bootstrap"), (["--bootstrap", "1"], "--bootstrap"),
+    (["--seed", "-1"], "--seed"), (["--by", "obstacle"], "obstacle"),
     (["--confidence", "1.5"], "--confidence"),
 ])
 def test_compare_bad_options(tmp_path, argv, words):
@@ -296,6 +297,21 @@ def test_compare_bad_options(tmp_path, argv, words):
     line = assert_refused(["compare", rod, "--reference", ref, "--out", tmp_path / "rep", *argv], [ref, rod],
                           [tmp_path / "rep" / "scan.csv"])
     assert words in line
+
+
+def test_compare_counts_a_run_given_twice_once(tmp_path):
+    """The same run named twice (or also as the reference) would count its discharges twice."""
+    import csv
+
+    ref, rod = scan_copy(tmp_path)
+    once, twice = tmp_path / "once", tmp_path / "twice"
+    assert run(["compare", rod, "--reference", ref, "--out", once, "--bootstrap", "5"])[0] == 0
+    code, _, err = run(["compare", rod, tmp_path / "rod0.5_h2" / ".." / "rod0.5_h2", ref, "--reference", ref,
+                        "--out", twice, "--bootstrap", "5"])
+    assert code == 0
+    assert err.count("given more than once") == 2, err
+    rows = lambda d: list(csv.DictReader((d / "scan.csv").read_text().splitlines()))  # noqa: E731
+    assert len(rows(twice)) == len(rows(once)) == 1 and rows(twice)[0]["n"] == rows(once)[0]["n"]
 
 
 BENCH_LOG = st.sampled_from(["hammer.csv", "balance.csv", "clock.csv", "run.json"])
