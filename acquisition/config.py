@@ -35,7 +35,8 @@ Sections (all keys are optional unless marked; defaults in brackets):
     (how long a vanished port is waited for before the run stops).
 ``[geometry]``, ``[grain]``
     the hopper and its grains, shared with ``rig.toml`` and the twin's config: see
-    :mod:`hopperlab.analysis.geometry` (``outlet_d`` required; an obstacle needs
+    :mod:`hopperlab.analysis.geometry` (``outlet_d`` and ``obstacle`` required, ``"none"`` for a
+    reference run, so that a config cut short cannot turn a rod run into one; an obstacle needs
     ``obstacle_diameter_d`` and ``obstacle_height_d``). The old layout (these keys in
     ``[metadata]``, the grain's as ``grain_diameter_mm`` ...) is still read, with a warning.
 ``[metadata]``
@@ -423,7 +424,7 @@ def _geometry_and_grain(raw, source):
                               "give the geometry and grain in [geometry] and [grain] only")
         deprecated_layout(source, "geometry and grain keys in [metadata]", "[geometry] and [grain] tables")
         geometry, grain = old_geo, old_grain
-    hopper = Geometry.from_table(geometry, source, keys=_BENCH_GEOMETRY_KEYS).require_passage(source)
+    hopper = Geometry.from_table(geometry, source, keys=_BENCH_GEOMETRY_KEYS, required=("obstacle",)).require_passage(source)
     grains = Grain.from_table(grain, source, keys=_BENCH_GRAIN_KEYS)
     return hopper, grains, metadata
 

@@ -268,9 +268,30 @@ class InitResult:
     written: list = field(default_factory=list)
 
 
+def _check_named_port(port):
+    """A ``--port`` the user named must be a device node: a missing path is an unplugged device or a
+    typo, a file or a directory was never a port (probing either would only report silence)."""
+    import stat
+
+    from hopperlab.errors import InputError
+
+    try:
+        mode = os.stat(port).st_mode
+    except FileNotFoundError:
+        raise InputError(f"--port {port}: no such port (unplugged, or a typo? `hopperlab bench devices` "
+                         "lists what is plugged in)") from None
+    except OSError as exc:
+        raise InputError(f"--port {port}: cannot be read ({exc.strerror})") from None
+    if not stat.S_ISCHR(mode):
+        what = "a directory" if stat.S_ISDIR(mode) else "a regular file" if stat.S_ISREG(mode) else "not a device"
+        raise InputError(f"--port {port}: {what}, not a serial port (a port is a device such as /dev/ttyUSB0)")
+
+
 def find_devices(*, extra_ports=(), scan=True, echo=None, timeout_s=0.5, ready_timeout_s=2.5):
     """This computer's serial ports (each probed read-only: what answers, :func:`probe_port`), audio
     inputs and cameras -> :class:`InitResult` (nothing written). Parameters as :func:`init_bench`."""
+    for p in extra_ports:
+        _check_named_port(p)
     ports = list_serial_ports() if scan else []
     todo = [p["port"] for p in ports] + [str(p) for p in extra_ports if str(p) not in {q["port"] for q in ports}]
     found = []

@@ -169,7 +169,7 @@ class Geometry:
 
     @classmethod
     def from_table(cls, table, where="config", *, section="geometry", keys=GEOMETRY_KEYS,
-                   need_height=True, defaults=None, error=ConfigError):
+                   need_height=True, defaults=None, required=(), error=ConfigError):
         """Parse a ``[geometry]`` table (or ``run.json``'s geometry object).
 
         Parameters
@@ -186,6 +186,9 @@ class Geometry:
             An obstacle needs its height (False where the height is scanned).
         defaults : dict, optional
             A config's own defaults for keys the type has none for (the twin's outlet and cylinder).
+        required : tuple of str
+            Keys this config must state although the type has a default (the bench's ``obstacle``:
+            a config cut short must not turn a rod run into a reference run).
         error : type
             The exception raised (:class:`ConfigError`; ``InputError`` for a run.json).
         """
@@ -195,8 +198,9 @@ class Geometry:
         if unknown:
             raise error(f"{where}: unknown key {section}.{unknown[0]} (known: {', '.join(keys)})")
         values = {**(defaults or {}), **{k: v for k, v in table.items() if v is not None}}
-        if "outlet_d" not in values:
-            raise error(f"{where}: {section}.outlet_d: required key missing")
+        for key in ("outlet_d", *required):
+            if key not in values:
+                raise error(f"{where}: {section}.{key}: required key missing")
         try:
             geometry = cls(**values)
         except GeometryError as exc:

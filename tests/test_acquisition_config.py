@@ -12,7 +12,7 @@ SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "bench.toml"
 
 
 def minimal(**sections):
-    raw = {"run": {"strikes": 3}, "balance": {"protocol": "mt-sics"}, "geometry": {"outlet_d": 3.2}}
+    raw = {"run": {"strikes": 3}, "balance": {"protocol": "mt-sics"}, "geometry": {"outlet_d": 3.2, "obstacle": "none"}}
     for name, values in sections.items():
         raw.setdefault(name, {}).update(values)
     return raw
@@ -47,9 +47,12 @@ def test_overrides_are_validated_again():
 
 
 @pytest.mark.parametrize("raw, message", [
-    ({"balance": {"protocol": "mt-sics"}, "geometry": {"outlet_d": 3}}, r"\[run\] strikes: required key missing"),
+    ({"balance": {"protocol": "mt-sics"}, "geometry": {"outlet_d": 3, "obstacle": "none"}}, r"\[run\] strikes: required key missing"),
     (minimal(balance={"protocol": "sartorius"}), r"\[balance\] protocol: must be one of mt-sics, and, ohaus"),
     (minimal(run={"strikes": 0}), r"\[run\] strikes: must be > 0"),
+    # a config cut short before its obstacle lines must not become a reference run
+    ({"run": {"strikes": 3}, "balance": {"protocol": "mt-sics"}, "geometry": {"outlet_d": 3.2}},
+     r"geometry\.obstacle: required key missing"),
     (minimal(run={"strikes": 2.5}), r"\[run\] strikes: expected an integer"),
     (minimal(run={"pulse_ms": "40"}), r"\[run\] pulse_ms: expected a number"),
     (minimal(run={"strike_perod_s": 5}), r"\[run\] strike_perod_s: unknown key"),
@@ -105,4 +108,4 @@ def test_old_metadata_layout_is_read_with_a_warning(capsys):
     assert parse_config(c.as_dict(), "echo.toml").geometry == c.geometry
     assert capsys.readouterr().err == ""
     with pytest.raises(ConfigError, match=r"\[metadata\] outlet_d: give the geometry and grain in \[geometry\]"):
-        parse_config({**old, "geometry": {"outlet_d": 3.2}})
+        parse_config({**old, "geometry": {"outlet_d": 3.2, "obstacle": "none"}})

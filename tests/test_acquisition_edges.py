@@ -317,7 +317,7 @@ def test_bench_check_of_a_balance_only_config_skips_the_microphone():
         config = parse_config({"run": {"strikes": 3}, "hammer": {"port": hammer.port},
                                "balance": {"port": balance.port, "protocol": "mt-sics", "stable_timeout_s": 0.5,
                                            "read_lead_s": 1.0},
-                               "microphone": {"device": "None"}, "geometry": {"outlet_d": 3.2}}, "bench.toml")
+                               "microphone": {"device": "None"}, "geometry": {"outlet_d": 3.2, "obstacle": "none"}}, "bench.toml")
         assert config.microphone["device"] == "none"
         results = check_bench(config, seconds=0.2)
     by = {r.device: r for r in results}

@@ -143,6 +143,7 @@ strikes = 4
 protocol = "ohaus"
 [geometry]
 outlet_d = 3.2
+obstacle = "none"
 [simulate]
 strike_period_s = 0.4
 [[simulate.faults]]
@@ -171,6 +172,7 @@ protocol = "mt-sics"
 device = "no such sound card"
 [geometry]
 outlet_d = 3.2
+obstacle = "none"
 """)
     assert main(["bench", "acquire", "--config", str(cfg), "--out", str(tmp_path / "run"), "-q"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -34,7 +34,7 @@ def _config(hammer_port, balance_port, protocol="mt-sics"):
                          "balance": {"port": balance_port, "protocol": protocol, "stable_timeout_s": 0.5,
                                      "read_lead_s": 1.0},
                          "microphone": {"samplerate": SR, "blocksize": BLOCK},
-                         "geometry": {"outlet_d": 3.2}}, "bench.toml")
+                         "geometry": {"outlet_d": 3.2, "obstacle": "none"}}, "bench.toml")
 
 
 def test_audio_level_of_known_signals():

@@ -403,6 +403,28 @@ def test_acquire_damaged_config(tmp_path, how, which):
                    [d / "run" / "run.json", d / "run" / "rig.json"])
 
 
+@settings(max_examples=20, **SETTINGS)
+@given(keep=st.floats(0.0, 1.0))
+def test_acquire_config_cut_at_a_line(tmp_path, keep):
+    """A bench.toml cut short at a line (an editor or a copy that died) is refused in one line, or
+    it still describes the same hopper and grains: it never turns a rod run into a reference run."""
+    from hopperlab.acquisition.config import load_bench_config
+    from hopperlab.errors import ConfigError
+
+    d = fresh(tmp_path, "acq_cut")
+    lines = (SAMPLES / "bench.toml").read_text().splitlines(keepends=True)
+    config = d / "bench.toml"
+    config.write_text("".join(lines[: int(len(lines) * keep)]))
+    try:
+        cut = load_bench_config(config)
+    except ConfigError:
+        assert_refused(["bench", "acquire", "--config", config, "--simulate", "--out", d / "run"], [config],
+                       [d / "run" / "run.json"])
+        return
+    full = load_bench_config(SAMPLES / "bench.toml")
+    assert (cut.geometry, cut.grain) == (full.geometry, full.grain)
+
+
 def test_demo_out_that_is_a_file(tmp_path):
     f = tmp_path / "demo_out"
     f.write_text("not a directory")
@@ -479,6 +501,24 @@ def test_bench_init_bad_directory(tmp_path, kind):
         target.write_text("mine")
     assert_refused(["bench", "init", target],
                    [d], [target / "bench.toml"])
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(kind=st.sampled_from(["missing", "file", "directory"]), name=st.text(
+    alphabet=st.characters(codec="ascii", categories=["L", "N"]), min_size=1, max_size=12),
+       command=st.sampled_from(["devices", "init"]))
+def test_bench_devices_and_init_with_a_port_that_is_none(tmp_path, kind, name, command):
+    """A --port that does not exist (unplugged, a typo), or is a file or a directory: one line, before
+    any probing and before anything is written."""
+    d = fresh(tmp_path, "ports")
+    port = d / f"tty{name}"
+    if kind == "file":
+        port.write_text("not a port")
+    elif kind == "directory":
+        port.mkdir()
+    argv = ["bench", command, *([d / "cfg"] if command == "init" else []), "--no-scan", "--port", port]
+    line = assert_refused(argv, [d], [d / "cfg" / "bench.toml"])
+    assert str(port) in line and ("no such port" if kind == "missing" else "not a serial port") in line
 
 
 @settings(max_examples=6, **SETTINGS)

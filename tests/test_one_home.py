@@ -51,7 +51,7 @@ def test_no_copy_of_the_fact_outside_its_home(fact):
 
 
 def test_every_config_takes_the_one_definitions_defaults():
-    bench = parse_config({"run": {"strikes": 1}, "balance": {"protocol": "and"}, "geometry": {"outlet_d": 3.2}})
+    bench = parse_config({"run": {"strikes": 1}, "balance": {"protocol": "and"}, "geometry": {"outlet_d": 3.2, "obstacle": "none"}})
     assert bench.hopper == Geometry(3.2) and bench.geometry["cone_half_angle_deg"] == CONE_HALF_ANGLE_DEG
     assert bench.grains == Grain() and bench.grain_mass_g == Grain().mass_g
     rig = rig_config_from_dict({"run": {"heights_d": [1.0], "images_per_height": 1},
