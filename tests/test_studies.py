@@ -1,0 +1,36 @@
+"""The studies' sweep files (bench/studies/*.toml) are valid sweeps of one protocol, and the h_pk
+scan covers the gaps issue 12 asks for (analytic geometry: s = (2h + √3 a − 2D)/4)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hopperlab.analysis.geometry import gap
+from hopperlab.sim.sweep import expand_sweep, load_sweep
+
+STUDIES = Path(__file__).resolve().parents[1] / "bench" / "studies"
+
+
+@pytest.mark.parametrize("path", sorted(STUDIES.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_study_file_expands_to_one_protocol(path):
+    tasks = expand_sweep(load_sweep(path))  # every point's config validated, as the sweep would run it
+    assert len({t["config"]["protocol"]["release_height_d"] for t in tasks}) == 1
+    assert len({(t["point"], t["replica"]) for t in tasks}) == len(tasks)
+
+
+def test_the_hpk_scan_resolves_the_gap_window_of_issue_12():
+    tasks = expand_sweep(load_sweep(STUDIES / "hpk_scan.toml"))
+    points = {t["point"]: t["config"] for t in tasks}
+    spheres = [c for c in points.values() if c["geometry"]["obstacle"] == "sphere"]
+    assert sum(c["geometry"]["obstacle"] == "none" for c in points.values()) == 1  # the reference
+    assert {c["contacts"]["preset"] for c in points.values()} == {"paper"}
+    s = np.array(sorted(float(gap("sphere", c["geometry"]["obstacle_height_d"], 3.0, 2.0)) for c in spheres))
+    window = s[(s > 1.55) & (s < 2.85)]
+    assert window[0] == pytest.approx(1.6, abs=0.01) and window[-1] == pytest.approx(2.8, abs=0.01)
+    assert np.allclose(np.diff(window), 0.15, atol=1e-9)  # every 0.15 d in s (0.3 d in h)
+    assert s.min() < 1.5 and s.max() > 3.35  # a plugged point below, and the tail (to s = 3.4 d: the junction)
+    for c in spheres:  # the sphere's top stays a grain below the cone's junction with the cylinder
+        top = c["geometry"]["obstacle_height_d"] + c["geometry"]["obstacle_diameter_d"] / 2
+        junction = (c["geometry"]["cylinder_radius_d"] - 3.0 / 2) * np.tan(np.radians(60))
+        assert top <= junction - 1.0
