@@ -280,6 +280,9 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
         if section is not None:
             sections.append(section)
             figures += [f[0] for f in section.figures]
+    for section in _structure_sections(scan, peaks, runs_by_path, out, confidence):
+        sections.append(section)
+        figures += [f[0] for f in section.figures]
     section = _beverloo_section(bev, refs, out)
     if section is not None:
         sections.append(section)
@@ -294,6 +297,29 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     write_report(report, title, sections, runs=refs + runs, params=params)
     return {"scan": scan, "peaks": peaks, "figures": [str(f) for f in figures], "report": str(report),
             "warnings": warnings}
+
+
+def _structure_sections(scan, peaks, runs_by_path, out, confidence):
+    """Fig. 5(c) and the obstacle's load (:func:`~hopperlab.analysis.scan_structure.structure_section`)
+    for every twin group whose points all carry a reduced clog structure (``hopperlab sim analyze``)."""
+    from hopperlab.analysis.scan_structure import structure_section
+
+    if not len(peaks) or "obstacle_height_d" not in scan:
+        return []
+    sections = []
+    mass = peaks[peaks["quantity"] == "mass"]
+    for i, (group, rows) in enumerate(scan[scan["kind_family"] == "simulation"].groupby("group", sort=False)):
+        paths = list(rows["run"])
+        peak = mass[mass["group"] == group]
+        if peak.empty or not all((Path(p) / "analysis" / "clog_structure.json").exists() for p in paths):
+            continue
+        reference = runs_by_path[rows["reference"].iloc[0]]
+        where = out / ("structure" if i == 0 else f"structure_{i}")
+        section, _ = structure_section([runs_by_path[p] for p in paths], reference, float(peak["h_pk_d"].iloc[0]),
+                                       where, resolved=bool(peak["resolved"].iloc[0]), confidence=confidence)
+        section.title += f": {group}"
+        sections.append(section)
+    return sections
 
 
 def _h_model_section(peaks, t_d, out):

@@ -70,3 +70,37 @@ def test_structure_section_figures_and_numbers(scan, tmp_path):
 def test_a_point_without_reduced_structure_is_a_clear_error(tmp_path):
     with pytest.raises(InputError, match="no reduced clog structure"):
         read_structure(tmp_path)
+
+
+def test_compare_shows_the_structure_of_a_reduced_twin_scan(scan, tmp_path):
+    """`compare` on twin points that carry their reduced clog structure adds Fig. 5(c) and the
+    obstacle's load to the report, with the table the section computed (issue 12)."""
+    import pandas as pd
+
+    from hopperlab.analysis.compare import compare_runs
+
+    root, ref, points = scan
+    result = compare_runs([str(p) for p in points], [str(ref)], "obstacle_height_d", tmp_path / "rep", n_boot=20)
+    html = (tmp_path / "rep" / "report.html").read_text()
+    assert "Where the twin&#x27;s clogs form" in html or "Where the twin's clogs form" in html
+    table = pd.read_csv(tmp_path / "rep" / "structure" / "structure.csv")
+    assert table["obstacle_load"].tolist() == pytest.approx([0.5, 0.25, 0.1])
+    assert {"fig5c.png", "obstacle_load.png", "mass_distributions.png"} <= {
+        p.rsplit("/", 1)[-1] for p in result["figures"]}
+    # m/m∞ = 0.26, 2.2, 1.1: the maximum is at h = 3.2 d, where the fig5c middle column is
+    assert result["peaks"].query("quantity == 'mass'")["h_pk_d"].iloc[0] == pytest.approx(3.2, abs=0.3)
+
+
+def test_compare_leaves_the_structure_out_without_reduced_points(scan, tmp_path):
+    import shutil
+
+    from hopperlab.analysis.compare import compare_runs
+
+    root, ref, points = scan
+    copies = []
+    for p in points:
+        shutil.copytree(p, tmp_path / p.name, ignore=shutil.ignore_patterns("analysis"))
+        copies.append(str(tmp_path / p.name))
+    compare_runs(copies, [str(ref)], "obstacle_height_d", tmp_path / "rep", n_boot=20)
+    assert not (tmp_path / "rep" / "structure").exists()
+    assert "Where the twin" not in (tmp_path / "rep" / "report.html").read_text()
