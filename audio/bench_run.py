@@ -44,7 +44,7 @@ import numpy as np
 from hopperlab.errors import InputError
 from hopperlab.rundir.benchlogs import cell_float
 
-__all__ = ["ATTACH_SPACING", "UNHEARD_FLOW_STEPS", "is_unheard_flow", "reduce_bench_run", "reduce_bench_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
+__all__ = ["ATTACH_SPACING", "UNHEARD_FLOW_STEPS", "is_unheard_flow", "strike_increment", "reduce_bench_run", "reduce_bench_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
            "format_report", "summary_json"]
 
 _TRANSIENT_SEARCH_S = 0.25  # look for a strike's ring this far around its serial time
@@ -66,7 +66,8 @@ def is_unheard_flow(mass_g, resolution_g):
     ``mass_g``: the strike's increment; ``resolution_g``: the balance's resolution [g]. True means
     a flow too short for the audio: its mass counts, its τ is blank. False means a failed release.
     """
-    return mass_g > UNHEARD_FLOW_STEPS * resolution_g
+    # in whole steps: readings are multiples of the resolution, and 0.15 - 0.10 is 0.04999... in floats
+    return round(mass_g / resolution_g, 6) > UNHEARD_FLOW_STEPS
 
 
 def _session_fits(clock_rows, samplerate):
@@ -153,17 +154,27 @@ def _reading_note(row, what):
     return None
 
 
-def _strike_mass(k, by_strike, n_planned, notes, tolerance_g):
-    """m_k [g]: the end reading (before strike k+1, before any refill; the final one after the last
-    strike) minus the baseline (the last before strike k); returns (m_k, baseline row, end row),
-    flags in ``notes`` (a negative m_k within ``tolerance_g`` is balance noise)."""
+def strike_increment(k, by_strike, n_planned):
+    """The balance increment of strike ``k``: (m_k [g], baseline row, end row).
+
+    m_k is the end reading (the last valid one before strike k+1 and before any refill there; after
+    the last planned strike, the final reading) minus the baseline (the last valid reading before
+    strike k). ``by_strike``: strike -> its ``balance.csv`` rows, in order. m_k is NaN where either
+    reading is missing or failed. The live view takes its masses by this same rule.
+    """
     base = _last_valid(by_strike.get(k, []))
     nxt = by_strike.get(k + 1, [])
     first_refill = next((j for j, x in enumerate(nxt) if x["purpose"] == "refill"), len(nxt))
     end_row = _last_valid(nxt[:first_refill])  # the pan is emptied at a refill
     if k + 1 >= n_planned:
         end_row = _last_valid([x for x in by_strike.get(n_planned, []) if x["purpose"] == "final"]) or end_row
-    mass = _mass(end_row) - _mass(base)
+    return _mass(end_row) - _mass(base), base, end_row
+
+
+def _strike_mass(k, by_strike, n_planned, notes, tolerance_g):
+    """:func:`strike_increment`, with its doubts flagged in ``notes`` (a negative m_k within
+    ``tolerance_g`` is balance noise)."""
+    mass, base, end_row = strike_increment(k, by_strike, n_planned)
     for row, what in ((base, "baseline"), (end_row, "end")):
         note = _reading_note(row, what)
         if note:
@@ -194,7 +205,7 @@ def _balance_only(run_dir, meta, hammer, balance, resolution_g):
             notes.append(f"strike {r['status']}")
         mass, base, end_row = _strike_mass(k, by_strike, n_planned, notes, UNHEARD_FLOW_STEPS * resolution_g)
         duration = math.nan
-        if mass <= UNHEARD_FLOW_STEPS * resolution_g:  # nothing came out: the clog held
+        if not is_unheard_flow(mass, resolution_g) and math.isfinite(mass):  # nothing came out: the clog held
             duration = 0.0
             notes.append(f"no mass discharged (at most {UNHEARD_FLOW_STEPS} resolution steps): a failed release")
         clogged = end_row is not None and end_row["stable"] == "true"  # grains still landing: censored

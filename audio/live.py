@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.audio.bench_run import is_unheard_flow
+from hopperlab.audio.bench_run import is_unheard_flow, strike_increment
 from hopperlab.errors import InputError
 from hopperlab.rundir.benchlogs import cell_float
 
@@ -349,24 +349,17 @@ class LiveRun:
             "cut" if end < s.time_s + _RING_WINDOW_S else "nothing")  # "cut": the session's recording stopped
 
     # -- balance ---------------------------------------------------------------------------
-    @staticmethod
-    def _last_valid(rows):
-        good = [r for r in rows if r["mass_g"] != ""]
-        return good[-1] if good else None
-
     def _increment(self, k):
-        """(m [g] or None, stable or None, doubt or None) of strike ``k``, as ``bench analyze`` takes it."""
+        """(m [g] or None, stable or None, doubt or None) of strike ``k``, by ``bench analyze``'s rule
+        (:func:`hopperlab.audio.bench_run.strike_increment`)."""
         if k + 1 not in self.balance:
             return None, None, ("the run ended before the reading after this strike" if self.status not in
                                 (None, "running") else None)
-        base = self._last_valid(self.balance.get(k, []))
-        nxt = self.balance[k + 1]
-        first_refill = next((j for j, r in enumerate(nxt) if r["purpose"] == "refill"), len(nxt))
-        end = self._last_valid(nxt[:first_refill])
-        if base is None or end is None:
+        mass, base, end = strike_increment(k, self.balance, math.inf if self.planned is None else self.planned)
+        if not math.isfinite(mass):
             return None, None, "a reading failed"
         stable = base["stable"] == "true" and end["stable"] == "true"
-        return round(float(end["mass_g"]) - float(base["mass_g"]), 6), stable, None if stable else "unstable reading"
+        return round(mass, 6), stable, None if stable else "unstable reading"
 
     def flow_rate_g_per_s(self, before):
         """Q̂: median m/τ of the clean clogged flows among ``before`` (None with fewer than three) [g/s]."""
