@@ -34,6 +34,9 @@ def register(subparsers):
     sw.add_argument("--no-progress", action="store_true")
     sw.add_argument("--wall-time", type=float, metavar="SECONDS", default=None,
                     help="stop every replica, checkpointed, this long from now (continue with the same command)")
+    sw.add_argument("--points", metavar="NAME[,NAME...]", default=None,
+                    help="run only these points (as in index.csv, with or without the pNNN_ prefix); the "
+                         "others are left as they are")
     sw.add_argument("--dry-run", action="store_true",
                     help="print the plan (points, replicas, estimated CPU-hours and wall time, Slurm jobs and "
                          "their script) and exit without running or submitting anything")
@@ -76,8 +79,13 @@ def cmd_sweep(args):
         out = Path(args.out) if Path(args.out).is_dir() else None
         print(format_plan(plan_sweep(sweep, out, executor=opts["executor"], workers=opts["workers"])))
         return 0
+    points = None if args.points is None else [p.strip() for p in args.points.split(",") if p.strip()]
+    if points is not None:
+        from hopperlab.sim.sweep import expand_sweep, select_points
+
+        select_points(expand_sweep(sweep), points)  # a wrong name is refused before anything is written
     index = run_sweep(sweep, args.out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
-                      progress=not args.no_progress, wall_time_s=args.wall_time)
+                      progress=not args.no_progress, wall_time_s=args.wall_time, points=points)
     done = sum(r["state"] == "complete" for r in index)
     cpu = sum(r.get("cpu_s") or 0.0 for r in index)
     print(json.dumps({"out": str(args.out), "replicas": len(index), "complete": done, "cpu_s": round(cpu, 1),

@@ -66,7 +66,7 @@ import numpy as np
 from hopperlab.errors import ConfigError, InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, load_toml
 
-__all__ = ["load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
+__all__ = ["select_points", "load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
            "run_sweep", "merge_points", "plan_sweep", "format_plan", "EXECUTORS", "DEFAULT_EXECUTOR", "executor_options"]
 
 EXECUTORS = ("local", "dask", "mpi")
@@ -688,7 +688,30 @@ def _write_index(out, tasks, results):
     atomic_write(Path(out) / "index.csv", buf.getvalue())
 
 
-def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progress=True, wall_time_s=None):
+def select_points(tasks, names):
+    """The tasks of the points named in ``names`` (a point's directory name, ``p003_paper_sphere``, or
+    its name without the ``pNNN_`` prefix); all tasks when ``names`` is None.
+
+    Raises
+    ------
+    InputError
+        A name that is no point of the sweep (the message lists the points).
+    """
+    if names is None:
+        return tasks
+    points = list(dict.fromkeys(t["point"] for t in tasks))
+    short = {p.split("_", 1)[1]: p for p in points}
+    chosen = set()
+    for name in names:
+        point = name if name in points else short.get(name)
+        if point is None:
+            raise InputError(f"--points {name}: no such point in this sweep (its points: {', '.join(points)})")
+        chosen.add(point)
+    return [t for t in tasks if t["point"] in chosen]
+
+
+def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progress=True, wall_time_s=None,
+              points=None):
     """Run (or continue) a sweep into ``out``; returns the index as a list of per-replica dicts.
 
     ``executor``, ``workers``, ``scheduler`` left None take the sweep file's ``[executor]`` values
@@ -698,13 +721,16 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     points (every point's r0, then every point's r1, ...), so a sweep stopped early has every
     point at a similar count. Each finished replica updates ``index.csv`` at once; at the end each
     point's replicas are merged (:func:`merge_points`). With ``wall_time_s`` every replica stops,
-    checkpointed, that long after the call (continue with the same command).
+    checkpointed, that long after the call (continue with the same command). ``points`` (names, as
+    :func:`select_points` takes them) runs only those points' replicas: the others stay as they are,
+    so a sweep's costly points can be given the cores first.
     """
     from hopperlab.progress import progress as progress_bar
 
     deadline = None if wall_time_s is None else time.time() + wall_time_s
 
     tasks = expand_sweep(sweep)
+    chosen = {(t["point"], t["replica"]) for t in select_points(tasks, points)}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "sweep.json"
@@ -721,7 +747,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     todo = []
     for t in tasks:
         results[(t["point"], t["replica"])] = r = _from_disk(out, t)
-        if r["state"] != "complete":
+        if r["state"] != "complete" and (t["point"], t["replica"]) in chosen:
             todo.append(t)
     _write_index(out, tasks, results)
     if todo:
