@@ -759,7 +759,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
         with _open_engine(opts["executor"], opts["workers"], opts["scheduler"], slurm, replicas=len(todo)) as (ex, keeper):
             todo.sort(key=lambda t: (t["replica"], t["point"]))
             futures = {ex.submit(run_replica, t, str(out), deadline): t for t in todo}
-            bar = progress_bar(len(tasks), initial=len(tasks) - len(todo), desc="sweep", unit="replica",
+            bar = progress_bar(len(chosen), initial=len(chosen) - len(todo), desc="sweep", unit="replica",
                                enabled=progress, dynamic_ncols=True)
             pending = set(futures)
 
