@@ -3,7 +3,10 @@
 :func:`~hopperlab.acquisition.runner.run_bench` is given a :class:`BenchDevices` (this one
 for the lab, :class:`~hopperlab.acquisition.virtual_bench.VirtualBench` for
 ``--simulate``) and knows the devices only through it, so the procedure never reads a
-port name or builds a driver itself.
+port name or builds a driver itself. With ``[microphone] device = "virtual"`` the hammer and the
+balance are the lab's, on their ports, and the microphone is the virtual hopper's sound
+(:class:`~hopperlab.acquisition.virtual_audio.VirtualAudio`): the runner reports every strike it
+writes (:meth:`BenchDevices.strike_fired`) and the sound gets that strike's ring and flow.
 """
 
 import sys
@@ -20,13 +23,15 @@ class BenchDevices:
     """How the runner opens the devices; subclassed by the virtual bench.
 
     ``open_hammer()``, ``open_balance()`` return opened driver objects (context managers);
-    ``open_microphone(audio_dir, resume, clock_sink)`` returns a started
+    ``open_microphone(audio_dir, resume, clock_sink, session)`` returns a started
     :class:`~hopperlab.acquisition.microphone.Microphone`;
+    ``strike_fired(row)`` hears of each strike the runner has written;
     ``operator(message)`` blocks until the operator has refilled the hopper.
     """
 
     def __init__(self, config):
         self.config = config
+        self.virtual_audio = None  # the VirtualAudio of [microphone] device = "virtual"
 
     def open_hammer(self):
         from hopperlab.acquisition.hammer import Hammer
@@ -47,13 +52,25 @@ class BenchDevices:
         return Balance(c["port"], protocol=c["protocol"], probe=False,
                        reconnect_timeout=self.config.retry["reopen_timeout_s"], **serial).open()
 
-    def open_microphone(self, audio_dir, resume, clock_sink):
+    def open_microphone(self, audio_dir, resume, clock_sink, session=0):
+        from hopperlab.acquisition.config import VIRTUAL_MICROPHONE
         from hopperlab.acquisition.microphone import Microphone
 
         c = self.config.microphone
-        return Microphone(c["device"], c["samplerate"], c["channels"], c["blocksize"], out_dir=audio_dir,
+        device = c["device"]
+        if device == VIRTUAL_MICROPHONE:
+            from hopperlab.acquisition.virtual_audio import VirtualAudio
+
+            self.virtual_audio = VirtualAudio.from_config(self.config, run_dir=audio_dir.parent, session=session)
+            device = self.virtual_audio.microphone
+        return Microphone(device, c["samplerate"], c["channels"], c["blocksize"], out_dir=audio_dir,
                           segment_s=c["segment_s"], resume=resume, clock_sink=clock_sink,
                           clock_every_s=CLOCK_EVERY_S).start()
+
+    def strike_fired(self, row):
+        """The ``hammer.csv`` row of a strike just written: a virtual microphone gives it its sound."""
+        if self.virtual_audio is not None:
+            self.virtual_audio.on_strike(row)
 
     def operator(self, message):
         print(f"\n{message}\nPress Enter to resume.", file=sys.stderr, flush=True)
@@ -64,4 +81,7 @@ class BenchDevices:
                               "continue it with --resume") from None
 
     def close(self):
-        """Called once at the end of the run (virtual devices stop here)."""
+        """Called once at the end of the session (virtual devices stop here, a virtual microphone's
+        truth is written)."""
+        if self.virtual_audio is not None:
+            self.virtual_audio.close()

@@ -23,8 +23,10 @@ Sections (all keys are optional unless marked; defaults in brackets):
     failed, or more than ``max_failed_share`` [0.2; 1 = never] of a session's readings (judged
     from :data:`FAILED_SHARE_MIN_READS` readings on).
 ``[microphone]``
-    ``device`` [system default; a name or index as ``hopperlab bench devices`` lists them, or
-    ``"none"``: a balance-only run, no audio], ``samplerate`` [44100], ``channels`` [1],
+    ``device`` [system default; a name or index as ``hopperlab bench devices`` lists them,
+    ``"none"``: a balance-only run, no audio, or ``"virtual"``: the virtual hopper's synthetic sound
+    beside the real hammer and balance (the ``[simulate]`` hopper model gives each real strike its
+    ring and flow; never a measurement)], ``samplerate`` [44100], ``channels`` [1],
     ``blocksize`` [1024], ``segment_s`` [600: a new WAV segment every 10 min].
 ``[refill]``
     ``column_mass_g`` [0 = not tracked], ``refill_below_g`` [0], ``every_strikes`` [0 = never]:
@@ -41,7 +43,8 @@ Sections (all keys are optional unless marked; defaults in brackets):
 ``[metadata]``
     ``rod_material``, ``clamping``, ``operator``, ``notes``.
 ``[simulate]``
-    the virtual bench behind ``--simulate``: ``seed`` [0], the time base (``strike_period_s``,
+    the virtual bench behind ``--simulate`` (its hopper model and seed are also the sound of
+    ``[microphone] device = "virtual"``): ``seed`` [0], the time base (``strike_period_s``,
     ``pulse_ms``, ``stable_timeout_s``, ``read_lead_s`` override ``[run]``/``[balance]`` when
     simulating), the hopper model (see :class:`~hopperlab.acquisition.virtual_hopper.HopperModel`:
     ``p_break``, ``tau_inf_s``, ``peak_gain``, ``s_pk_d``, ``s_width_d``, ``h_plug_d``,
@@ -66,6 +69,7 @@ __all__ = [
     "BALANCE_PROTOCOLS",
     "FAILED_SHARE_MIN_READS",
     "NO_MICROPHONE",
+    "VIRTUAL_MICROPHONE",
     "FAULT_KINDS",
     "BenchConfig",
     "Fault",
@@ -78,6 +82,9 @@ __all__ = [
 BALANCE_PROTOCOLS = ("mt-sics", "and", "ohaus")
 #: ``[microphone] device`` of a balance-only run: no audio is recorded, the masses are all it measures.
 NO_MICROPHONE = "none"
+#: ``[microphone] device`` of a run whose sound is synthesized (the virtual hopper's) while the hammer and
+#: the balance are real: it tests the serial devices end to end; its τ are not measurements.
+VIRTUAL_MICROPHONE = "virtual"
 #: The readability of the balance [g] when the config does not give ``[balance] resolution_g``.
 BALANCE_RESOLUTION_G = 0.01
 #: ``[balance] max_failed_share`` is judged once a session has made this many readings (before, one
@@ -332,8 +339,9 @@ def parse_config(raw, source="bench.toml"):
         "blocksize": s.number("blocksize", 1024, integer=True, positive=True),
         "segment_s": s.number("segment_s", 600.0, positive=True),
     }
-    if isinstance(microphone["device"], str) and microphone["device"].strip().lower() == NO_MICROPHONE:
-        microphone["device"] = NO_MICROPHONE
+    if isinstance(microphone["device"], str) and microphone["device"].strip().lower() in (NO_MICROPHONE,
+                                                                                         VIRTUAL_MICROPHONE):
+        microphone["device"] = microphone["device"].strip().lower()
     s.done()
 
     s = _Section(raw, "refill", source)

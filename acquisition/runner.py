@@ -114,12 +114,16 @@ class _BenchSession(Session):
     def new_meta(self):
         from hopperlab.rundir.meta import new_run_meta
 
+        from hopperlab.rundir.meta import audio_source
+
         c = self.c
-        return new_run_meta(self.kind, c.geometry, c.grain, config=c.as_dict(),
+        meta = new_run_meta(self.kind, c.geometry, c.grain, config=c.as_dict(),
                             bench={"rod_material": c.metadata["rod_material"], "clamping": c.metadata["clamping"],
                                    "operator": c.metadata["operator"], "notes": c.metadata["notes"],
                                    "grain_mass_g": c.grain_mass_g},
                             sessions=0, status="running", strikes_planned=c.run["strikes"])
+        meta["audio_source"] = audio_source(meta)
+        return meta
 
     def check_resume(self, meta):
         meta["strikes_planned"] = self.c.run["strikes"]
@@ -230,13 +234,17 @@ class _BenchSession(Session):
 
     # -- clock and audio ---------------------------------------------------------------
     def _start_audio(self):
-        from hopperlab.acquisition.config import NO_MICROPHONE
+        from hopperlab.acquisition.config import NO_MICROPHONE, VIRTUAL_MICROPHONE
 
         self.clock = _Clock(self.c.microphone["samplerate"])
         if self.c.microphone["device"] == NO_MICROPHONE:
             self.log("audio: none ([microphone] device = \"none\"): a balance-only run, no τ will be measured")
             return
-        self.mic = self.devices.open_microphone(self.dir / "audio", self.session > 0, self._on_clock)
+        if self.c.microphone["device"] == VIRTUAL_MICROPHONE:
+            self.log("audio: virtual ([microphone] device = \"virtual\"): the sound is synthesized around the real "
+                     "strikes by the [simulate] hopper model; its τ are not measurements")
+        self.mic = self.devices.open_microphone(self.dir / "audio", self.session > 0, self._on_clock,
+                                                session=self.session)
         first = int(self.mic.start_frame)
         self.meta.setdefault("audio_sessions", []).append(
             {"session": self.session, "first_frame": first, "first_segment": len(self.mic.segments)})
@@ -471,6 +479,7 @@ class _BenchSession(Session):
                "status": status, "strike": strike, "host_off_s": host_off, "session": self.session,
                "attempts": attempts, "note": "; ".join(problems)[:300] or None}
         self.hammer_csv.write(row)
+        self.devices.strike_fired(row)
         if status != "ok":
             self.log(f"hammer: strike {strike} {status} after {attempts} attempt(s)")
         return row

@@ -201,7 +201,8 @@ def _bench_toml(found, ports, audio):
         text = _set_key(text, "microphone", "device", _toml_str(default["name"]),
                         f"input {default['index']}, {default['channels']} ch (bench init lists the others)")
     else:
-        text = _set_key(text, "microphone", "device", '""', "no audio input found: the system default is used")
+        text = _set_key(text, "microphone", "device", '""', 'no audio input found: the system default is used; '
+                        '"none" runs balance-only, "virtual" tests hammer and balance with a synthetic sound')
     head = [f"# Written by `hopperlab bench init` on {time.strftime('%Y-%m-%d %H:%M')} from data_samples/bench.toml,",
             "# with the devices it found. Set [geometry] and [grain] to your hopper, then:",
             "# hopperlab bench check --config bench.toml",
@@ -464,12 +465,20 @@ def _check_microphone(config, seconds, device):
     from hopperlab.errors import DeviceError
     from hopperlab.rundir.benchlogs import segment_paths
 
-    from hopperlab.acquisition.config import NO_MICROPHONE
+    from hopperlab.acquisition.config import NO_MICROPHONE, VIRTUAL_MICROPHONE
 
     c = config.microphone
     if device == NO_MICROPHONE:
         return CheckResult("microphone", "none", True, '[microphone] device = "none": a balance-only run, no audio '
                            "(bench analyze measures masses only)")
+    if device == VIRTUAL_MICROPHONE:  # recorded like a sound card, to check the whole path
+        from hopperlab.acquisition.virtual_audio import VirtualAudio
+
+        from dataclasses import replace
+
+        result = _check_microphone(config, seconds, VirtualAudio.from_config(config, latency_s=0.0).microphone)
+        return replace(result, where="virtual", text='[microphone] device = "virtual": the virtual hopper\'s '
+                       f"synthetic sound, not a measurement (for testing the hammer and balance); {result.text}")
     where = "virtual microphone" if hasattr(device, "open_stream") else (
         f"device {device!r}" if device not in (None, "") else "default input")
     with tempfile.TemporaryDirectory(prefix="hopperlab-check-") as tmp:
@@ -556,7 +565,8 @@ def _devices_main(args):
                           echo=lambda m: print(f"bench devices: {m}", file=sys.stderr, flush=True))
     sys.stdout.write(format_devices(result) + "\n"
                      "Name them in bench.toml: [hammer] port, [balance] port and protocol, [microphone] device "
-                     '(a name or [index] above; "none": a balance-only run).\n')
+                     '(a name or [index] above; "none": a balance-only run; "virtual": a synthetic sound, to test the '
+                     'hammer and balance without a microphone).\n')
     return 0
 
 

@@ -22,7 +22,7 @@ from hopperlab.acquisition.config import Fault, simulated
 from hopperlab.acquisition.virtual_hopper import HopperModel
 from hopperlab.acquisition.bench_devices import CLOCK_EVERY_S, BenchDevices
 from hopperlab.acquisition.runner import run_bench
-from hopperlab.rundir.benchlogs import open_bench_log, read_rows
+from hopperlab.rundir.benchlogs import append_truth, read_rows
 
 __all__ = ["VirtualBench", "VirtualBenchResult", "run_virtual_bench"]
 
@@ -106,17 +106,12 @@ class VirtualBench(BenchDevices):
         return Balance(self.balance_dev.port, protocol=self.config.balance["protocol"], reply_timeout=0.1,
                        poll_s=0.01, probe=False, reconnect_timeout=self.config.retry["reopen_timeout_s"]).open()
 
-    def open_microphone(self, audio_dir, resume, clock_sink):
+    def open_microphone(self, audio_dir, resume, clock_sink, session=0):
         from hopperlab.acquisition.microphone import Microphone
-        from hopperlab.acquisition.virtual.microphone import VirtualMicrophone
+        from hopperlab.acquisition.virtual_audio import VirtualAudio
 
         c = self.config.microphone
-        def render(frame0, n):
-            if frame0 == 0:  # the stream has started: its frame 0 is at host time vmic.t0
-                self.model.set_audio_origin(vmic.t0)
-            return self.model.audio_source(frame0, n)
-
-        vmic = VirtualMicrophone(render, c["samplerate"], c["channels"], c["blocksize"])
+        vmic = VirtualAudio(self.model, c["samplerate"], c["channels"], c["blocksize"]).microphone
         self.microphone_dev = vmic
         return Microphone(vmic, c["samplerate"], c["channels"], c["blocksize"], out_dir=audio_dir,
                           segment_s=c["segment_s"], resume=resume, clock_sink=clock_sink,
@@ -141,20 +136,6 @@ def _last_pan_mass(run_dir):
         if r["mass_g"] != "" and r["stable"] == "true":
             return float(r["mass_g"])
     return 0.0
-
-
-def _write_truth(run_dir, truth, session):
-    """Append this session's truth, numbered like hammer.csv (matched on the strike's host time)."""
-    rows = [r for r in read_rows(Path(run_dir) / "hammer.csv") if r["session"] == str(session)]
-    times = [(float(r["host_time_s"]), int(r["strike"])) for r in rows]
-    with open_bench_log(run_dir, "virtual_truth.csv") as out:
-        for t in truth:
-            near = min(times, key=lambda x: abs(x[0] - t.strike_s), default=None)
-            strike = near[1] if near is not None and abs(near[0] - t.strike_s) < 0.05 else None
-            out.write({"strike": strike, "session": session, "strike_host_s": float(t.strike_s),
-                       "broke": bool(t.broke), "flowing": bool(t.flowing), "flow_start_s": float(t.flow_start_s),
-                       "flow_end_s": float(t.flow_end_s), "duration_s": float(t.duration_s),
-                       "mass_g": float(t.mass_g), "clogged": bool(t.clogged)})
 
 
 def run_virtual_bench(config, out_dir, *, resume=False, progress=False, echo=None, faults=None, seed=None,
@@ -201,14 +182,7 @@ def run_virtual_bench(config, out_dir, *, resume=False, progress=False, echo=Non
     done = read_rows(out_dir / "hammer.csv") if resume else []
     first = max((int(r["strike"]) for r in done), default=-1) + 1
     session = len({r["session"] for r in read_rows(out_dir / "clock.csv")}) if resume else 0
-    sim = config.simulate
-    model = HopperModel(
-        config.geometry, config.grain, seed=sim["seed"] * 1000 + session, p_break=sim["p_break"],
-        tau_inf_s=sim["tau_inf_s"], peak_gain=sim["peak_gain"], s_pk_d=sim["s_pk_d"], s_width_d=sim["s_width_d"],
-        h_plug_d=sim["h_plug_d"], flow_rate_g_per_s=sim["flow_rate_g_per_s"], settle_s=sim["settle_s"],
-        fall_s=sim["fall_s"], resolution_g=config.balance["resolution_g"], column_mass_g=sim["column_mass_g"],
-        samplerate=config.microphone["samplerate"], channels=config.microphone["channels"],
-        clock_offset_s=sim["clock_offset_s"], ring_decay_s=sim["ring_decay_s"], pan_mass_g=_last_pan_mass(out_dir) if resume else 0.0)
+    model = HopperModel.from_config(config, session=session, pan_mass_g=_last_pan_mass(out_dir) if resume else 0.0)
     bench = VirtualBench(config, model, faults=config.faults if faults is None else faults, first_strike=first)
     try:
         run_bench(config, out_dir, bench, resume=resume, progress=progress, kind="virtual-bench", echo=echo)
@@ -216,5 +190,5 @@ def run_virtual_bench(config, out_dir, *, resume=False, progress=False, echo=Non
         bench.close()
         truth = model.ground_truth()
         if out_dir.is_dir():
-            _write_truth(out_dir, truth, session)
+            append_truth(out_dir, truth, session)
     return VirtualBenchResult(out_dir, truth, model, bench.faults_fired)

@@ -178,6 +178,30 @@ class HopperModel:
         self._audio_origin = None  # host time of audio frame 0
         self._origin_given = False
 
+    @classmethod
+    def from_config(cls, config, *, session=0, pan_mass_g=0.0):
+        """The model of a bench config's ``[simulate]`` section, for one session of a run.
+
+        Parameters
+        ----------
+        config : BenchConfig
+            Its ``[simulate]`` hopper model and seed, ``[geometry]``, ``[grain]``, the balance
+            resolution and the microphone's rate and channels.
+        session : int
+            The run's session (0, then one more per ``--resume``): each session draws from its own
+            seed, ``[simulate] seed`` × 1000 + ``session``.
+        pan_mass_g : float
+            Mass already on the balance pan [g] (a resumed virtual bench keeps its grains).
+        """
+        sim = config.simulate
+        return cls(config.geometry, config.grain, seed=sim["seed"] * 1000 + int(session), p_break=sim["p_break"],
+                   tau_inf_s=sim["tau_inf_s"], peak_gain=sim["peak_gain"], s_pk_d=sim["s_pk_d"],
+                   s_width_d=sim["s_width_d"], h_plug_d=sim["h_plug_d"], flow_rate_g_per_s=sim["flow_rate_g_per_s"],
+                   settle_s=sim["settle_s"], fall_s=sim["fall_s"], resolution_g=config.balance["resolution_g"],
+                   column_mass_g=sim["column_mass_g"], samplerate=config.microphone["samplerate"],
+                   channels=config.microphone["channels"], clock_offset_s=sim["clock_offset_s"],
+                   ring_decay_s=sim["ring_decay_s"], pan_mass_g=pan_mass_g)
+
     # -- hammer ------------------------------------------------------------------------
     def on_fire(self, seq, pulse_ms, host_time):
         """Virtual hammer callback: a strike at ``host_time`` (host monotonic seconds)."""

@@ -14,11 +14,14 @@ __all__ = ["summarize_runs", "format_summary_table", "compare_runs", "summary_js
 
 def summarize_runs(paths, confidence=0.95):
     """Per-run statistics (DESIGN §4 ``summarize``) for each run directory in ``paths``."""
+    from hopperlab.rundir.meta import audio_source, virtual_audio_note
+
     out = []
     for p in paths:
         run = load_run(p)
         s = summarize_discharges(run.discharges, confidence)
-        out.append({"run": str(run.path), "kind": run.meta["kind"], "geometry": run.geometry, **s})
+        out.append({"run": str(run.path), "kind": run.meta["kind"], "geometry": run.geometry,
+                    "audio_source": audio_source(run.meta), "virtual_audio": virtual_audio_note(run.meta), **s})
     return out
 
 
@@ -44,6 +47,10 @@ def format_summary_table(summaries):
                      "n/a" if p is None else f"{p:.3g}"])
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in [head] + rows]
+    virtual = [Path(s["run"]).name for s in summaries if s.get("virtual_audio")]
+    if virtual:  # never to be taken for measured τ
+        lines.append(f"virtual audio ([microphone] device = \"virtual\") in {', '.join(virtual)}: <tau> there is the "
+                     "virtual hopper's synthetic sound, not a measurement; <m> is the real balance's")
     return "\n".join(lines) + "\n"
 
 

@@ -21,6 +21,10 @@ One row per strike:
   alone: ``start_s`` is the strike's host time from the first strike [s], τ is blank, a strike
   whose increment is at most :data:`UNHEARD_FLOW_STEPS` resolution steps is a failed release
   (τ = 0), a row whose end reading was unstable (grains still landing) is censored;
+- a lab run whose microphone was virtual (``[microphone] device = "virtual"``: synthetic sound
+  around the real strikes) is reduced like any other, and marked: ``source``
+  ``bench:virtual-audio+balance`` on every row, ``virtual_audio`` (one line, the report's first)
+  in the summary;
 - a strike is judged on the audio of its own session only: where that session's recording
   stops (kill -9, Ctrl-C) less than the attach window (``attach_s``, the longest a flow may
   take to start after its strike) after the strike, or before it, the release cannot be
@@ -202,7 +206,7 @@ def _balance_only(run_dir, meta, hammer, balance, resolution_g):
     _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
     return {
         "params": {"run": str(run_dir), "detect": None, "balance_only": True},
-        "balance_only": True, "n_strikes": len(rows), "n_planned": n_planned,
+        "balance_only": True, "audio_source": "none", "virtual_audio": None, "n_strikes": len(rows), "n_planned": n_planned,
         "n_flows": sum(math.isnan(r["duration_s"]) and math.isfinite(r["mass_g"]) for r in rows),
         "n_censored": sum(not r["clogged"] and r["duration_s"] != 0 for r in rows),
         "n_no_flow": sum(r["duration_s"] == 0 for r in rows), "n_unheard_flows": 0, "n_unjudged": 0,
@@ -233,13 +237,13 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     dict
         ``discharges`` (list of row dicts), ``clock`` (offset statistics), counts, ``params``.
     """
-    from hopperlab.acquisition.config import BALANCE_RESOLUTION_G, NO_MICROPHONE
+    from hopperlab.acquisition.config import BALANCE_RESOLUTION_G
     from hopperlab.audio import detect_avalanches
     from hopperlab.audio.reader import probe_all
     from hopperlab.fileio import atomic_write_json
     from hopperlab.rundir.benchlogs import read_bench_log, segment_paths
     from hopperlab.rundir.discharges import write_discharges
-    from hopperlab.rundir.meta import read_run_json
+    from hopperlab.rundir.meta import audio_source, read_run_json, virtual_audio_note
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -249,7 +253,8 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     balance = read_bench_log(run_dir, "balance.csv")
     clock_rows = read_bench_log(run_dir, "clock.csv")
     segments = segment_paths(run_dir / "audio")
-    balance_only = (meta.get("config", {}).get("microphone") or {}).get("device") == NO_MICROPHONE
+    balance_only = audio_source(meta) == "none"
+    virtual_note = virtual_audio_note(meta)
     if not segments and not balance_only:
         raise InputError(f"{run_dir / 'audio'}: no WAV segments")
     if not hammer:
@@ -312,6 +317,8 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     n_planned = int(meta.get("strikes_planned", strikes[-1] + 1))
     rows, readings = [], []
     n_unjudged = 0
+    # a lab run with a virtual microphone says so on every row: its τ are the model's, not measured
+    source = f"{meta['kind']}:{'virtual-audio' if virtual_note else 'audio'}+balance"
     for i, (r, k, t) in enumerate(zip(hammer, strikes, times)):
         notes = []
         if r["status"] not in ("ok", "retried"):
@@ -341,12 +348,13 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
             notes[notes.index("no flow after strike")] = (
                 f"the balance gained {mass:.3g} g but the audio heard no flow: a discharge shorter than the "
                 "audio resolves, τ left blank")
-        rows.append(_row(k, t, duration, mass, clogged, grain_mass, f"{meta['kind']}:audio+balance", notes))
+        rows.append(_row(k, t, duration, mass, clogged, grain_mass, source, notes))
         readings.append((base, end_row))
     _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
 
     summary = {
         "params": {"run": str(run_dir), "detect": result.params},
+        "audio_source": audio_source(meta), "virtual_audio": virtual_note,
         "n_strikes": len(rows), "n_planned": n_planned,
         "n_flows": sum(r["duration_s"] > 0 and not r["excluded"] for r in rows),
         "n_censored": sum((not r["clogged"]) and r["duration_s"] > 0 and not r["excluded"] for r in rows),
@@ -500,7 +508,8 @@ def format_report(summary):
             f"{summary['n_flows']} ({summary['n_censored']} censored: grains still landing at the end reading), "
             f"no mass discharged: {summary['n_no_flow']}",
             f"<m> = {fmt(mass, 'g')} (censored exponential mean, 95% CI)"]) + "\n"
-    lines = [
+    lines = [summary["virtual_audio"]] if summary.get("virtual_audio") else []
+    lines += [
         f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; flows: {summary['n_flows']} "
         f"({summary['n_censored']} censored), no flow: {summary['n_no_flow']}, "
         f"too short to hear (mass only): {summary.get('n_unheard_flows', 0)}, "

@@ -15,8 +15,9 @@ and the next append cuts off. Read by the bench reduction (:mod:`hopperlab.audio
   ``mass_g`` empty when the read ``failed``; ``stable`` true/false; ``raw`` the balance's line.
 - ``clock.csv`` (:data:`CLOCK_COLUMNS`): (host monotonic time, audio stream time, audio frame)
   pairs, at least every second; frames count from the first frame of the first segment.
-- ``virtual_truth.csv`` (:data:`BENCH_TRUTH_COLUMNS`, virtual bench only): the hopper model's
-  ground truth, one row per strike, numbered like ``hammer.csv``.
+- ``virtual_truth.csv`` (:data:`BENCH_TRUTH_COLUMNS`, :func:`append_truth`; virtual bench, and a
+  bench run whose microphone is virtual): the hopper model's ground truth, one row per strike,
+  numbered like ``hammer.csv`` (``mass_g`` empty when a real balance weighed the grains).
 - ``audio/audio_NNNN.wav``: the recording in segments cut on exact frames (:func:`segment_path`,
   :func:`segment_paths`); their concatenation is the recording.
 
@@ -34,7 +35,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import AppendCSV, csv_rows, read_text
 
 __all__ = ["HAMMER_COLUMNS", "BALANCE_COLUMNS", "CLOCK_COLUMNS", "BENCH_TRUTH_COLUMNS", "BENCH_LOGS", "MAX_READING_G",
-           "read_rows", "read_bench_log", "check_numbers", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
+           "read_rows", "read_bench_log", "append_truth", "check_numbers", "BenchLogTail", "open_bench_log", "read_strike_times", "segment_path", "segment_paths"]
 
 HAMMER_COLUMNS = ["seq", "host_time_s", "audio_time_s", "pulse_ms", "board_on_us", "board_off_us", "status",
                   "strike", "host_off_s", "session", "attempts", "note"]
@@ -205,6 +206,33 @@ class BenchLogTail:
 def open_bench_log(run_dir, name):
     """An :class:`~hopperlab.fileio.AppendCSV` on one of the bench's logs (continues an existing one)."""
     return AppendCSV(Path(run_dir) / name, BENCH_LOGS[name])
+
+
+def append_truth(run_dir, truth, session, *, masses=True):
+    """Append one session's hopper-model truth to ``virtual_truth.csv``, numbered like ``hammer.csv``.
+
+    Parameters
+    ----------
+    run_dir : path-like
+    truth : sequence of StrikeTruth
+        :meth:`hopperlab.acquisition.virtual_hopper.HopperModel.ground_truth` (host times [s]).
+    session : int
+        The session they belong to; each is matched to that session's ``hammer.csv`` row of the
+        same host time (within 50 ms; ``strike`` is empty when none is).
+    masses : bool
+        Write the model's discharged mass [g]; False when a real balance weighed the grains (the
+        model decided only the sound), which leaves ``mass_g`` empty.
+    """
+    rows = [r for r in read_rows(Path(run_dir) / "hammer.csv") if r["session"] == str(session)]
+    times = [(float(r["host_time_s"]), int(r["strike"])) for r in rows]
+    with open_bench_log(run_dir, "virtual_truth.csv") as out:
+        for t in truth:
+            near = min(times, key=lambda x: abs(x[0] - t.strike_s), default=None)
+            strike = near[1] if near is not None and abs(near[0] - t.strike_s) < 0.05 else None
+            out.write({"strike": strike, "session": session, "strike_host_s": float(t.strike_s),
+                       "broke": bool(t.broke), "flowing": bool(t.flowing), "flow_start_s": float(t.flow_start_s),
+                       "flow_end_s": float(t.flow_end_s), "duration_s": float(t.duration_s),
+                       "mass_g": float(t.mass_g) if masses else None, "clogged": bool(t.clogged)})
 
 
 def read_strike_times(path):

@@ -8,6 +8,12 @@
      "grain": {"diameter_mm", "density_kg_m3", "material", ...},
      ...kind-specific sections (config, bench, devices, sessions, status...)}
 
+A bench run (kinds ``bench``, ``virtual-bench``) also says where its sound came from,
+``"audio_source"``: ``"microphone"`` (a sound card), ``"virtual"`` (synthesized by the virtual
+hopper: the virtual bench, or ``[microphone] device = "virtual"`` beside the real hammer and
+balance; not a measurement) or ``"none"`` (a balance-only run); :func:`audio_source` reads it
+(and tells it from the config for a run written before the key existed).
+
 Lengths in grain diameters carry ``_d``. The geometry and grain keys are checked by their one
 definition, :class:`~hopperlab.analysis.geometry.Geometry` and
 :class:`~hopperlab.analysis.geometry.Grain`. It is written whole and atomically (temp + rename)
@@ -29,7 +35,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
 
 __all__ = ["RUN_KINDS", "RIG_KINDS", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
-           "run_param"]
+           "run_param", "audio_source", "virtual_audio_note"]
 
 RUN_KINDS = ("bench", "virtual-bench", "sim")
 RIG_KINDS = ("imaging-rig", "virtual-imaging-rig")
@@ -62,6 +68,34 @@ def new_run_meta(kind, geometry, grain, **extra):
     meta.update(extra)
     _validate_meta(meta, "run.json")
     return meta
+
+
+def audio_source(meta):
+    """Where a run's sound came from: ``"microphone"``, ``"virtual"``, ``"none"`` (module docstring),
+    or None for a run without sound (the twin). The run's ``audio_source`` if it has one, else
+    its config's ``[microphone] device`` and its kind."""
+    from hopperlab.acquisition.config import NO_MICROPHONE, VIRTUAL_MICROPHONE
+
+    if meta.get("audio_source") is not None:
+        return meta["audio_source"]
+    kind = meta.get("kind")
+    if kind not in ("bench", "virtual-bench"):
+        return None
+    device = ((meta.get("config") or {}).get("microphone") or {}).get("device")
+    if device == NO_MICROPHONE:
+        return "none"
+    return "virtual" if kind == "virtual-bench" or device == VIRTUAL_MICROPHONE else "microphone"
+
+
+def virtual_audio_note(meta):
+    """The one line that marks a lab run whose sound was synthesized (``[microphone] device =
+    "virtual"``), or None: its τ must never be taken for a measurement. (A virtual-bench run is
+    marked by its kind: every device of it was virtual.)"""
+    if meta.get("kind") != "bench" or audio_source(meta) != "virtual":
+        return None
+    return ('virtual audio ([microphone] device = "virtual"): the sound is the virtual hopper\'s, synthesized '
+            "around the real strikes; τ and the clock check are not measurements, the masses are the real "
+            "balance's (the model's truth: virtual_truth.csv)")
 
 
 def _validate_meta(meta, where):

@@ -6,7 +6,10 @@ deterministic.  Frame ``f`` is sampled at host time ``t0 + f / samplerate``
 (:meth:`VirtualMicrophone.host_time_of`), which is what lets the virtual hopper put a
 strike's ring at the frame of the hammer's host timestamp.  Blocks are delivered in
 real time, each after its last frame was "captured", with the ``(indata, frames,
-time_info, status)`` arguments of a sounddevice callback.
+time_info, status)`` arguments of a sounddevice callback; with ``latency_s`` each block
+arrives that much later (a sound card's input latency: the recorder's clock pairs take it
+into account from the block's capture time), which gives a source time to hear of an event
+that happened during the block (a strike the hammer reports after its pulse).
 """
 
 import threading
@@ -41,14 +44,19 @@ class VirtualMicrophone:
         Must match the Microphone's (checked when the stream opens).
     stream_epoch_s : float
         Stream clock at frame 0 (PortAudio's clock is not ``time.monotonic()``).
+    latency_s : float
+        Input latency [s]: a block is rendered and delivered this long after its last frame was
+        sampled (0: at once).
     """
 
-    def __init__(self, source, samplerate=44100, channels=1, blocksize=1024, *, stream_epoch_s=1000.0):
+    def __init__(self, source, samplerate=44100, channels=1, blocksize=1024, *, stream_epoch_s=1000.0,
+                 latency_s=0.0):
         self.source = source
         self.samplerate = int(samplerate)
         self.channels = int(channels)
         self.blocksize = int(blocksize)
         self.stream_epoch_s = float(stream_epoch_s)
+        self.latency_s = float(latency_s)
         self.t0 = None  # host time of frame 0
         self.frames_delivered = 0
         self.frames_dropped = 0
@@ -117,7 +125,7 @@ class _VirtualStream:
         overflow = False
         try:
             while not self._stop.is_set():
-                due = mic.t0 + (k + 1) * bs / sr
+                due = mic.t0 + (k + 1) * bs / sr + mic.latency_s
                 delay = due - time.monotonic()
                 if delay > 0:
                     self._stop.wait(delay)
