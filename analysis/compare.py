@@ -49,8 +49,9 @@ def format_summary_table(summaries):
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in [head] + rows]
     virtual = [Path(s["run"]).name for s in summaries if s.get("virtual_audio")]
     if virtual:  # never to be taken for measured τ
-        lines.append(f"virtual audio ([microphone] device = \"virtual\") in {', '.join(virtual)}: <tau> there is the "
-                     "virtual hopper's synthetic sound, not a measurement; <m> is the real balance's")
+        from hopperlab.rundir.meta import virtual_audio_runs
+
+        lines.append(virtual_audio_runs(virtual))
     return "\n".join(lines) + "\n"
 
 
@@ -217,6 +218,11 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
 
         bev = read_beverloo_log(beverloo_log)  # read before anything is written: a bad log leaves no output
     warnings = _mismatch_warnings(scan)
+    from hopperlab.rundir.meta import virtual_audio_note, virtual_audio_runs
+
+    virtual = [r.path.name for r in refs + runs if virtual_audio_note(r.meta)]
+    if virtual:  # listed in the report's warnings too: a synthetic <tau> is never a measurement
+        warnings.append(virtual_audio_runs(virtual))
     for line in warnings:
         warn(line)
     peaks = peak_table(runs, refs, by, n_boot=n_boot, seed=seed, confidence=confidence, explicit=explicit)

@@ -35,7 +35,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
 
 __all__ = ["RUN_KINDS", "RIG_KINDS", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
-           "run_param", "audio_source", "virtual_audio_note"]
+           "run_param", "audio_source", "virtual_audio_note", "virtual_audio_runs"]
 
 RUN_KINDS = ("bench", "virtual-bench", "sim")
 RIG_KINDS = ("imaging-rig", "virtual-imaging-rig")
@@ -96,6 +96,13 @@ def virtual_audio_note(meta):
     return ('virtual audio ([microphone] device = "virtual"): the sound is the virtual hopper\'s, synthesized '
             "around the real strikes; τ and the clock check are not measurements, the masses are the real "
             "balance's (the model's truth: virtual_truth.csv)")
+
+
+def virtual_audio_runs(names):
+    """The one line of a table over runs (``summarize``, ``compare``) naming those whose sound was
+    virtual (:func:`virtual_audio_note`)."""
+    return (f"virtual audio ([microphone] device = \"virtual\") in {', '.join(names)}: <tau> there is the virtual "
+            "hopper's synthetic sound, not a measurement; <m> is the real balance's")
 
 
 def _validate_meta(meta, where):

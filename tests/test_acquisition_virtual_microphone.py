@@ -198,3 +198,27 @@ def test_bench_check_reports_the_virtual_microphone_as_virtual(tmp_path):
     assert mic.where == "virtual" and "synthetic sound, not a measurement" in mic.text
     assert mic.values["seconds"] >= 0.3 and mic.values["rms_dbfs"] > -60  # it really recorded its hum and noise
     assert peers.fires == 0  # check fires only with --fire
+
+
+def test_compare_warns_of_a_virtual_audio_run(lab_run, tmp_path):
+    """`compare` given the virtual-audio run (as the reference of a run with an obstacle) warns in one line."""
+    import shutil
+
+    from hopperlab.analysis.compare import compare_runs
+    from hopperlab.rundir.meta import write_run_json
+
+    ref = lab_run[0]
+    if not (ref / "discharges.csv").exists():
+        assert main(["bench", "analyze", str(ref), "-q"]) == 0
+    rod = tmp_path / "rod_h2.5"
+    rod.mkdir()
+    shutil.copy(ref / "discharges.csv", rod / "discharges.csv")
+    meta = read_run_json(ref)
+    meta["geometry"].update(obstacle="rod", obstacle_diameter_d=0.5, obstacle_height_d=2.5)
+    write_run_json(rod, meta)
+    seen = []
+    result = compare_runs([str(rod)], [str(ref)], "obstacle_height_d", tmp_path / "report", n_boot=20, warn=seen.append)
+    line = [w for w in seen if w.startswith("virtual audio")]
+    assert line == [f'virtual audio ([microphone] device = "virtual") in {ref.name}, rod_h2.5: <tau> there is the '
+                    "virtual hopper's synthetic sound, not a measurement; <m> is the real balance's"]
+    assert line[0] in result["warnings"]
