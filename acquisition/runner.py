@@ -112,9 +112,7 @@ class _BenchSession(Session):
         write_run_json(self.dir, self.meta)
 
     def new_meta(self):
-        from hopperlab.rundir.meta import new_run_meta
-
-        from hopperlab.rundir.meta import audio_source
+        from hopperlab.rundir.meta import audio_source, new_run_meta
 
         c = self.c
         meta = new_run_meta(self.kind, c.geometry, c.grain, config=c.as_dict(),

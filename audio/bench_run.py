@@ -206,7 +206,8 @@ def _balance_only(run_dir, meta, hammer, balance, resolution_g):
     _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
     return {
         "params": {"run": str(run_dir), "detect": None, "balance_only": True},
-        "balance_only": True, "audio_source": "none", "virtual_audio": None, "n_strikes": len(rows), "n_planned": n_planned,
+        "balance_only": True, "audio_source": "none", "virtual_audio": None,
+        "n_strikes": len(rows), "n_planned": n_planned,
         "n_flows": sum(math.isnan(r["duration_s"]) and math.isfinite(r["mass_g"]) for r in rows),
         "n_censored": sum(not r["clogged"] and r["duration_s"] != 0 for r in rows),
         "n_no_flow": sum(r["duration_s"] == 0 for r in rows), "n_unheard_flows": 0, "n_unjudged": 0,

@@ -34,10 +34,12 @@ from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, GEOMETRY_KEYS, GRAI
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
 
-__all__ = ["RUN_KINDS", "RIG_KINDS", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
+__all__ = ["RUN_KINDS", "RIG_KINDS", "AUDIO_SOURCES", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
            "run_param", "audio_source", "virtual_audio_note", "virtual_audio_runs"]
 
 RUN_KINDS = ("bench", "virtual-bench", "sim")
+#: ``run.json`` ``audio_source`` of a bench run (module docstring)
+AUDIO_SOURCES = ("microphone", "virtual", "none")
 RIG_KINDS = ("imaging-rig", "virtual-imaging-rig")
 
 
@@ -111,6 +113,9 @@ def _validate_meta(meta, where):
     kind = meta.get("kind")
     if kind not in RUN_KINDS:
         raise InputError(f"{where}: 'kind' must be one of {', '.join(RUN_KINDS)}, got {kind!r}")
+    if meta.get("audio_source", AUDIO_SOURCES[0]) not in AUDIO_SOURCES:
+        raise InputError(f"{where}: 'audio_source' must be one of {', '.join(AUDIO_SOURCES)}, "
+                         f"got {meta['audio_source']!r}")
     geo = meta.get("geometry")
     if not isinstance(geo, dict):
         raise InputError(f"{where}: missing 'geometry' object")

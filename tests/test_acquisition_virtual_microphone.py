@@ -222,3 +222,17 @@ def test_compare_warns_of_a_virtual_audio_run(lab_run, tmp_path):
     assert line == [f'virtual audio ([microphone] device = "virtual") in {ref.name}, rod_h2.5: <tau> there is the '
                     "virtual hopper's synthetic sound, not a measurement; <m> is the real balance's"]
     assert line[0] in result["warnings"]
+
+
+def test_a_run_json_with_an_unknown_audio_source_is_refused(lab_run, tmp_path, capsys):
+    text = (lab_run[0] / "run.json").read_text()
+    assert '"audio_source": "virtual"' in text
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(text.replace('"audio_source": "virtual"', '"audio_source": "headset"'))
+    for name in ("hammer.csv", "balance.csv", "clock.csv"):
+        (run / name).write_text((lab_run[0] / name).read_text())
+    assert main(["bench", "analyze", str(run), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'audio_source' must be one of microphone, virtual, none, got 'headset'" in err
+    assert not (run / "discharges.csv").exists()
