@@ -53,7 +53,7 @@ class BenchDevices:
                        reconnect_timeout=self.config.retry["reopen_timeout_s"], **serial).open()
 
     def open_microphone(self, audio_dir, resume, clock_sink, session=0):
-        from hopperlab.acquisition.config import VIRTUAL_MICROPHONE
+        from hopperlab.rundir.meta import VIRTUAL_MICROPHONE
         from hopperlab.acquisition.microphone import Microphone
 
         c = self.config.microphone

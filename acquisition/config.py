@@ -64,13 +64,12 @@ from hopperlab.errors import ConfigError
 from hopperlab.acquisition.hammer import PULSE_MAX_MS
 from hopperlab.audio.envelope import MIN_SAMPLE_RATE_HZ
 from hopperlab import fileio
+from hopperlab.rundir.meta import NO_MICROPHONE, VIRTUAL_MICROPHONE  # run.json records the device: its format's values
 
 __all__ = [
     "BALANCE_RESOLUTION_G",
     "BALANCE_PROTOCOLS",
     "FAILED_SHARE_MIN_READS",
-    "NO_MICROPHONE",
-    "VIRTUAL_MICROPHONE",
     "FAULT_KINDS",
     "BenchConfig",
     "Fault",
@@ -81,11 +80,6 @@ __all__ = [
 ]
 
 BALANCE_PROTOCOLS = ("mt-sics", "and", "ohaus")
-#: ``[microphone] device`` of a balance-only run: no audio is recorded, the masses are all it measures.
-NO_MICROPHONE = "none"
-#: ``[microphone] device`` of a run whose sound is synthesized (the virtual hopper's) while the hammer and
-#: the balance are real: it tests the serial devices end to end; its τ are not measurements.
-VIRTUAL_MICROPHONE = "virtual"
 #: The readability of the balance [g] when the config does not give ``[balance] resolution_g``.
 BALANCE_RESOLUTION_G = 0.01
 #: ``[balance] max_failed_share`` is judged once a session has made this many readings (before, one

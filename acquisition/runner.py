@@ -232,7 +232,7 @@ class _BenchSession(Session):
 
     # -- clock and audio ---------------------------------------------------------------
     def _start_audio(self):
-        from hopperlab.acquisition.config import NO_MICROPHONE, VIRTUAL_MICROPHONE
+        from hopperlab.rundir.meta import NO_MICROPHONE, VIRTUAL_MICROPHONE
 
         self.clock = _Clock(self.c.microphone["samplerate"])
         if self.c.microphone["device"] == NO_MICROPHONE:

@@ -486,7 +486,7 @@ def _check_microphone(config, seconds, device):
     from hopperlab.errors import DeviceError
     from hopperlab.rundir.benchlogs import segment_paths
 
-    from hopperlab.acquisition.config import NO_MICROPHONE, VIRTUAL_MICROPHONE
+    from hopperlab.rundir.meta import NO_MICROPHONE, VIRTUAL_MICROPHONE
 
     c = config.microphone
     if device == NO_MICROPHONE:

@@ -35,11 +35,17 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write_json
 
 __all__ = ["RUN_KINDS", "RIG_KINDS", "AUDIO_SOURCES", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
-           "run_param", "audio_source", "virtual_audio_note", "virtual_audio_runs"]
+           "run_param", "NO_MICROPHONE", "VIRTUAL_MICROPHONE", "audio_source", "virtual_audio_note", "virtual_audio_runs"]
 
 RUN_KINDS = ("bench", "virtual-bench", "sim")
 #: ``run.json`` ``audio_source`` of a bench run (module docstring)
 AUDIO_SOURCES = ("microphone", "virtual", "none")
+#: ``[microphone] device`` (in ``run.json``'s config) of a balance-only run: no audio is recorded, the
+#: masses are all it measures.
+NO_MICROPHONE = "none"
+#: ``[microphone] device`` of a run whose sound is synthesized (the virtual hopper's) while the hammer and
+#: the balance are real: it tests the serial devices end to end; its τ are not measurements.
+VIRTUAL_MICROPHONE = "virtual"
 RIG_KINDS = ("imaging-rig", "virtual-imaging-rig")
 
 
@@ -76,8 +82,6 @@ def audio_source(meta):
     """Where a run's sound came from: ``"microphone"``, ``"virtual"``, ``"none"`` (module docstring),
     or None for a run without sound (the twin). The run's ``audio_source`` if it has one, else
     its config's ``[microphone] device`` and its kind."""
-    from hopperlab.acquisition.config import NO_MICROPHONE, VIRTUAL_MICROPHONE
-
     if meta.get("audio_source") is not None:
         return meta["audio_source"]
     kind = meta.get("kind")
