@@ -53,6 +53,7 @@ import numpy as np
 from hopperlab.audio.bench_run import is_unheard_flow, strike_increment
 from hopperlab.errors import InputError
 from hopperlab.rundir.benchlogs import cell_float
+from hopperlab.rundir.meta import virtual_audio_note
 
 __all__ = ["LiveRun", "StrikeView", "LiveView", "LiveThread", "watch", "start_live", "check_png", "format_table",
            "strike_line", "write_png", "CONTEXT_STRIKES", "STALL_S", "SILENT_DBFS",
@@ -483,6 +484,9 @@ def format_table(run, rows=12):
     cells = [HEADER] + [strike_cells(s) for s in (run.strikes if rows is None else run.strikes[-rows:])]
     widths = [max(len(c[j]) for c in cells) for j in range(len(HEADER))]
     lines = [head] + ["  ".join(c[j].rjust(widths[j]) for j in range(len(HEADER))) for c in cells]
+    virtual = virtual_audio_note(run.meta) if run.meta else None
+    if virtual:
+        lines.insert(1, f"note: {virtual}")
     f = run.faults
     lines.append(f"faults: {f['hammer']} strike(s) not ok, {f['balance']} reading(s) not ok, {f['log']} log line(s)"
                  + (f" (last: {f['last']})" if f["last"] else ""))

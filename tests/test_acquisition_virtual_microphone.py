@@ -236,3 +236,13 @@ def test_a_run_json_with_an_unknown_audio_source_is_refused(lab_run, tmp_path, c
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "'audio_source' must be one of microphone, virtual, none, got 'headset'" in err
     assert not (run / "discharges.csv").exists()
+
+
+def test_the_live_view_says_the_audio_is_virtual(lab_run, capsys):
+    """`bench watch` of such a run carries the same one-line mark as analyze and summarize."""
+    run = lab_run[0]
+    capsys.readouterr()
+    assert main(["bench", "watch", str(run), "--once"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].startswith('note: virtual audio ([microphone] device = "virtual")'), lines[:3]
+    assert sum("virtual audio" in line for line in lines) == 1

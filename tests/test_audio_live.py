@@ -72,8 +72,12 @@ def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
     for s, row, t in zip(state["strikes"], d.itertuples(), truth):
         assert s["strike"] == row.index == int(t["strike"])
         assert s["tau_final"]
-        # the same increment rule as bench analyze: the same masses
-        assert abs(s["mass_g"] - row.mass_g) <= resolution / 2, (s, row)
+        # the same increment rule as bench analyze: the same masses (a reading that failed on a loaded
+        # machine leaves both blank)
+        if math.isnan(row.mass_g):
+            assert s["mass_g"] is None and s["reading"] == "a reading failed", (s, row)
+        else:
+            assert abs(s["mass_g"] - row.mass_g) <= resolution / 2, (s, row)
         tau = float(t["duration_s"])
         # where neither heard a flow, both tell a flow too short to hear (τ blank, mass kept) from a failed
         # release (τ = 0) by the same rule (a window and the whole recording may differ on a flow this short)
@@ -96,7 +100,8 @@ def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
     said = {int(line.split()[2]): line for line in err.splitlines() if line.startswith("live: strike ")}
     for s in state["strikes"]:
         tau_text = "·" if s["unheard"] else f"{s['tau_s']:.3f}"
-        assert f"m {s['mass_g']:.2f} g" in said[s["strike"]] and f"τ {tau_text} s" in said[s["strike"]]
+        mass_text = "·" if s["mass_g"] is None else f"{s['mass_g']:.2f}"
+        assert f"m {mass_text} g" in said[s["strike"]] and f"τ {tau_text} s" in said[s["strike"]]
     assert state["flow_rate_g_per_s"] == pytest.approx(3.21, rel=0.05)  # the model's Beverloo rate
     assert max(state["poll_s"]) < 10  # sanity only; the costs are measured in the decision note
 
