@@ -28,7 +28,7 @@ demo: $(STAMP)
 	$(VENV)/bin/hopperlab demo --out demo_out
 
 test: $(STAMP)
-	$(VPY) -m pytest -q
+	$(VPY) -m pytest -q -n 2 --dist loadgroup --no-loadscope-reorder
 
 clean:
 	rm -rf $(VENV) demo_out

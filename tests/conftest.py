@@ -42,3 +42,35 @@ def hopperlab(monkeypatch, capsys):
         return rc, out, err
 
     return run
+
+
+def pytest_collection_modifyitems(config, items):
+    """Order and group the tests for ``make test``'s two xdist workers (docs/decisions/0022).
+
+    - A test that uses a module-scoped fixture (a virtual-bench run, the Slurm cluster, a LAMMPS
+      run shared by a module's tests) goes into its module's ``xdist_group``: under
+      ``--dist loadgroup`` those tests run on one worker, so the fixture is made once, not once per
+      worker (two Slurm clusters, the same 20 s bench run twice).
+    - Tests marked ``slow``, and every test of a group holding one, are collected first (otherwise
+      in their order): the workers take work in collection order, so the long ones start at once
+      and the run does not end with one worker busy for minutes and the other idle.
+
+    Without xdist the groups are inert and only the order changes.
+    """
+    groups = {}
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        defs = defs.name2fixturedefs.values() if defs is not None else ()
+        if any(d and d[-1].scope == "module" for d in defs):
+            group = item.module.__name__
+            item.add_marker(pytest.mark.xdist_group(group))
+            groups.setdefault(group, []).append(item)
+    slow_groups = {g for g, members in groups.items() if any(m.get_closest_marker("slow") for m in members)}
+
+    def first(item):
+        if item.get_closest_marker("slow"):
+            return 0
+        mark = item.get_closest_marker("xdist_group")
+        return 0 if mark is not None and mark.args and mark.args[0] in slow_groups else 1
+
+    items.sort(key=first)  # stable: the rest keeps its order

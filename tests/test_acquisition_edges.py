@@ -279,6 +279,7 @@ def test_a_balance_only_run_without_a_microphone(tmp_path, capsys):
             assert math.isnan(row.duration_s), row
 
 
+@pytest.mark.slow
 def test_bench_devices_lists_the_ports_with_what_answers(tmp_path, capsys):
     """Issue 15.6: `hopperlab bench devices` says what each serial port is (virtual hammer and balance on
     ptys, and a port where nothing answers) and lists the audio inputs; it fires and writes nothing."""

@@ -183,6 +183,7 @@ class _Recording(VirtualRigDevices):
         super().close()
 
 
+@pytest.mark.slow
 def test_the_rig_procedure_runs_on_the_devices_it_is_given(tmp_path):
     cfg = load_rig_config(Rig().config(tmp_path))
     with VirtualRig(cfg.stage["zero_um"], cfg.grain["diameter_mm"], seed=9) as rig:

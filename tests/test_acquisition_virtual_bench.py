@@ -24,6 +24,7 @@ def sample_run(tmp_path_factory):
     return run
 
 
+@pytest.mark.slow
 def test_run_directory_follows_the_contract(sample_run):
     meta = read_run_json(sample_run)
     assert meta["kind"] == "virtual-bench" and meta["status"] == "complete"

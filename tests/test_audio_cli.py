@@ -139,6 +139,7 @@ def test_sample_generator_command(tmp_path):
     assert (tmp_path / "truth.csv").read_text() == (SAMPLE_DIR / "truth.csv").read_text()
 
 
+@pytest.mark.slow
 def test_benchmark_runs_and_finds_every_flow(tmp_path):
     import re
     import subprocess

@@ -47,6 +47,7 @@ def _watch_json(hopperlab, run):
     return json.loads(out)
 
 
+@pytest.mark.slow
 def test_acquire_live_prints_one_line_per_strike_and_no_false_alarm(live_run):
     run, png, err = live_run
     lines = [line for line in err.splitlines() if line.startswith("live: ")]

@@ -4,6 +4,7 @@ import json
 import re
 
 import pandas as pd
+import pytest
 
 from hopperlab.demo import MARKER, OUTPUTS, prepare_out_dir
 
@@ -34,6 +35,7 @@ def _progress_lines(stderr, desc, unit):
     return [(int(a), int(b)) for a, b in re.findall(pat, stderr, flags=re.M)]
 
 
+@pytest.mark.slow
 def test_demo_twice_into_one_directory(cli, tmp_path):
     """The small demo (12 strikes, one twin discharge) run twice into the same --out, stderr a pipe."""
     out = tmp_path / "demo"

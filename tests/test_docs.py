@@ -101,6 +101,7 @@ def test_toml_blocks_parse():
                     pytest.fail(f"{b.where()}: {exc}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("page", PAGES, ids=_id)
 def test_the_commands_of_each_page_run(page, tmp_path):
     todo = [b for b in blocks(page) if b.lang in RUN and not b.needs]

@@ -4,6 +4,7 @@ import pandas as pd
 import pytest
 
 
+@pytest.mark.slow
 def test_compare_draws_arch_heights_from_a_rig_run(cli, data_samples, tmp_path):
     rig = tmp_path / "rig"
     r = cli("rig", "acquire", "--config", data_samples / "rig" / "rig.toml", "--simulate", "--out", rig)

@@ -24,6 +24,7 @@ def small_run(tmp_path_factory):
     return base
 
 
+@pytest.mark.slow
 def test_snapshot_forces_carry_the_weight(small_run):
     check_snapshots_carry_the_weight(small_run / "run", discharges=4)
 

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hopperlab.rundir.discharges import load_run, read_discharges
 
@@ -33,6 +34,7 @@ def config(tmp_path, discharges):
     return path
 
 
+@pytest.mark.slow
 def test_one_run_on_two_ranks_then_resumed_on_one_and_two(tmp_path):
     run = tmp_path / "run"
     done = subprocess.run(hopperlab("sim", "run", config(tmp_path, 4), "--out", run, "--no-progress"),
@@ -61,6 +63,7 @@ def test_one_run_on_two_ranks_then_resumed_on_one_and_two(tmp_path):
     assert load_run(run).meta["performance"]["ranks"] == 2
 
 
+@pytest.mark.slow
 def test_ctrl_c_under_mpiexec_saves_and_resumes(tmp_path):
     run = tmp_path / "run"
     proc = subprocess.Popen(hopperlab("sim", "run", config(tmp_path, 40), "--out", run, "--no-progress"),

@@ -131,6 +131,7 @@ def test_loop_counts_every_grain_exactly(tmp_path, monkeypatch):
     assert len(list((run / "snapshots").glob("clog_*.npz"))) == 5
 
 
+@pytest.mark.slow
 def test_resume_continues_numbering(tmp_path):
     run = tmp_path / "run"
     run_sim(small_cfg(discharges=2), run, progress=False)
@@ -149,6 +150,7 @@ def test_resume_continues_numbering(tmp_path):
         run_sim(changed, run, resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_cut_mid_flow_then_resume_replaces_the_censored_row(tmp_path):
     run = tmp_path / "run"
     calls = {"n": 0}
@@ -190,6 +192,7 @@ def test_max_flow_tau_releases_a_long_discharge_censored(tmp_path):
     assert len(list((run / "snapshots").glob("clog_*.npz"))) == int((~timed_out).sum())
 
 
+@pytest.mark.slow
 def test_cli_run_ctrl_c_saves_and_resumes(tmp_path):
     config = tmp_path / "small.toml"
     config.write_text(SMALL_TOML.format(discharges=40), encoding="utf-8")

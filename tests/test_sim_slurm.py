@@ -21,6 +21,7 @@ from hopperlab.rundir.discharges import load_run, read_discharges
 from slurm_cluster import SlurmCluster, missing_slurm
 
 TWIN = Path(__file__).resolve().parent.parent / "data_samples" / "twin"
+pytestmark = pytest.mark.slow  # minutes of scheduler time: started first under xdist
 
 
 @pytest.fixture(scope="module")

@@ -165,6 +165,7 @@ def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
     assert (open_["m_norm_low"] > 0.75).all() and (open_["m_norm"] > 1.0).all()
 
 
+@pytest.mark.slow
 def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
@@ -232,6 +233,7 @@ def sweep_killing_a_worker(tmp_path):
     return sweep, out, result["index"]
 
 
+@pytest.mark.slow
 def test_dask_sweep_survives_a_killed_worker(tmp_path):
     sweep, out, index = sweep_killing_a_worker(tmp_path)
     assert [r["state"] for r in index] == ["complete"] * 4
@@ -241,6 +243,7 @@ def test_dask_sweep_survives_a_killed_worker(tmp_path):
         assert int((~t["excluded"] & t["clogged"]).sum()) == r["discharges"] >= 1
 
 
+@pytest.mark.slow
 def test_dask_sweep_leaves_a_replica_partial_when_its_worker_dies_too_often(tmp_path):
     """With allowed-failures = 0 one lost worker makes its replicas dask KilledWorkers: the sweep
     records them from their directories (not complete), finishes the others without a traceback,
