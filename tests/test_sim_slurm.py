@@ -53,6 +53,9 @@ walltime = "{walltime}"
 queue = "{slurm.partition}"
 interface = "lo"          # scheduler and workers talk over the loopback only
 log_directory = "{tmp_path / 'joblogs'}"
+# the scheduler's HTTP server on a free port, not dask's fixed 8787 (another dask scheduler on the machine
+# may hold it, and then the sweep warns on stderr); no dashboard
+scheduler_options = {{ dashboard = false, dashboard_address = ":0" }}
 {extra}
 """)
     return path

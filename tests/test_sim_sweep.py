@@ -210,8 +210,11 @@ def sweep_killing_a_worker(tmp_path):
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
     sweep = load_sweep(path)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+    # no dashboard; the scheduler's HTTP server (metrics) on a free port, not dask's fixed 8787, which
+    # another dask scheduler on the machine (a test on the other xdist worker) may hold: a warning here
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  scheduler_kwargs={"dashboard_address": ":0"}) as cluster, \
+            distributed.Client(cluster) as client:
         pids = client.run(os.getpid)  # worker address -> pid
         result = {}
         th = threading.Thread(target=lambda: result.update(index=run_sweep(
