@@ -21,6 +21,7 @@ from hopperlab.rundir.discharges import load_run, read_discharges
 from slurm_cluster import SlurmCluster, missing_slurm
 
 TWIN = Path(__file__).resolve().parent.parent / "data_samples" / "twin"
+pytestmark = pytest.mark.slow  # minutes of scheduler time: started first under xdist
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +53,9 @@ walltime = "{walltime}"
 queue = "{slurm.partition}"
 interface = "lo"          # scheduler and workers talk over the loopback only
 log_directory = "{tmp_path / 'joblogs'}"
+# the scheduler's HTTP server on a free port, not dask's fixed 8787 (another dask scheduler on the machine
+# may hold it, and then the sweep warns on stderr); no dashboard
+scheduler_options = {{ dashboard = false, dashboard_address = ":0" }}
 {extra}
 """)
     return path
