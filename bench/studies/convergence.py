@@ -28,6 +28,8 @@ from hopperlab.rundir.meta import read_run_json
 
 PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
+         ("size, reference, paper", "paper_ref", "paper4000_ref"),
+         ("size, sphere h = 3.2 d, paper", "paper_sphere", "paper4000_sphere"),
          ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref"),
          ("the physics: sphere h = 3.2 d against the reference, soft", "soft_sphere", "soft_ref"),
          ("the physics: sphere h = 3.2 d against the reference, paper", "paper_sphere", "paper_ref")]
