@@ -57,6 +57,7 @@ import itertools
 import json
 import math
 import os
+import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -360,6 +361,9 @@ def _discard(run_dir):
 #: Slurm job states in which a job still is, or will be, a worker (``squeue -t all``'s %T).
 _LIVE_JOB_STATES = {"PENDING", "CONFIGURING", "RUNNING", "RESIZING", "SUSPENDED", "REQUEUED", "REQUEUE_HOLD",
                     "REQUEUE_FED", "SIGNALING", "STAGE_OUT"}
+#: Where a Slurm sweep's dask scheduler serves its dashboard unless ``[executor.slurm]
+#: scheduler_options`` says otherwise: this machine only, on a free port (printed at start).
+DASHBOARD_ADDRESS = "127.0.0.1:0"
 #: ``SLURMCluster`` keywords that belong to the cluster, not to its job script (left out of --dry-run's).
 _CLUSTER_ONLY_KEYS = {"n_workers", "scheduler_options", "silence_logs", "asynchronous", "security", "dashboard_address",
                       "host", "loop", "shared_temp_directory", "scheduler_cls", "name"}
@@ -470,6 +474,12 @@ def _slurm_args(slurm, where="[executor.slurm]"):
     for key, value, low in (("jobs", jobs, 1), ("resubmit", resubmit, 0)):
         if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < low):
             raise ConfigError(f"{where}: {key} must be an integer >= {low}, got {value!r}")
+    # The scheduler's web server (dashboard, metrics) answers on this machine only unless the file
+    # says otherwise (tunnel to it: ssh -L); dask's default, ':8787', is every interface. The
+    # scheduler's own port stays where dask puts it: the workers on the nodes must reach it.
+    options = dict(args.get("scheduler_options") or {})
+    options.setdefault("dashboard_address", DASHBOARD_ADDRESS)
+    args["scheduler_options"] = options
     return args, jobs, resubmit
 
 
@@ -548,6 +558,11 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
                 raise
             client = Client(cluster)
             keeper = keeper.check
+            if args["scheduler_options"]["dashboard_address"] == DASHBOARD_ADDRESS:
+                # dask's own link names the scheduler's host, where nothing answers
+                port = cluster.scheduler_info.get("services", {}).get("dashboard")
+                print(f"hopperlab: dask dashboard on this machine only: http://127.0.0.1:{port}/status",
+                      file=sys.stderr, flush=True)
         else:
             cluster = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
                                    dashboard_address=None)

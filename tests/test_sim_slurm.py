@@ -7,6 +7,7 @@ limits enforced by slurmctld. The twin is the tiny 250-grain hopper (``data_samp
 """
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -53,9 +54,7 @@ walltime = "{walltime}"
 queue = "{slurm.partition}"
 interface = "lo"          # scheduler and workers talk over the loopback only
 log_directory = "{tmp_path / 'joblogs'}"
-# the scheduler's HTTP server on a free port, not dask's fixed 8787 (another dask scheduler on the machine
-# may hold it, and then the sweep warns on stderr); no dashboard
-scheduler_options = {{ dashboard = false, dashboard_address = ":0" }}
+# no scheduler_options: the sweep's default puts the dashboard on 127.0.0.1, on a free port
 {extra}
 """)
     return path
@@ -119,6 +118,8 @@ def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli
     path = write_sweep(tmp_path, body, slurm)
     r = run_sweep_cli(slurm, path, tmp_path / "out")
     assert r.returncode == 0, r.stderr[-3000:]
+    assert re.search(r"^hopperlab: dask dashboard on this machine only: http://127\.0\.0\.1:[1-9][0-9]*/status$",
+                     r.stderr, re.M), r.stderr[-3000:]
     table = pd.read_csv(tmp_path / "out" / "index.csv")
     assert list(table["state"]) == ["complete"] * 4 and (table["discharges"] == 1).all()
     jobs = set(table["slurm_job"])

@@ -133,6 +133,17 @@ def test_dry_run_rejects_bad_slurm_sections(tmp_path, hopperlab, slurm, message)
     rc, _, err = hopperlab("sim", "sweep", path, "--out", tmp_path / "out", "--dry-run")
     assert rc == 2 and err.startswith("hopperlab: error: [executor.slurm]") and message in err, err
 
+def test_a_slurm_sweeps_dashboard_answers_on_this_machine_only_unless_the_file_says():
+    from hopperlab.sim.sweep import DASHBOARD_ADDRESS, _slurm_args
+
+    args, jobs, resubmit = _slurm_args({"cores": 1, "memory": "1GB", "jobs": 3})
+    assert DASHBOARD_ADDRESS.startswith("127.0.0.1:")
+    assert args["scheduler_options"] == {"dashboard_address": DASHBOARD_ADDRESS} and jobs == 3 and resubmit is None
+    mine = {"cores": 1, "scheduler_options": {"dashboard_address": ":8788", "port": 8786}}
+    args, _, _ = _slurm_args(mine)
+    assert args["scheduler_options"] == {"dashboard_address": ":8788", "port": 8786}
+    assert mine["scheduler_options"] == {"dashboard_address": ":8788", "port": 8786}  # the file's table untouched
+
 
 def test_shipped_scan_record_is_refused_now(data_samples):
     """The shipped scan's sweep file is kept as the record of what ran; its spheres at h >= 4.6 d

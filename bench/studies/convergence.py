@@ -9,19 +9,30 @@ discharges per CPU-hour; then each one-factor pair: the ratio of ⟨m⟩ with it
 [low, high] is excluded, so any difference of more than max(high, 1/low) − 1 either way.
 Replicas still running count with what they have written (their censored tail excluded).
 
+The table is looked at after every session while the arms grow, so a pair's nominal interval,
+read at the look where it first excludes 1, overstates the evidence. Every pair therefore also
+gets a *repeated* 95 % interval (docs/decisions/0023): the same interval with z = Φ⁻¹(1 − α/2L)
+for L = ``MAX_LOOKS`` looks fixed in advance (Bonferroni over the looks, so all of them together
+hold with 95 % whenever the study stops), and the verdict read from it: "differ" when it
+excludes 1, "agree within 45 %" when it lies inside [1/1.45, 1.45] (the difference the planned
+120 discharges an arm detect at 80 % power), else "undecided". Each ``keep.py`` invocation of a
+study is one look; the number made so far is printed, and past ``MAX_LOOKS`` the repeated
+intervals no longer hold and the script says so.
+
 Last, the outlet dependence without obstacle (``thomas_durian.toml``'s a = 2.5, 2.75 d and the
 soft reference at 3 d): Thomas & Durian (PRL 2015) find ln⟨N⟩ linear in (a/d)³ for 3D hoppers;
 the weighted least-squares line ln⟨m⟩ = c₀ + c₁ (a/d)³ (weights d, since var ln⟨m⟩ = 1/d) is
 printed with the standard errors and the χ² of its residuals (points − 2 degrees of freedom).
 """
 
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
-from hopperlab.analysis.scan import mean_ratio
 from hopperlab.analysis.stats import exponential_mean, usable_discharges
 from hopperlab.rundir.discharges import read_discharges
 from hopperlab.rundir.meta import read_run_json
@@ -35,6 +46,43 @@ PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere 
          ("the physics: sphere h = 3.2 d against the reference, paper", "paper_sphere", "paper_ref")]
 #: The no-obstacle soft arms at several outlets (same contacts, N, R and release height).
 OUTLET_ARMS = ("outlet2.5", "outlet2.75", "soft_ref")
+#: Looks at the study's table planned in advance (docs/decisions/0023): the repeated intervals hold
+#: together over this many looks.
+MAX_LOOKS = 20
+#: A pair "agrees" when its repeated interval lies within [1/AGREE, AGREE] (issue 11: 100 clogs an
+#: arm detect a 45 % difference at 80 % power).
+AGREE = 1.45
+Z95 = float(stats.norm.ppf(0.975))
+
+
+def repeated_z(max_looks=MAX_LOOKS, level=0.95):
+    """z of a two-sided interval that holds at ``level`` jointly over ``max_looks`` looks (Bonferroni)."""
+    return float(stats.norm.ppf(1 - (1 - level) / (2 * max_looks)))
+
+
+def verdict(low, high, agree=AGREE):
+    """What a (repeated) interval of a ratio says: "differ", "agree within X %" or "undecided"."""
+    if low is None:
+        return "undecided"
+    if high < 1 or low > 1:
+        return "differ"
+    if low >= 1 / agree and high <= agree:
+        return f"agree within {100 * (agree - 1):.0f} %"
+    return "undecided"
+
+
+def looks_made(*outs):
+    """Looks taken so far: the most ``keep.py`` invocations among the studies (0 for a live sweep)."""
+    counts = [len(json.loads(p.read_text()).get("invocations", []))
+              for p in (Path(o) / "provenance.json" for o in outs) if p.exists()]
+    return max(counts, default=0)
+
+
+def ratio_with_intervals(log_ratio, se):
+    """Ratio exp(log_ratio) with its nominal and repeated 95 % intervals (se of the log ratio)."""
+    zr = repeated_z()
+    return (float(np.exp(log_ratio)), float(np.exp(log_ratio - Z95 * se)), float(np.exp(log_ratio + Z95 * se)),
+            float(np.exp(log_ratio - zr * se)), float(np.exp(log_ratio + zr * se)))
 
 
 def arm_table(*outs):
@@ -65,6 +113,34 @@ def arm_table(*outs):
     return rows
 
 
+def pair_rows(rows):
+    """Each one-factor pair present in ``rows``, and the enhancement ratio, with both intervals and
+    the verdict: dicts label, ratio, low, high, rep_low, rep_high, verdict (None where undefined)."""
+    out = []
+    for label, a, b in PAIRS:
+        if a not in rows or b not in rows:
+            continue
+        ra, rb = rows[a], rows[b]
+        if not (ra["m"] and rb["m"] and ra["clogs"] and rb["clogs"]):
+            out.append({"label": label, "ratio": None})
+            continue
+        out.append(_pair(label, np.log(ra["m"] / rb["m"]), np.sqrt(1 / ra["clogs"] + 1 / rb["clogs"])))
+    # Does the cheap preset keep the physics? The ratio of the two enhancements m(h)/m_inf, with
+    # var ln = 1/d summed over the four arms.
+    arms = ("soft_sphere", "soft_ref", "paper_sphere", "paper_ref")
+    if all(a in rows and rows[a]["clogs"] for a in arms):
+        lr = (np.log(rows["soft_sphere"]["m"] / rows["soft_ref"]["m"])
+              - np.log(rows["paper_sphere"]["m"] / rows["paper_ref"]["m"]))
+        out.append(_pair("enhancement soft / enhancement paper", lr, np.sqrt(sum(1 / rows[a]["clogs"] for a in arms))))
+    return out
+
+
+def _pair(label, log_ratio, se):
+    r, lo, hi, rlo, rhi = ratio_with_intervals(log_ratio, se)
+    return {"label": label, "ratio": r, "low": lo, "high": hi, "rep_low": rlo, "rep_high": rhi,
+            "verdict": verdict(rlo, rhi)}
+
+
 def main(argv):
     rows = arm_table(*argv)
     print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,discharges/CPU-h")
@@ -73,24 +149,16 @@ def main(argv):
         m = f"{r['m']:.0f}" if r["m"] is not None else "-"
         tau = f"{r['tau']:.1f}" if r["tau"] is not None else "-"
         print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{r['per_cpu_h']:.1f}")
-    print("\npair,ratio of <m>,95% CI,smallest difference excluded")
-    for label, a, b in PAIRS:
-        if a not in rows or b not in rows:
+    looks = looks_made(*argv)
+    print(f"\nlooks so far: {looks} of {MAX_LOOKS} planned"
+          + ("" if looks <= MAX_LOOKS else " -- PAST THE PLAN: the repeated intervals no longer hold"))
+    print(f"pair,ratio of <m>,95% CI,smallest difference excluded,repeated 95% CI ({MAX_LOOKS} looks),verdict")
+    for p in pair_rows(rows):
+        if p["ratio"] is None:
+            print(f"{p['label']},-,-,-,-,undecided")
             continue
-        r, lo, hi = mean_ratio((rows[a]["m"], rows[a]["clogs"]), (rows[b]["m"], rows[b]["clogs"]), 1.959964)
-        if r is None:
-            print(f"{label},-,-,-")
-            continue
-        print(f"{label},{r:.2f},{lo:.2f}-{hi:.2f},{100 * (max(hi, 1 / lo) - 1):.0f} %")
-    # Does the cheap preset keep the physics? The ratio of the two enhancements m(h)/m_inf, with
-    # var ln = 1/d summed over the four arms.
-    arms = ("soft_sphere", "soft_ref", "paper_sphere", "paper_ref")
-    if all(a in rows and rows[a]["clogs"] for a in arms):
-        lr = (np.log(rows["soft_sphere"]["m"] / rows["soft_ref"]["m"])
-              - np.log(rows["paper_sphere"]["m"] / rows["paper_ref"]["m"]))
-        se = np.sqrt(sum(1 / rows[a]["clogs"] for a in arms))
-        print(f"enhancement soft / enhancement paper,{np.exp(lr):.2f},{np.exp(lr - 1.959964 * se):.2f}-"
-              f"{np.exp(lr + 1.959964 * se):.2f},")
+        print(f"{p['label']},{p['ratio']:.2f},{p['low']:.2f}-{p['high']:.2f},"
+              f"{100 * (max(p['high'], 1 / p['low']) - 1):.0f} %,{p['rep_low']:.2f}-{p['rep_high']:.2f},{p['verdict']}")
     fit = thomas_durian_fit([rows[a] for a in OUTLET_ARMS if a in rows])
     if fit is not None:
         print("\nThomas-Durian: ln<m> = c0 + c1 (a/d)^3 over a = "

@@ -1,0 +1,110 @@
+"""``bench/studies/convergence.py``: the preset study's pairs, their repeated intervals over the
+planned looks (docs/decisions/0023) and the Thomas-Durian line, against known answers."""
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "bench" / "studies" / "convergence.py"
+RESULTS = SCRIPT.parent / "results"
+
+
+@pytest.fixture(scope="module")
+def conv():
+    spec = importlib.util.spec_from_file_location("bench_convergence", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_repeated_z_is_bonferroni_over_the_looks(conv):
+    assert conv.repeated_z(1) == pytest.approx(1.959964, abs=1e-6)
+    assert conv.repeated_z(20) == pytest.approx(3.0233, abs=1e-4)  # Φ⁻¹(1 − 0.05/40)
+    assert conv.repeated_z(conv.MAX_LOOKS) > conv.repeated_z(conv.MAX_LOOKS // 2) > conv.Z95
+
+
+def test_repeated_intervals_hold_over_all_looks_where_nominal_ones_do_not(conv):
+    """Two arms with the same exponential mean, looked at after every 6 discharges an arm up to the
+    planned looks: the nominal 95 % interval excludes 1 at some look in far more than 5 % of studies
+    (the trap), the repeated one in at most 5 % (seeded; the binomial error at 4000 studies is 0.35 %)."""
+    rng = np.random.default_rng(7)
+    studies, looks, step = 4000, conv.MAX_LOOKS, 6
+    a = rng.exponential(500.0, size=(studies, looks * step)).cumsum(axis=1)[:, step - 1::step]
+    b = rng.exponential(500.0, size=(studies, looks * step)).cumsum(axis=1)[:, step - 1::step]
+    d = step * np.arange(1, looks + 1)
+    log_ratio = np.log(a / d) - np.log(b / d)
+    se = np.sqrt(2.0 / d)
+    nominal = (np.abs(log_ratio) > conv.Z95 * se).any(axis=1).mean()
+    repeated = (np.abs(log_ratio) > conv.repeated_z() * se).any(axis=1).mean()
+    assert nominal > 0.15
+    assert repeated <= 0.05
+
+
+@pytest.mark.parametrize("low,high,expected", [(0.2, 0.9, "differ"), (1.1, 3.0, "differ"),
+                                                (0.8, 1.3, "agree within 45 %"), (0.6, 1.3, "undecided"),
+                                                (0.9, 1.5, "undecided"), (None, None, "undecided")])
+def test_verdict_reads_the_interval(conv, low, high, expected):
+    assert conv.verdict(low, high) == expected
+
+
+def _arm(m, clogs, a=3.0):
+    return {"m": m, "clogs": clogs, "a": a}
+
+
+def test_pairs_and_the_enhancement_ratio_by_hand(conv):
+    rows = {"soft_ref": _arm(600.0, 100), "paper_ref": _arm(400.0, 50),
+            "soft_sphere": _arm(600.0, 100), "paper_sphere": _arm(800.0, 50)}
+    pairs = {p["label"]: p for p in conv.pair_rows(rows)}
+    stiff = pairs["stiffness, reference"]
+    se = math.sqrt(1 / 100 + 1 / 50)
+    assert stiff["ratio"] == pytest.approx(1.5)
+    assert stiff["low"] == pytest.approx(1.5 * math.exp(-1.959964 * se))
+    assert stiff["rep_high"] == pytest.approx(1.5 * math.exp(conv.repeated_z() * se))
+    enh = pairs["enhancement soft / enhancement paper"]
+    assert enh["ratio"] == pytest.approx(1.0 / 2.0)  # soft: 600/600, paper: 800/400
+    se4 = math.sqrt(2 / 100 + 2 / 50)
+    assert enh["rep_low"] == pytest.approx(0.5 * math.exp(-conv.repeated_z() * se4))
+    assert enh["verdict"] == ("differ" if enh["rep_high"] < 1 else "undecided")
+    assert "size, reference" not in pairs  # an arm that is missing gives no pair
+
+
+def test_an_arm_without_clogs_gives_an_undefined_pair(conv):
+    rows = {"paper_ref": _arm(400.0, 50), "paper4000_ref": _arm(None, 0)}
+    (pair,) = conv.pair_rows(rows)
+    assert pair["label"] == "size, reference, paper" and pair["ratio"] is None
+
+
+def test_looks_are_the_keep_invocations(conv, tmp_path):
+    for name, n in (("a", 3), ("b", 5)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "provenance.json").write_text(json.dumps({"invocations": [{}] * n}))
+    (tmp_path / "live").mkdir()
+    assert conv.looks_made(tmp_path / "a", tmp_path / "b", tmp_path / "live") == 5
+    assert conv.looks_made(tmp_path / "live") == 0
+
+
+def test_thomas_durian_line_is_recovered(conv):
+    a = np.array([2.5, 2.75, 3.0])
+    m = np.exp(-0.7 + 0.27 * a ** 3)
+    fit = conv.thomas_durian_fit([_arm(mi, 60, ai) for mi, ai in zip(m, a)])
+    assert fit["c1"] == pytest.approx(0.27, rel=1e-9) and fit["c0"] == pytest.approx(-0.7, abs=1e-9)
+    assert fit["chi2"] == pytest.approx(0.0, abs=1e-12) and fit["dof"] == 1
+    assert conv.thomas_durian_fit([_arm(mi, 60, ai) for mi, ai in zip(m[:2], a[:2])]) is None
+
+
+def test_the_shipped_study_table_counts_what_its_tables_hold(conv, capsys):
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.analysis.stats import usable_discharges
+
+    rows = conv.arm_table(RESULTS / "fast_preset")
+    ref = RESULTS / "fast_preset" / "points" / "p002_paper_ref"
+    clogs = sum(int(usable_discharges(read_discharges(r))["clogged"].sum())
+                for r in sorted(ref.glob("r[0-9]*")) if (r / "discharges.csv").exists())
+    assert rows["paper_ref"]["clogs"] == clogs > 0
+    assert conv.main([str(RESULTS / "fast_preset")]) == 0
+    out = capsys.readouterr().out
+    assert f"looks so far: {conv.looks_made(RESULTS / 'fast_preset')} of {conv.MAX_LOOKS}" in out
