@@ -34,9 +34,21 @@ def mpi_library_dir():
     return None
 
 
+def _loopback_for_a_lone_rank():
+    """A rank no launcher started (``sim run`` alone, a process-pool or dask worker) never talks
+    to another process, yet MPICH's UCX transport listens on every network interface from
+    ``MPI_Init``: keep it on the loopback. Ranks under a launcher, and a UCX_NET_DEVICES the user
+    set, are left alone (across nodes they need the network)."""
+    from hopperlab.sim.ranks import launched
+
+    if not launched():
+        os.environ.setdefault("UCX_NET_DEVICES", "lo")
+
+
 def _preload_mpi():
     if _PRELOADED:
         return
+    _loopback_for_a_lone_rank()  # before MPI_Init, which reads it
     directory = mpi_library_dir()
     if directory is not None:
         _PRELOADED.append(ctypes.CDLL(str(directory / "libmpi.so.12"), mode=ctypes.RTLD_GLOBAL))

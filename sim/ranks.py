@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 
-__all__ = ["Ranks", "world", "launched_size", "launched_rank"]
+__all__ = ["Ranks", "world", "launched_size", "launched_rank", "launched"]
 
 # Environment variables by which MPI launchers announce the job's size and a process's rank:
 # MPICH/Hydra, Intel MPI and Slurm's ``srun --mpi=pmi2`` (PMI), Open MPI. Not SLURM_NTASKS: a batch
@@ -30,6 +30,15 @@ def _env_int(names):
         if value.isdigit():
             return int(value)
     return None
+
+
+#: Any of these says a launcher started the process, PMIx's too (srun --mpi=pmix sets no PMI_SIZE).
+_LAUNCHER_VARS = (*_SIZE_VARS, *_RANK_VARS, "PMI_FD", "PMIX_RANK")
+
+
+def launched():
+    """True when an MPI launcher (mpiexec, srun) started this process, even as a single rank."""
+    return any(name in os.environ for name in _LAUNCHER_VARS)
 
 
 def launched_size():

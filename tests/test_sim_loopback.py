@@ -1,0 +1,78 @@
+"""A twin process no MPI launcher started listens on the loopback only (MPICH's UCX would
+otherwise open a TCP port on every network interface at MPI_Init); a launcher's ranks and a
+UCX_NET_DEVICES the user set are left alone. Real LAMMPS and MPICH, the listening sockets read
+from /proc."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+# Runs in a fresh interpreter: MPI_Init happens once per process.
+PROBE = r"""
+import json, os, socket, struct
+from hopperlab.sim.lmp import open_lammps
+lmp = open_lammps()
+lmp.command("units lj")
+inodes = set()
+for fd in os.listdir("/proc/self/fd"):
+    try:
+        link = os.readlink(f"/proc/self/fd/{fd}")
+    except OSError:
+        continue
+    if link.startswith("socket:["):
+        inodes.add(link[8:-1])
+listening = []
+for table, family in (("/proc/self/net/tcp", socket.AF_INET), ("/proc/self/net/tcp6", socket.AF_INET6)):
+    try:
+        lines = open(table).read().splitlines()[1:]
+    except OSError:
+        continue
+    for line in lines:
+        f = line.split()
+        if f[3] != "0A" or f[9] not in inodes:  # 0A: LISTEN
+            continue
+        hexaddr = f[1].split(":")[0]
+        raw = bytes.fromhex(hexaddr)
+        # /proc prints the address as host-order 32-bit words
+        raw = b"".join(struct.pack("<I", struct.unpack(">I", raw[i:i + 4])[0]) for i in range(0, len(raw), 4))
+        listening.append(socket.inet_ntop(family, raw))
+print(json.dumps({"listening": listening, "ucx": os.environ.get("UCX_NET_DEVICES")}))
+"""
+
+
+def probe(**env):
+    clean = {k: v for k, v in os.environ.items() if k not in ("UCX_NET_DEVICES", "PMI_RANK", "PMI_SIZE", "PMI_FD", "PMIX_RANK")}
+    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=120, env={**clean, **env})
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_a_lone_twin_process_listens_on_the_loopback_only():
+    seen = probe()
+    assert seen["ucx"] == "lo"
+    assert seen["listening"]  # UCX's own listener is seen: the probe is not blind
+    assert all(a in ("127.0.0.1", "::1") for a in seen["listening"]), seen
+
+
+def test_the_users_choice_is_kept():
+    seen = probe(UCX_NET_DEVICES="all")
+    assert seen["ucx"] == "all"
+
+
+@pytest.mark.parametrize("var", ["PMI_RANK", "PMIX_RANK"])
+def test_a_launched_rank_is_left_to_its_launcher(var):
+    from hopperlab.sim import lmp, ranks
+
+    old = dict(os.environ)
+    try:
+        os.environ.pop("UCX_NET_DEVICES", None)
+        os.environ[var] = "0"
+        assert ranks.launched()
+        lmp._loopback_for_a_lone_rank()
+        assert "UCX_NET_DEVICES" not in os.environ
+    finally:
+        os.environ.clear()
+        os.environ.update(old)
