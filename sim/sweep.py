@@ -32,6 +32,7 @@ Sweep file::
     "geometry.obstacle_height_d" = [1.5, 2.0, 2.5]
     [[points]]                      # extra points, e.g. the reference without obstacle
     name = "reference"              # optional: the point's directory is p<i>_<name>
+    discharges = 150                # optional: this point's target instead of discharges_per_point
     "geometry.obstacle" = "none"
     [[points]]                      # a list value makes a block: the product of its lists
     "geometry.obstacle_diameter_d" = 1.0
@@ -175,9 +176,8 @@ def expand_sweep(sweep):
 
     where = sweep.get("file", "sweep")
     base = _deep_merge(sweep["base"], sweep["config"])
-    combos, names_given = _combinations(sweep, where)
+    combos, names_given, targets = _combinations(sweep, where)
     replicas = sweep["replicas"]
-    per_replica = math.ceil(sweep["discharges_per_point"] / replicas)
     points = []
     seen = set()
     for i, params in enumerate(combos):
@@ -196,6 +196,7 @@ def expand_sweep(sweep):
     sweep["release_height_d"] = release
     tasks = []
     for i, point, params, cfg in points:
+        per_replica = math.ceil(targets.get(i, sweep["discharges_per_point"]) / replicas)
         for r in range(replicas):
             cfg_r = copy.deepcopy(cfg)
             _set(cfg_r, RELEASE_KEY, release, where)
@@ -208,11 +209,12 @@ def expand_sweep(sweep):
 
 def _combinations(sweep, where):
     """The points' parameters: the axes' cartesian product, then each ``[[points]]`` entry (a block
-    with list values gives the product of its lists); and {index: name} for the named entries."""
+    with list values gives the product of its lists); {index: name} for the named entries and
+    {index: discharges} for the entries with their own target."""
     names = list(sweep["axes"])
     grids = [_axis_values(n, sweep["axes"][n], where) for n in names]
     combos = [dict(zip(names, values)) for values in itertools.product(*grids)] if names else []
-    names_given = {}
+    names_given, targets = {}, {}
     for extra in sweep["points"]:
         if not isinstance(extra, dict):
             raise ConfigError(f"{where}: each [[points]] entry must be a table")
@@ -220,6 +222,9 @@ def _combinations(sweep, where):
         label = extra.pop("name", None)
         if label is not None and (not isinstance(label, str) or not label.replace("_", "").isalnum()):
             raise ConfigError(f"{where}: a point's name must be letters, digits and '_', got {label!r}")
+        target = extra.pop("discharges", None)
+        if target is not None and (not isinstance(target, int) or isinstance(target, bool) or target < 1):
+            raise ConfigError(f"{where}: a point's discharges must be a whole number >= 1, got {target!r}")
         lists = {k: v for k, v in extra.items() if isinstance(v, list)}
         for k, v in lists.items():
             if not v:
@@ -227,8 +232,10 @@ def _combinations(sweep, where):
         for values in itertools.product(*lists.values()):  # a block: the product of its list values
             if label is not None:
                 names_given[len(combos)] = label
+            if target is not None:
+                targets[len(combos)] = target
             combos.append({k: (dict(zip(lists, values))[k] if k in lists else v) for k, v in extra.items()})
-    return combos, names_given
+    return combos, names_given, targets
 
 
 def scan_release_height(sweep):
@@ -244,7 +251,7 @@ def scan_release_height(sweep):
     where = sweep.get("file", "sweep")
     base = _deep_merge(sweep["base"], sweep["config"])
     fixed = base.get("protocol", {}).get("release_height_d")
-    combos, _ = _combinations(sweep, where)
+    combos, _, _ = _combinations(sweep, where)
     heights = []
     for params in combos:
         cfg = copy.deepcopy(base)
@@ -638,7 +645,7 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256))
     slots = sorted({c for c in (info["slots"], *cores) if c})
     longest = max(todo.values(), default=0)
     return {"file": sweep.get("file"), "points": len({t["point"] for t in tasks}), "replicas": len(tasks),
-            "replicas_per_point": sweep["replicas"], "discharges_per_replica": tasks[0]["target"],
+            "replicas_per_point": sweep["replicas"], "discharges_per_replica": _span(t["target"] for t in tasks),
             "discharges": sum(t["target"] for t in tasks), "todo_replicas": len(todo),
             "todo_discharges": sum(todo.values()), "cpu_hours_per_discharge": cost,
             "cpu_hours": None if cost is None else cost * sum(todo.values()),
@@ -666,11 +673,19 @@ def _job_script(args):
     return script if logs is None else script.replace(tmp, str(logs))
 
 
+def _span(values):
+    """One value when all are equal, else [smallest, largest]."""
+    values = sorted(set(values))
+    return values[0] if len(values) == 1 else [values[0], values[-1]]
+
+
 def format_plan(plan):
     """:func:`plan_sweep`'s result as the lines ``hopperlab sim sweep --dry-run`` prints."""
     ex = plan["executor"]
+    each = plan["discharges_per_replica"]
+    each = f"{each[0]} to {each[1]}" if isinstance(each, list) else each
     lines = [f"sweep {plan['file']}: {plan['points']} points x {plan['replicas_per_point']} replicas = "
-             f"{plan['replicas']} replicas of {plan['discharges_per_replica']} discharges "
+             f"{plan['replicas']} replicas of {each} discharges "
              f"({plan['discharges']} discharges)",
              f"to run: {plan['todo_replicas']} replicas, {plan['todo_discharges']} discharges"]
     if plan["cpu_hours"] is None:

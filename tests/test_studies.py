@@ -30,6 +30,14 @@ def test_the_hpk_scan_resolves_the_gap_window_of_issue_12():
     assert window[0] == pytest.approx(1.6, abs=0.01) and window[-1] == pytest.approx(2.8, abs=0.01)
     assert np.allclose(np.diff(window), 0.15, atol=1e-9)  # every 0.15 d in s (0.3 d in h)
     assert s.min() < 1.5 and s.max() > 3.35  # a plugged point below, and the tail (to s = 3.4 d: the junction)
+    # stage 1's counts (issue 12): >= 150 at the reference, >= 60 at every height, each height its own
+    # entry so that stage 2 raises the points near the peak to 120 within the same sweep
+    total = {}
+    for t in tasks:
+        total[t["point"]] = total.get(t["point"], 0) + t["target"]
+    ref = next(p for p, c in points.items() if c["geometry"]["obstacle"] == "none")
+    assert total.pop(ref) >= 150 and min(total.values()) >= 60
+    assert len(load_sweep(STUDIES / "hpk_scan.toml")["points"]) == len(points)
     for c in spheres:  # the sphere's top stays a grain below the cone's junction with the cylinder
         top = c["geometry"]["obstacle_height_d"] + c["geometry"]["obstacle_diameter_d"] / 2
         junction = (c["geometry"]["cylinder_radius_d"] - 3.0 / 2) * np.tan(np.radians(60))

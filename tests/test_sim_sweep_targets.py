@@ -1,0 +1,93 @@
+"""A ``[[points]]`` entry's own ``discharges``: per-point targets in one sweep (issue 12: more
+discharges near the peak and at the reference), raised later without starting another sweep
+(real LAMMPS, tiny configs)."""
+
+import csv
+import shutil
+from pathlib import Path
+
+import pytest
+
+from hopperlab.cli import main
+from hopperlab.errors import ConfigError
+from hopperlab.rundir.discharges import read_discharges
+from hopperlab.sim.run import counted_discharges
+from hopperlab.sim.sweep import expand_sweep, format_plan, load_sweep, plan_sweep
+
+SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
+SWEEP = """base = "tiny.toml"
+replicas = {replicas}
+discharges_per_point = {default}
+seed = 7
+
+[axes]
+"geometry.outlet_d" = [2.6]
+
+[[points]]
+name = "narrow"
+{narrow}
+"geometry.outlet_d" = 2.5
+
+[[points]]
+name = "block"
+discharges = 3
+"geometry.outlet_d" = [2.7, 2.8]
+"""
+
+
+def write(tmp_path, narrow="discharges = 5", replicas=2, default=2):
+    shutil.copy(SAMPLES / "twin" / "tiny.toml", tmp_path / "tiny.toml")
+    path = tmp_path / "sweep.toml"
+    path.write_text(SWEEP.format(narrow=narrow, replicas=replicas, default=default))
+    return path
+
+
+def test_each_point_gets_its_own_target_split_over_the_replicas(tmp_path):
+    tasks = expand_sweep(load_sweep(write(tmp_path)))
+    targets = {}
+    for t in tasks:
+        targets.setdefault(t["point"], []).append(t["target"])
+        assert t["config"]["protocol"]["discharges"] == t["target"]
+    # the axis point keeps discharges_per_point (2 over 2 replicas); 5 over 2 rounds up to 3 each;
+    # the block's 3 applies to both of its points
+    assert targets == {"p000_outlet2.6": [1, 1], "p001_narrow": [3, 3], "p002_block": [2, 2], "p003_block": [2, 2]}
+    plan = plan_sweep(load_sweep(write(tmp_path)), None)
+    assert plan["discharges_per_replica"] == [1, 3] and plan["discharges"] == 2 + 6 + 4 + 4
+    assert "replicas of 1 to 3 discharges (16 discharges)" in format_plan(plan)
+
+
+@pytest.mark.parametrize("value", ["0", "-4", "2.5", '"10"', "true", "[3, 4]"])
+def test_a_bad_point_target_is_one_line(tmp_path, capsys, value):
+    path = write(tmp_path, narrow=f"discharges = {value}")
+    with pytest.raises(ConfigError, match="a point's discharges must be a whole number >= 1"):
+        expand_sweep(load_sweep(path))
+    assert main(["sim", "sweep", str(path), "--out", str(tmp_path / "out"), "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "a point's discharges must be a whole number >= 1" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def _rows(out, point):
+    return {r["point"]: (r["state"], int(r["discharges"]), int(r["target"]))
+            for r in csv.DictReader((out / "index.csv").read_text().splitlines())}[point]
+
+
+def test_raising_one_points_target_continues_the_same_sweep(tmp_path, capsys):
+    """Run with narrow at 1 discharge, then raise it to 2: the same --out accepts the file, narrow's
+    replica resumes from its first discharge and adds one, the other points are not touched."""
+    lean = write(tmp_path, narrow="discharges = 1", replicas=1, default=1)
+    lean.write_text(lean.read_text().replace("discharges = 3\n", "discharges = 1\n"))
+    out = tmp_path / "out"
+    assert main(["sim", "sweep", str(lean), "--out", str(out), "--no-progress", "--points", "narrow,outlet2.6"]) == 1
+    assert _rows(out, "p001_narrow") == ("complete", 1, 1)
+    first = (out / "points" / "p001_narrow" / "r0" / "discharges.csv").read_text().splitlines()
+    other = (out / "points" / "p000_outlet2.6" / "r0" / "discharges.csv").read_bytes()
+    lean.write_text(lean.read_text().replace('name = "narrow"\ndischarges = 1', 'name = "narrow"\ndischarges = 2'))
+    capsys.readouterr()
+    assert main(["sim", "sweep", str(lean), "--out", str(out), "--no-progress", "--points", "narrow,outlet2.6"]) == 1
+    assert _rows(out, "p001_narrow") == ("complete", 2, 2)
+    again = (out / "points" / "p001_narrow" / "r0" / "discharges.csv").read_text().splitlines()
+    assert again[:len(first)] == first and len(again) > len(first)  # what was written is kept, rows added
+    assert counted_discharges(read_discharges(out / "points" / "p001_narrow" / "r0")) == 2
+    assert (out / "points" / "p000_outlet2.6" / "r0" / "discharges.csv").read_bytes() == other
+    assert _rows(out, "p002_block") == ("pending", 0, 1)
