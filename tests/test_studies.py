@@ -42,3 +42,40 @@ def test_the_hpk_scan_resolves_the_gap_window_of_issue_12():
         top = c["geometry"]["obstacle_height_d"] + c["geometry"]["obstacle_diameter_d"] / 2
         junction = (c["geometry"]["cylinder_radius_d"] - 3.0 / 2) * np.tan(np.radians(60))
         assert top <= junction - 1.0
+
+
+RESULTS = STUDIES / "results"
+
+
+@pytest.mark.parametrize("study", sorted(p.name for p in RESULTS.iterdir() if (p / "provenance.json").exists()))
+def test_each_kept_study_agrees_with_its_provenance(study):
+    """What keep.py recorded is what the kept tables hold: the discharges, the CPU-hours, the
+    replicas and their states (index.csv), and every invocation's commit is one of this repository's."""
+    import csv
+    import json
+    import re
+    import subprocess
+
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.rundir.meta import read_run_json
+    from hopperlab.sim.run import counted_discharges
+
+    kept = RESULTS / study
+    prov = json.loads((kept / "provenance.json").read_text())
+    index = list(csv.DictReader((kept / "index.csv").read_text().splitlines()))
+    reps = [kept / r["dir"] for r in index if (kept / r["dir"] / "discharges.csv").exists()]
+    assert prov["sweep"] == study and prov["replicas"] == len(index)
+    assert prov["complete"] == sum(r["state"] == "complete" for r in index)
+    assert prov["discharges"] == sum(counted_discharges(read_discharges(r)) for r in reps)
+    cpu = sum(read_run_json(r).get("performance", {}).get("cpu_seconds") or 0.0 for r in reps)
+    assert prov["cpu_hours"] == pytest.approx(cpu / 3600, abs=1e-3)
+    assert prov["invocations"] and prov["invocations"][-1]["cpu_s_total"] == pytest.approx(cpu, abs=0.1)
+    totals = [inv["cpu_s_total"] for inv in prov["invocations"]]
+    assert totals == sorted(totals)  # a study's CPU time only grows
+    repo = STUDIES.parents[1]
+    git = (repo / ".git").exists()
+    for inv in prov["invocations"]:
+        assert re.fullmatch(r"[0-9a-f]{40}", inv["commit"]) and inv["command"].startswith("hopperlab sim sweep ")
+        if git:  # a commit of this history (a clean clone has all of it)
+            r = subprocess.run(["git", "cat-file", "-e", f"{inv['commit']}^{{commit}}"], cwd=repo, capture_output=True)
+            assert r.returncode == 0, f"{study}: commit {inv['commit']} is not in this repository"

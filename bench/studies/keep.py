@@ -8,7 +8,8 @@
 unfinished replicas' checkpoints (LAMMPS restart + loop state, ~0.5 MB per 1500 grains: with them
 the same sweep command continues where this session stopped, on any machine), and
 ``provenance.json`` with one record per invocation (command, commit, wall and CPU time, date).
-LAMMPS logs and snapshots stay behind.
+LAMMPS logs and snapshots stay behind, and so does a replica stopped inside its first discharge
+(its CPU time is recorded as ``cpu_s_set_aside``; it starts afresh).
 """
 
 import argparse
@@ -38,14 +39,21 @@ def keep(out, name, command, wall_s):
     from hopperlab.rundir.meta import read_run_json
     from hopperlab.sim.run import counted_discharges
 
-    unfinished, discharges, cpu = [], 0, 0.0
+    unfinished, discharges, cpu, set_aside = [], 0, 0.0, 0.0
     for r in rows:
         rep = out / r["dir"]
         if not (rep / "discharges.csv").exists():
             continue
+        rep_cpu = read_run_json(rep).get("performance", {}).get("cpu_seconds") or 0.0
+        table = read_discharges(rep)
+        if len(table) == 0:
+            # Stopped inside its first discharge: nothing to keep (a run directory's table is never
+            # shipped empty); it starts afresh next time, and its CPU is recorded as set aside.
+            set_aside += rep_cpu
+            continue
         # index.csv is written as replicas finish: count what the tables hold now.
-        discharges += counted_discharges(read_discharges(rep))
-        cpu += read_run_json(rep).get("performance", {}).get("cpu_seconds") or 0.0
+        discharges += counted_discharges(table)
+        cpu += rep_cpu
         (dest / r["dir"]).mkdir(parents=True)
         for f in ("run.json", "discharges.csv", "replica.json"):
             if (rep / f).exists():
@@ -59,6 +67,7 @@ def keep(out, name, command, wall_s):
                             cwd=Path(__file__).parent).stdout.strip()
     invocations = old.get("invocations", []) + [{
         "command": command, "commit": commit, "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
+        "cpu_s_set_aside": round(set_aside, 1),
         "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}]
     provenance = {"sweep": name, "replicas": len(rows), "complete": sum(r["state"] == "complete" for r in rows),
                   "discharges": discharges, "cpu_hours": round(cpu / 3600, 3),
