@@ -61,7 +61,7 @@ def test_discharges_match_the_ground_truth(sample_run, capsys):
     for r in balance:
         reads.setdefault(int(r["strike"]), []).append((r["purpose"], float(r["host_time_s"])))
     landed = 0.02 + 0.04 + 0.005  # fall + settle (+ a margin): a flow's grains are at rest this long after it ends
-    checked_mass = unheard = 0
+    checked_mass = unheard = failed = 0
     # A flow starting under the strike's ring is judged on what follows the ring (at most
     # RING_HEAD_S) over at least SHORT_MIN_WINDOWS windows: shorter ones may go unheard.
     resolvable_s = RING_HEAD_S + SHORT_MIN_WINDOWS * WINDOW_HOP_S
@@ -81,11 +81,16 @@ def test_discharges_match_the_ground_truth(sample_run, capsys):
                       for j, when in ((k - 1, base_t), (k, end_t)) if j >= 0)
         # ... as the balance itself says: a reading it marks unstable (its host time is taken when the
         # reply arrives, late on a loaded machine) saw grains still landing
-        if settled and "unstable" not in row.note:
+        if "reading failed" in row.note:
+            # a reading can fail on a loaded machine (the reply comes too late, docs/bench.md): then the
+            # mass is blank, never a number made from the other reading
+            assert math.isnan(row.mass_g) and math.isnan(row.grains), (k, row.mass_g, row.note)
+            failed += 1
+        elif settled and "unstable" not in row.note:
             assert abs(row.mass_g - float(t["mass_g"])) <= resolution + 1e-9, (k, row.mass_g, t["mass_g"])
             assert row.grains == pytest.approx(row.mass_g / 0.02045307717180855)
             checked_mass += 1
-    assert checked_mass >= 20
+    assert checked_mass >= 20 and failed <= 3
     assert unheard <= 5 and summary_unheard(sample_run) == unheard
     summary = json.loads((sample_run / "analysis.json").read_text())
     assert summary["n_strikes"] == 30 and summary["clock"]["n_transients"] >= 15
