@@ -8,6 +8,7 @@ The ``lammps[mpi]`` wheel links ``liblammps.so`` against MPICH's ``libmpi.so.12`
 import ctypes
 import os
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from hopperlab.errors import ConfigError
@@ -34,21 +35,29 @@ def mpi_library_dir():
     return None
 
 
+@contextmanager
 def _loopback_for_a_lone_rank():
-    """A rank no launcher started (``sim run`` alone, a process-pool or dask worker) never talks
-    to another process, yet MPICH's UCX transport listens on every network interface from
-    ``MPI_Init``: keep it on the loopback. Ranks under a launcher, and a UCX_NET_DEVICES the user
-    set, are left alone (across nodes they need the network)."""
+    """Around the first ``MPI_Init`` of a rank no launcher started (``sim run`` alone, a process-pool
+    or dask worker): such a rank never talks to another process, yet MPICH's UCX transport listens
+    on every network interface from ``MPI_Init``, so UCX gets ``UCX_NET_DEVICES=lo`` for it. The
+    variable is taken back afterwards (UCX has read it), so programs this process starts, an
+    ``mpiexec`` across nodes say, do not inherit it. Ranks under a launcher, and a
+    UCX_NET_DEVICES the user set, are left alone (across nodes they need the network)."""
     from hopperlab.sim.ranks import launched
 
-    if not launched():
-        os.environ.setdefault("UCX_NET_DEVICES", "lo")
+    mine = not launched() and "UCX_NET_DEVICES" not in os.environ
+    if mine:
+        os.environ["UCX_NET_DEVICES"] = "lo"
+    try:
+        yield
+    finally:
+        if mine:
+            os.environ.pop("UCX_NET_DEVICES", None)
 
 
 def _preload_mpi():
     if _PRELOADED:
         return
-    _loopback_for_a_lone_rank()  # before MPI_Init, which reads it
     directory = mpi_library_dir()
     if directory is not None:
         _PRELOADED.append(ctypes.CDLL(str(directory / "libmpi.so.12"), mode=ctypes.RTLD_GLOBAL))
@@ -72,7 +81,8 @@ def open_lammps(log_path=None, comm=None):
     except ImportError as exc:
         raise ConfigError(f"the LAMMPS Python module is not usable ({exc}); install 'lammps[mpi]'") from None
     args = ["-screen", "none", "-nocite", "-log", "none"]
-    lmp = lammps.lammps(cmdargs=args, comm=comm if comm is not None else _pool_worker_comm())
+    with _loopback_for_a_lone_rank():  # MPI_Init happens in here, the first time
+        lmp = lammps.lammps(cmdargs=args, comm=comm if comm is not None else _pool_worker_comm())
     if log_path is not None:
         lmp.command(f"log {Path(log_path)} append")
     return lmp

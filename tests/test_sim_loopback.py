@@ -52,7 +52,7 @@ def probe(**env):
 
 def test_a_lone_twin_process_listens_on_the_loopback_only():
     seen = probe()
-    assert seen["ucx"] == "lo"
+    assert seen["ucx"] is None  # taken back after MPI_Init: programs it starts do not inherit it
     assert seen["listening"]  # UCX's own listener is seen: the probe is not blind
     assert all(a in ("127.0.0.1", "::1") for a in seen["listening"]), seen
 
@@ -62,17 +62,16 @@ def test_the_users_choice_is_kept():
     assert seen["ucx"] == "all"
 
 
-@pytest.mark.parametrize("var", ["PMI_RANK", "PMIX_RANK"])
-def test_a_launched_rank_is_left_to_its_launcher(var):
+@pytest.mark.parametrize("var", ["PMI_RANK", "PMIX_RANK", None])
+def test_a_launched_rank_is_left_to_its_launcher(var, monkeypatch):
     from hopperlab.sim import lmp, ranks
 
-    old = dict(os.environ)
-    try:
-        os.environ.pop("UCX_NET_DEVICES", None)
-        os.environ[var] = "0"
-        assert ranks.launched()
-        lmp._loopback_for_a_lone_rank()
-        assert "UCX_NET_DEVICES" not in os.environ
-    finally:
-        os.environ.clear()
-        os.environ.update(old)
+    for name in ("UCX_NET_DEVICES", "PMI_RANK", "PMI_SIZE", "PMI_FD", "PMIX_RANK", "OMPI_COMM_WORLD_SIZE",
+                 "OMPI_COMM_WORLD_RANK"):
+        monkeypatch.delenv(name, raising=False)
+    if var is not None:
+        monkeypatch.setenv(var, "0")
+    assert ranks.launched() == (var is not None)
+    with lmp._loopback_for_a_lone_rank():
+        assert os.environ.get("UCX_NET_DEVICES") == (None if var else "lo")
+    assert "UCX_NET_DEVICES" not in os.environ
