@@ -108,3 +108,24 @@ def test_the_shipped_study_table_counts_what_its_tables_hold(conv, capsys):
     assert conv.main([str(RESULTS / "fast_preset")]) == 0
     out = capsys.readouterr().out
     assert f"looks so far: {conv.looks_made(RESULTS / 'fast_preset')} of {conv.MAX_LOOKS}" in out
+
+
+def _red_pixels(png):
+    import cv2
+
+    img = cv2.imread(str(png))  # BGR
+    assert img is not None and img.shape[0] > 100 and img.shape[1] > 400
+    b, g, r = (img[..., k].astype(int) for k in range(3))
+    return int(((r > 180) & (g < 90) & (b < 90)).sum())  # tab:red, the colour of "differ"
+
+
+def test_the_forest_plot_marks_the_pairs_that_differ(conv, tmp_path):
+    rows = {"soft_ref": _arm(600.0, 100), "paper_ref": _arm(600.0, 100),
+            "soft_sphere": _arm(600.0, 100), "paper_sphere": _arm(2400.0, 100)}
+    pairs = conv.pair_rows(rows)
+    assert [p["verdict"] for p in pairs if p["label"].startswith("the physics")] == ["undecided", "differ"]
+    conv.plot_pairs(pairs, tmp_path / "differ.png", looks=3)
+    calm = conv.pair_rows({k: _arm(600.0, 100) for k in rows})
+    assert all(p["verdict"] != "differ" for p in calm)
+    conv.plot_pairs(calm, tmp_path / "calm.png", looks=3)
+    assert _red_pixels(tmp_path / "differ.png") > 100 and _red_pixels(tmp_path / "calm.png") == 0

@@ -1,6 +1,6 @@
 """The preset study's table (docs/decisions/0009) from the sweeps of ``bench/studies``.
 
-    python bench/studies/convergence.py STUDY_OUT [RELEASE_OUT] [THOMAS_DURIAN_OUT]
+    python bench/studies/convergence.py STUDY_OUT [RELEASE_OUT] [THOMAS_DURIAN_OUT] [--plot PAIRS.png]
 
 For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
 ⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), CPU-hours and
@@ -18,6 +18,9 @@ excludes 1, "agree within 45 %" when it lies inside [1/1.45, 1.45] (the differen
 120 discharges an arm detect at 80 % power), else "undecided". Each ``keep.py`` invocation of a
 study is one look; the number made so far is printed, and past ``MAX_LOOKS`` the repeated
 intervals no longer hold and the script says so.
+
+``--plot`` draws the pairs as a forest plot: each ratio with its nominal (thick) and repeated (thin)
+95 % interval on a log axis, the band of "agree within 45 %" shaded.
 
 Last, the outlet dependence without obstacle (``thomas_durian.toml``'s a = 2.5, 2.75 d and the
 soft reference at 3 d): Thomas & Durian (PRL 2015) find ln⟨N⟩ linear in (a/d)³ for 3D hoppers;
@@ -141,7 +144,44 @@ def _pair(label, log_ratio, se):
             "verdict": verdict(rlo, rhi)}
 
 
+def plot_pairs(pairs, out_png, looks):
+    """Forest plot of :func:`pair_rows`: ratio, nominal and repeated 95 % intervals, log axis."""
+    from hopperlab.analysis.figures import _pyplot, _save
+
+    plt = _pyplot()
+    shown = [p for p in pairs if p["ratio"] is not None]
+    fig, ax = plt.subplots(figsize=(9.0, 0.45 * len(shown) + 1.6))
+    ax.axvspan(1 / AGREE, AGREE, color="0.9", zorder=0, label=f"agree within {100 * (AGREE - 1):.0f} %")
+    ax.axvline(1.0, color="0.4", lw=0.8, zorder=1)
+    for y, p in enumerate(shown):
+        color = {"differ": "tab:red"}.get(p["verdict"], "tab:green" if p["verdict"].startswith("agree") else "tab:blue")
+        ax.plot([p["rep_low"], p["rep_high"]], [y, y], color=color, lw=1.2, zorder=2)
+        ax.plot([p["low"], p["high"]], [y, y], color=color, lw=4.0, solid_capstyle="butt", zorder=3)
+        ax.plot(p["ratio"], y, "o", color="white", mec=color, ms=6, zorder=4)
+        ax.annotate(p["verdict"], (p["rep_high"], y), xytext=(4, 0), textcoords="offset points", va="center",
+                    fontsize=8, color=color)
+    ax.set_xscale("log")
+    lo = min(p["rep_low"] for p in shown) / 1.3
+    hi = max(p["rep_high"] for p in shown) * 2.5  # room for the verdicts
+    ax.set_xlim(lo, hi)
+    ticks = [t for t in (0.1, 0.2, 0.5, 1, 2, 5, 10, 20) if lo <= t <= hi]
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax.minorticks_off()
+    ax.set_yticks(range(len(shown)), [p["label"] for p in shown], fontsize=8)
+    ax.set_ylim(len(shown) - 0.5, -1.2)  # inverted, a row of room for the legend
+    ax.set_xlabel(f"ratio of <m>\nthick: 95 % CI at this look; thin: repeated 95 % CI over {MAX_LOOKS} "
+                  f"planned looks ({looks} made)", fontsize=9)
+    ax.legend(loc="upper right", fontsize=8, frameon=False)
+    _save(fig, out_png)
+
+
 def main(argv):
+    argv = list(argv)
+    plot = None
+    if "--plot" in argv:
+        i = argv.index("--plot")
+        plot = argv[i + 1]
+        del argv[i:i + 2]
     rows = arm_table(*argv)
     print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,discharges/CPU-h")
     for r in rows.values():
@@ -153,7 +193,10 @@ def main(argv):
     print(f"\nlooks so far: {looks} of {MAX_LOOKS} planned"
           + ("" if looks <= MAX_LOOKS else " -- PAST THE PLAN: the repeated intervals no longer hold"))
     print(f"pair,ratio of <m>,95% CI,smallest difference excluded,repeated 95% CI ({MAX_LOOKS} looks),verdict")
-    for p in pair_rows(rows):
+    pairs = pair_rows(rows)
+    if plot is not None:
+        plot_pairs(pairs, plot, looks)
+    for p in pairs:
         if p["ratio"] is None:
             print(f"{p['label']},-,-,-,-,undecided")
             continue
