@@ -105,6 +105,10 @@ def test_the_shipped_study_table_counts_what_its_tables_hold(conv, capsys):
     clogs = sum(int(usable_discharges(read_discharges(r))["clogged"].sum())
                 for r in sorted(ref.glob("r[0-9]*")) if (r / "discharges.csv").exists())
     assert rows["paper_ref"]["clogs"] == clogs > 0
+    usable = sum(len(usable_discharges(read_discharges(r))) for r in sorted(ref.glob("r[0-9]*"))
+                 if (r / "discharges.csv").exists())
+    assert rows["paper_ref"]["target"] == 120  # fast_preset.toml's discharges_per_point
+    assert rows["paper_ref"]["cpu_h_to_go"] == pytest.approx(max(0, 120 - usable) * rows["paper_ref"]["cpu_h"] / usable)
     assert conv.main([str(RESULTS / "fast_preset")]) == 0
     out = capsys.readouterr().out
     assert f"looks so far: {conv.looks_made(RESULTS / 'fast_preset')} of {conv.MAX_LOOKS}" in out

@@ -3,8 +3,9 @@
     python bench/studies/convergence.py STUDY_OUT [RELEASE_OUT] [THOMAS_DURIAN_OUT] [--plot PAIRS.png]
 
 For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
-⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), CPU-hours and
-discharges per CPU-hour; then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
+⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), CPU-hours,
+discharges per CPU-hour, the arm's target (index.csv) and the CPU-hours still needed to reach it
+at the arm's own rate so far; then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
 (var ln⟨m⟩ = 1/d) and the smallest difference the data exclude at 95 %: every ratio outside
 [low, high] is excluded, so any difference of more than max(high, 1/low) − 1 either way.
 Replicas still running count with what they have written (their censored tail excluded).
@@ -88,9 +89,19 @@ def ratio_with_intervals(log_ratio, se):
             float(np.exp(log_ratio - zr * se)), float(np.exp(log_ratio + zr * se)))
 
 
+def _targets(out):
+    """{point directory: its discharge target summed over the replicas} from a sweep's index.csv."""
+    index = Path(out) / "index.csv"
+    if not index.exists():
+        return {}
+    table = pd.read_csv(index)
+    return table.groupby("point")["target"].sum().to_dict()
+
+
 def arm_table(*outs):
     rows = {}
     for out in outs:
+        targets = _targets(out)
         for point_dir in sorted((Path(out) / "points").glob("p*")):
             arm = point_dir.name.split("_", 1)[1]
             tables, cpu, tau_s, n_grains, outlet = [], 0.0, None, None, None
@@ -111,8 +122,12 @@ def arm_table(*outs):
             m = exponential_mean(t["grains"].to_numpy(float), clogged)
             tau = exponential_mean(t["duration_s"].to_numpy(float) / tau_s, clogged)
             d = int(clogged.sum())
+            target = targets.get(point_dir.name)
+            # CPU-hours to the target at this arm's own rate so far (usable discharges per CPU-hour)
+            to_go = (max(0, target - len(t)) * (cpu / 3600) / len(t)) if target and len(t) and cpu else np.nan
             rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
-                         "tau": tau.value, "cpu_h": cpu / 3600, "per_cpu_h": d / (cpu / 3600) if cpu else np.nan}
+                         "tau": tau.value, "cpu_h": cpu / 3600, "per_cpu_h": d / (cpu / 3600) if cpu else np.nan,
+                         "target": target, "cpu_h_to_go": to_go}
     return rows
 
 
@@ -183,12 +198,14 @@ def main(argv):
         plot = argv[i + 1]
         del argv[i:i + 2]
     rows = arm_table(*argv)
-    print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,discharges/CPU-h")
+    print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,discharges/CPU-h,target,CPU-h to target")
     for r in rows.values():
         ci = f"{r['m_low']:.0f}-{r['m_high']:.0f}" if r["m_low"] is not None else "-"
         m = f"{r['m']:.0f}" if r["m"] is not None else "-"
         tau = f"{r['tau']:.1f}" if r["tau"] is not None else "-"
-        print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{r['per_cpu_h']:.1f}")
+        to_go = "-" if np.isnan(r["cpu_h_to_go"]) else f"{r['cpu_h_to_go']:.1f}"
+        print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{r['per_cpu_h']:.1f},"
+              f"{r['target'] or '-'},{to_go}")
     looks = looks_made(*argv)
     print(f"\nlooks so far: {looks} of {MAX_LOOKS} planned"
           + ("" if looks <= MAX_LOOKS else " -- PAST THE PLAN: the repeated intervals no longer hold"))
