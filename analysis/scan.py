@@ -194,9 +194,16 @@ def mean_ratio(a, b, z):
     (va, da), (vb, db) = a, b
     if va is None or vb is None or vb == 0 or da == 0 or db == 0:
         return None, None, None
-    r = va / vb
-    w = z * math.sqrt(1.0 / da + 1.0 / db)
-    return r, r * math.exp(-w), r * math.exp(w)
+    return log_ratio_interval(math.log(va / vb), math.sqrt(1.0 / da + 1.0 / db), z)
+
+
+def log_ratio_interval(log_ratio, se, z):
+    """A ratio from its logarithm with the interval exp(log_ratio ± z·se): (r, low, high).
+
+    The form of every ratio of censored-exponential means here, since var ln⟨m⟩ = 1/d: ``se`` is
+    √(Σ 1/d) over the means that enter ``log_ratio``.
+    """
+    return math.exp(log_ratio), math.exp(log_ratio - z * se), math.exp(log_ratio + z * se)
 
 
 #: Keys that must match the reference but do not split a scan into groups (the shipped twin scan

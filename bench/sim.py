@@ -7,6 +7,7 @@
     python bench/sim.py ranks      [--grains 6000] [--steps 5000] [--ranks 2]
     python bench/sim.py walls      [--grains 1500] [--radius 6.5] [--steps 6000] [--repeats 3]
     python bench/sim.py contacts   [--speeds 0.3 1.0]
+    python bench/sim.py size       [--sizes 1500:6.5 4000:8] [--steps 5000] [--repeats 3]
 
 ratio      The same deck (settled closed hopper, reference point) for a fixed number of steps
            through ``hopperlab`` (liblammps in-process) and through the wheel's ``lmp`` binary:
@@ -30,6 +31,11 @@ walls      The clog/release loop from one flowing state (reference, a = 3 d, sof
            ``wall/gran/region`` per surface testing every grain every step), and the step between
            (classic pair, region walls): ratios of atom-steps per CPU-second (target >= 1.4),
            interleaved repeats, best of each, with LAMMPS's own timer shares of the default deck.
+size       The loop's cost per atom-step at the preset study's two sizes (N grains in R d, the
+           paper contacts, release height 9.6 d; bench/studies/paper_size.toml): atom-steps per
+           CPU-second of each size from its own flowing state, interleaved repeats, best of each,
+           ratio to the first size (ideal 1: a discharge then costs N times more, nothing else),
+           with LAMMPS's timer shares and neighbour-list builds per 1000 steps at each size.
 contacts   Not a speed benchmark: one collision against every surface (grain, floor, cone, cylinder,
            sphere, rod tip) with the soft and the paper contacts: restitution e, contact time and
            the largest pull, next to the grain–grain values (docs/decisions/0008).
@@ -231,33 +237,41 @@ WALL_DECKS = {"straightforward (granular pair, region walls)": {"walls": "region
               "twin (classic pair, analytic cylinder)": {}}
 
 
-def _soft_cfg(grains, radius):
+def _study_cfg(grains, radius, contacts):
+    """The preset study's reference point (bench/studies/fast_preset.toml's protocol) at ``grains``
+    grains in R = ``radius`` d with ``contacts``."""
     from hopperlab.sim.config import validate_config
 
     return validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": radius}, "grain": {"count": grains},
-                            "contacts": dict(SOFT_CONTACTS),
+                            "contacts": {"mu": 0.5, "mu_wall": 0.5, **contacts},
                             "protocol": {"release_height_d": 9.6, "settle_tau": 1.0}})
+
+
+def _loop_cpu_rate(cfg, ckpt, steps, deck=None):
+    """Atom-steps per CPU-second of ``steps`` steps of the clog/release loop from checkpoint ``ckpt``."""
+    from hopperlab.sim.hopper import HopperSim
+
+    sim, _ = HopperSim.from_checkpoint(cfg, ckpt, deck=deck)
+    sim._run(1)
+    c0, s0 = time.process_time(), sim.step
+    while sim.step - s0 < steps:
+        if sim.advance():
+            sim.release()
+    rate = (sim.step - s0) * sim.grain_count() / (time.process_time() - c0)
+    sim.close()
+    return rate
 
 
 def bench_walls(grains, radius, steps, repeats=3):
     """The loop's atom-steps per CPU-second with each deck of :data:`WALL_DECKS`, same start."""
-    from hopperlab.sim.hopper import HopperSim
-
-    cfg = _soft_cfg(grains, radius)
+    cfg = _study_cfg(grains, radius, SOFT_CONTACTS)
     rates = {name: [] for name in WALL_DECKS}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         _flowing_checkpoint(cfg, tmp / "ckpt")
         for _ in range(repeats):  # interleaved repeats, best of each: the machine is shared
             for name, deck in WALL_DECKS.items():
-                sim, _ = HopperSim.from_checkpoint(cfg, tmp / "ckpt", deck=deck)
-                sim._run(1)
-                c0, s0 = time.process_time(), sim.step
-                while sim.step - s0 < steps:
-                    if sim.advance():
-                        sim.release()
-                rates[name].append((sim.step - s0) * sim.grain_count() / (time.process_time() - c0))
-                sim.close()
+                rates[name].append(_loop_cpu_rate(cfg, tmp / "ckpt", steps, deck))
         shares = _timer_shares(cfg, tmp / "ckpt", min(steps, 3000))
     base = max(rates[next(iter(WALL_DECKS))])
     for name, r in rates.items():
@@ -280,6 +294,37 @@ def _timer_shares(cfg, ckpt, steps):
     text = log.read_text()
     section = text[text.rfind("MPI task timing breakdown"):]
     return {k: float(v) for k, v in re.findall(r"^(\w+)\s*\|.*\|\s*([0-9.]+)\s*$", section, flags=re.M)}
+
+
+def _neighbour_builds(log_text):
+    """LAMMPS's count of neighbour-list builds in the last run of a log (``Neighbor list builds = n``)."""
+    found = re.findall(r"Neighbor list builds = (\d+)", log_text)
+    return int(found[-1]) if found else float("nan")
+
+
+def bench_size(sizes, steps, repeats=3):
+    """Atom-steps per CPU-second of the loop at each ``(grains, radius_d)`` of ``sizes``, same protocol."""
+    cfgs = {size: _study_cfg(*size, {"preset": "paper"}) for size in sizes}
+    rates = {size: [] for size in sizes}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for i, size in enumerate(sizes):
+            _flowing_checkpoint(cfgs[size], tmp / f"ckpt{i}")
+        for _ in range(repeats):  # interleaved repeats, best of each: the machine is shared
+            for i, size in enumerate(sizes):
+                rates[size].append(_loop_cpu_rate(cfgs[size], tmp / f"ckpt{i}", steps))
+        for i, size in enumerate(sizes):
+            shares = _timer_shares(cfgs[size], tmp / f"ckpt{i}", min(steps, 3000))
+            builds = _neighbour_builds((tmp / "timer.log").read_text())
+            print(f"size: N = {size[0]}, R = {size[1]} d: LAMMPS's timer " +
+                  ", ".join(f"{k} {v:.0f} %" for k, v in shares.items()) +
+                  f"; {1000 * builds / min(steps, 3000):.0f} neighbour-list builds per 1000 steps", flush=True)
+    base = max(rates[sizes[0]])
+    for size, r in rates.items():
+        print(f"size: N = {size[0]}, R = {size[1]} d: {max(r):.3g} atom-steps per CPU-s, "
+              f"ratio {max(r) / base:.2f} (ideal 1)")
+    print(f"size: {steps} steps of the loop from each size's own flowing state, best of {repeats}")
+    return max(rates[sizes[-1]]) / base
 
 
 def bench_contacts(speeds):
@@ -398,6 +443,11 @@ def main(argv=None):
     wa.add_argument("--repeats", type=int, default=3)
     co = sub.add_parser("contacts")
     co.add_argument("--speeds", type=float, nargs="+", default=[0.3, 1.0])
+    sz = sub.add_parser("size")
+    sz.add_argument("--sizes", nargs="+", default=["1500:6.5", "4000:8"], metavar="N:R",
+                    help="grains and cylinder radius [d] of each size, the first the baseline")
+    sz.add_argument("--steps", type=int, default=5000)
+    sz.add_argument("--repeats", type=int, default=3)
     lr = sub.add_parser("loop-rate")  # internal: one measurement, run by 'ranks' under mpiexec
     lr.add_argument("cfg_json")
     lr.add_argument("ckpt")
@@ -409,6 +459,9 @@ def main(argv=None):
         _loop_rate(args.cfg_json, args.ckpt, args.steps)
     elif args.what == "contacts":
         bench_contacts(args.speeds)
+    elif args.what == "size":
+        sizes = [(int(n), float(r)) for n, r in (v.split(":") for v in args.sizes)]
+        bench_size(sizes, args.steps, args.repeats)
     elif args.what == "walls":
         bench_walls(args.grains, args.radius, args.steps, args.repeats)
     elif args.what == "ratio":

@@ -66,3 +66,19 @@ def test_bench_walls_prints_each_deck_against_the_straightforward_one():
         assert float(ratio) == pytest.approx(float(rate) / base, rel=0.01, abs=0.01)
     shares = dict((k, float(v)) for k, v in re.findall(r"(Pair|Neigh|Comm|Output|Modify|Other) ([0-9.]+) %", done.stdout))
     assert set(shares) >= {"Pair", "Neigh", "Modify"} and abs(sum(shares.values()) - 100) < 1.5
+
+
+def test_bench_size_prints_each_size_against_the_first():
+    done = bench("size", "--sizes", "150:3.5", "300:4.5", "--steps", 300, "--repeats", 1)
+    assert done.returncode == 0, done.stderr
+    rows = re.findall(r"size: N = (\d+), R = ([0-9.]+) d: ([0-9.e+]+) atom-steps per CPU-s, ratio ([0-9.]+)", done.stdout)
+    assert [(int(n), float(r)) for n, r, _, _ in rows] == [(150, 3.5), (300, 4.5)]
+    base = float(rows[0][2])
+    assert float(rows[0][3]) == 1.0
+    assert float(rows[1][3]) == pytest.approx(float(rows[1][2]) / base, rel=0.01, abs=0.01)
+    timers = re.findall(r"size: N = (\d+), R = [0-9.]+ d: LAMMPS's timer (.+); (\d+) neighbour-list builds per 1000 steps",
+                        done.stdout)
+    assert [int(n) for n, _, _ in timers] == [150, 300]
+    for _, shares, builds in timers:
+        pct = [float(v) for v in re.findall(r"([0-9.]+) %", shares)]
+        assert abs(sum(pct) - 100) < 1.5 and 0 < int(builds) <= 1000

@@ -99,6 +99,7 @@ def test_thomas_durian_line_is_recovered(conv):
 def test_the_shipped_study_table_counts_what_its_tables_hold(conv, capsys):
     from hopperlab.rundir.discharges import read_discharges
     from hopperlab.analysis.stats import usable_discharges
+    from hopperlab.rundir.meta import read_run_json
 
     rows = conv.arm_table(RESULTS / "fast_preset")
     ref = RESULTS / "fast_preset" / "points" / "p002_paper_ref"
@@ -108,7 +109,15 @@ def test_the_shipped_study_table_counts_what_its_tables_hold(conv, capsys):
     usable = sum(len(usable_discharges(read_discharges(r))) for r in sorted(ref.glob("r[0-9]*"))
                  if (r / "discharges.csv").exists())
     assert rows["paper_ref"]["target"] == 120  # fast_preset.toml's discharges_per_point
-    assert rows["paper_ref"]["cpu_h_to_go"] == pytest.approx(max(0, 120 - usable) * rows["paper_ref"]["cpu_h"] / usable)
+    reps = [r for r in sorted(ref.glob("r[0-9]*")) if (r / "discharges.csv").exists()]
+    perf = [read_run_json(r)["performance"] for r in reps]
+    atom_steps = sum(p["steps"] * p["grains"] for p in perf)
+    assert rows["paper_ref"]["atom_steps_per_discharge"] == pytest.approx(atom_steps / usable)
+    # the CPU-hours to go: the arm's atom-steps to go at one rate for all arms, the pooled one
+    rate = conv.pooled_rate(rows)
+    all_steps = sum(r["atom_steps"] for r in rows.values())
+    assert rate == pytest.approx(all_steps / sum(r["cpu_s"] for r in rows.values()))
+    assert rows["paper_ref"]["cpu_h_to_go"] == pytest.approx(max(0, 120 - usable) * atom_steps / usable / rate / 3600)
     assert conv.main([str(RESULTS / "fast_preset")]) == 0
     out = capsys.readouterr().out
     assert f"looks so far: {conv.looks_made(RESULTS / 'fast_preset')} of {conv.MAX_LOOKS}" in out

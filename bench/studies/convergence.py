@@ -3,9 +3,12 @@
     python bench/studies/convergence.py STUDY_OUT [RELEASE_OUT] [THOMAS_DURIAN_OUT] [--plot PAIRS.png]
 
 For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
-⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), CPU-hours,
-discharges per CPU-hour, the arm's target (index.csv) and the CPU-hours still needed to reach it
-at the arm's own rate so far; then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
+⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), the CPU-hours
+spent, the cost of a discharge in atom-steps (steps × grains: the same on any machine), the arm's
+target (index.csv) and the CPU-hours still needed to reach it. Those are the arm's atom-steps to go
+at one rate for every arm, the studies' pooled atom-steps per CPU-second: the arms ran on the
+machines of several sessions, whose speed per CPU-second differed by up to 2.3× (docs/decisions/0009),
+so an arm's own discharges per CPU-hour would mix its cost with its machine's. Then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
 (var ln⟨m⟩ = 1/d) and the smallest difference the data exclude at 95 %: every ratio outside
 [low, high] is excluded, so any difference of more than max(high, 1/low) − 1 either way.
 Replicas still running count with what they have written (their censored tail excluded).
@@ -37,6 +40,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from hopperlab.analysis.scan import log_ratio_interval
 from hopperlab.analysis.stats import exponential_mean, usable_discharges
 from hopperlab.rundir.discharges import read_discharges
 from hopperlab.rundir.meta import read_run_json
@@ -84,9 +88,9 @@ def looks_made(*outs):
 
 def ratio_with_intervals(log_ratio, se):
     """Ratio exp(log_ratio) with its nominal and repeated 95 % intervals (se of the log ratio)."""
-    zr = repeated_z()
-    return (float(np.exp(log_ratio)), float(np.exp(log_ratio - Z95 * se)), float(np.exp(log_ratio + Z95 * se)),
-            float(np.exp(log_ratio - zr * se)), float(np.exp(log_ratio + zr * se)))
+    r, lo, hi = log_ratio_interval(log_ratio, se, Z95)
+    _, rlo, rhi = log_ratio_interval(log_ratio, se, repeated_z())
+    return r, lo, hi, rlo, rhi
 
 
 def _targets(out):
@@ -104,14 +108,16 @@ def arm_table(*outs):
         targets = _targets(out)
         for point_dir in sorted((Path(out) / "points").glob("p*")):
             arm = point_dir.name.split("_", 1)[1]
-            tables, cpu, tau_s, n_grains, outlet = [], 0.0, None, None, None
+            tables, cpu, atom_steps, tau_s, n_grains, outlet = [], 0.0, 0.0, None, None, None
             for rep in sorted(point_dir.glob("r[0-9]*")):
                 if not (rep / "discharges.csv").exists():
                     continue
                 t = usable_discharges(read_discharges(rep))
                 tables.append(t)
                 meta = read_run_json(rep)
-                cpu += meta.get("performance", {}).get("cpu_seconds") or 0.0
+                perf = meta.get("performance", {})
+                cpu += perf.get("cpu_seconds") or 0.0
+                atom_steps += (perf.get("steps") or 0) * (perf.get("grains") or 0)
                 tau_s = meta["units"]["tau_s"]
                 n_grains = meta["config"]["grains"]["count"]
                 outlet = meta["geometry"]["outlet_d"]
@@ -123,12 +129,21 @@ def arm_table(*outs):
             tau = exponential_mean(t["duration_s"].to_numpy(float) / tau_s, clogged)
             d = int(clogged.sum())
             target = targets.get(point_dir.name)
-            # CPU-hours to the target at this arm's own rate so far (usable discharges per CPU-hour)
-            to_go = (max(0, target - len(t)) * (cpu / 3600) / len(t)) if target and len(t) and cpu else np.nan
+            per = atom_steps / len(t) if len(t) and atom_steps else np.nan  # atom-steps per usable discharge
             rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
-                         "tau": tau.value, "cpu_h": cpu / 3600, "per_cpu_h": d / (cpu / 3600) if cpu else np.nan,
-                         "target": target, "cpu_h_to_go": to_go}
+                         "tau": tau.value, "cpu_h": cpu / 3600, "atom_steps": atom_steps, "cpu_s": cpu,
+                         "atom_steps_per_discharge": per, "target": target,
+                         "atom_steps_to_go": max(0, target - len(t)) * per if target else np.nan}
+    rate = pooled_rate(rows)
+    for r in rows.values():
+        r["cpu_h_to_go"] = r["atom_steps_to_go"] / rate / 3600 if rate else np.nan
     return rows
+
+
+def pooled_rate(rows):
+    """Atom-steps per CPU-second over every arm of ``rows`` (None without CPU time)."""
+    cpu = sum(r["cpu_s"] for r in rows.values() if r["atom_steps"])
+    return sum(r["atom_steps"] for r in rows.values()) / cpu if cpu else None
 
 
 def pair_rows(rows):
@@ -198,14 +213,18 @@ def main(argv):
         plot = argv[i + 1]
         del argv[i:i + 2]
     rows = arm_table(*argv)
-    print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,discharges/CPU-h,target,CPU-h to target")
+    print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,G atom-steps/discharge,target,CPU-h to target")
     for r in rows.values():
         ci = f"{r['m_low']:.0f}-{r['m_high']:.0f}" if r["m_low"] is not None else "-"
         m = f"{r['m']:.0f}" if r["m"] is not None else "-"
         tau = f"{r['tau']:.1f}" if r["tau"] is not None else "-"
         to_go = "-" if np.isnan(r["cpu_h_to_go"]) else f"{r['cpu_h_to_go']:.1f}"
-        print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{r['per_cpu_h']:.1f},"
+        per = "-" if np.isnan(r["atom_steps_per_discharge"]) else f"{r['atom_steps_per_discharge'] / 1e9:.2f}"
+        print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{per},"
               f"{r['target'] or '-'},{to_go}")
+    rate = pooled_rate(rows)
+    if rate:
+        print(f"(CPU-h to target at the pooled rate of these studies, {rate / 1e6:.2f} M atom-steps per CPU-second)")
     looks = looks_made(*argv)
     print(f"\nlooks so far: {looks} of {MAX_LOOKS} planned"
           + ("" if looks <= MAX_LOOKS else " -- PAST THE PLAN: the repeated intervals no longer hold"))
