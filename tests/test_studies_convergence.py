@@ -118,6 +118,7 @@ def test_the_shipped_study_table_counts_what_its_tables_hold(conv, capsys):
     all_steps = sum(r["atom_steps"] for r in rows.values())
     assert rate == pytest.approx(all_steps / sum(r["cpu_s"] for r in rows.values()))
     assert rows["paper_ref"]["cpu_h_to_go"] == pytest.approx(max(0, 120 - usable) * atom_steps / usable / rate / 3600)
+    assert rows["paper_ref"]["per_cpu_h"] == pytest.approx(3600 * rate * usable / atom_steps)
     assert conv.main([str(RESULTS / "fast_preset")]) == 0
     out = capsys.readouterr().out
     assert f"looks so far: {conv.looks_made(RESULTS / 'fast_preset')} of {conv.MAX_LOOKS}" in out

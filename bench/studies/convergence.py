@@ -4,11 +4,12 @@
 
 For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
 ⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), the CPU-hours
-spent, the cost of a discharge in atom-steps (steps × grains: the same on any machine), the arm's
-target (index.csv) and the CPU-hours still needed to reach it. Those are the arm's atom-steps to go
-at one rate for every arm, the studies' pooled atom-steps per CPU-second: the arms ran on the
-machines of several sessions, whose speed per CPU-second differed by up to 2.3× (docs/decisions/0009),
-so an arm's own discharges per CPU-hour would mix its cost with its machine's. Then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
+spent, the cost of a discharge in atom-steps (steps × grains: the same on any machine), discharges
+per CPU-hour, the arm's target (index.csv) and the CPU-hours still needed to reach it. CPU-hours
+are converted from atom-steps at one rate for every arm, the studies' pooled atom-steps per
+CPU-second: the arms ran on the machines of several sessions, whose speed per CPU-second differed by
+up to 2.3× (docs/decisions/0025), so an arm's own discharges per CPU-hour would mix its cost with its
+machine's. Then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
 (var ln⟨m⟩ = 1/d) and the smallest difference the data exclude at 95 %: every ratio outside
 [low, high] is excluded, so any difference of more than max(high, 1/low) − 1 either way.
 Replicas still running count with what they have written (their censored tail excluded).
@@ -137,6 +138,7 @@ def arm_table(*outs):
     rate = pooled_rate(rows)
     for r in rows.values():
         r["cpu_h_to_go"] = r["atom_steps_to_go"] / rate / 3600 if rate else np.nan
+        r["per_cpu_h"] = 3600 * rate / r["atom_steps_per_discharge"] if rate else np.nan
     return rows
 
 
@@ -213,18 +215,21 @@ def main(argv):
         plot = argv[i + 1]
         del argv[i:i + 2]
     rows = arm_table(*argv)
-    print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,G atom-steps/discharge,target,CPU-h to target")
+    print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,G atom-steps/discharge,discharges/CPU-h,target,"
+          "CPU-h to target")
     for r in rows.values():
         ci = f"{r['m_low']:.0f}-{r['m_high']:.0f}" if r["m_low"] is not None else "-"
         m = f"{r['m']:.0f}" if r["m"] is not None else "-"
         tau = f"{r['tau']:.1f}" if r["tau"] is not None else "-"
         to_go = "-" if np.isnan(r["cpu_h_to_go"]) else f"{r['cpu_h_to_go']:.1f}"
         per = "-" if np.isnan(r["atom_steps_per_discharge"]) else f"{r['atom_steps_per_discharge'] / 1e9:.2f}"
-        print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{per},"
+        rate_h = "-" if np.isnan(r["per_cpu_h"]) else f"{r['per_cpu_h']:.1f}"
+        print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{per},{rate_h},"
               f"{r['target'] or '-'},{to_go}")
     rate = pooled_rate(rows)
     if rate:
-        print(f"(CPU-h to target at the pooled rate of these studies, {rate / 1e6:.2f} M atom-steps per CPU-second)")
+        print(f"(discharges/CPU-h and CPU-h to target at the pooled rate of these studies, {rate / 1e6:.2f} M "
+              "atom-steps per CPU-second)")
     looks = looks_made(*argv)
     print(f"\nlooks so far: {looks} of {MAX_LOOKS} planned"
           + ("" if looks <= MAX_LOOKS else " -- PAST THE PLAN: the repeated intervals no longer hold"))
