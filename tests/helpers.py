@@ -9,9 +9,13 @@
   Ctrl-C tests).
 - :func:`check_snapshots_carry_the_weight`: the force balance of a twin run's clog snapshots
   (one rank and two MPI ranks must both pass it).
+- :func:`listening_sockets`: the TCP sockets listening on this machine, from /proc (the tests that
+  services bind 127.0.0.1 only).
 """
 
 import signal
+import socket
+import struct
 import subprocess
 import sys
 import time
@@ -187,3 +191,28 @@ def wait_for(path, text, proc, timeout=60):
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.002)
     raise AssertionError(f"{text!r} never appeared in {path}")
+
+
+def listening_sockets(inodes=None):
+    """``(address, port, inode)`` of every TCP socket in LISTEN, IPv4 and IPv6, read from /proc.
+
+    ``inodes`` (a set of socket inode strings, as ``/proc/PID/fd`` links name them) keeps only
+    those sockets.
+    """
+    found = []
+    for table, family in (("/proc/self/net/tcp", socket.AF_INET), ("/proc/self/net/tcp6", socket.AF_INET6)):
+        try:
+            with open(table) as fh:
+                lines = fh.read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if f[3] != "0A" or (inodes is not None and f[9] not in inodes):  # 0A: LISTEN
+                continue
+            hexaddr, hexport = f[1].split(":")
+            raw = bytes.fromhex(hexaddr)
+            # /proc prints the address as host-order 32-bit words
+            raw = b"".join(struct.pack("<I", struct.unpack(">I", raw[i:i + 4])[0]) for i in range(0, len(raw), 4))
+            found.append((socket.inet_ntop(family, raw), int(hexport, 16), f[9]))
+    return found

@@ -7,12 +7,15 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 # Runs in a fresh interpreter: MPI_Init happens once per process.
 PROBE = r"""
-import json, os, socket, struct
+import json, os, sys
+sys.path.insert(0, os.environ["HOPPERLAB_TESTS"])
+from helpers import listening_sockets
 from hopperlab.sim.lmp import open_lammps
 lmp = open_lammps()
 lmp.command("units lj")
@@ -24,28 +27,15 @@ for fd in os.listdir("/proc/self/fd"):
         continue
     if link.startswith("socket:["):
         inodes.add(link[8:-1])
-listening = []
-for table, family in (("/proc/self/net/tcp", socket.AF_INET), ("/proc/self/net/tcp6", socket.AF_INET6)):
-    try:
-        lines = open(table).read().splitlines()[1:]
-    except OSError:
-        continue
-    for line in lines:
-        f = line.split()
-        if f[3] != "0A" or f[9] not in inodes:  # 0A: LISTEN
-            continue
-        hexaddr = f[1].split(":")[0]
-        raw = bytes.fromhex(hexaddr)
-        # /proc prints the address as host-order 32-bit words
-        raw = b"".join(struct.pack("<I", struct.unpack(">I", raw[i:i + 4])[0]) for i in range(0, len(raw), 4))
-        listening.append(socket.inet_ntop(family, raw))
+listening = [address for address, _, _ in listening_sockets(inodes)]
 print(json.dumps({"listening": listening, "ucx": os.environ.get("UCX_NET_DEVICES")}))
 """
 
 
 def probe(**env):
     clean = {k: v for k, v in os.environ.items() if k not in ("UCX_NET_DEVICES", "PMI_RANK", "PMI_SIZE", "PMI_FD", "PMIX_RANK")}
-    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=120, env={**clean, **env})
+    env = {**clean, "HOPPERLAB_TESTS": str(Path(__file__).resolve().parent), **env}
+    r = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=120, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 

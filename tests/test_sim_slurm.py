@@ -19,6 +19,7 @@ import pytest
 
 from hopperlab.rundir.discharges import load_run, read_discharges
 
+from helpers import listening_sockets, wait_for
 from slurm_cluster import SlurmCluster, missing_slurm
 
 TWIN = Path(__file__).resolve().parent.parent / "data_samples" / "twin"
@@ -116,10 +117,24 @@ def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli
     table identical to the local process pool's for the same seeds."""
     body = 'replicas = 2\ndischarges_per_point = 2\n[axes]\n"geometry.outlet_d" = [2.5, 2.7]\n'
     path = write_sweep(tmp_path, body, slurm)
-    r = run_sweep_cli(slurm, path, tmp_path / "out")
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert re.search(r"^hopperlab: dask dashboard on this machine only: http://127\.0\.0\.1:[1-9][0-9]*/status$",
-                     r.stderr, re.M), r.stderr[-3000:]
+    log = tmp_path / "sweep.stderr"
+    with open(log, "w") as err:
+        proc = subprocess.Popen(sweep_cmd(path, tmp_path / "out"), stdout=subprocess.DEVNULL, stderr=err,
+                                text=True, env=slurm.env, cwd=path.parent)
+    try:
+        wait_for(log, "/status\n", proc, timeout=120)
+        line = re.search(r"^hopperlab: dask dashboard on this machine only: http://127\.0\.0\.1:([1-9][0-9]*)/status$",
+                         log.read_text(), re.M)
+        assert line, log.read_text()[-3000:]
+        # while the sweep runs, the dashboard's port listens on the loopback and nowhere else
+        bound = {address for address, port, _ in listening_sockets() if port == int(line[1])}
+        assert bound == {"127.0.0.1"}, bound
+        proc.wait(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, log.read_text()[-3000:]
     table = pd.read_csv(tmp_path / "out" / "index.csv")
     assert list(table["state"]) == ["complete"] * 4 and (table["discharges"] == 1).all()
     jobs = set(table["slurm_job"])
