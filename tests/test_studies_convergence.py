@@ -72,6 +72,21 @@ def test_pairs_and_the_enhancement_ratio_by_hand(conv):
     assert "size, reference" not in pairs  # an arm that is missing gives no pair
 
 
+def test_the_size_enhancement_pair_cancels_a_common_size_effect(conv):
+    # N = 4000 doubles <m> at the reference and with the sphere: the enhancement does not change
+    rows = {"paper_ref": _arm(400.0, 60), "paper_sphere": _arm(900.0, 30),
+            "paper4000_ref": _arm(800.0, 20), "paper4000_sphere": _arm(1800.0, 10)}
+    pairs = {p["label"]: p for p in conv.pair_rows(rows)}
+    assert pairs["size, reference, paper"]["ratio"] == pytest.approx(0.5)
+    enh = pairs["size: enhancement N = 1500 / N = 4000, paper"]
+    assert enh["ratio"] == pytest.approx(1.0)
+    se = math.sqrt(1 / 60 + 1 / 30 + 1 / 20 + 1 / 10)
+    assert enh["rep_high"] == pytest.approx(math.exp(conv.repeated_z() * se)) and enh["verdict"] == "undecided"
+    rows["paper4000_sphere"] = _arm(None, 0)  # no clog yet: the pair is there, undefined
+    pairs = {p["label"]: p for p in conv.pair_rows(rows)}
+    assert pairs["size: enhancement N = 1500 / N = 4000, paper"]["ratio"] is None
+
+
 def test_an_arm_without_clogs_gives_an_undefined_pair(conv):
     rows = {"paper_ref": _arm(400.0, 50), "paper4000_ref": _arm(None, 0)}
     (pair,) = conv.pair_rows(rows)

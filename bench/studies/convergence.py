@@ -53,6 +53,12 @@ PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere 
          ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref"),
          ("the physics: sphere h = 3.2 d against the reference, soft", "soft_sphere", "soft_ref"),
          ("the physics: sphere h = 3.2 d against the reference, paper", "paper_sphere", "paper_ref")]
+#: Ratios of two enhancements m(h)/m_inf, each (sphere arm, reference arm): does the change between
+#: them (stiffness; size, at the paper contacts) change what the h_pk scan measures? A size effect
+#: common to the sphere and the reference cancels here, one that depends on the obstacle does not.
+ENHANCEMENT_PAIRS = [("enhancement soft / enhancement paper", ("soft_sphere", "soft_ref"), ("paper_sphere", "paper_ref")),
+                     ("size: enhancement N = 1500 / N = 4000, paper", ("paper_sphere", "paper_ref"),
+                      ("paper4000_sphere", "paper4000_ref"))]
 #: The no-obstacle soft arms at several outlets (same contacts, N, R and release height).
 OUTLET_ARMS = ("outlet2.5", "outlet2.75", "soft_ref")
 #: Looks at the study's table planned in advance (docs/decisions/0023): the repeated intervals hold
@@ -160,13 +166,17 @@ def pair_rows(rows):
             out.append({"label": label, "ratio": None})
             continue
         out.append(_pair(label, np.log(ra["m"] / rb["m"]), np.sqrt(1 / ra["clogs"] + 1 / rb["clogs"])))
-    # Does the cheap preset keep the physics? The ratio of the two enhancements m(h)/m_inf, with
-    # var ln = 1/d summed over the four arms.
-    arms = ("soft_sphere", "soft_ref", "paper_sphere", "paper_ref")
-    if all(a in rows and rows[a]["clogs"] for a in arms):
-        lr = (np.log(rows["soft_sphere"]["m"] / rows["soft_ref"]["m"])
-              - np.log(rows["paper_sphere"]["m"] / rows["paper_ref"]["m"]))
-        out.append(_pair("enhancement soft / enhancement paper", lr, np.sqrt(sum(1 / rows[a]["clogs"] for a in arms))))
+    # Does a change keep the physics the scan measures? The ratio of two enhancements m(h)/m_inf,
+    # with var ln = 1/d summed over the four arms.
+    for label, (sa, ra), (sb, rb) in ENHANCEMENT_PAIRS:
+        arms = (sa, ra, sb, rb)
+        if not all(a in rows for a in arms):
+            continue
+        if not all(rows[a]["clogs"] and rows[a]["m"] for a in arms):
+            out.append({"label": label, "ratio": None})
+            continue
+        lr = np.log(rows[sa]["m"] / rows[ra]["m"]) - np.log(rows[sb]["m"] / rows[rb]["m"])
+        out.append(_pair(label, lr, np.sqrt(sum(1 / rows[a]["clogs"] for a in arms))))
     return out
 
 
