@@ -4,6 +4,7 @@ Small systems (N = 250) with softer contacts than the ``paper`` preset (k_n / 50
 scaled to keep the restitution, dt x 3.75) so the whole file runs in well under a minute.
 """
 
+import json
 import signal
 import subprocess
 import sys
@@ -148,6 +149,31 @@ def test_resume_continues_numbering(tmp_path):
     changed["contacts"]["mu"] = 0.3
     with pytest.raises(Exception, match="contacts.mu"):
         run_sim(changed, run, resume=True, progress=False)
+
+
+def test_run_json_books_the_loops_cpu_time_and_steps(tmp_path):
+    """The cost the studies plan with (docs/decisions/0025): a resume adds to ``cpu_seconds`` the CPU
+    time the process spent in it (less only the restart's reading and setup), and to ``steps`` the
+    steps LAMMPS advanced."""
+    import time as clock
+
+    from hopperlab.rundir.meta import read_run_json
+
+    run = tmp_path / "run"
+    run_sim(small_cfg(discharges=1), run, progress=False)
+    before = read_run_json(run)["performance"]
+    c0 = clock.process_time()
+    run_sim(small_cfg(discharges=3), run, resume=True, progress=False)
+    spent = clock.process_time() - c0
+    after = read_run_json(run)["performance"]
+    booked = after["cpu_seconds"] - before["cpu_seconds"]
+    assert 0.85 * spent <= booked <= spent, (booked, spent)
+    # the loop's steps, from its start (the start-up row's release) to LAMMPS's step at the
+    # checkpoint the resume ended on: none lost or counted twice over the resume
+    start_step = float(read_discharges(run)["start_tau"].iloc[0]) / after["timestep_tau"]
+    state = json.loads((run / "checkpoint" / "state.json").read_text())
+    assert after["steps"] == pytest.approx(state["step"] - start_step, abs=2)
+    assert after["steps"] == sum(after["steps_by_phase"].values())
 
 
 @pytest.mark.slow
