@@ -9,6 +9,8 @@
   Ctrl-C tests).
 - :func:`check_snapshots_carry_the_weight`: the force balance of a twin run's clog snapshots
   (one rank and two MPI ranks must both pass it).
+- :func:`replay_transcript`: a firmware transcript (acquisition/firmware/transcripts) replayed over
+  a serial port to a virtual device.
 - :func:`listening_sockets`: the TCP sockets listening on this machine, from /proc (the tests that
   services bind 127.0.0.1 only).
 """
@@ -216,3 +218,28 @@ def listening_sockets(inodes=None):
             raw = b"".join(struct.pack("<I", struct.unpack(">I", raw[i:i + 4])[0]) for i in range(0, len(raw), 4))
             found.append((socket.inet_ntop(family, raw), int(hexport, 16), f[9]))
     return found
+
+
+def replay_transcript(path, ser, read_reply, directives):
+    """Replay the firmware transcript ``path`` over the open serial port ``ser``; returns the checks made.
+
+    ``> line`` is written to the device, ``< line`` must be what ``read_reply(ser)`` returns next;
+    any other directive ``X arg`` calls ``directives["X"](arg, where)``, which returns True when it
+    checked something. Blank lines and ``#`` comments are skipped; an unknown directive fails.
+    """
+    checks = 0
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        where = f"{path.name}:{lineno}"
+        if not line or line.startswith("#"):
+            continue
+        op, arg = line[0], line[2:]
+        if op == ">":
+            ser.write(arg.encode("ascii") + b"\n")
+        elif op == "<":
+            assert read_reply(ser) == arg, where
+            checks += 1
+        elif op in directives:
+            checks += bool(directives[op](arg, where))
+        else:
+            raise AssertionError(f"{where}: unknown directive {line!r}")
+    return checks

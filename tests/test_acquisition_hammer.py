@@ -15,6 +15,8 @@ from hopperlab.acquisition.hammer import (
 from hopperlab.acquisition.virtual.hammer import VirtualHammer
 from hopperlab.errors import DeviceError
 
+from helpers import replay_transcript
+
 TRANSCRIPT = Path(hopperlab.__file__).parent / "acquisition" / "firmware" / "transcripts" / "hammer.txt"
 
 
@@ -31,25 +33,15 @@ def test_virtual_hammer_replays_the_firmware_transcript():
     now = {"us": 0}
     with VirtualHammer(pulse_max_ms=100, min_gap_ms=1000, boot_delay_s=0.0, clock_us=lambda: now["us"]) as vh:
         with serial.Serial(vh.port, 115200, timeout=0.05) as ser:
-            checks = 0
-            for lineno, line in enumerate(TRANSCRIPT.read_text().splitlines(), 1):
-                where = f"{TRANSCRIPT.name}:{lineno}"
-                if not line or line.startswith("#"):
-                    continue
-                op, arg = line[0], line[2:]
-                if op == ">":
-                    ser.write(arg.encode("ascii") + b"\n")
-                elif op == "<":
-                    assert _read_reply(ser) == arg, where
-                    checks += 1
-                elif op == "+":
-                    now["us"] += int(arg)
-                elif op == "=":
-                    time.sleep(0.01)  # let the serving thread poll the new time
-                    assert vh.coil_on == (arg == "coil on"), where
-                    checks += 1
-                else:
-                    raise AssertionError(f"{where}: unknown directive {line!r}")
+            def advance(arg, where):
+                now["us"] += int(arg)
+
+            def coil(arg, where):
+                time.sleep(0.01)  # let the serving thread poll the new time
+                assert vh.coil_on == (arg == "coil on"), where
+                return True
+
+            checks = replay_transcript(TRANSCRIPT, ser, _read_reply, {"+": advance, "=": coil})
             assert checks == 37
             ser.timeout = 0.2
             assert ser.read(100) == b"", "reply left unconsumed"

@@ -17,6 +17,8 @@ from hopperlab.acquisition.stage import (
 from hopperlab.acquisition.virtual.stage import VirtualStage
 from hopperlab.errors import DeviceError
 
+from helpers import replay_transcript
+
 FIRMWARE = Path(hopperlab.__file__).parent / "acquisition" / "firmware"
 TRANSCRIPT = FIRMWARE / "transcripts" / "stage.txt"
 
@@ -70,33 +72,28 @@ def test_virtual_stage_replays_the_firmware_transcript():
     with VirtualStage(nm_per_step=1250, travel_um=50000, speed_max=10000, boot_delay_s=0.0,
                       clock_us=lambda: now["us"], limit=lambda w: switches[w]) as vs:
         with serial.Serial(vs.port, 115200, timeout=3.0) as ser:
-            checks = 0
-            for lineno, line in enumerate(TRANSCRIPT.read_text().splitlines(), 1):
-                where = f"{TRANSCRIPT.name}:{lineno}"
-                if not line or line.startswith("#"):
-                    continue
-                op, arg = line[0], line[2:]
-                if op == ">":
-                    ser.write(arg.encode("ascii") + b"\n")
-                elif op == "<":
-                    assert ser.readline() == arg.encode("ascii") + b"\r\n", where
-                    checks += 1
-                elif op == "+":
-                    time.sleep(0.005)  # commands sent before are served at the old time
-                    with vs.lock:
-                        now["us"] += int(arg)
-                        vs.protocol.poll(vs.micros())
-                elif op == "L":
-                    which, state = arg.split()
-                    with vs.lock:
-                        switches[which] = state == "1"
-                elif op == "=":
-                    time.sleep(0.005)
-                    with vs.lock:
-                        assert vs.protocol.pos == int(arg.split()[1]), where
-                    checks += 1
-                else:
-                    raise AssertionError(f"{where}: unknown directive {line!r}")
+            def reply(port):
+                line = port.readline()
+                return line[:-2].decode("ascii") if line.endswith(b"\r\n") else repr(line)
+
+            def advance(arg, where):
+                time.sleep(0.005)  # commands sent before are served at the old time
+                with vs.lock:
+                    now["us"] += int(arg)
+                    vs.protocol.poll(vs.micros())
+
+            def limit(arg, where):
+                which, state = arg.split()
+                with vs.lock:
+                    switches[which] = state == "1"
+
+            def position(arg, where):
+                time.sleep(0.005)
+                with vs.lock:
+                    assert vs.protocol.pos == int(arg.split()[1]), where
+                return True
+
+            checks = replay_transcript(TRANSCRIPT, ser, reply, {"+": advance, "L": limit, "=": position})
             assert checks == _n_checks()
             ser.timeout = 0.2
             assert ser.read(100) == b"", "reply left unconsumed"
