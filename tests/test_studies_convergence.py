@@ -64,6 +64,8 @@ def test_pairs_and_the_enhancement_ratio_by_hand(conv):
     assert stiff["ratio"] == pytest.approx(1.5)
     assert stiff["low"] == pytest.approx(1.5 * math.exp(-1.959964 * se))
     assert stiff["rep_high"] == pytest.approx(1.5 * math.exp(conv.repeated_z() * se))
+    # what the data exclude is read from the interval that holds over the looks, not the nominal one
+    assert stiff["excluded"] == pytest.approx(stiff["rep_high"] - 1) and stiff["excluded"] > stiff["high"] - 1
     enh = pairs["enhancement soft / enhancement paper"]
     assert enh["ratio"] == pytest.approx(1.0 / 2.0)  # soft: 600/600, paper: 800/400
     se4 = math.sqrt(2 / 100 + 2 / 50)

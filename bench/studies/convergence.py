@@ -10,8 +10,9 @@ are converted from atom-steps at one rate for every arm, the studies' pooled ato
 CPU-second: the arms ran on the machines of several sessions, whose speed per CPU-second differed by
 up to 2.3× (docs/decisions/0025), so an arm's own discharges per CPU-hour would mix its cost with its
 machine's. Then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
-(var ln⟨m⟩ = 1/d) and the smallest difference the data exclude at 95 %: every ratio outside
-[low, high] is excluded, so any difference of more than max(high, 1/low) − 1 either way.
+(var ln⟨m⟩ = 1/d), its repeated 95 % interval [low, high] (below), and the smallest difference
+the data exclude, read from the repeated interval: every ratio outside it is excluded, so any
+difference of more than max(high, 1/low) − 1 either way.
 Replicas still running count with what they have written (their censored tail excluded).
 
 The table is looked at after every session while the arms grow, so a pair's nominal interval,
@@ -183,7 +184,7 @@ def pair_rows(rows):
 def _pair(label, log_ratio, se):
     r, lo, hi, rlo, rhi = ratio_with_intervals(log_ratio, se)
     return {"label": label, "ratio": r, "low": lo, "high": hi, "rep_low": rlo, "rep_high": rhi,
-            "verdict": verdict(rlo, rhi)}
+            "excluded": max(rhi, 1 / rlo) - 1, "verdict": verdict(rlo, rhi)}
 
 
 def plot_pairs(pairs, out_png, looks):
@@ -243,7 +244,7 @@ def main(argv):
     looks = looks_made(*argv)
     print(f"\nlooks so far: {looks} of {MAX_LOOKS} planned"
           + ("" if looks <= MAX_LOOKS else " -- PAST THE PLAN: the repeated intervals no longer hold"))
-    print(f"pair,ratio of <m>,95% CI,smallest difference excluded,repeated 95% CI ({MAX_LOOKS} looks),verdict")
+    print(f"pair,ratio of <m>,95% CI,repeated 95% CI ({MAX_LOOKS} looks),smallest difference excluded (repeated),verdict")
     pairs = pair_rows(rows)
     if plot is not None:
         plot_pairs(pairs, plot, looks)
@@ -252,7 +253,7 @@ def main(argv):
             print(f"{p['label']},-,-,-,-,undecided")
             continue
         print(f"{p['label']},{p['ratio']:.2f},{p['low']:.2f}-{p['high']:.2f},"
-              f"{100 * (max(p['high'], 1 / p['low']) - 1):.0f} %,{p['rep_low']:.2f}-{p['rep_high']:.2f},{p['verdict']}")
+              f"{p['rep_low']:.2f}-{p['rep_high']:.2f},{100 * p['excluded']:.0f} %,{p['verdict']}")
     fit = thomas_durian_fit([rows[a] for a in OUTLET_ARMS if a in rows])
     if fit is not None:
         print("\nThomas-Durian: ln<m> = c0 + c1 (a/d)^3 over a = "
