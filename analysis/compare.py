@@ -124,9 +124,10 @@ def _peak_notes(peaks):
         if p["second_h_d"] is None or p["second_h_d"] != p["second_h_d"]:
             tail = "no secondary maximum"
         else:
-            tail = f"secondary maximum at h = {p['second_h_d']:.2f} d (value {p['second_norm']:.2f}, " \
-                   f"z = {p['second_z']:.2f}, one-sided p = {p['second_p']:.3g}): " + \
-                   ("resolved" if p["second_resolved"] else "not resolved")
+            tail = (f"secondary maximum at h = {p['second_h_d']:.2f} d (value {p['second_norm']:.2f}, "
+                    f"z = {p['second_z']:.2f}, one-sided p = {p['second_p']:.3g}, the most significant of "
+                    f"{int(p['second_candidates'])} local maxima): "
+                    + ("resolved" if p["second_resolved"] else "not resolved"))
         notes.append(f"{head}; {tail}.")
     return notes
 
@@ -147,7 +148,8 @@ def _weibull_display(scan, by):
 
 
 _PEAK_COLUMNS = ["group", "quantity", "h_pk_d", "h_pk_se", "h_pk_low", "h_pk_high", "peak_norm", "peak_norm_se",
-                 "s_pk_d", "s_pk_se", "resolved", "h_pk_spread", "second_h_d", "second_norm", "second_z", "second_p",
+                 "s_pk_d", "s_pk_se", "resolved", "h_pk_width_d", "second_h_d", "second_norm", "second_z", "second_p",
+                 "second_candidates",
                  "second_resolved", "reference"]
 
 
@@ -209,7 +211,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
 
     from hopperlab.analysis.figures import plot_flow_rate, plot_peak_enhancement, plot_peaks, plot_scan
     from hopperlab.analysis.report import Section, write_report
-    from hopperlab.analysis.scan import MAX_PEAK_SPREAD
+    from hopperlab.analysis.scan import MAX_PEAK_WIDTH_D, NEAR_POINTS
 
     warn = warn or _warn_stderr
     runs, refs, explicit = load_scan_runs(run_paths, reference_paths)
@@ -235,7 +237,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     out.mkdir(parents=True, exist_ok=True)
     params = {"by": by, "runs": [str(p) for p in run_paths], "references": [str(r.path) for r in refs],
               "explicit_references": [str(p) for p in reference_paths], "n_boot": n_boot, "seed": seed,
-              "confidence": confidence, "wall_layer_t_d": wall_layer_t_d, "max_peak_spread": MAX_PEAK_SPREAD,
+              "confidence": confidence, "wall_layer_t_d": wall_layer_t_d, "max_peak_width_d": MAX_PEAK_WIDTH_D, "near_points": NEAR_POINTS,
               "arches": [str(p) for p in arch_paths], "beverloo_log": None if beverloo_log is None else str(beverloo_log)}
     atomic_write(out / "summary.csv", summary.to_csv(index=False))
     atomic_write(out / "scan.csv", scan.to_csv(index=False))
@@ -260,10 +262,12 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     shown = peaks[[c for c in _PEAK_COLUMNS if c in peaks]] if len(peaks) else peaks
     sections.append(Section("Flow as a function of obstacle position (paper Fig. 2)",
                             f"Normalised mean duration and mass against {by}; red: h_pk with its bootstrap standard "
-                            "error, drawn only when the peak is resolved: a point on each side significantly lower "
-                            "(z of the log-ratio of the two means above 1.96) and the bootstrap h_pk (16–84 %) "
-                            f"within {100 * MAX_PEAK_SPREAD:.0f} % of the scan. Orange triangle: a secondary maximum "
-                            "that drops significantly on both sides. Blue squares: points whose P(m) or P(τ) is not "
+                            "error, drawn only when the peak is resolved: one of its "
+                            f"{NEAR_POINTS} nearest points on each side significantly lower (z of the log-ratio of "
+                            "the two means above 1.96) and the bootstrap h_pk (16–84 %) at most "
+                            f"{MAX_PEAK_WIDTH_D:g} d wide. Orange triangle: a secondary maximum "
+                            "that drops significantly on both sides (the level divided by the number of local "
+                            "maxima it was chosen from). Blue squares: points whose P(m) or P(τ) is not "
                             "exponential (Weibull shape k = 1 outside its 95 % profile-likelihood interval). Insets: "
                             "distributions of m/m∞ and τ/τ∞ over the whole scan.",
                             figures=[(png, "<τ>/τ∞ and <m>/m∞ against h.", "scan.csv")],

@@ -29,12 +29,19 @@ Is the peak there?
 ------------------
 Points of one group share their reference, so two points are compared by their own means
 only: z = (ln θ̂_i − ln θ̂_j)/√(1/d_i + 1/d_j). The peak is *resolved* when, on each side of
-it, some point is significantly lower (z above the two-sided critical value of ``confidence``)
-and the bootstrap's 16–84 % range of h_pk covers at most half of the scanned range
-(:func:`peak_resolution`). Otherwise the scan reads "plateau / not resolved at these counts".
+it, one of its ``NEAR_POINTS`` nearest points is significantly lower (z above the two-sided
+critical value of ``confidence``), and the bootstrap's 16–84 % range of h_pk is at most
+``MAX_PEAK_WIDTH_D`` wide (:func:`peak_resolution`). Otherwise the scan reads "plateau / not
+resolved at these counts". Both parts are needed: a plateau between a plugged point and a far
+tail drops significantly on both sides without having a peak, and the seeded scans of
+``bench/studies/hpk_power.py`` read it as resolved in 55–82 % of scans under the looser rule
+this replaced (any point lower, a range within half the scan; docs/decisions/0026).
 A secondary maximum is an interior local maximum other than the peak; its significance is
 the smaller z of its drop to the lowest point between it and the peak and to the lowest point
-beyond it (:func:`secondary_maximum`).
+beyond it (:func:`secondary_maximum`). The most significant of k such maxima is the one reported,
+so it is resolved when its z exceeds the two-sided critical value for a level divided by k
+(Bonferroni): without that, a plateau's noise showed a "resolved" second maximum in 7–12 % of
+seeded scans (docs/decisions/0026).
 """
 
 import math
@@ -48,14 +55,17 @@ from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_dischar
 from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
-__all__ = ["CONTACT_KEYS", "MAX_PEAK_SPREAD", "MIN_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
-           "locate_peak", "peak_resolution", "secondary_maximum", "peak_table", "h_model_table",
+__all__ = ["CONTACT_KEYS", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
+           "locate_peak", "peak_resolution", "secondary_maximum", "scan_peak", "peak_table", "h_model_table",
            "describe_differences"]
 
 #: Contact values of the twin's ``config.contacts`` a reference must share with its runs.
 CONTACT_KEYS = ("mu", "mu_wall", "mu_obstacle", "kn_N_m", "kt_N_m", "gamma_n_per_s", "gamma_t_per_s", "timestep_s")
-#: A peak whose bootstrap 16–84 % range of h_pk covers more than this share of the scan is not resolved.
-MAX_PEAK_SPREAD = 0.5
+#: A peak whose bootstrap 16–84 % range of h_pk is wider than this [d] is not resolved: ±0.3 d, the
+#: location of h_pk issue 12 asks for (docs/decisions/0026).
+MAX_PEAK_WIDTH_D = 0.6
+#: A resolved peak is significantly above one of its this many nearest points on each side.
+NEAR_POINTS = 2
 #: Fewest bootstrap resamples of a peak table: h_pk's standard error and that spread need two.
 MIN_BOOTSTRAP = 2
 QUANTITIES = {"mass": "mass_g", "duration": "duration_s"}
@@ -364,7 +374,7 @@ def _z(y, d, i, j):
     return (math.log(y[i]) - math.log(y[j])) / math.sqrt(1.0 / d[i] + 1.0 / d[j])
 
 
-def peak_resolution(x, y, clogs, boot_x=(), confidence=0.95, max_spread=MAX_PEAK_SPREAD):
+def peak_resolution(x, y, clogs, boot_x=(), confidence=0.95, near=NEAR_POINTS, max_width_d=MAX_PEAK_WIDTH_D):
     """Whether the maximum of a scan is a resolved peak (see the module docstring).
 
     Parameters
@@ -376,15 +386,18 @@ def peak_resolution(x, y, clogs, boot_x=(), confidence=0.95, max_spread=MAX_PEAK
     clogs : array_like, shape (n,)
         Observed clogs d behind each mean (var ln θ̂ ≈ 1/d).
     boot_x : array_like
-        Bootstrap peak positions; their 16–84 % range is compared with the scanned range.
-    max_spread : float
-        Largest share of the scanned range that range may cover.
+        Bootstrap peak positions [units of x]; their 16–84 % range must be at most ``max_width_d``.
+    near : int
+        How many of the maximum's nearest points on each side may show its drop.
+    max_width_d : float
+        Widest 16–84 % range of the bootstrap peak positions of a resolved peak [units of x].
 
     Returns
     -------
     dict
-        ``resolved`` (bool), ``z_left``/``z_right`` (largest z of a point below/above the
-        maximum over it, None without such a point), ``spread`` (share of the range), ``reason``.
+        ``resolved`` (bool), ``z_left``/``z_right`` (largest z of the maximum over one of its
+        ``near`` nearest points below/above it, None without such a point), ``width`` (of the
+        16–84 % range, None without bootstrap), ``reason``.
 
     Examples
     --------
@@ -395,25 +408,25 @@ def peak_resolution(x, y, clogs, boot_x=(), confidence=0.95, max_spread=MAX_PEAK
     """
     x, y, d = _sorted_points(x, y, clogs)
     zc = sps.norm.ppf(0.5 + confidence / 2.0)
-    out = {"resolved": False, "z_left": None, "z_right": None, "spread": None, "reason": "no points"}
+    out = {"resolved": False, "z_left": None, "z_right": None, "width": None, "reason": "no points"}
     if x.size == 0:
         return out
     i = int(np.argmax(y))
-    out["z_left"] = max((_z(y, d, i, j) for j in range(i)), default=None)
-    out["z_right"] = max((_z(y, d, i, j) for j in range(i + 1, x.size)), default=None)
+    out["z_left"] = max((_z(y, d, i, j) for j in range(max(0, i - near), i)), default=None)
+    out["z_right"] = max((_z(y, d, i, j) for j in range(i + 1, min(x.size, i + 1 + near))), default=None)
     boot_x = np.asarray(boot_x, float)
     boot_x = boot_x[np.isfinite(boot_x)]
-    span = float(x[-1] - x[0])
-    if boot_x.size > 1 and span > 0:
-        out["spread"] = float(np.percentile(boot_x, 84) - np.percentile(boot_x, 16)) / span
+    if boot_x.size > 1:
+        out["width"] = float(np.percentile(boot_x, 84) - np.percentile(boot_x, 16))
     reasons = []
     for side, zs in (("below", out["z_left"]), ("above", out["z_right"])):
         if zs is None:
             reasons.append(f"the maximum is the scan's {'first' if side == 'below' else 'last'} point")
         elif zs < zc:
-            reasons.append(f"no point {side} it is significantly lower (largest z = {zs:.2f} < {zc:.2f})")
-    if out["spread"] is not None and out["spread"] > max_spread:
-        reasons.append(f"the bootstrap h_pk (16–84 %) spreads over {100 * out['spread']:.0f} % of the scan")
+            reasons.append(f"none of the {near} nearest points {side} it is significantly lower "
+                           f"(largest z = {zs:.2f} < {zc:.2f})")
+    if out["width"] is not None and out["width"] > max_width_d:
+        reasons.append(f"the bootstrap h_pk (16–84 %) spans {out['width']:.2f} d > {max_width_d:g} d")
     out["resolved"] = not reasons
     out["reason"] = "; ".join(reasons) if reasons else \
         f"points on both sides significantly lower (z = {out['z_left']:.2f}, {out['z_right']:.2f})"
@@ -424,13 +437,15 @@ def secondary_maximum(x, y, clogs, confidence=0.95):
     """The most significant interior local maximum besides the scan's maximum.
 
     Its significance is the smaller of its drops (in z, as in :func:`peak_resolution`) to the
-    lowest point between it and the maximum and to the lowest point beyond it.
+    lowest point between it and the maximum and to the lowest point beyond it. It is chosen as the
+    most significant of the scan's ``k`` candidate maxima, so it is resolved when z exceeds the
+    two-sided critical value of ``confidence`` with the level divided by ``k`` (Bonferroni).
 
     Returns
     -------
     dict
-        ``x``, ``y``, ``z``, ``p`` (one-sided, 1 − Φ(z)), ``resolved`` (z above the two-sided
-        critical value of ``confidence``); all None (resolved False) without a local maximum.
+        ``x``, ``y``, ``z``, ``p`` (one-sided, 1 − Φ(z), for this maximum alone), ``k`` (candidate
+        maxima), ``resolved``; all None (resolved False, k 0) without a local maximum.
 
     Examples
     --------
@@ -439,14 +454,15 @@ def secondary_maximum(x, y, clogs, confidence=0.95):
     (4.0, True)
     """
     x, y, d = _sorted_points(x, y, clogs)
-    none = {"x": None, "y": None, "z": None, "p": None, "resolved": False}
+    none = {"x": None, "y": None, "z": None, "p": None, "k": 0, "resolved": False}
     if x.size < 3:
         return none
     i = int(np.argmax(y))
-    best = None
+    best, k = None, 0
     for j in range(1, x.size - 1):
         if j == i or not (y[j] > y[j - 1] and y[j] > y[j + 1]):
             continue
+        k += 1
         between = range(min(i, j) + 1, max(i, j))
         beyond = range(j + 1, x.size) if j > i else range(0, j)
         k_in = min(between, key=lambda k: y[k])
@@ -457,8 +473,9 @@ def secondary_maximum(x, y, clogs, confidence=0.95):
     if best is None:
         return none
     j, z = best
-    zc = sps.norm.ppf(0.5 + confidence / 2.0)
-    return {"x": float(x[j]), "y": float(y[j]), "z": float(z), "p": float(sps.norm.sf(z)), "resolved": bool(z > zc)}
+    zc = sps.norm.ppf(1.0 - (1.0 - confidence) / (2.0 * k))
+    return {"x": float(x[j]), "y": float(y[j]), "z": float(z), "p": float(sps.norm.sf(z)), "k": k,
+            "resolved": bool(z > zc)}
 
 
 def _arrays(table, col):
@@ -477,6 +494,52 @@ def _boot_mean(arrays, rng):
     return float(vals[idx].sum()) / d if d else None
 
 
+def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=0.95):
+    """The peak of one scan: h_pk, its bootstrap over discharges, resolution and second maximum.
+
+    Parameters
+    ----------
+    hs, ys, clogs : array_like, shape (n,)
+        Scan positions [d], normalised means and the clogs behind each.
+    ref_arrays, member_arrays
+        (values, observed) of the reference's usable discharges and of each point's: every
+        bootstrap resample draws each of them again with replacement (the reference's too,
+        since its error enters every ratio) and locates the peak again.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    dict or None
+        The :func:`peak_table` columns ``h_pk_d`` ... ``second_resolved`` and ``boot_h`` (the
+        bootstrap peak positions); None when no point has a mean.
+    """
+    h_pk, y_pk = locate_peak(hs, ys)
+    if h_pk is None:
+        return None
+    boot_h, boot_y = [], []
+    for _ in range(n_boot):
+        b = _boot_mean(ref_arrays, rng)
+        if not b:
+            continue
+        yb = np.array([np.nan if (v := _boot_mean(a, rng)) is None else v / b for a in member_arrays])
+        hb, vb = locate_peak(hs, yb)
+        if hb is not None:
+            boot_h.append(hb)
+            boot_y.append(vb)
+    boot_h = np.array(boot_h)
+    res = peak_resolution(hs, ys, clogs, boot_h, confidence)
+    second = secondary_maximum(hs, ys, clogs, confidence)
+    return {"h_pk_d": h_pk, "peak_norm": y_pk,
+            "h_pk_se": float(boot_h.std(ddof=1)) if boot_h.size > 1 else None,
+            "h_pk_low": float(np.percentile(boot_h, 16)) if boot_h.size else None,
+            "h_pk_high": float(np.percentile(boot_h, 84)) if boot_h.size else None,
+            "peak_norm_se": float(np.std(boot_y, ddof=1)) if len(boot_y) > 1 else None,
+            "resolved": res["resolved"], "resolution": res["reason"], "h_pk_width_d": res["width"],
+            "second_h_d": second["x"], "second_norm": second["y"], "second_z": second["z"],
+            "second_p": second["p"], "second_candidates": second["k"], "second_resolved": second["resolved"],
+            "boot_h": boot_h}
+
+
 def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, confidence=0.95, *, explicit=None):
     """h_pk, m_pk/m∞ and τ_pk/τ∞ per group of a scan, with bootstrap uncertainty and resolution.
 
@@ -487,8 +550,8 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
         ("mass"|"duration"), ``h_pk_d``, ``h_pk_se``, ``h_pk_low``, ``h_pk_high`` (16–84 %),
         ``peak_norm`` (m_pk/m∞ or τ_pk/τ∞), ``peak_norm_se``, ``s_pk_d`` and its ``s_pk_se``,
         ``n_points``; ``resolved``, ``resolution`` (why, from :func:`peak_resolution`),
-        ``h_pk_spread``; ``second_h_d``, ``second_norm``, ``second_z``, ``second_p``,
-        ``second_resolved`` (from :func:`secondary_maximum`).
+        ``h_pk_width_d`` (of the 16–84 % range); ``second_h_d``, ``second_norm``, ``second_z``, ``second_p``,
+        ``second_candidates``, ``second_resolved`` (from :func:`secondary_maximum`).
     """
     if n_boot < MIN_BOOTSTRAP:
         raise ValueError(f"n_boot must be >= {MIN_BOOTSTRAP}: h_pk's error and its spread need resamples")
@@ -512,33 +575,14 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
                 continue
             ys = np.array([np.nan if m[q][0] is None else m[q][0] / base for m in member_means])
             clogs = np.array([m[q][1] for m in member_means], float)
-            h_pk, y_pk = locate_peak(hs, ys)
-            if h_pk is None:
-                continue
             ref_arrays = _arrays(ref.discharges, col)
             member_arrays = [_arrays(r.discharges, col) for r in members]
-            boot_h, boot_y = [], []
-            for _ in range(n_boot):
-                b = _boot_mean(ref_arrays, rng)
-                if not b:
-                    continue
-                yb = np.array([np.nan if (v := _boot_mean(a, rng)) is None else v / b for a in member_arrays])
-                hb, vb = locate_peak(hs, yb)
-                if hb is not None:
-                    boot_h.append(hb)
-                    boot_y.append(vb)
-            boot_h = np.array(boot_h)
-            res = peak_resolution(hs, ys, clogs, boot_h, confidence)
-            second = secondary_maximum(hs, ys, clogs, confidence)
-            row = {**keys, "group": label, "reference": str(ref.path), "quantity": q, "h_pk_d": h_pk,
-                   "peak_norm": y_pk, "n_points": len(members),
-                   "h_pk_se": float(boot_h.std(ddof=1)) if boot_h.size > 1 else None,
-                   "h_pk_low": float(np.percentile(boot_h, 16)) if boot_h.size else None,
-                   "h_pk_high": float(np.percentile(boot_h, 84)) if boot_h.size else None,
-                   "peak_norm_se": float(np.std(boot_y, ddof=1)) if len(boot_y) > 1 else None,
-                   "resolved": res["resolved"], "resolution": res["reason"], "h_pk_spread": res["spread"],
-                   "second_h_d": second["x"], "second_norm": second["y"], "second_z": second["z"],
-                   "second_p": second["p"], "second_resolved": second["resolved"]}
+            peak = scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence)
+            if peak is None:
+                continue
+            h_pk, boot_h = peak["h_pk_d"], peak.pop("boot_h")
+            row = {**keys, "group": label, "reference": str(ref.path), "quantity": q, **peak,
+                   "n_points": len(members)}
             if by == "obstacle_height_d" and keys["obstacle"] in ("rod", "sphere"):
                 s = lambda h: float(gap(keys["obstacle"], h, keys["outlet_d"], keys["obstacle_diameter_d"]))  # noqa: E731
                 row["s_pk_d"] = s(h_pk)

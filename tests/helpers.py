@@ -9,18 +9,22 @@
   Ctrl-C tests).
 - :func:`check_snapshots_carry_the_weight`: the force balance of a twin run's clog snapshots
   (one rank and two MPI ranks must both pass it).
+- :func:`load_script`: a script of the checkout that is not a package module (``bench/``,
+  ``data_samples/``) imported from its path.
 - :func:`replay_transcript`: a firmware transcript (acquisition/firmware/transcripts) replayed over
   a serial port to a virtual device.
 - :func:`listening_sockets`: the TCP sockets listening on this machine, from /proc (the tests that
   services bind 127.0.0.1 only).
 """
 
+import importlib.util
 import signal
 import socket
 import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -243,3 +247,11 @@ def replay_transcript(path, ser, read_reply, directives):
         else:
             raise AssertionError(f"{where}: unknown directive {line!r}")
     return checks
+
+
+def load_script(path, name=None):
+    """The script at ``path`` (a ``bench/`` or ``data_samples/`` file, not a package module) as a module."""
+    spec = importlib.util.spec_from_file_location(name or f"script_{Path(path).stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -124,9 +124,25 @@ def test_peak_resolution_by_hand():
     # the same shape with 4 clogs a point: z = ln 3 / √0.5 = 1.55 < 1.96
     r = peak_resolution([1, 2, 3], [1.0, 3.0, 1.0], [4, 4, 4])
     assert not r["resolved"] and "significantly lower" in r["reason"]
-    # resolved by z, but the bootstrap h_pk spreads over 3 of the 4 d scanned
+    # resolved by z, but the bootstrap h_pk (16-84 %) spans 0.68 x 3 = 2.04 d, wider than 0.6 d
     r = peak_resolution([0, 1, 2, 3, 4], [1, 2, 3, 2, 1], [400] * 5, boot_x=np.linspace(0.5, 3.5, 101))
-    assert not r["resolved"] and r["spread"] == pytest.approx(0.68 * 3 / 4) and "spreads over 51 %" in r["reason"]
+    assert not r["resolved"] and r["width"] == pytest.approx(0.68 * 3) and "spans 2.04 d > 0.6 d" in r["reason"]
+    r = peak_resolution([0, 1, 2, 3, 4], [1, 2, 3, 2, 1], [400] * 5, boot_x=np.linspace(1.8, 2.2, 101))
+    assert r["resolved"] and r["width"] == pytest.approx(0.68 * 0.4)
+
+
+def test_a_plateau_between_a_plug_and_a_tail_is_not_a_peak():
+    """Drops far from the maximum (the plugged point, the far tail) do not make a plateau a peak:
+    the drop must show within the maximum's two nearest points on each side."""
+    x = [2.0, 2.6, 2.9, 3.2, 3.5, 3.8, 5.0]
+    y = [0.1, 1.4, 1.4, 1.41, 1.4, 1.4, 0.5]
+    r = peak_resolution(x, y, [1000] * 7)
+    assert not r["resolved"] and r["z_left"] == pytest.approx(math.log(1.41 / 1.4) / math.sqrt(0.002))
+    assert "none of the 2 nearest points below it is significantly lower" in r["reason"]
+    assert "none of the 2 nearest points above it" in r["reason"]
+    # with every point its neighbourhood (the rule this replaced), the far drops alone resolve it
+    wide = peak_resolution(x, y, [1000] * 7, near=len(x))
+    assert wide["resolved"] and wide["z_left"] == pytest.approx(math.log(14.1) / math.sqrt(0.002))
 
 
 def test_flat_scan_says_not_resolved(tmp_path):
@@ -152,6 +168,16 @@ def test_two_maxima_second_one_reported_with_its_significance(tmp_path):
     s = secondary_maximum(range(1, 7), values, [4] * 6)  # the same shape from 4 clogs a point: not resolved
     assert s["x"] == 5.0 and not s["resolved"] and s["p"] == pytest.approx(0.5 * math.erfc(s["z"] / math.sqrt(2)))
     assert secondary_maximum([1, 2, 3, 4], [1, 2, 3, 4], [100] * 4)["x"] is None  # monotonic: none
+
+
+def test_the_second_maximum_pays_for_being_chosen_among_several():
+    """The most significant of k local maxima needs z above the two-sided value at 0.05/k."""
+    # one candidate (h = 4) with z = ln(2/1.5)/sqrt(2/100) = 2.03: above 1.96, resolved
+    one = secondary_maximum([1, 2, 3, 4, 5], [1.0, 3.0, 1.5, 2.0, 1.5], [100] * 5)
+    assert one["k"] == 1 and one["z"] == pytest.approx(math.log(2 / 1.5) / math.sqrt(0.02)) and one["resolved"]
+    # the same drop, but chosen from two candidates (h = 4 and h = 6): 2.03 < 2.24, not resolved
+    two = secondary_maximum([1, 2, 3, 4, 5, 6, 7], [1.0, 3.0, 1.5, 2.0, 1.5, 1.9, 1.5], [100] * 7)
+    assert two["k"] == 2 and two["x"] == 4.0 and two["z"] == pytest.approx(one["z"]) and not two["resolved"]
 
 
 def test_weibull_shape_per_point_flags_non_exponential_points(tmp_path):

@@ -1,18 +1,17 @@
 """``python bench/imaging.py`` runs and its fast path agrees with the per-ray Python loop."""
 
-import importlib.util
 import re
 from pathlib import Path
 
 import cv2
 
+from helpers import load_script
+
 BENCH = Path(__file__).resolve().parent.parent / "bench" / "imaging.py"
 
 
 def test_bench_runs_and_fast_path_matches_the_baseline(capsys):
-    spec = importlib.util.spec_from_file_location("bench_imaging", BENCH)
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script(BENCH)
     threads = cv2.getNumThreads()
     try:
         bench.main(["--images", "1", "--repeats", "1"])

@@ -1,19 +1,17 @@
 """The generators in data_samples/ reproduce the committed imaging and friction samples."""
 
-import importlib.util
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from helpers import load_script
+
 SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
 
 
 def _load(name):
-    spec = importlib.util.spec_from_file_location(name, SAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SAMPLES / f"{name}.py", name)
 
 
 def test_make_imaging_reproduces_the_samples(tmp_path):

@@ -1,7 +1,6 @@
 """``bench/studies/convergence.py``: the preset study's pairs, their repeated intervals over the
 planned looks (docs/decisions/0023) and the Thomas-Durian line, against known answers."""
 
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -9,16 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import load_script
+
 SCRIPT = Path(__file__).resolve().parents[1] / "bench" / "studies" / "convergence.py"
 RESULTS = SCRIPT.parent / "results"
 
 
 @pytest.fixture(scope="module")
 def conv():
-    spec = importlib.util.spec_from_file_location("bench_convergence", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(SCRIPT)
 
 
 def test_repeated_z_is_bonferroni_over_the_looks(conv):

@@ -1,0 +1,178 @@
+"""What an h_pk scan design can resolve: seeded scans drawn from assumed ⟨m⟩/m∞ curves, read by
+the analysis the real scan gets (:func:`hopperlab.analysis.scan.scan_peak`).
+
+    python bench/studies/hpk_power.py [--scans 200] [--boot 200] [--seed 1] [--plot POWER.png]
+
+Each *truth* is m(h)/m∞ at the heights of ``hpk_scan.toml`` (a = 3 d, sphere D = 2 d); each
+*design* is the discharges per point (and at the reference) of one scan plan. For every truth and
+design the script draws ``--scans`` scans, each discharge an exponential number of grains of mean
+m∞·m(h)/m∞ (the twin's discharges are exponential, decision 0009, and rarely censored), and reads
+each scan as ``hopperlab compare`` would: h_pk from the grid's maximum refined by a parabola, its
+bootstrap over discharges (the reference's too), whether the peak is *resolved*
+(:func:`hopperlab.analysis.scan.peak_resolution`), and the second maximum. It prints per truth and design:
+
+- the cost in G atom-steps: per discharge 0.49 + 0.44·m/m∞ G at N = 1500, R = 6.5 d (the preset
+  study's 0.93 G at the reference and 1.49 G at m/m∞ = 2.27, linear in the grains discharged);
+- how often the peak is resolved;
+- the median error of h_pk, and how often it is within 0.3 d (the issue's "locating h_pk to
+  ±0.3 d");
+- how often the 16–84 % range covers the true h_pk (68 % if it is honest), and its median width;
+- how often a second maximum is called resolved.
+
+Stage 2 of a two-stage design raises the points within ±0.6 d of *that scan's* stage-1 maximum, as
+decision 0024 plans it; its read uses all discharges. The truths are assumptions, not
+measurements. ``peak`` is shaped like the paper's Fig. 2(c): a sharp peak of 2.3 at s = 1.9 d and a
+lower second one at s = 2.5 d. ``plateau`` has the onset and no peak; for it, "resolved" is a false
+alarm. ``broad`` is a shallow peak of 1.6 at s = 2.2 d.
+"""
+
+import argparse
+import sys
+
+import numpy as np
+
+from hopperlab.analysis.geometry import gap
+from hopperlab.analysis.scan import scan_peak
+
+#: Sphere heights of bench/studies/hpk_scan.toml [d] (its plugged point h = 2 d first).
+HEIGHTS = np.array([2.0, 2.6, 2.9, 3.2, 3.5, 3.8, 4.1, 4.4, 4.7, 5.0, 5.6, 6.2])
+#: Assumed m(h)/m∞ at HEIGHTS (gaps s = 1.30, 1.60, 1.75, 1.90, 2.05, 2.20, 2.35, 2.50, 2.65, 2.80, 3.10, 3.40 d).
+TRUTHS = {
+    "peak": [0.10, 1.20, 1.80, 2.30, 1.80, 1.50, 1.50, 1.65, 1.40, 1.30, 1.15, 1.05],
+    "plateau": [0.10, 1.20, 1.40, 1.40, 1.40, 1.40, 1.40, 1.40, 1.40, 1.35, 1.25, 1.15],
+    "broad": [0.10, 1.10, 1.25, 1.40, 1.52, 1.60, 1.52, 1.40, 1.28, 1.20, 1.10, 1.05],
+}
+#: The reference's ⟨m⟩ [grains] (the preset study's paper_ref at this size: 415).
+M_INF = 415.0
+#: Atom-steps of a discharge at N = 1500: G0 + G1·m/m∞ [G] (decision 0025's 0.93 G and 1.49 G).
+G0, G1 = 0.49, 0.44
+#: Designs: (discharges a height, at the reference, stage-2 discharges near the stage-1 maximum or 0).
+DESIGNS = {
+    "stage 1 + 2 (0024)": (60, 152, 120),
+    "60 a height": (60, 152, 0),
+    "120 a height": (120, 152, 0),
+    "40 a height": (40, 100, 0),
+    "30 a height": (30, 80, 0),
+}
+#: Stage 2 raises the points this close to stage 1's maximum in h [d] (decision 0024).
+STAGE2_WINDOW_D = 0.6
+
+
+def draw(rng, mean, n):
+    """``n`` discharges of an exponential size of mean ``mean`` grains: (values, observed)."""
+    return rng.exponential(mean, n), np.ones(n, bool)
+
+
+def read(hs, points, ref, rng, n_boot):
+    """The analysis of one drawn scan (see :func:`hopperlab.analysis.scan.scan_peak`)."""
+    base = ref[0].mean()
+    ys = np.array([v.mean() / base for v, _ in points])
+    clogs = np.array([obs.sum() for _, obs in points], float)
+    return scan_peak(hs, ys, clogs, ref, points, n_boot, rng)
+
+
+def simulate(truth, design, scans, n_boot, rng):
+    """``scans`` drawn scans of ``truth`` under ``design``: one dict per scan (peak, cost, counts)."""
+    f = np.asarray(truth, float)
+    per, n_ref, stage2 = design
+    true_h = HEIGHTS[int(np.argmax(f))]
+    out = []
+    for _ in range(scans):
+        counts = np.full(len(HEIGHTS), per)
+        points = [draw(rng, M_INF * fi, per) for fi in f]
+        ref = draw(rng, M_INF, n_ref)
+        first_h = None
+        if stage2:
+            first_h = read(HEIGHTS, points, ref, rng, 2)["h_pk_d"]  # only its maximum is used
+            near = np.abs(HEIGHTS - first_h) <= STAGE2_WINDOW_D + 1e-9
+            for i in np.flatnonzero(near & (counts < stage2)):
+                more = draw(rng, M_INF * f[i], stage2 - counts[i])
+                points[i] = (np.concatenate([points[i][0], more[0]]), np.concatenate([points[i][1], more[1]]))
+                counts[i] = stage2
+        peak = read(HEIGHTS, points, ref, rng, n_boot)
+        cost = float((counts * (G0 + G1 * f)).sum() + n_ref * (G0 + G1))
+        covered = peak["h_pk_low"] is not None and peak["h_pk_low"] <= true_h <= peak["h_pk_high"]
+        width = peak["h_pk_width_d"] if peak["h_pk_width_d"] is not None else np.inf
+        out.append({"h_pk": peak["h_pk_d"], "error": abs(peak["h_pk_d"] - true_h), "resolved": peak["resolved"],
+                    "covered": covered, "second": peak["second_resolved"], "cost_G": cost, "width": width,
+                    "counts": counts, "first_h": first_h})
+    return out
+
+
+def summarise(rows):
+    err = np.array([r["error"] for r in rows])
+    return {"cost_G": float(np.mean([r["cost_G"] for r in rows])),
+            "resolved": float(np.mean([r["resolved"] for r in rows])),
+            "median_error_d": float(np.median(err)), "within_0.3": float(np.mean(err <= 0.3 + 1e-9)),
+            "coverage_68": float(np.mean([r["covered"] for r in rows])),
+            "second": float(np.mean([r["second"] for r in rows])),
+            "median_width_d": float(np.median([r["width"] for r in rows]))}
+
+
+def plot(results, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = gap("sphere", HEIGHTS, 3.0, 2.0)
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for name, f in TRUTHS.items():
+        ax0.plot(s, f, "o-", label=name)
+    ax0.axhline(1.0, color="0.6", lw=0.8)
+    ax0.set_xlabel("gap s [d]")
+    ax0.set_ylabel("assumed ⟨m⟩/m∞")
+    ax0.legend(frameon=False)
+    one_stage = sorted((d for d in DESIGNS if not DESIGNS[d][2]), key=lambda d: DESIGNS[d][0])
+    two_stage = [d for d in DESIGNS if DESIGNS[d][2]]
+    for k, truth in enumerate(TRUTHS):
+        colour = f"C{k}"
+        r = results[truth]
+        cost = [r[d]["cost_G"] / 1000 for d in one_stage]
+        ax1.plot(cost, [r[d]["resolved"] for d in one_stage], "o-", color=colour, label=f"{truth}: resolved")
+        located = truth != "plateau"  # a plateau has no h_pk to be near
+        if located:
+            ax1.plot(cost, [r[d]["within_0.3"] for d in one_stage], "o--", color=colour, mfc="white",
+                     label=f"{truth}: h_pk within 0.3 d")
+        for d in two_stage:
+            ax1.plot(r[d]["cost_G"] / 1000, r[d]["resolved"], "*", ms=13, color=colour)
+            if located:
+                ax1.plot(r[d]["cost_G"] / 1000, r[d]["within_0.3"], "*", ms=13, color=colour, mfc="white")
+    for d in one_stage:
+        ax1.annotate(DESIGNS[d][0], (results["peak"][d]["cost_G"] / 1000, 1.0), ha="center", va="bottom", fontsize=7)
+    ax1.set_title("one stage: o (discharges a height above); two stages (0024): *", fontsize=9)
+    ax1.set_xlabel("cost of the scan [T atom-steps]")
+    ax1.set_ylabel("share of seeded scans")
+    ax1.set_ylim(-0.02, 1.08)
+    ax1.legend(frameon=False, fontsize=7, loc="center right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scans", type=int, default=200)
+    p.add_argument("--boot", type=int, default=200)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--plot")
+    args = p.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    results = {}
+    print("truth,design,G atom-steps,P(resolved),median |h_pk error| [d],P(within 0.3 d),"
+          "16-84 % coverage,median 16-84 % width [d],P(second maximum resolved)")
+    for truth, f in TRUTHS.items():
+        results[truth] = {}
+        for name, design in DESIGNS.items():
+            r = summarise(simulate(f, design, args.scans, args.boot, rng))
+            results[truth][name] = r
+            print(f"{truth},{name},{r['cost_G']:.0f},{r['resolved']:.2f},{r['median_error_d']:.2f},{r['within_0.3']:.2f},"
+                  f"{r['coverage_68']:.2f},{r['median_width_d']:.2f},{r['second']:.2f}", flush=True)
+            print(f"hpk_power: {truth}, {name} done", file=sys.stderr, flush=True)
+    if args.plot:
+        plot(results, args.plot)
+    return results
+
+
+if __name__ == "__main__":
+    main()

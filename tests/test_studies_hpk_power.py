@@ -1,0 +1,43 @@
+"""``bench/studies/hpk_power.py``: seeded scans from known curves, read by the real peak analysis."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import load_script
+
+SCRIPT = Path(__file__).resolve().parents[1] / "bench" / "studies" / "hpk_power.py"
+
+
+@pytest.fixture(scope="module")
+def power():
+    return load_script(SCRIPT)
+
+
+def test_a_strong_sharp_peak_is_resolved_where_it_is(power):
+    f = np.ones(len(power.HEIGHTS))
+    f[0], f[4], f[3], f[5] = 0.1, 3.0, 1.5, 1.5  # h = 3.5 d, its neighbours half as high
+    rows = power.simulate(f, (300, 300, 0), scans=15, n_boot=30, rng=np.random.default_rng(3))
+    assert all(r["resolved"] for r in rows)
+    assert max(r["error"] for r in rows) < 0.1 and all(r["width"] <= 0.6 for r in rows)
+    # the cost is the discharges times 0.49 + 0.44 m/m_inf G atom-steps, the reference's included
+    assert rows[0]["cost_G"] == pytest.approx(300 * (power.G0 + power.G1 * f).sum() + 300 * (power.G0 + power.G1))
+
+
+def test_a_plateau_is_rarely_called_a_peak(power):
+    rows = power.simulate(power.TRUTHS["plateau"], power.DESIGNS["60 a height"], scans=40, n_boot=40,
+                          rng=np.random.default_rng(4))
+    assert np.mean([r["resolved"] for r in rows]) <= 0.1
+
+
+def test_stage_two_raises_only_the_points_near_the_first_maximum(power):
+    f = np.ones(len(power.HEIGHTS))
+    f[4] = 3.0  # a peak at h = 3.5 d
+    rows = power.simulate(f, (60, 152, 120), scans=5, n_boot=5, rng=np.random.default_rng(5))
+    per = power.G0 + power.G1 * f
+    for r in rows:
+        assert abs(r["first_h"] - 3.5) < 0.3
+        near = np.abs(power.HEIGHTS - r["first_h"]) <= 0.6 + 1e-9
+        assert list(r["counts"]) == [120 if n else 60 for n in near] and 4 <= near.sum() <= 5
+        assert r["cost_G"] == pytest.approx((r["counts"] * per).sum() + 152 * (power.G0 + power.G1))
