@@ -72,6 +72,9 @@ def test_each_kept_study_agrees_with_its_provenance(study):
     assert prov["invocations"] and prov["invocations"][-1]["cpu_s_total"] == pytest.approx(cpu, abs=0.1)
     totals = [inv["cpu_s_total"] for inv in prov["invocations"]]
     assert totals == sorted(totals)  # a study's CPU time only grows
+    if "atom_steps_total" in prov["invocations"][-1]:  # recorded since 2026-12-21
+        perf = [read_run_json(r).get("performance", {}) for r in reps]
+        assert prov["invocations"][-1]["atom_steps_total"] == sum(p["steps"] * p["grains"] for p in perf)
     repo = STUDIES.parents[1]
     git = (repo / ".git").exists()
     for inv in prov["invocations"]:
@@ -79,3 +82,43 @@ def test_each_kept_study_agrees_with_its_provenance(study):
         if git:  # a commit of this history (a clean clone has all of it)
             r = subprocess.run(["git", "cat-file", "-e", f"{inv['commit']}^{{commit}}"], cwd=repo, capture_output=True)
             assert r.returncode == 0, f"{study}: commit {inv['commit']} is not in this repository"
+
+
+def test_keep_records_each_invocations_machine_speed(tmp_path, monkeypatch):
+    """Two keeps of one study: the second invocation's atom-steps per CPU-second is what its
+    replicas added over what the first keep holds (the speed of the machine it ran on)."""
+    import csv
+    import json
+    import shutil
+
+    from helpers import load_script
+
+    keep = load_script(STUDIES / "keep.py")
+    monkeypatch.setattr(keep, "RESULTS", tmp_path / "results")
+    src = RESULTS / "release_height"
+    out = tmp_path / "study"
+    rows = list(csv.DictReader((src / "index.csv").read_text().splitlines()))
+    out.mkdir()
+    for name in ("index.csv", "sweep.json"):
+        shutil.copy(src / name, out / name)
+    for r in rows:
+        if (src / r["dir"]).exists():
+            shutil.copytree(src / r["dir"], out / r["dir"])
+
+    def book(rep, steps, cpu):
+        meta = json.loads((out / rep / "run.json").read_text())
+        meta["performance"].update(steps=steps, cpu_seconds=cpu)
+        (out / rep / "run.json").write_text(json.dumps(meta))
+
+    first, second = rows[0]["dir"], rows[1]["dir"]
+    grains = json.loads((out / first / "run.json").read_text())["performance"]["grains"]
+    book(first, 1000, 10.0)
+    book(second, 3000, 20.0)
+    keep.keep(out, "demo_study", "hopperlab sim sweep x.toml --out S", 60.0)
+    book(second, 7000, 36.0)  # the second session ran only this replica: 4000 steps in 16 CPU-s
+    keep.keep(out, "demo_study", "hopperlab sim sweep x.toml --out S", 60.0)
+    prov = json.loads((tmp_path / "results" / "demo_study" / "provenance.json").read_text())
+    first_inv, second_inv = prov["invocations"]
+    assert first_inv["atom_steps_per_cpu_s"] == round(4000 * grains / 30.0)
+    assert second_inv["atom_steps_per_cpu_s"] == round(4000 * grains / 16.0)
+    assert second_inv["atom_steps_total"] == 8000 * grains and second_inv["cpu_s_total"] == 46.0

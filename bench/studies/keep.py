@@ -7,7 +7,9 @@
 ``run.json`` and ``discharges.csv`` (what ``convergence.py`` reads), ``checkpoints.tar.gz`` with the
 unfinished replicas' checkpoints (LAMMPS restart + loop state, ~0.5 MB per 1500 grains: with them
 the same sweep command continues where this session stopped, on any machine), and
-``provenance.json`` with one record per invocation (command, commit, wall and CPU time, date).
+``provenance.json`` with one record per invocation (command, commit, wall and CPU time, date, the
+atom-steps kept so far, and the invocation's own atom-steps per CPU-second: the speed of the
+machine it ran on, which differs between sessions' machines by up to 2.3×, docs/decisions/0025).
 LAMMPS logs and snapshots stay behind, and so does a replica stopped inside its first discharge
 (its CPU time is recorded as ``cpu_s_set_aside``; it starts afresh).
 """
@@ -24,9 +26,19 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
+def _atom_steps(perf):
+    """(atom-steps, CPU seconds) a replica's run.json performance books."""
+    return (perf.get("steps") or 0) * (perf.get("grains") or 0), perf.get("cpu_seconds") or 0.0
+
+
 def keep(out, name, command, wall_s):
     out, dest = Path(out), RESULTS / name
-    rows = list(csv.DictReader(open(out / "index.csv")))
+    from hopperlab.rundir.meta import read_run_json
+
+    rows = list(csv.DictReader((out / "index.csv").read_text().splitlines()))
+    # what the previous keep holds of each replica: this invocation's share is the difference
+    before = {r["dir"]: _atom_steps(read_run_json(dest / r["dir"]).get("performance", {}))
+              for r in rows if (dest / r["dir"] / "run.json").exists()}
     if dest.exists():
         old = json.loads((dest / "provenance.json").read_text()) if (dest / "provenance.json").exists() else {}
         shutil.rmtree(dest)
@@ -36,15 +48,15 @@ def keep(out, name, command, wall_s):
     shutil.copy(out / "index.csv", dest / "index.csv")
     shutil.copy(out / "sweep.json", dest / "sweep.json")
     from hopperlab.rundir.discharges import read_discharges
-    from hopperlab.rundir.meta import read_run_json
     from hopperlab.sim.run import counted_discharges
 
     unfinished, discharges, cpu, set_aside = [], 0, 0.0, 0.0
+    atom_steps, new_steps, new_cpu = 0, 0, 0.0
     for r in rows:
         rep = out / r["dir"]
         if not (rep / "discharges.csv").exists():
             continue
-        rep_cpu = read_run_json(rep).get("performance", {}).get("cpu_seconds") or 0.0
+        rep_steps, rep_cpu = _atom_steps(read_run_json(rep).get("performance", {}))
         table = read_discharges(rep)
         if len(table) == 0:
             # Stopped inside its first discharge: nothing to keep (a run directory's table is never
@@ -54,6 +66,11 @@ def keep(out, name, command, wall_s):
         # index.csv is written as replicas finish: count what the tables hold now.
         discharges += counted_discharges(table)
         cpu += rep_cpu
+        atom_steps += rep_steps
+        old_steps, old_cpu = before.get(r["dir"], (0, 0.0))
+        if rep_cpu > old_cpu:  # ran in this invocation
+            new_steps += rep_steps - old_steps
+            new_cpu += rep_cpu - old_cpu
         (dest / r["dir"]).mkdir(parents=True)
         for f in ("run.json", "discharges.csv", "replica.json"):
             if (rep / f).exists():
@@ -67,7 +84,8 @@ def keep(out, name, command, wall_s):
                             cwd=Path(__file__).parent).stdout.strip()
     invocations = old.get("invocations", []) + [{
         "command": command, "commit": commit, "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
-        "cpu_s_set_aside": round(set_aside, 1),
+        "cpu_s_set_aside": round(set_aside, 1), "atom_steps_total": atom_steps,
+        "atom_steps_per_cpu_s": round(new_steps / new_cpu) if new_cpu > 0 else None,
         "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}]
     provenance = {"sweep": name, "replicas": len(rows), "complete": sum(r["state"] == "complete" for r in rows),
                   "discharges": discharges, "cpu_hours": round(cpu / 3600, 3),
