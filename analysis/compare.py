@@ -149,8 +149,7 @@ def _weibull_display(scan, by):
 
 _PEAK_COLUMNS = ["group", "quantity", "h_pk_d", "h_pk_se", "h_pk_low", "h_pk_high", "peak_norm", "peak_norm_se",
                  "s_pk_d", "s_pk_se", "resolved", "h_pk_width_d", "second_h_d", "second_norm", "second_z", "second_p",
-                 "second_candidates",
-                 "second_resolved", "reference"]
+                 "second_candidates", "second_resolved", "reference"]
 
 
 def _series_families(peaks):

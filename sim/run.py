@@ -246,6 +246,12 @@ def _truncate_table(out, next_index):
         write_discharges(out, table[table["index"] < next_index])
 
 
+def booked_cost(perf):
+    """(atom-steps, CPU seconds) that a run.json ``performance`` block books: the twin's cost, the
+    first the same on any machine (steps × grains), the second this machine's (docs/decisions/0025)."""
+    return (perf.get("steps") or 0) * (perf.get("grains") or 0), perf.get("cpu_seconds") or 0.0
+
+
 def _performance(sim, perf0, steps, wall_s, cpu_s):
     """Cumulative step accounting (over resumes): phases, LAMMPS time, atom-steps/s, discharges/CPU-hour."""
     total = sum(sim.steps.values())

@@ -155,16 +155,14 @@ def test_run_json_books_the_loops_cpu_time_and_steps(tmp_path):
     """The cost the studies plan with (docs/decisions/0025): a resume adds to ``cpu_seconds`` the CPU
     time the process spent in it (less only the restart's reading and setup), and to ``steps`` the
     steps LAMMPS advanced."""
-    import time as clock
-
     from hopperlab.rundir.meta import read_run_json
 
     run = tmp_path / "run"
     run_sim(small_cfg(discharges=1), run, progress=False)
     before = read_run_json(run)["performance"]
-    c0 = clock.process_time()
+    c0 = time.process_time()
     run_sim(small_cfg(discharges=3), run, resume=True, progress=False)
-    spent = clock.process_time() - c0
+    spent = time.process_time() - c0
     after = read_run_json(run)["performance"]
     booked = after["cpu_seconds"] - before["cpu_seconds"]
     assert 0.85 * spent <= booked <= spent, (booked, spent)

@@ -46,6 +46,7 @@ from hopperlab.analysis.scan import log_ratio_interval
 from hopperlab.analysis.stats import exponential_mean, usable_discharges
 from hopperlab.rundir.discharges import read_discharges
 from hopperlab.rundir.meta import read_run_json
+from hopperlab.sim.run import booked_cost
 
 PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
@@ -123,9 +124,9 @@ def arm_table(*outs):
                 t = usable_discharges(read_discharges(rep))
                 tables.append(t)
                 meta = read_run_json(rep)
-                perf = meta.get("performance", {})
-                cpu += perf.get("cpu_seconds") or 0.0
-                atom_steps += (perf.get("steps") or 0) * (perf.get("grains") or 0)
+                rep_steps, rep_cpu = booked_cost(meta.get("performance", {}))
+                cpu += rep_cpu
+                atom_steps += rep_steps
                 tau_s = meta["units"]["tau_s"]
                 n_grains = meta["config"]["grains"]["count"]
                 outlet = meta["geometry"]["outlet_d"]

@@ -26,18 +26,14 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def _atom_steps(perf):
-    """(atom-steps, CPU seconds) a replica's run.json performance books."""
-    return (perf.get("steps") or 0) * (perf.get("grains") or 0), perf.get("cpu_seconds") or 0.0
-
-
 def keep(out, name, command, wall_s):
     out, dest = Path(out), RESULTS / name
     from hopperlab.rundir.meta import read_run_json
+    from hopperlab.sim.run import booked_cost
 
     rows = list(csv.DictReader((out / "index.csv").read_text().splitlines()))
     # what the previous keep holds of each replica: this invocation's share is the difference
-    before = {r["dir"]: _atom_steps(read_run_json(dest / r["dir"]).get("performance", {}))
+    before = {r["dir"]: booked_cost(read_run_json(dest / r["dir"]).get("performance", {}))
               for r in rows if (dest / r["dir"] / "run.json").exists()}
     if dest.exists():
         old = json.loads((dest / "provenance.json").read_text()) if (dest / "provenance.json").exists() else {}
@@ -56,7 +52,7 @@ def keep(out, name, command, wall_s):
         rep = out / r["dir"]
         if not (rep / "discharges.csv").exists():
             continue
-        rep_steps, rep_cpu = _atom_steps(read_run_json(rep).get("performance", {}))
+        rep_steps, rep_cpu = booked_cost(read_run_json(rep).get("performance", {}))
         table = read_discharges(rep)
         if len(table) == 0:
             # Stopped inside its first discharge: nothing to keep (a run directory's table is never
