@@ -85,7 +85,13 @@ def test_strikes_across_the_micros_wrap():
     hosts = [s.host_on for s in strikes]
     assert hosts == sorted(hosts)
     for s in strikes:
-        assert 0.020 <= s.host_off - s.host_on < 0.5
+        # Board stamps are raw micros(), so a pulse that straddles the wrap has its length
+        # modulo 2**32. On the host clock the same length comes back up to the mapping's
+        # rounding (a few ps short of 20 ms is possible), so it is compared with the board's
+        # count rather than with 0.020 exactly.
+        board_us = (s.board_off_us - s.board_on_us) % (1 << 32)
+        assert 20_000 <= board_us < 500_000
+        assert abs((s.host_off - s.host_on) - board_us * 1e-6) < 1e-6
 
 
 def test_board_clock_fits_rate_offset_and_unwraps():
