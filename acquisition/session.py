@@ -31,13 +31,12 @@ import abc
 import logging
 import math
 import os
-import signal
 import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from hopperlab.errors import ConfigError, InputError, Terminated
+from hopperlab.errors import ConfigError, InputError, StopOnSigterm, Terminated
 from hopperlab.fileio import AppendCSV
 
 __all__ = ["Session", "Log", "DriverLog"]
@@ -115,34 +114,6 @@ class DriverLog(logging.Handler):
             if n > 1:
                 self._log(f"{msg} (seen {n} times in all)", echo=False)
         self._seen.clear()
-
-
-class _StopOnSigterm:
-    """While active (in the main thread): SIGTERM raises :class:`Terminated` once, until :meth:`ignore`."""
-
-    def __enter__(self):
-        self._armed = True
-        self._installed = False
-        if threading.current_thread() is threading.main_thread():
-            old = signal.getsignal(signal.SIGTERM)
-            if old is not signal.SIG_IGN:
-                self._old = signal.SIG_DFL if old is None else old
-                signal.signal(signal.SIGTERM, self._handler)
-                self._installed = True
-        return self
-
-    def _handler(self, signum, frame):
-        if self._armed:
-            self._armed = False
-            raise Terminated("SIGTERM")
-
-    def ignore(self):
-        """From now on SIGTERM is swallowed: the clean-up runs to its end."""
-        self._armed = False
-
-    def __exit__(self, *exc):
-        if self._installed:
-            signal.signal(signal.SIGTERM, self._old)
 
 
 class Session(abc.ABC):
@@ -297,7 +268,7 @@ class Session(abc.ABC):
         drivers = logging.getLogger(DRIVER_LOGGER)
         drivers.addHandler(driver_log)
         status = "stopped"
-        with _StopOnSigterm() as sigterm:
+        with StopOnSigterm() as sigterm:
             try:
                 self.open_devices()
                 self.procedure(bar)

@@ -55,15 +55,16 @@ def cmd_run(args):
     from hopperlab.sim.ranks import launched_rank
 
     result = run_sim(args.config, args.out, resume=args.resume, progress=not args.no_progress)
+    code = (143 if result["terminated"] else 130) if result["interrupted"] else 0
     if launched_rank() != 0:  # under mpirun, rank 0 speaks for the run
-        return 130 if result["interrupted"] else 0
+        return code
     perf = result["performance"]
     print(json.dumps({"run": str(args.out), "discharges_written": result["discharges"], "cut": result["cut"],
                       "steps": perf["steps"], "share_by_phase": perf["share_by_phase"]}))
     if result["interrupted"]:
-        print("hopperlab: interrupted; everything is saved, continue with --resume", file=sys.stderr)
-        return 130
-    return 0
+        why = "terminated (SIGTERM)" if result["terminated"] else "interrupted"
+        print(f"hopperlab: {why}; everything is saved, continue with --resume", file=sys.stderr)
+    return code
 
 
 def cmd_sweep(args):
@@ -84,8 +85,16 @@ def cmd_sweep(args):
         from hopperlab.sim.sweep import expand_sweep, select_points
 
         select_points(expand_sweep(sweep), points)  # a wrong name is refused before anything is written
-    index = run_sweep(sweep, args.out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
-                      progress=not args.no_progress, wall_time_s=args.wall_time, points=points)
+    try:
+        index = run_sweep(sweep, args.out, executor=args.executor, workers=args.workers, scheduler=args.scheduler,
+                          progress=not args.no_progress, wall_time_s=args.wall_time, points=points)
+    except KeyboardInterrupt as exc:  # run_sweep has stopped its replicas, checkpointed, first
+        from hopperlab.errors import Terminated
+
+        why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(f"hopperlab: sweep {why}; every replica it ran is checkpointed (see {args.out}/index.csv): "
+              "run the same command again to continue", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
     done = sum(r["state"] == "complete" for r in index)
     cpu = sum(r.get("cpu_s") or 0.0 for r in index)
     print(json.dumps({"out": str(args.out), "replicas": len(index), "complete": done, "cpu_s": round(cpu, 1),

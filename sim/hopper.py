@@ -350,23 +350,31 @@ class HopperSim:
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint(self, directory, extra):
-        """Write a LAMMPS restart and the loop's state (atomically, restart first).
+        """Write a LAMMPS restart and the loop's state as one atomic step.
 
-        All ranks write the restart together (one file); rank 0 renames it and writes the state,
-        which is the same on every rank.
+        The restart goes to a file of its own name; ``state.json``, replaced atomically after
+        it, names it, and the older restarts are removed only then. A kill at any moment (Slurm's
+        SIGKILL after a time limit's SIGTERM, ``kill -9``) leaves a ``state.json`` and the restart
+        it names: this checkpoint or the one before. All ranks write the restart together (one
+        file); rank 0 renames it and writes the state, which is the same on every rank.
         """
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        tmp = directory / f".restart.tmp{self.ranks.bcast(os.getpid())}"
+        # unique even for two checkpoints at one step (a release moves grains without a step)
+        name = self.ranks.bcast(f"restart.{self.step}.{os.urandom(4).hex()}.lmp")
+        tmp = directory / f".{name}.tmp"
         self._log(True)
         self.lmp.command(f'print "checkpoint at step {self.step}: next discharge index {extra.get("next_index")}"')
         self.lmp.command(f"write_restart {tmp}")
         self._log(False)
         state = {"disc": self.disc, "steps": self.steps, "rng": self.rng.bit_generator.state,
-                 "step": self.step, **extra}
+                 "step": self.step, "restart": name, **extra}
         if self.ranks.root:
-            os.replace(tmp, directory / "restart.lmp")
+            os.replace(tmp, directory / name)
             atomic_write_json(directory / "state.json", state)
+            for old in directory.glob("*restart*"):  # older restarts, and the debris of killed writes
+                if old.name not in (name, "state.json"):
+                    old.unlink(missing_ok=True)
         self.ranks.barrier()
 
     @classmethod
@@ -379,7 +387,8 @@ class HopperSim:
         state = json.loads((directory / "state.json").read_text(encoding="utf-8"))
         sim = cls(cfg, log_path, ranks, deck)
         sim.lmp.command(DECOMPOSITION)
-        sim.lmp.command(f"read_restart {directory / 'restart.lmp'}")
+        # checkpoints written before the restart was named in state.json have "restart.lmp"
+        sim.lmp.command(f"read_restart {directory / state.get('restart', 'restart.lmp')}")
         # The pair style is given again rather than taken from the restart (the config is the one
         # source of the constants; LAMMPS's ``granular`` pair restart was seen to come back with a
         # neighbour cutoff it could not bin).

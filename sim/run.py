@@ -74,7 +74,8 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     Returns
     -------
     dict
-        ``discharges`` (rows written this call), ``interrupted`` (bool), ``performance`` (see run.json).
+        ``discharges`` (rows written this call), ``interrupted`` (bool: Ctrl-C or SIGTERM stopped it),
+        ``terminated`` (bool: it was SIGTERM), ``cut``, ``performance`` (see run.json).
     """
     from hopperlab.sim.lmp import lammps_input_error
 
@@ -110,16 +111,20 @@ def _run_sim(cfg, out, *, resume, progress, stop):
     version = sim.lmp.version()
     proto = cfg["protocol"]
     target_rows = proto["discharges"] + 1
-    interrupted = {"flag": False}
+    interrupted = {"flag": False, "sigterm": False}
 
-    def _on_sigint(signum, frame):
+    def _on_signal(signum, frame):
+        # Ctrl-C, or SIGTERM (kill PID; Slurm at a job's time limit, KillWait before its SIGKILL):
+        # both end the loop at its next check, checkpointed, with the discharge in flight censored.
         interrupted["flag"] = True
+        interrupted["sigterm"] |= signum == signal.SIGTERM
 
-    old_handler = None
+    old_handlers = {}
     try:
-        old_handler = signal.signal(signal.SIGINT, _on_sigint)
-    except ValueError:  # not the main thread: no Ctrl-C handling
-        old_handler = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[sig] = signal.signal(sig, _on_signal)
+    except ValueError:  # not the main thread: no Ctrl-C or SIGTERM handling
+        old_handlers = {}
     t_wall0, t_cpu0 = time.monotonic(), time.process_time()
     steps0 = sim.step
     sim.pair_seconds = 0.0  # LAMMPS time inside the loop only (not the filling and settling)
@@ -183,11 +188,12 @@ def _run_sim(cfg, out, *, resume, progress, stop):
         bar.close()
         if writer is not None:
             writer.close()
-        if old_handler is not None:
-            signal.signal(signal.SIGINT, old_handler)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
         perf = save_meta()
         sim.close()
-    return {"discharges": written, "interrupted": bool(interrupted["flag"]), "cut": cut, "performance": perf}
+    return {"discharges": written, "interrupted": bool(interrupted["flag"]), "terminated": interrupted["sigterm"],
+            "cut": cut, "performance": perf}
 
 
 def counted_discharges(table):

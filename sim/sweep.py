@@ -18,6 +18,7 @@ Layout of ``--out DIR``::
                             (host:pid) and the Slurm job it ran in
     points/<point>/r<k>/    replica run directories
     points/<point>/merged/  the point's replicas merged into one run for the analysis
+    stop.<host>.<pid>.request  only while an interrupted command stops its replicas (STOP_FILE)
 
 Sweep file::
 
@@ -58,6 +59,7 @@ import itertools
 import json
 import math
 import os
+import socket
 import sys
 import time
 from contextlib import contextmanager
@@ -65,7 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.errors import ConfigError, InputError
+from hopperlab.errors import ConfigError, InputError, StopOnSigterm
 from hopperlab.fileio import atomic_write, atomic_write_json, load_toml
 
 __all__ = ["select_points", "load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
@@ -79,6 +81,11 @@ RELEASE_KEY = "protocol.release_height_d"
 _TOP_KEYS = {"base", "replicas", "discharges_per_point", "seed", "config", "axes", "points", "executor",
              "cpu_hours_per_discharge"}
 DONE_FILE = "replica.json"
+#: Written in a sweep's ``--out`` when its command is interrupted (one name per invocation, so
+#: two invocations on one directory, e.g. with different ``--points``, stop apart): every replica
+#: it runs, on any engine, checkpoints at its next check and returns. The directory is the one
+#: thing every worker of every engine shares.
+STOP_FILE = "stop.{host}.{pid}.request"
 #: A replica is not started with less than this left before a sweep's deadline [s].
 _MIN_SLOT_S = 60.0
 
@@ -307,12 +314,15 @@ def _exclusive(lock_path):
         fh.close()
 
 
-def run_replica(task, out, deadline=None):
+def run_replica(task, out, deadline=None, stop_file=None, parent_pid=None):
     """Worker function: bring one replica to completion (resuming what a lost worker left).
 
     With ``deadline`` (a ``time.time()`` value) the replica stops there, checkpointed, and stays
     partial (its ``protocol.max_wall_time_s`` is the time left, a key a resume may change); one
-    reached after the deadline is not started.
+    reached after the deadline is not started. It also stops so, or is not started, once
+    ``stop_file`` exists (the sweep's command was interrupted) or, given ``parent_pid``, once that
+    process is no longer its parent (the command was killed: a local worker does not compute on
+    for nobody).
 
     Safe to run twice, concurrently or after a crash: an flock serialises attempts, a finished
     replica returns at once, a checkpointed one resumes, one killed before its first checkpoint
@@ -329,10 +339,14 @@ def run_replica(task, out, deadline=None):
     from hopperlab.sim.run import counted_discharges, run_sim
 
     run_dir = replica_dir(out, task)
+    def stop(sim=None):
+        return ((stop_file is not None and os.path.exists(stop_file))
+                or (parent_pid is not None and os.getppid() != parent_pid))
+
     with _exclusive(run_dir.with_name(run_dir.name + ".lock")):
         state, n = replica_state(run_dir, task["target"])
         left = None if deadline is None else deadline - time.time()
-        if left is not None and left < _MIN_SLOT_S:
+        if (left is not None and left < _MIN_SLOT_S) or stop():
             return {"point": task["point"], "replica": task["replica"], "state": state, "discharges": n,
                     "cpu_s": _cpu(run_dir), "host": os.uname().nodename, "pid": os.getpid()}
         if left is not None:
@@ -343,7 +357,7 @@ def run_replica(task, out, deadline=None):
             resume = (run_dir / "checkpoint" / "state.json").exists()
             if not resume and run_dir.exists():
                 _discard(run_dir)
-            run_sim(task["config"], run_dir, resume=resume, progress=False)
+            run_sim(task["config"], run_dir, resume=resume, progress=False, stop=stop)
             t = read_discharges(run_dir)
             n = counted_discharges(t)
             if n >= task["target"]:
@@ -353,6 +367,10 @@ def run_replica(task, out, deadline=None):
             else:
                 state = "partial"
         cpu = read_run_json(run_dir).get("performance", {}).get("cpu_seconds")
+    if parent_pid is not None and os.getppid() != parent_pid:
+        # Nobody is left to take the result, and the pool's queues (whose both ends a spawned
+        # worker holds) would keep this process waiting for a next replica forever.
+        os._exit(0)
     return {"point": task["point"], "replica": task["replica"], "state": state, "discharges": n, "cpu_s": cpu,
             "host": os.uname().nodename, "pid": os.getpid(), "slurm_job": os.environ.get("SLURM_JOB_ID")}
 
@@ -532,8 +550,10 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        # spawn: every worker gets a fresh interpreter (LAMMPS and MPI state are per process)
-        with ProcessPoolExecutor(max_workers=workers or os.cpu_count(),
+        # spawn: every worker gets a fresh interpreter (LAMMPS and MPI state are per process).
+        # Workers ignore the terminal's Ctrl-C outside a replica's loop (where run_sim's own
+        # handler checkpoints); the sweep's stop request reaches them all the same.
+        with ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_ignore_sigint,
                                  mp_context=multiprocessing.get_context("spawn")) as ex:
             yield ex, None
     elif kind == "dask":
@@ -587,6 +607,12 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
             raise ConfigError("the mpi executor needs mpi4py: pip install 'hopperlab[cluster]'") from None
         with MPIPoolExecutor(max_workers=workers) as ex:
             yield ex, None
+
+
+def _ignore_sigint():
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _lost_worker(exc):
@@ -786,9 +812,14 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
         t0 = time.monotonic()
         opts = executor_options(sweep, executor, workers, scheduler)
         slurm = (sweep.get("executor") or {}).get("slurm")
-        with _open_engine(opts["executor"], opts["workers"], opts["scheduler"], slurm, replicas=len(todo)) as (ex, keeper):
+        stop_file = out / STOP_FILE.format(host=socket.gethostname(), pid=os.getpid())
+        stop_file.unlink(missing_ok=True)  # left by a killed command whose pid this one has now
+        parent_pid = os.getpid() if opts["executor"] == "local" else None
+        interrupted = None
+        with StopOnSigterm(), \
+                _open_engine(opts["executor"], opts["workers"], opts["scheduler"], slurm, replicas=len(todo)) as (ex, keeper):
             todo.sort(key=lambda t: (t["replica"], t["point"]))
-            futures = {ex.submit(run_replica, t, str(out), deadline): t for t in todo}
+            futures = {ex.submit(run_replica, t, str(out), deadline, str(stop_file), parent_pid): t for t in todo}
             bar = progress_bar(len(chosen), initial=len(chosen) - len(todo), desc="sweep", unit="replica",
                                enabled=progress, dynamic_ncols=True)
             pending = set(futures)
@@ -796,35 +827,73 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
             def say(message):
                 bar.write(message)
 
+            def collect(fut):
+                t = futures[fut]
+                try:
+                    r = fut.result()
+                except Exception as exc:
+                    if not _lost_worker(exc):
+                        raise
+                    r = _from_disk(out, t)
+                    say(f"hopperlab: replica {t['point']}/r{t['replica']} lost its worker too often "
+                        f"({type(exc).__name__}); left {r['state']}")
+                results[(r["point"], r["replica"])] = r
+                _write_index(out, tasks, results)
+                bar.update(1)
+                bar.set_postfix(elapsed_s=f"{time.monotonic() - t0:.0f}")
+
             try:
                 while pending:
-                    done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
-                    for fut in done:
-                        t = futures[fut]
-                        try:
-                            r = fut.result()
-                        except Exception as exc:
-                            if not _lost_worker(exc):
-                                raise
-                            r = _from_disk(out, t)
-                            say(f"hopperlab: replica {t['point']}/r{t['replica']} lost its worker too often "
-                                f"({type(exc).__name__}); left {r['state']}")
-                        results[(r["point"], r["replica"])] = r
-                        _write_index(out, tasks, results)
-                        bar.update(1)
-                        bar.set_postfix(elapsed_s=f"{time.monotonic() - t0:.0f}")
-                    if pending and keeper is not None and not keeper(len(pending), say):
-                        for fut in pending:
-                            fut.cancel()
-                            t = futures[fut]
-                            results[(t["point"], t["replica"])] = _from_disk(out, t)
-                        _write_index(out, tasks, results)
-                        break
+                    # Ctrl-C or SIGTERM (Terminated) anywhere in a round: ask the replicas to stop, then
+                    # go on collecting them. Leaving at once would leave the engine waiting for
+                    # replicas that run on for hours, unseen.
+                    try:
+                        done = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED).done
+                        for fut in done:
+                            collect(fut)
+                            pending.discard(fut)
+                        if (interrupted is None and pending and keeper is not None
+                                and not keeper(len(pending), say)):
+                            for fut in pending:
+                                fut.cancel()
+                                t = futures[fut]
+                                results[(t["point"], t["replica"])] = _from_disk(out, t)
+                            _write_index(out, tasks, results)
+                            break
+                    except KeyboardInterrupt as exc:
+                        if interrupted is None:
+                            interrupted = exc
+                            pending = _stop_replicas(stop_file, pending, futures, results, out)
+                        say(f"hopperlab: stopping the sweep: {len(pending)} running replica(s) checkpoint at "
+                            "their next check (one still being built finishes building first)")
             finally:
                 bar.close()
+                if interrupted is not None:
+                    _write_index(out, tasks, results)
+                    stop_file.unlink(missing_ok=True)
+        if interrupted is not None:
+            merge_points(out, tasks)
+            raise interrupted
     merge_points(out, tasks)
     return [dict(t, **{k: v for k, v in results[(t["point"], t["replica"])].items() if k != "point"})
             for t in tasks]
+
+
+def _stop_replicas(stop_file, pending, futures, results, out):
+    """Ask every replica of this sweep to stop; returns the futures still running.
+
+    Queued replicas are cancelled (recorded as their directories say); running ones see
+    ``stop_file`` at their next check, checkpoint, and return partial.
+    """
+    atomic_write(stop_file, "stop\n")
+    running = set()
+    for fut in pending:
+        if fut.cancel():
+            t = futures[fut]
+            results[(t["point"], t["replica"])] = _from_disk(out, t)
+        else:
+            running.add(fut)
+    return running
 
 
 def _from_disk(out, task):

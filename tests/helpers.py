@@ -15,6 +15,7 @@
   a serial port to a virtual device.
 - :func:`listening_sockets`: the TCP sockets listening on this machine, from /proc (the tests that
   services bind 127.0.0.1 only).
+- :func:`write_tiny_sweep`: a sweep file over the tiny twin (``data_samples/twin/tiny.toml``).
 """
 
 import importlib.util
@@ -255,3 +256,12 @@ def load_script(path, name=None):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def write_tiny_sweep(tmp_path, body):
+    """``tmp_path/sweep.toml``: ``body`` over the tiny twin (copied beside it); returns its path."""
+    tiny = Path(__file__).resolve().parent.parent / "data_samples" / "twin" / "tiny.toml"
+    (tmp_path / "tiny.toml").write_text(tiny.read_text())
+    path = tmp_path / "sweep.toml"
+    path.write_text('base = "tiny.toml"\n' + body)
+    return path

@@ -245,6 +245,27 @@ def test_cli_run_ctrl_c_saves_and_resumes(tmp_path):
     assert final["clogged"].all()
 
 
+@pytest.mark.slow
+def test_cli_run_sigterm_saves_like_ctrl_c(tmp_path):
+    """kill PID, or Slurm at a job's time limit: the loop stops at its next check, checkpointed."""
+    config = tmp_path / "small.toml"
+    config.write_text(SMALL_TOML.format(discharges=40), encoding="utf-8")
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--out", str(run),
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    csv = run / "discharges.csv"
+    while time.monotonic() < deadline and not (csv.exists() and len(csv.read_text().splitlines()) >= 3):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("hopperlab: terminated (SIGTERM)")
+    table = read_discharges(run)
+    assert len(table) >= 2 and table["note"].iloc[-1] == CUT_NOTE and not table["clogged"].iloc[-1]
+    assert (run / "checkpoint" / "state.json").exists()
+
+
 def test_declared_clogs_are_real_clogs():
     """Early but safe: after each declared clog, 8 tau more without a release let no grain out."""
     sim = HopperSim(small_cfg())
@@ -262,6 +283,44 @@ def test_declared_clogs_are_real_clogs():
             sim.release()
     finally:
         sim.close()
+
+
+def test_a_checkpoint_killed_half_written_leaves_the_previous_one_whole(tmp_path, monkeypatch):
+    """Killed after the new restart is on disk but before state.json names it (where SIGKILL
+    after a Slurm time limit's SIGTERM can land), the directory still resumes: the previous pair."""
+    import hopperlab.sim.hopper as hopper
+
+    ckpt = tmp_path / "checkpoint"
+    sim = HopperSim(small_cfg())
+    try:
+        sim.build()
+        sim.open()
+        sim.advance()
+        sim.checkpoint(ckpt, {"next_index": 1, "phase": "flowing"})
+        first = sim.step
+        sim.advance()
+        assert sim.step > first
+
+        def killed(path, data):
+            raise KeyboardInterrupt("SIGKILL between the restart and state.json")
+
+        monkeypatch.setattr(hopper, "atomic_write_json", killed)
+        with pytest.raises(KeyboardInterrupt):
+            sim.checkpoint(ckpt, {"next_index": 2, "phase": "flowing"})
+        monkeypatch.undo()
+        assert len(list(ckpt.glob("restart.*.lmp"))) == 2  # the new restart is there, unnamed
+    finally:
+        sim.close()
+    back, state = HopperSim.from_checkpoint(small_cfg(), ckpt)
+    try:
+        assert back.step == first and state["next_index"] == 1
+        back.advance()
+        back.checkpoint(ckpt, {"next_index": 1, "phase": "flowing"})
+        # one restart left, the one state.json names; no debris
+        assert sorted(p.name for p in ckpt.iterdir()) == sorted([json.loads((ckpt / "state.json").read_text())["restart"],
+                                                                  "state.json"])
+    finally:
+        back.close()
 
 
 def test_a_lammps_error_is_one_line_naming_the_setting(tmp_path, cli):

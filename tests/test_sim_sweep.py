@@ -14,7 +14,8 @@ from hopperlab.errors import ConfigError
 from hopperlab.rundir.discharges import load_run, read_discharges
 from hopperlab.sim.sweep import expand_sweep, load_sweep, plan_sweep, run_sweep
 
-TINY = (Path(__file__).resolve().parent.parent / "data_samples" / "twin" / "tiny.toml").read_text()
+from helpers import write_tiny_sweep as write_sweep
+
 
 
 #: Two tiny points, two replicas each, one discharge a replica.
@@ -24,13 +25,6 @@ discharges_per_point = 2
 [axes]
 "geometry.outlet_d" = [2.5, 2.7]
 """
-
-
-def write_sweep(tmp_path, body):
-    (tmp_path / "tiny.toml").write_text(TINY)
-    path = tmp_path / "sweep.toml"
-    path.write_text('base = "tiny.toml"\n' + body)
-    return path
 
 
 def test_expand_axes_points_and_seeds(tmp_path):

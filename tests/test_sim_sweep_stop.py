@@ -1,0 +1,121 @@
+"""Stopping a sweep's command: Ctrl-C, SIGTERM or kill -9 stop its replicas, checkpointed, and start
+no other. (That a checkpointed partial replica continues is test_sim_sweep's and test_sim_run's.)
+
+Before this, a Ctrl-C left the local process pool running every queued replica to the end (hours
+at the study's sizes) with nothing on screen.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from hopperlab.rundir.discharges import read_discharges
+from hopperlab.sim.run import CUT_NOTE
+from helpers import write_tiny_sweep as write_sweep
+
+#: One point, three replicas of 6 discharges: one worker is busy with r0 long enough to be stopped.
+THREE_REPLICAS = """
+replicas = 3
+discharges_per_point = 18
+[axes]
+"geometry.outlet_d" = [2.5]
+"""
+
+
+def _start(path, out):
+    # a session of its own, as a terminal's job: a signal to the group reaches the workers too
+    return subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out),
+                             "--workers", "1", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+def _wait_for_rows(out, rows, proc):
+    deadline = time.monotonic() + 300
+    csvs = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        csvs = list(out.glob("points/*/r0/discharges.csv"))
+        if csvs and len(csvs[0].read_text().splitlines()) >= rows + 1:
+            return csvs[0].parent
+        time.sleep(0.2)
+    raise AssertionError(f"replica r0 did not reach {rows} rows (sweep exit {proc.poll()})")
+
+
+def _stat(pid):
+    """(state, parent pid) of a process from /proc, None once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return fields[0], int(fields[1])
+
+
+def _workers(pid):
+    """Pids of the pool workers whose parent is ``pid``."""
+    return [int(e) for e in os.listdir("/proc") if e.isdigit() and (_stat(e) or ("", 0))[1] == pid
+            and b"multiprocessing-fork" in Path(f"/proc/{e}/cmdline").read_bytes()]
+
+
+def _alive(pid):
+    st = _stat(pid)
+    return st is not None and st[0] != "Z"  # a zombie has left; whoever adopted it reaps it
+
+
+def _assert_stopped(out, r0, rows_before, index_written=True):
+    """r0 stopped checkpointed with every row it had, r1 and r2 never started."""
+    if index_written:
+        index = pd.read_csv(out / "index.csv")
+        assert list(index["state"]) == ["partial", "pending", "pending"], index
+    assert (r0 / "checkpoint" / "state.json").exists()
+    assert not list(out.glob("points/*/r1")) and not list(out.glob("points/*/r2"))  # queued: never started
+    assert not list(out.glob("stop.*.request"))
+    kept = read_discharges(r0)
+    assert len(kept) >= rows_before and not kept["clogged"].iloc[-1]  # the discharge in flight, censored
+    assert kept["note"].iloc[-1] == CUT_NOTE
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, how):
+    path = write_sweep(tmp_path, THREE_REPLICAS)
+    out = tmp_path / "out"
+    proc = _start(path, out)
+    r0 = _wait_for_rows(out, 3, proc)
+    rows_before = len(read_discharges(r0))
+    if how == "ctrl-c":  # a terminal sends it to the whole foreground job: sweep and workers
+        os.killpg(proc.pid, signal.SIGINT)
+    else:  # kill PID, a batch scheduler: the sweep's command only, so only its stop request reaches the worker
+        os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == (130 if how == "ctrl-c" else 143), err[-2000:]
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("hopperlab: sweep " + ("interrupted" if how == "ctrl-c" else "terminated (SIGTERM)"))
+    assert "run the same command again" in last
+    _assert_stopped(out, r0, rows_before)
+
+
+@pytest.mark.slow
+def test_a_local_worker_stops_checkpointed_when_its_sweep_is_killed(tmp_path):
+    path = write_sweep(tmp_path, THREE_REPLICAS)
+    out = tmp_path / "out"
+    proc = _start(path, out)
+    r0 = _wait_for_rows(out, 3, proc)
+    rows_before = len(read_discharges(r0))
+    workers = _workers(proc.pid)
+    assert len(workers) == 1
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)  # not communicate(): the worker holds the pipes until it leaves
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and _alive(workers[0]):
+        time.sleep(0.2)
+    # the orphan noticed it had lost its sweep, checkpointed and left (not hours of work for nobody)
+    assert not _alive(workers[0]), "the worker computes on without its sweep"
+    proc.communicate(timeout=60)
+    # the killed command wrote no index at its end: the next one reads the states from the directories
+    _assert_stopped(out, r0, rows_before, index_written=False)
