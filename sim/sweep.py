@@ -863,9 +863,10 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                     except KeyboardInterrupt as exc:
                         if interrupted is None:
                             interrupted = exc
-                            pending = _stop_replicas(stop_file, pending, futures, results, out)
-                        say(f"hopperlab: stopping the sweep: {len(pending)} running replica(s) checkpoint at "
-                            "their next check (one still being built finishes building first)")
+                            pending = _stop_replicas(stop_file, pending, futures, results, out,
+                                                     cancel_queued=opts["executor"] == "local")
+                        say(f"hopperlab: stopping the sweep: waiting for {len(pending)} replica(s); a running one "
+                            "checkpoints at its next check (one still building its bed finishes that first)")
             finally:
                 bar.close()
                 if interrupted is not None:
@@ -879,13 +880,18 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
             for t in tasks]
 
 
-def _stop_replicas(stop_file, pending, futures, results, out):
-    """Ask every replica of this sweep to stop; returns the futures still running.
+def _stop_replicas(stop_file, pending, futures, results, out, cancel_queued):
+    """Ask every replica of this sweep to stop; returns the futures to wait for.
 
-    Queued replicas are cancelled (recorded as their directories say); running ones see
-    ``stop_file`` at their next check, checkpoint, and return partial.
+    Running replicas see ``stop_file`` at their next check, checkpoint, and return partial; queued
+    ones that start return at once. With ``cancel_queued`` (a process pool, whose ``cancel()``
+    succeeds only for work not started) the queued ones are cancelled and recorded as their
+    directories say. A dask future's ``cancel()`` also succeeds for a running task without
+    stopping its thread, so there every future is waited for, and the file stays until then.
     """
     atomic_write(stop_file, "stop\n")
+    if not cancel_queued:
+        return set(pending)
     running = set()
     for fut in pending:
         if fut.cancel():

@@ -28,11 +28,11 @@ discharges_per_point = 18
 """
 
 
-def _start(path, out):
+def _start(path, out, executor="local"):
     # a session of its own, as a terminal's job: a signal to the group reaches the workers too
     return subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out),
-                             "--workers", "1", "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
+                             "--executor", executor, "--workers", "1", "--no-progress"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
 def _wait_for_rows(out, rows, proc):
@@ -80,11 +80,13 @@ def _assert_stopped(out, r0, rows_before, index_written=True):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
-def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, how):
+@pytest.mark.parametrize("how, executor", [("ctrl-c", "local"), ("sigterm", "local"), ("sigterm", "dask")])
+def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, how, executor):
+    """On dask (a LocalCluster) the worker runs the replica in a thread, out of any signal's
+    reach, and a future's cancel() does not stop it: only the stop request does."""
     path = write_sweep(tmp_path, THREE_REPLICAS)
     out = tmp_path / "out"
-    proc = _start(path, out)
+    proc = _start(path, out, executor)
     r0 = _wait_for_rows(out, 3, proc)
     rows_before = len(read_discharges(r0))
     if how == "ctrl-c":  # a terminal sends it to the whole foreground job: sweep and workers
