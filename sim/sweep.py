@@ -59,6 +59,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import socket
 import sys
 import time
@@ -339,6 +340,7 @@ def run_replica(task, out, deadline=None, stop_file=None, parent_pid=None):
     from hopperlab.sim.run import counted_discharges, run_sim
 
     run_dir = replica_dir(out, task)
+
     def stop(sim=None):
         return ((stop_file is not None and os.path.exists(stop_file))
                 or (parent_pid is not None and os.getppid() != parent_pid))
@@ -610,8 +612,6 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
 
 
 def _ignore_sigint():
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
