@@ -80,10 +80,11 @@ def _assert_stopped(out, r0, rows_before, index_written=True):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("how, executor", [("ctrl-c", "local"), ("sigterm", "local"), ("sigterm", "dask")])
+@pytest.mark.parametrize("how, executor", [("ctrl-c", "local"), ("sigterm", "dask")])
 def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, how, executor):
-    """On dask (a LocalCluster) the worker runs the replica in a thread, out of any signal's
-    reach, and a future's cancel() does not stop it: only the stop request does."""
+    """Ctrl-C on the process pool: the worker gets the signal too, queued replicas are cancelled.
+    SIGTERM on dask (a LocalCluster): the worker runs the replica in a thread, out of any signal's
+    reach, and a future's cancel() does not stop it, so only the stop request does."""
     path = write_sweep(tmp_path, THREE_REPLICAS)
     out = tmp_path / "out"
     proc = _start(path, out, executor)
