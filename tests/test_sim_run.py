@@ -216,19 +216,23 @@ def test_max_flow_tau_releases_a_long_discharge_censored(tmp_path):
     assert len(list((run / "snapshots").glob("clog_*.npz"))) == int((~timed_out).sum())
 
 
-@pytest.mark.slow
-def test_cli_run_ctrl_c_saves_and_resumes(tmp_path):
+def _cli_run_until_two_rows(tmp_path):
+    """``sim run`` of a 40-discharge config as a child process, returned once its table has 2 rows."""
     config = tmp_path / "small.toml"
     config.write_text(SMALL_TOML.format(discharges=40), encoding="utf-8")
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--out", str(run),
                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        csv = run / "discharges.csv"
-        if csv.exists() and len(csv.read_text().splitlines()) >= 3:  # header + 2 rows
-            break
-        time.sleep(0.2)
+    csv = run / "discharges.csv"
+    while time.monotonic() < deadline and not (csv.exists() and len(csv.read_text().splitlines()) >= 3):
+        time.sleep(0.2)  # header + 2 rows
+    return config, run, proc
+
+
+@pytest.mark.slow
+def test_cli_run_ctrl_c_saves_and_resumes(tmp_path):
+    config, run, proc = _cli_run_until_two_rows(tmp_path)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
@@ -248,15 +252,7 @@ def test_cli_run_ctrl_c_saves_and_resumes(tmp_path):
 @pytest.mark.slow
 def test_cli_run_sigterm_saves_like_ctrl_c(tmp_path):
     """kill PID, or Slurm at a job's time limit: the loop stops at its next check, checkpointed."""
-    config = tmp_path / "small.toml"
-    config.write_text(SMALL_TOML.format(discharges=40), encoding="utf-8")
-    run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--out", str(run),
-                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 300
-    csv = run / "discharges.csv"
-    while time.monotonic() < deadline and not (csv.exists() and len(csv.read_text().splitlines()) >= 3):
-        time.sleep(0.2)
+    _, run, proc = _cli_run_until_two_rows(tmp_path)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
