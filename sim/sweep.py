@@ -593,8 +593,10 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
                 print(f"hopperlab: dask dashboard on this machine only: http://127.0.0.1:{port}/status",
                       file=sys.stderr, flush=True)
         else:
+            # no dashboard; the scheduler's HTTP server (metrics) on this machine and a free port, not
+            # dask's fixed 8787 (a warning in every sweep while another scheduler holds it)
             cluster = LocalCluster(n_workers=workers or os.cpu_count(), threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+                                   dashboard_address=None, scheduler_kwargs={"dashboard_address": DASHBOARD_ADDRESS})
             client = Client(cluster)
         try:
             yield client.get_executor(pure=False), keeper

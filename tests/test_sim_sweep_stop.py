@@ -7,6 +7,7 @@ at the study's sizes) with nothing on screen.
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -33,6 +34,19 @@ def _start(path, out, executor="local"):
     return subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out),
                              "--executor", executor, "--workers", "1", "--no-progress"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _hold_port(port):
+    """A socket listening on 127.0.0.1:port; None when something on the machine holds the port already
+    (busy either way)."""
+    sock = socket.socket()
+    try:
+        sock.bind(("127.0.0.1", port))
+    except OSError:
+        sock.close()
+        return None
+    sock.listen()
+    return sock
 
 
 def _wait_for_rows(out, rows, proc):
@@ -87,6 +101,8 @@ def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, h
     reach, and a future's cancel() does not stop it, so only the stop request does."""
     path = write_sweep(tmp_path, THREE_REPLICAS)
     out = tmp_path / "out"
+    if executor == "dask":  # dask's fixed port busy, as while another scheduler runs on this machine
+        held = _hold_port(8787)
     proc = _start(path, out, executor)
     r0 = _wait_for_rows(out, 3, proc)
     rows_before = len(read_discharges(r0))
@@ -97,6 +113,10 @@ def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, h
     _, err = proc.communicate(timeout=180)
     assert proc.returncode == (130 if how == "ctrl-c" else 143), err[-2000:]
     assert "Traceback" not in err
+    if executor == "dask":
+        if held is not None:
+            held.close()
+        assert "8787" not in err  # the LocalCluster's scheduler took a free port, without a warning
     last = err.strip().splitlines()[-1]
     assert last.startswith("hopperlab: sweep " + ("interrupted" if how == "ctrl-c" else "terminated (SIGTERM)"))
     assert "run the same command again" in last
