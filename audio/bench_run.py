@@ -195,8 +195,13 @@ def _row(k, start_s, duration, mass, clogged, grain_mass, source, notes):
             "clogged": bool(clogged), "source": source, "excluded": False, "note": "; ".join(notes)}
 
 
-def _balance_only(run_dir, meta, hammer, balance, resolution_g):
-    """The discharge table of a run without a microphone: masses only (module docstring)."""
+#: Why a run with a microphone is reduced from its balance alone (every row's note says it).
+SILENT_AUDIO = "the audio is silent throughout (microphone unplugged or muted?): balance only, τ unknown"
+
+
+def _balance_only(run_dir, meta, hammer, balance, resolution_g, why="balance-only run: no audio, τ unknown"):
+    """The discharge table of a run without a microphone, or whose recording is silent: masses only
+    (module docstring); ``why`` starts every row's note."""
     grain_mass = meta.get("bench", {}).get("grain_mass_g")
     by_strike = _balance_by_strike(balance)
     n_planned = int(meta.get("strikes_planned", int(hammer[-1]["strike"]) + 1))
@@ -204,7 +209,7 @@ def _balance_only(run_dir, meta, hammer, balance, resolution_g):
     rows, readings = [], []
     for r in hammer:
         k = int(r["strike"])
-        notes = ["balance-only run: no audio, τ unknown"]
+        notes = [why]
         if r["status"] not in ("ok", "retried"):
             notes.append(f"strike {r['status']}")
         mass, base, end_row = _strike_mass(k, by_strike, n_planned, notes, UNHEARD_FLOW_STEPS * resolution_g)
@@ -322,6 +327,17 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     audible = np.flatnonzero(heard > 0)
     result = detect_avalanches([str(p) for p in segments], strikes=times[audible], progress=progress,
                                **detect_kwargs)
+    if result.quality["verdict"] == "silent":
+        # Neither flows nor rings were heard: read as audio, every strike would be a failed release
+        # (τ = 0) and every discharge censored. The balance's masses still hold.
+        summary = _balance_only(run_dir, meta, hammer, balance, resolution_g, why=SILENT_AUDIO)
+        summary.update(params={"run": str(run_dir), "detect": result.params, "balance_only": True},
+                       audio_source=audio_source(meta), virtual_audio=virtual_note, sample_rate=sr,
+                       audio_duration_s=total_s, clock=clock, audio_quality=result.quality)
+        if write:
+            write_discharges(run_dir, summary["discharges"])
+            atomic_write_json(run_dir / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+        return summary
     by_index = {int(audible[e["strike_index"]]): e for e in result.events if e.get("strike_index") is not None}
     unattributed = sum(e.get("strike_index") is None for e in result.events)
     judge_s = float(detect_kwargs["attach_s"])  # a flow may start this long after its strike
@@ -516,8 +532,10 @@ def format_report(summary):
     mass = exponential_mean([r["mass_g"] for r in with_mass], [r["clogged"] for r in with_mass])
     fmt = lambda e, unit: "n/a" if e.value is None else f"{e.value:.3f} {unit} [{e.ci_low:.3f}, {e.ci_high:.3f}]"  # noqa: E731
     if summary.get("balance_only"):
+        silent = (summary.get("audio_quality") or {}).get("verdict") == "silent"
         return "\n".join([
-            "balance-only run ([microphone] device = \"none\"): balance times and masses only, no τ, no clock check",
+            (f"{SILENT_AUDIO}; no clock check" if silent else
+             "balance-only run ([microphone] device = \"none\"): balance times and masses only, no τ, no clock check"),
             f"strikes: {summary['n_strikes']} of {summary['n_planned']} planned; discharges weighed: "
             f"{summary['n_flows']} ({summary['n_censored']} censored: grains still landing at the end reading), "
             f"no mass discharged: {summary['n_no_flow']}",

@@ -65,6 +65,9 @@ def durations(recordings, *, strikes=None, channel="mix", fmt="csv", output=None
               progress=False, **params):
     """Run the detection, write the table (``output`` or return it) and the figure.
 
+    A recording that is silent throughout (every sample 0, or constant) is an error, not a table:
+    it holds no flow and no ring, so each strike would read as a zero-length discharge.
+
     Returns
     -------
     result : AvalancheResult
@@ -72,9 +75,13 @@ def durations(recordings, *, strikes=None, channel="mix", fmt="csv", output=None
         The formatted table (also written to ``output`` when given).
     """
     from hopperlab.audio.detect import detect_avalanches
+    from hopperlab.errors import InputError
     from hopperlab.fileio import atomic_write
 
     result = detect_avalanches(recordings, strikes=strikes, channel=channel, progress=progress, **params)
+    if result.quality["verdict"] == "silent":
+        raise InputError(f"{', '.join(result.params['files'])}: silent throughout (every sample 0, or constant): nothing "
+                         "can be measured; is the microphone plugged in and unmuted?")
     text = format_events(result, fmt)
     if plot:  # before the table, so a bad --plot-window leaves no output behind
         from hopperlab.audio.plot import plot_detection

@@ -82,7 +82,7 @@ class AvalancheResult:
         ``end_s``, ``duration_s``, ``level_db``, ``granular_share``. Never a discharge.
     quality : dict
         The recording's quality figure (see :func:`_recording_quality`): ``verdict``
-        (good/fair/poor/no flow), ``contrast_db``, ``non_granular_share``...
+        (good/fair/poor/no flow/silent), ``contrast_db``, ``non_granular_share``...
     granular_windows : ndarray of bool
         Per window of ``window_frames`` frames: classified as granular.
     window_frames : int
@@ -744,8 +744,13 @@ def _recording_quality(events, noise_events, db, flow_mask, duration, floor_db, 
     them (the loud part of everything else: speech, a fan, a neighbour, or the floor);
     ``non_granular_share``: share of the recording's time classified as loud sound that is not
     granular flow. Verdict: ``good`` (contrast >= 12 dB and share < 0.25), ``poor`` (contrast
-    < 6 dB, or no flow found while loud sound is present), else ``fair``.
+    < 6 dB, or no flow found while loud sound is present), ``no flow``, else ``fair``; ``silent``
+    when nothing at all is in the analysis band (every sample 0, or constant: a microphone
+    unplugged or muted), whose background then is unknown (None), not the 0 dB of full scale.
     """
+    if not np.any(db > SILENCE_DB):
+        return {"verdict": "silent", "contrast_db": None, "flow_db": None, "background_db": None,
+                "non_granular_share": 0.0, "granular_share_median": None, "n_noise_segments": 0}
     levels = [e["level_db"] for e in events if e.get("level_db") is not None and e["duration_s"] > 0]
     outside = db[::8][~flow_mask[::8]]  # every 8th frame: enough for a percentile, and cheap
     outside = outside[outside > SILENCE_DB]

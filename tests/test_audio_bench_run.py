@@ -155,3 +155,24 @@ def test_a_strike_is_judged_on_its_own_session_only(tmp_path, case):
     # ⟨m⟩ over all five masses, strike 2's censored: Σm / 4 clogs; ⟨τ⟩ over the four heard flows
     assert stats["mean_mass_g"]["value"] == pytest.approx((12.70 - 10.00) / 4)
     assert stats["mean_duration_s"]["value"] == pytest.approx((0.5 + 0.8 + 0.6 + 0.5) / 4, abs=0.01)
+
+
+def test_a_silent_recording_is_reduced_from_the_balance_alone(tmp_path):
+    """A microphone unplugged or muted records zeros: no strike is read as a failed release (τ = 0)
+    and no discharge as censored; the masses are the hand-built ones, as in a balance-only run."""
+    import soundfile as sf
+
+    from hopperlab.audio.bench_run import SILENT_AUDIO, format_report
+
+    run = build_run(tmp_path)
+    for wav in (run / "audio").glob("*.wav"):
+        info = sf.info(str(wav))
+        sf.write(str(wav), np.zeros(info.frames, np.int16), info.samplerate, subtype="PCM_16")
+    summary = reduce_bench_run(run)
+    d = read_discharges(run)
+    assert d["duration_s"].isna().all()  # τ unknown, not 0
+    assert d["mass_g"].tolist() == pytest.approx([0.48, 0.64, 0.95, 0.55], abs=1e-9)
+    assert d["clogged"].all() and (d["source"] == "bench:balance").all()
+    assert all(note.startswith(SILENT_AUDIO) for note in d["note"])
+    assert summary["audio_quality"]["verdict"] == "silent" and summary["n_no_flow"] == 0
+    assert format_report(summary).startswith(SILENT_AUDIO)

@@ -180,6 +180,8 @@ def test_silence_and_noise_only_give_no_events(tmp_path):
     sf.write(str(silent), np.zeros(44100 * 3, np.int16), 44100, subtype="PCM_16")
     res = detect_avalanches(silent)
     assert res.events == [] and res.params["on_db"] is None
+    # nothing in the band: the background is unknown, not the 0 dB of full scale
+    assert res.quality["verdict"] == "silent" and res.quality["background_db"] is None
     noise = tmp_path / "noise.wav"
     write_wav(noise, Scene((), (), 44100, seed=1, duration_s=5.0))
     res = detect_avalanches(noise, strikes=[1.0, 2.5])

@@ -131,6 +131,22 @@ def test_audio_durations_damaged_recording(tmp_path, how):
 
 
 @settings(max_examples=10, **SETTINGS)
+@given(level=st.sampled_from([0.0, 0.25, -1.0]), rate=st.sampled_from([8000, 22050, 44100, 48000]),
+       seconds=st.floats(0.05, 3.0), channels=st.integers(1, 2), subtype=st.sampled_from(["PCM_16", "FLOAT"]))
+def test_audio_durations_silent_recording(tmp_path, level, rate, seconds, channels, subtype):
+    """A microphone unplugged or muted: every sample 0 (or a constant: a DC offset, a stuck
+    converter). No table of zero events or zero-length discharges: refused, with why."""
+    import numpy as np
+    import soundfile as sf
+
+    d = fresh(tmp_path, "audio_silent")
+    wav = d / "rec.wav"
+    sf.write(str(wav), np.full((int(rate * seconds), channels), level), rate, subtype=subtype)
+    line = assert_refused(["audio", "durations", wav, "-o", d / "out.csv"], [wav], [d / "out.csv"])
+    assert "silent throughout" in line
+
+
+@settings(max_examples=10, **SETTINGS)
 @given(kind=OUTPUT_DAMAGE, which=st.sampled_from(["-o", "--plot"]))
 def test_audio_durations_bad_output(tmp_path, kind, which):
     d = fresh(tmp_path, "audio_out")
