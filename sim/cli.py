@@ -58,6 +58,13 @@ def cmd_run(args):
     code = (143 if result["terminated"] else 130) if result["interrupted"] else 0
     if launched_rank() != 0:  # under mpirun, rank 0 speaks for the run
         return code
+    if not result["built"]:
+        why = ("terminated (SIGTERM)" if result["terminated"] else "interrupted" if result["interrupted"]
+               else "stopped by protocol.max_wall_time_s")
+        print(json.dumps({"run": str(args.out), "discharges_written": 0, "cut": False, "built": False}))
+        print(f"hopperlab: {why} while building the bed, before the first discharge: nothing to keep; the same "
+              "command (without --resume) starts afresh", file=sys.stderr)
+        return code or 1
     perf = result["performance"]
     print(json.dumps({"run": str(args.out), "discharges_written": result["discharges"], "cut": result["cut"],
                       "steps": perf["steps"], "share_by_phase": perf["share_by_phase"]}))

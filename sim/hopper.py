@@ -80,8 +80,13 @@ class HopperSim:
         self.pair_seconds = 0.0
 
     # ------------------------------------------------------------------ building
-    def build(self):
-        """Create the hopper and grains, closed outlet, and let the bed settle (then still closed)."""
+    def build(self, stop=None):
+        """Create the hopper and grains, closed outlet, and let the bed settle (then still closed).
+
+        ``stop() -> bool`` is asked between chunks of the settling (every ten check intervals):
+        True ends the build there, unfinished, and :meth:`build` returns False (True when built).
+        Without the chunks a Ctrl-C or a sweep's stop request waited for the whole settling.
+        """
         lmp = self.lmp
         for c in deck_commands(self.cfg, self.units, self.geom, **self.deck):
             lmp.command(c)
@@ -94,22 +99,32 @@ class HopperSim:
         radius[:] = 0.5 * diam[ids - 1]
         rmass[:] = diam[ids - 1] ** 3  # mass unit: a grain of diameter d
         lmp.command(floor_command(self.cfg, self.units))
-        self._settle()
+        if not self._settle(stop):
+            return False
         self._log(False)
+        return True
 
-    def _settle(self):
+    def _settle(self, stop=None):
         """Run with the outlet closed for ``settle_tau``, then until the grains near the outlet are
         still (the start-up discharge is excluded from the statistics, so the bed above need not be
-        perfectly at rest; at most 20 tau more)."""
+        perfectly at rest; at most 20 tau more). False when ``stop()`` said so first."""
         settle = self.cfg["protocol"]["settle_tau"]
         n_min = round(settle / self.dt)
-        if n_min:
-            self._run(n_min)
+        # consecutive runs without set-up ("pre no") continue one trajectory: chunks change nothing
+        done = 0
+        while done < n_min:
+            n = min(self.chunk * 10, n_min - done)
+            self._run(n)
+            done += n
+            if stop is not None and stop():
+                return False
         limit = n_min + round(20.0 / self.dt)
-        done = n_min
         while self._max_speed(self.release_height) > self.cfg["protocol"]["clog_speed"] and done < limit:
             self._run(self.chunk * 10)
             done += self.chunk * 10
+            if stop is not None and stop():
+                return False
+        return True
 
     def open(self):
         """Open the outlet: discharge 0 (the start-up artefact) begins."""

@@ -68,14 +68,16 @@ def run_sim(config, out, *, resume=False, progress=True, stop=None):
     progress : bool
         Progress on stderr (:func:`hopperlab.progress.progress`).
     stop : callable, optional
-        ``stop(sim) -> bool`` checked after every chunk (tests use it to interrupt a run mid-flow,
-        as Ctrl-C does).
+        ``stop(sim) -> bool`` checked after every chunk, also while the bed is built (``sim.disc``
+        is None there): True stops the run as Ctrl-C does (a sweep's stop request; tests).
 
     Returns
     -------
     dict
         ``discharges`` (rows written this call), ``interrupted`` (bool: Ctrl-C or SIGTERM stopped it),
-        ``terminated`` (bool: it was SIGTERM), ``cut``, ``performance`` (see run.json).
+        ``terminated`` (bool: it was SIGTERM), ``cut``, ``built`` (False: stopped while building the
+        bed, before any discharge: nothing to keep or resume, no checkpoint; the same call without
+        ``resume`` starts afresh), ``performance`` (see run.json; None when not built).
     """
     from hopperlab.sim.lmp import lammps_input_error
 
@@ -97,25 +99,13 @@ def _run_sim(cfg, out, *, resume, progress, stop):
     out = Path(out)
     ckpt = out / "checkpoint"
     log_path = out / "log.lammps"
-    if resume:
-        perf0 = ranks.on_root(_check_resumable, cfg, out)
-        sim, state = HopperSim.from_checkpoint(cfg, ckpt, log_path, ranks)
-        ranks.on_root(_truncate_table, out, state["next_index"])
-    else:
-        ranks.on_root(_start_run_dir, cfg, out)
-        sim = HopperSim(cfg, log_path, ranks)
-        sim.build()
-        sim.open()
-        state = {"next_index": 0, "phase": "flowing"}
-        perf0 = {}
-    version = sim.lmp.version()
     proto = cfg["protocol"]
-    target_rows = proto["discharges"] + 1
     interrupted = {"flag": False, "sigterm": False}
 
     def _on_signal(signum, frame):
         # Ctrl-C, or SIGTERM (kill PID; Slurm at a job's time limit, KillWait before its SIGKILL):
-        # both end the loop at its next check, checkpointed, with the discharge in flight censored.
+        # both end the loop at its next check, checkpointed, with the discharge in flight censored,
+        # or the building of the bed, which has nothing to keep.
         interrupted["flag"] = True
         interrupted["sigterm"] |= signum == signal.SIGTERM
 
@@ -125,6 +115,32 @@ def _run_sim(cfg, out, *, resume, progress, stop):
             old_handlers[sig] = signal.signal(sig, _on_signal)
     except ValueError:  # not the main thread: no Ctrl-C or SIGTERM handling
         old_handlers = {}
+    try:
+        if resume:
+            perf0 = ranks.on_root(_check_resumable, cfg, out)
+            sim, state = HopperSim.from_checkpoint(cfg, ckpt, log_path, ranks)
+            ranks.on_root(_truncate_table, out, state["next_index"])
+        else:
+            ranks.on_root(_start_run_dir, cfg, out)
+            sim = HopperSim(cfg, log_path, ranks)
+            t_build = time.monotonic()
+            wall = proto["max_wall_time_s"]
+            if not sim.build(stop=lambda: ranks.any(
+                    interrupted["flag"] or (stop is not None and stop(sim))
+                    or (wall is not None and time.monotonic() - t_build >= wall))):
+                sim.close()
+                _restore_handlers(old_handlers)
+                interrupted["flag"] = ranks.any(interrupted["flag"])
+                return {"discharges": 0, "interrupted": interrupted["flag"], "terminated": interrupted["sigterm"],
+                        "cut": False, "built": False, "performance": None}
+            sim.open()
+            state = {"next_index": 0, "phase": "flowing"}
+            perf0 = {}
+    except BaseException:
+        _restore_handlers(old_handlers)
+        raise
+    version = sim.lmp.version()
+    target_rows = proto["discharges"] + 1
     t_wall0, t_cpu0 = time.monotonic(), time.process_time()
     steps0 = sim.step
     sim.pair_seconds = 0.0  # LAMMPS time inside the loop only (not the filling and settling)
@@ -188,12 +204,16 @@ def _run_sim(cfg, out, *, resume, progress, stop):
         bar.close()
         if writer is not None:
             writer.close()
-        for sig, handler in old_handlers.items():
-            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        _restore_handlers(old_handlers)
         perf = save_meta()
         sim.close()
     return {"discharges": written, "interrupted": bool(interrupted["flag"]), "terminated": interrupted["sigterm"],
-            "cut": cut, "performance": perf}
+            "cut": cut, "built": True, "performance": perf}
+
+
+def _restore_handlers(old_handlers):
+    for sig, handler in old_handlers.items():
+        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 def counted_discharges(table):

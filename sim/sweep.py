@@ -359,22 +359,32 @@ def run_replica(task, out, deadline=None, stop_file=None, parent_pid=None):
             resume = (run_dir / "checkpoint" / "state.json").exists()
             if not resume and run_dir.exists():
                 _discard(run_dir)
-            run_sim(task["config"], run_dir, resume=resume, progress=False, stop=stop)
-            t = read_discharges(run_dir)
-            n = counted_discharges(t)
-            if n >= task["target"]:
-                cpu = read_run_json(run_dir).get("performance", {}).get("cpu_seconds")
-                atomic_write_json(run_dir / DONE_FILE, {"discharges": n, "cpu_s": cpu, "target": task["target"]})
-                state = "complete"
-            else:
-                state = "partial"
-        cpu = read_run_json(run_dir).get("performance", {}).get("cpu_seconds")
+            if run_sim(task["config"], run_dir, resume=resume, progress=False, stop=stop)["built"]:
+                n = counted_discharges(read_discharges(run_dir))
+                if n >= task["target"]:
+                    cpu = read_run_json(run_dir).get("performance", {}).get("cpu_seconds")
+                    atomic_write_json(run_dir / DONE_FILE, {"discharges": n, "cpu_s": cpu, "target": task["target"]})
+                    state = "complete"
+                else:
+                    state = "partial"
+            else:  # stopped while building its bed: no discharge, nothing to resume or to keep aside
+                _remove_unstarted(run_dir)
+                state, n = "pending", 0
+        cpu = read_run_json(run_dir).get("performance", {}).get("cpu_seconds") if run_dir.exists() else None
     if parent_pid is not None and os.getppid() != parent_pid:
         # Nobody is left to take the result, and the pool's queues (whose both ends a spawned
         # worker holds) would keep this process waiting for a next replica forever.
         os._exit(0)
     return {"point": task["point"], "replica": task["replica"], "state": state, "discharges": n, "cpu_s": cpu,
             "host": os.uname().nodename, "pid": os.getpid(), "slurm_job": os.environ.get("SLURM_JOB_ID")}
+
+
+def _remove_unstarted(run_dir):
+    """Remove a replica directory that holds only its start (``run.json``, ``log.lammps``)."""
+    if {p.name for p in run_dir.iterdir()} <= {"run.json", "log.lammps"}:
+        for p in run_dir.iterdir():
+            p.unlink()
+        run_dir.rmdir()
 
 
 def _discard(run_dir):
@@ -868,7 +878,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                             pending = _stop_replicas(stop_file, pending, futures, results, out,
                                                      cancel_queued=opts["executor"] == "local")
                         say(f"hopperlab: stopping the sweep: waiting for {len(pending)} replica(s); a running one "
-                            "checkpoints at its next check (one still building its bed finishes that first)")
+                            "checkpoints at its next check (one still settling its bed stops there, with nothing to keep)")
             finally:
                 bar.close()
                 if interrupted is not None:

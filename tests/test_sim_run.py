@@ -181,7 +181,7 @@ def test_cut_mid_flow_then_resume_replaces_the_censored_row(tmp_path):
 
     def stop(sim):  # like Ctrl-C: mid-flow in discharge 2, after at least one grain is out
         calls["n"] += 1
-        return sim.disc["grains"] > 0 and calls["n"] > 5 and len(read_discharges(run)) >= 2
+        return sim.disc is not None and sim.disc["grains"] > 0 and calls["n"] > 5 and len(read_discharges(run)) >= 2
 
     run_sim(small_cfg(discharges=3), run, progress=False, stop=stop)
     cut = read_discharges(run)
@@ -194,6 +194,49 @@ def test_cut_mid_flow_then_resume_replaces_the_censored_row(tmp_path):
     # The resumed discharge continues the cut one: it has at least the grains already counted.
     assert table.loc[2, "grains"] >= cut.loc[2, "grains"]
     assert table.loc[2, "start_s"] == cut.loc[2, "start_s"]
+
+
+def test_a_run_stopped_while_building_its_bed_keeps_nothing_and_starts_afresh(tmp_path):
+    """The settling is asked to stop between chunks (not only once it has finished): a stop there
+    leaves no checkpoint and no table, and the same directory then takes a fresh start."""
+    run = tmp_path / "run"
+    seen = []
+
+    def stop(sim):
+        seen.append(sim.disc)
+        return len(seen) >= 2
+
+    result = run_sim(small_cfg(discharges=1), run, progress=False, stop=stop)
+    assert seen == [None, None]  # asked twice, both times while the bed was settling
+    assert result["built"] is False and result["discharges"] == 0 and result["performance"] is None
+    assert not (run / "checkpoint").exists() and not (run / "discharges.csv").exists()
+    again = run_sim(small_cfg(discharges=1), run, progress=False)
+    assert again["built"] and len(read_discharges(run)) == 2
+
+
+@pytest.mark.slow
+def test_cli_ctrl_c_while_the_bed_settles(tmp_path):
+    """Ctrl-C during a long settling: exit 130 at the next chunk with one line (no --resume to offer)."""
+    config = tmp_path / "slow_settle.toml"
+    config.write_text(SMALL_TOML.format(discharges=1).replace("settle_tau = 1.0", "settle_tau = 5000.0"))
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--out", str(run),
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = run / "log.lammps"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (log.exists() and "Step" in log.read_text()):
+        time.sleep(0.2)  # the settling has begun: the thermo header of its first run
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()  # a settling that does not stop would run on for minutes
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines() == [
+        "hopperlab: interrupted while building the bed, before the first discharge: nothing to keep; "
+        "the same command (without --resume) starts afresh"]
+    assert json.loads(out) == {"run": str(run), "discharges_written": 0, "cut": False, "built": False}
+    assert not (run / "checkpoint").exists() and not (run / "discharges.csv").exists()
 
 
 def test_max_flow_tau_releases_a_long_discharge_censored(tmp_path):

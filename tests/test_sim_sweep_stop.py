@@ -5,6 +5,7 @@ Before this, a Ctrl-C left the local process pool running every queued replica t
 at the study's sizes) with nothing on screen.
 """
 
+import contextlib
 import os
 import signal
 import socket
@@ -142,3 +143,34 @@ def test_a_local_worker_stops_checkpointed_when_its_sweep_is_killed(tmp_path):
     proc.communicate(timeout=60)
     # the killed command wrote no index at its end: the next one reads the states from the directories
     _assert_stopped(out, r0, rows_before, index_written=False)
+
+
+@pytest.mark.slow
+def test_a_sweep_stopped_while_its_replica_settles_leaves_it_pending_and_no_debris(tmp_path):
+    """SIGTERM while the only replica is still settling its bed (5000 tau: minutes): the worker sees
+    the stop request between two chunks of the settling, not at its end; the replica, which has no
+    discharge, is left pending with no directory (no ``r0.abandoned0`` for the next command)."""
+    path = write_sweep(tmp_path, 'replicas = 1\ndischarges_per_point = 1\n[config.protocol]\nsettle_tau = 5000.0\n'
+                                 '[axes]\n"geometry.outlet_d" = [2.5]\n')
+    out = tmp_path / "out"
+    proc = _start(path, out)
+    deadline = time.monotonic() + 120
+    logs = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        logs = [p for p in out.glob("points/*/r0/log.lammps") if "Step" in p.read_text()]
+        if logs:
+            break
+        time.sleep(0.2)
+    assert logs, "the replica never began to settle"
+    os.kill(proc.pid, signal.SIGTERM)
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # a settling that does not stop would run on
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 143, err[-2000:]
+    assert err.strip().splitlines()[-1].startswith("hopperlab: sweep terminated (SIGTERM)")
+    point = logs[0].parent.parent
+    assert sorted(p.name for p in point.iterdir()) == ["r0.lock"]
+    index = pd.read_csv(out / "index.csv")
+    assert index["state"].tolist() == ["pending"] and index["discharges"].tolist() == [0]
