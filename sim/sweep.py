@@ -832,14 +832,30 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                 _open_engine(opts["executor"], opts["workers"], opts["scheduler"], slurm, replicas=len(todo)) as (ex, keeper):
             todo.sort(key=lambda t: (t["replica"], t["point"]))
             futures = {ex.submit(run_replica, t, str(out), deadline, str(stop_file), parent_pid): t for t in todo}
-            bar = progress_bar(len(chosen), initial=len(chosen) - len(todo), desc="sweep", unit="replica",
-                               enabled=progress, dynamic_ncols=True)
+            # Progress in discharges, not replicas: a study's replica runs for hours, and a bar of
+            # replicas said "0/4, ETA ?" all session. Running replicas' tables are read as they grow.
+            chosen_tasks = [t for t in tasks if (t["point"], t["replica"]) in chosen]
+            shown = {(t["point"], t["replica"]): min(results[(t["point"], t["replica"])]["discharges"], t["target"])
+                     for t in chosen_tasks}
+            bar = progress_bar(sum(t["target"] for t in chosen_tasks), initial=sum(shown.values()), desc="sweep",
+                               unit="discharge", enabled=progress, dynamic_ncols=True)
+            replicas_done = len(chosen) - len(todo)
+            bar.set_postfix(replicas=f"{replicas_done}/{len(chosen)}")
+            tables, polled = {}, time.monotonic()
             pending = set(futures)
+
+            def show(t, n):
+                key = (t["point"], t["replica"])
+                n = min(n, t["target"])
+                if n > shown[key]:  # never backwards (a table caught mid-write reads short)
+                    bar.update(n - shown[key])
+                    shown[key] = n
 
             def say(message):
                 bar.write(message)
 
             def collect(fut):
+                nonlocal replicas_done
                 t = futures[fut]
                 try:
                     r = fut.result()
@@ -851,8 +867,9 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                         f"({type(exc).__name__}); left {r['state']}")
                 results[(r["point"], r["replica"])] = r
                 _write_index(out, tasks, results)
-                bar.update(1)
-                bar.set_postfix(elapsed_s=f"{time.monotonic() - t0:.0f}")
+                show(t, r["discharges"])
+                replicas_done += r["state"] == "complete"
+                bar.set_postfix(replicas=f"{replicas_done}/{len(chosen)}")
 
             try:
                 while pending:
@@ -864,6 +881,10 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                         for fut in done:
                             collect(fut)
                             pending.discard(fut)
+                        if progress and time.monotonic() - polled >= _POLL_TABLES_S:
+                            polled = time.monotonic()
+                            for fut in pending:
+                                show(futures[fut], _discharges_on_disk(out, futures[fut], tables))
                         if (interrupted is None and pending and keeper is not None
                                 and not keeper(len(pending), say)):
                             for fut in pending:
@@ -890,6 +911,23 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     merge_points(out, tasks)
     return [dict(t, **{k: v for k, v in results[(t["point"], t["replica"])].items() if k != "point"})
             for t in tasks]
+
+
+#: How often a sweep's progress re-reads the tables of the replicas still running [s].
+_POLL_TABLES_S = 10.0
+
+
+def _discharges_on_disk(out, task, cache):
+    """Counted discharges of a replica's table so far (read again only when the table changed)."""
+    table = replica_dir(out, task) / "discharges.csv"
+    try:
+        stamp = table.stat().st_mtime_ns
+    except FileNotFoundError:
+        return 0
+    key = (task["point"], task["replica"])
+    if cache.get(key, (None,))[0] != stamp:
+        cache[key] = (stamp, replica_state(table.parent, task["target"])[1])
+    return cache[key][1]
 
 
 def _stop_replicas(stop_file, pending, futures, results, out, cancel_queued):

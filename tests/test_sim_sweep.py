@@ -1,6 +1,7 @@
 """Sweeps really run the twin (tiny hoppers) through real executors."""
 
 import os
+import re
 import signal
 import threading
 import time
@@ -175,8 +176,13 @@ def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
     assert plan_sweep(load_sweep(path), out)["todo_replicas"] == 4
-    r = cli("sim", "sweep", path, "--out", out, "--workers", "2", "--no-progress")
+    r = cli("sim", "sweep", path, "--out", out, "--workers", "2")
     assert r.returncode == 0, r.stderr[-2000:]
+    # progress (stderr a pipe: plain lines) counts discharges, of 4 (one a replica), and replicas done
+    lines = re.findall(r"^hopperlab: sweep (\d+)/4 discharges? \(\d+%\), elapsed [\d:]+, ETA [\d:?]+, "
+                       r"replicas=(\d)/4$", r.stderr, flags=re.M)
+    assert lines and lines[-1] == ("4", "4"), r.stderr[-2000:]
+    assert [int(n) for n, _ in lines] == sorted(int(n) for n, _ in lines)
     table = pd.read_csv(out / "index.csv")
     assert list(table["state"]) == ["complete"] * 4 and (table["discharges"] >= 1).all()
     assert (table["cpu_s"] > 0).all()
@@ -290,3 +296,29 @@ discharges_per_point = 2
     assert list(table["state"]) == ["complete", "complete"]
     assert table["worker"].str.match(r".+:\d+$").all()  # done by pool ranks, recorded as host:pid
     assert (table["discharges"] >= 1).all()
+
+
+def test_progress_reads_a_running_replicas_table_as_it_grows(tmp_path):
+    """The sweep's progress counts what counts toward the target: not the start-up row, not a
+    discharge cut by a stop (a resume replaces it); a torn last line reads short, never high."""
+    from hopperlab.rundir.discharges import DischargeWriter
+    from hopperlab.sim.run import CUT_NOTE, STARTUP_NOTE
+    from hopperlab.sim.sweep import _discharges_on_disk
+
+    task = {"point": "p000_x", "replica": 1, "target": 5}
+    run = tmp_path / "points" / "p000_x" / "r1"
+    cache = {}
+    assert _discharges_on_disk(tmp_path, task, cache) == 0  # not started
+    run.mkdir(parents=True)
+    row = dict(start_s=0.0, duration_s=0.1, mass_g=1.0, grains=10, source="sim")
+    with DischargeWriter(run) as w:
+        w.write(**row, clogged=True, excluded=True, note=STARTUP_NOTE)
+        assert _discharges_on_disk(tmp_path, task, cache) == 0
+        for _ in range(3):
+            w.write(**row, clogged=True, excluded=False, note="")
+        w.write(**row, clogged=False, excluded=False, note=CUT_NOTE)
+    assert _discharges_on_disk(tmp_path, task, cache) == 3
+    table = run / "discharges.csv"
+    with open(table, "a") as f:
+        f.write("5,0.0,0.1,1.0,")  # a row caught half-written
+    assert _discharges_on_disk(tmp_path, task, cache) <= 3
