@@ -52,7 +52,7 @@ def _summarize(args):
     if args.format == "json":
         sys.stdout.write(summary_json(summaries, args.confidence) + "\n")
     else:
-        sys.stdout.write(format_summary_table(summaries))
+        sys.stdout.write(format_summary_table(summaries, args.confidence))
     return 0
 
 

@@ -4,7 +4,7 @@ import json
 from pathlib import Path
 
 from hopperlab.analysis.scan import peak_table, scan_table
-from hopperlab.analysis.stats import summarize_discharges
+from hopperlab.analysis.stats import level_percent, summarize_discharges
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe
 from hopperlab.rundir.discharges import load_run
@@ -33,18 +33,19 @@ def _fmt(est, digits=3):
     return f"{est['value']:.{digits}g} [{lo}, {hi}]"
 
 
-def format_summary_table(summaries):
-    """A fixed-width text table of :func:`summarize_runs` output, one line per run."""
-    head = ["run", "n", "clogged", "<m> g [95% CI]", "<tau> s [95% CI]", "Q g/s", "k_weibull(tau)", "p_clog/grain"]
+def format_summary_table(summaries, confidence=0.95):
+    """A fixed-width text table of :func:`summarize_runs` output (intervals at ``confidence``), one
+    line per run; every estimate with its interval."""
+
+    ci = f"[{level_percent(confidence)}% CI]"
+    head = ["run", "n", "clogged", f"<m> g {ci}", f"<tau> s {ci}", f"Q g/s {ci}", f"k_weibull(tau) {ci}",
+            f"p_clog/grain {ci}"]
     rows = []
     for s in summaries:
-        q = s["flow_rate_g_per_s"]["value"]
-        k = s["weibull_shape_duration"]
-        p = s["p_clog_per_grain"]["value"]
         n_of = lambda key: "" if s.get(key, s["n"]) == s["n"] else f" (n={s[key]})"  # noqa: E731
         rows.append([Path(s["run"]).name, str(s["n"]), str(s["n_clogged"]), _fmt(s["mean_mass_g"]) + n_of("n_mass"),
-                     _fmt(s["mean_duration_s"]) + n_of("n_duration"), "n/a" if q is None else f"{q:.3g}", _fmt(k, 2),
-                     "n/a" if p is None else f"{p:.3g}"])
+                     _fmt(s["mean_duration_s"]) + n_of("n_duration"), _fmt(s["flow_rate_g_per_s"]),
+                     _fmt(s["weibull_shape_duration"], 2), _fmt(s["p_clog_per_grain"])])
     widths = [max(len(r[i]) for r in [head] + rows) for i in range(len(head))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in [head] + rows]
     virtual = [Path(s["run"]).name for s in summaries if s.get("virtual_audio")]
@@ -132,8 +133,9 @@ def _peak_notes(peaks):
     return notes
 
 
-def _weibull_display(scan, by):
+def _weibull_display(scan, by, confidence):
     import pandas as pd
+
 
     def k(row, q):
         v, lo, hi = row[f"weibull_k_{q}"], row[f"weibull_k_{q}_low"], row[f"weibull_k_{q}_high"]
@@ -143,7 +145,8 @@ def _weibull_display(scan, by):
         return f"{v:.2f} [{f(lo)}, {f(hi)}]" + (" exponential rejected" if row[f"exponential_rejected_{q}"] else "")
 
     return pd.DataFrame([{"run": Path(r["run"]).name, "group": r["group"], by: r[by], "clogs": r["n_clogged"],
-                          "k of P(m) [95% CI]": k(r, "mass"), "k of P(τ) [95% CI]": k(r, "duration")}
+                          f"k of P(m) [{level_percent(confidence)}% CI]": k(r, "mass"),
+                          f"k of P(τ) [{level_percent(confidence)}% CI]": k(r, "duration")}
                          for r in scan.to_dict("records")])
 
 
@@ -207,6 +210,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
         ``warnings`` (the lines passed to ``warn``).
     """
     import pandas as pd
+    from scipy import stats
 
     from hopperlab.analysis.figures import plot_flow_rate, plot_peak_enhancement, plot_peaks, plot_scan
     from hopperlab.analysis.report import Section, write_report
@@ -245,9 +249,10 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
                                           "peaks": json_safe(peaks.to_dict("records"))})
     runs_by_path = {str(r.path): r for r in runs + refs}
     figures = []
-    sections = [Section("Discharge statistics", "Censored maximum-likelihood means with 95 % χ² intervals, "
+    pct = level_percent(confidence)
+    sections = [Section("Discharge statistics", f"Censored maximum-likelihood means with {pct} % χ² intervals, "
                         "flow rate Q = <m/τ>, Weibull shape of P(τ) (1 = exponential).",
-                        tables=[("Per run (summary.csv)", _display(summary))])]
+                        tables=[("Per run (summary.csv)", _display(summary, confidence))])]
     norm = pd.DataFrame([{"run": Path(r["run"]).name, "group": r["group"], "reference": r["reference"],
                           "differs in": r["reference_mismatch"] or "(matches)"} for r in scan.to_dict("records")])
     sections.append(Section("Normalisation", "Each run is divided by the run without obstacle that agrees with it in "
@@ -263,16 +268,17 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
                             f"Normalised mean duration and mass against {by}; red: h_pk with its bootstrap standard "
                             "error, drawn only when the peak is resolved: one of its "
                             f"{NEAR_POINTS} nearest points on each side significantly lower (z of the log-ratio of "
-                            "the two means above 1.96) and the bootstrap h_pk (16–84 %) at most "
+                            f"the two means above {stats.norm.ppf(0.5 + confidence / 2):.2f}) and the bootstrap "
+                            "h_pk (16–84 %) at most "
                             f"{MAX_PEAK_WIDTH_D:g} d wide. Orange triangle: a secondary maximum "
                             "that drops significantly on both sides (the level divided by the number of local "
                             "maxima it was chosen from). Blue squares: points whose P(m) or P(τ) is not "
-                            "exponential (Weibull shape k = 1 outside its 95 % profile-likelihood interval). Insets: "
+                            f"exponential (Weibull shape k = 1 outside its {pct} % profile-likelihood interval). Insets: "
                             "distributions of m/m∞ and τ/τ∞ over the whole scan.",
                             figures=[(png, "<τ>/τ∞ and <m>/m∞ against h.", "scan.csv")],
                             notes=_peak_notes(peaks) if len(peaks) else [],
                             tables=([("Peaks (peaks.csv)", shown)] if len(peaks) else [])
-                            + [("Weibull shape per point (scan.csv)", _weibull_display(scan, by))]))
+                            + [("Weibull shape per point (scan.csv)", _weibull_display(scan, by, confidence))]))
     png = out / "flow_rate.png"
     plot_flow_rate(scan, by, png)
     figures.append(png)
@@ -418,8 +424,8 @@ def _arch_section(arch_paths, peaks, out, seed=0, confidence=0.95):
     atomic_write(out / "arches.csv", table.to_csv(index=False))
     png = out / "fig5b_arches.png"
     plot_arch_heights(arch_runs, peaks, png)
-    figs = [(png, "Mean arch height <h_clog> above the orifice against the rod-tip height h (95 % t-intervals); "
-                  "dashed: the experiment's h_pk for the same D.", "arches.csv")]
+    figs = [(png, "Mean arch height <h_clog> above the orifice against the rod-tip height h "
+                  f"({_arch_interval_levels(arch_runs)}); dashed: the experiment's h_pk for the same D.", "arches.csv")]
     for k, run in enumerate(arch_runs):
         if run["histograms"] is not None and len(run["histograms"]):
             p = out / f"p_hclog_{k}.png"
@@ -444,9 +450,21 @@ def _arch_section(arch_paths, peaks, out, seed=0, confidence=0.95):
     return Section("Where the clog forms (paper Fig. 5b, Supplement arch heights)", text, figures=figs, tables=tables)
 
 
-def _display(summary):
-    """The summary's main columns, runs by name, intervals folded into one text column."""
+def _arch_interval_levels(arch_runs):
+    """How the arch figure names its error bars: the level ``rig hclog`` drew them at."""
+    levels = sorted({float(v) for r in arch_runs if "ci_level" in r["heights"]
+                     for v in r["heights"]["ci_level"] if v == v})
+    unknown = any("ci_level" not in r["heights"] or r["heights"]["ci_level"].isna().any() for r in arch_runs)
+    named = ", ".join(f"{level_percent(v)} %" for v in levels)
+    if unknown:
+        return f"t-intervals{' at ' + named if named else ''}; level not recorded for tables reduced before it was"
+    return f"{named} t-intervals"
+
+
+def _display(summary, confidence):
+    """The summary's main columns, runs by name, intervals (at ``confidence``) folded into one text column."""
     import pandas as pd
+
 
     def ci(row, key, fmt="{:.3g}"):
         v, lo, hi = row[key], row[f"{key}_ci_low"], row[f"{key}_ci_high"]
@@ -455,10 +473,12 @@ def _display(summary):
         return f"{fmt.format(v)} [{fmt.format(lo) if lo == lo and lo is not None else '?'}, " \
                f"{fmt.format(hi) if hi == hi and hi is not None else '?'}]"
 
+    level = f"[{level_percent(confidence)}% CI]"
     return pd.DataFrame([{"run": Path(r["run"]).name, "kind": r["kind"], "n": r["n"], "clogged": r["n_clogged"],
-                          "<m> g [95% CI]": ci(r, "mean_mass_g"), "<τ> s [95% CI]": ci(r, "mean_duration_s"),
-                          "Q g/s": r["flow_rate_g_per_s"], "k Weibull (τ)": ci(r, "weibull_shape_duration", "{:.2f}"),
-                          "p clog/grain": r["p_clog_per_grain"]} for r in summary.to_dict("records")])
+                          f"<m> g {level}": ci(r, "mean_mass_g"), f"<τ> s {level}": ci(r, "mean_duration_s"),
+                          f"Q g/s {level}": ci(r, "flow_rate_g_per_s"),
+                          f"k Weibull (τ) {level}": ci(r, "weibull_shape_duration", "{:.2f}"),
+                          f"p clog/grain {level}": ci(r, "p_clog_per_grain")} for r in summary.to_dict("records")])
 
 
 def _flat(summary):

@@ -25,7 +25,7 @@ import pandas as pd
 from scipy import stats
 
 from hopperlab.analysis.geometry import gap
-from hopperlab.analysis.stats import exponential_mean, share, usable_discharges, weibull_shape
+from hopperlab.analysis.stats import exponential_mean, level_percent, share, usable_discharges, weibull_shape
 from hopperlab.errors import InputError
 
 __all__ = ["read_structure", "structure_table", "fig5c_points", "plot_fig5c", "plot_obstacle_load",
@@ -167,7 +167,7 @@ def plot_fig5c(structures, labels, out_png):
 
 
 def plot_obstacle_load(table, h_pk_d, out_png):
-    """The obstacle's share of the weight and the share of arches on it, against h (95 % CIs)."""
+    """The obstacle's share of the weight and the share of arches on it, against h (with their CIs)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     h = table["obstacle_height_d"].to_numpy(float)
@@ -278,8 +278,8 @@ def structure_section(runs, reference, h_pk_d, out_dir, *, resolved=True, confid
                         "the point's clogs) and one clog's grains in the plane y = 0 (bottom).", "structure.csv"))
     plot_obstacle_load(table, h_pk_d, out / "obstacle_load.png")
     figures.append((out / "obstacle_load.png", "Share of the grains' weight carried by the obstacle, share of "
-                    "clogs whose arch touches it and share with the arch above its equator, against h (95 % "
-                    "intervals).", "structure.csv"))
+                    "clogs whose arch touches it and share with the arch above its equator, against h "
+                    f"({level_percent(confidence)} % intervals).", "structure.csv"))
     m_inf = exponential_mean(*_normalised_masses(reference.discharges, 1.0)).value
     notes = []
     if m_inf:

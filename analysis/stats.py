@@ -33,6 +33,7 @@ __all__ = [
     "share",
     "summarize_discharges",
     "bimodality_test",
+    "level_percent",
     "BIMODALITY_BOOT",
     "BIMODALITY_MIN_N",
 ]
@@ -59,6 +60,15 @@ class Estimate:
 
 
 _NONE = Estimate(None, None, None)
+
+
+def level_percent(confidence):
+    """An interval's level as tables and the report name it: ``"95"`` for 0.95, ``"99.9"`` for 0.999.
+
+    Every label of an interval computed at a ``confidence`` comes from here, so none says 95 %
+    of an interval drawn at another level.
+    """
+    return f"{100.0 * confidence:.4g}"
 
 
 def _finite_or_none(x):

@@ -89,7 +89,7 @@ def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_
         heights.append({"obstacle_height_d": h,
                         "imaging_tip_height_d": sum(im["tip_height_d"] for im in mine) / len(mine),
                         "n_images": len(mine), "n_measured": len(values),
-                        "mean_h_clog_d": mean, "ci_low_d": lo, "ci_high_d": hi, "std_d": std,
+                        "mean_h_clog_d": mean, "ci_low_d": lo, "ci_high_d": hi, "ci_level": confidence, "std_d": std,
                         "median_d": hist["median_d"],
                         "p_at_orifice": (sum(v < orifice_cut_d for v in values) / len(values)) if values else None})
         hists.extend({"obstacle_height_d": h, **b} for b in hist["bins"])

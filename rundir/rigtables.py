@@ -18,7 +18,9 @@ Reduced, written whole and atomically by :func:`write_hclog_tables` (the reducti
 
 - ``hclog_images.csv`` (:data:`HCLOG_IMAGE_COLUMNS`): h_clog [d] of every ``ok`` image, or its error.
 - ``hclog_by_height.csv`` (:data:`HCLOG_HEIGHT_COLUMNS`): per height, ⟨h_clog⟩ with its
-  Student-t interval, spread, median and the share of arches at the orifice.
+  Student-t interval and that interval's level ``ci_level`` (absent from tables reduced before
+  it was recorded: :data:`HCLOG_LATER_COLUMNS`), spread, median and the share of arches at the
+  orifice.
 - ``p_hclog_by_height.csv`` (:data:`PHIST_COLUMNS`): p(h_clog) per height, one row per bin
   (the bins of :data:`HIST_COLUMNS`, also the columns of ``hopperlab imaging hclog --hist-csv``).
 """
@@ -30,7 +32,7 @@ from hopperlab.fileio import atomic_write
 from hopperlab.rundir.benchlogs import check_numbers, read_rows
 
 __all__ = ["IMAGE_COLUMNS", "RIG_TRUTH_COLUMNS", "HIST_COLUMNS", "HCLOG_IMAGE_COLUMNS", "HCLOG_HEIGHT_COLUMNS",
-           "PHIST_COLUMNS", "HCLOG_FILES", "height_dir_name", "read_image_rows", "write_hclog_tables",
+           "HCLOG_LATER_COLUMNS", "PHIST_COLUMNS", "HCLOG_FILES", "height_dir_name", "read_image_rows", "write_hclog_tables",
            "read_hclog_tables"]
 
 IMAGE_COLUMNS = ["index", "height_index", "obstacle_height_d", "image", "file", "host_time_s", "utc",
@@ -40,7 +42,9 @@ RIG_TRUTH_COLUMNS = ["index", "file", "clog_id", "tip_height_d", "h_clog_d", "at
 HIST_COLUMNS = ["h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"]
 HCLOG_IMAGE_COLUMNS = ["file", "obstacle_height_d", "image", "stage_um", "tip_height_d", "h_clog_d", "error"]
 HCLOG_HEIGHT_COLUMNS = ["obstacle_height_d", "imaging_tip_height_d", "n_images", "n_measured", "mean_h_clog_d",
-                        "ci_low_d", "ci_high_d", "std_d", "median_d", "p_at_orifice"]
+                        "ci_low_d", "ci_high_d", "ci_level", "std_d", "median_d", "p_at_orifice"]
+#: Columns added to the reduced tables later: a table without them still reads (the value unknown).
+HCLOG_LATER_COLUMNS = {"ci_level"}
 PHIST_COLUMNS = ["obstacle_height_d", *HIST_COLUMNS]
 #: key of the reduction's document -> (file name, columns)
 HCLOG_FILES = {"heights": ("hclog_by_height.csv", HCLOG_HEIGHT_COLUMNS),
@@ -123,7 +127,7 @@ def read_hclog_tables(run_dir):
             table = pd.read_csv(path)
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
             raise InputError(f"{path}: not a readable CSV ({exc})") from None
-        missing = [c for c in columns if c not in table]
+        missing = [c for c in columns if c not in table and c not in HCLOG_LATER_COLUMNS]
         if missing:
             raise InputError(f"{path}: missing column(s) {', '.join(missing)}")
         out[key] = table

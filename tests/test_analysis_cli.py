@@ -27,6 +27,23 @@ def test_summarize_table(cli, data_samples):
     assert lines[0].startswith("run") and len(lines) == 3
 
 
+def test_summarize_table_names_the_level_of_its_intervals(hopperlab, data_samples):
+    """``--confidence 0.8``: every estimate with its 80 % interval, the JSON's numbers, labelled 80 %."""
+    import json
+
+    ref = data_samples / "scan" / "reference"
+    code, out, _ = hopperlab("summarize", ref, "--confidence", 0.8, "--format", "json")
+    s = json.loads(out)["runs"][0]
+    code, table, _ = hopperlab("summarize", ref, "--confidence", 0.8)
+    assert code == 0 and "95%" not in table
+    head, row = table.splitlines()
+    assert "<m> g [80% CI]" in head and head.count("[80% CI]") == 5
+    for key in ("mean_mass_g", "flow_rate_g_per_s", "p_clog_per_grain"):
+        e = s[key]
+        assert f"{e['value']:.3g} [{e['ci_low']:.3g}, {e['ci_high']:.3g}]" in row, key
+    assert "[95% CI]" in hopperlab("summarize", ref)[1].splitlines()[0]
+
+
 def test_malformed_csv_one_line_exit_2(cli, tmp_path, data_samples):
     run = tmp_path / "bad"
     shutil.copytree(data_samples / "scan" / "reference", run)

@@ -152,3 +152,10 @@ def test_confidence_is_a_parameter_of_compare(report, data_samples, tmp_path):
     assert list(a.index) == list(b.index)
     assert (a["m_norm"] == b["m_norm"]).all()  # the estimate does not depend on the level
     assert (a["m_norm_low"] > b["m_norm_low"]).all() and (a["m_norm_high"] < b["m_norm_high"]).all()
+    # the report names the level its intervals were drawn at: none says 95 % of a 50 % interval
+    html50, html95 = (tmp_path / "report.html").read_text(), (out95 / "report.html").read_text()
+    for level, html in (("50", html50), ("95", html95)):
+        assert f"{level} % χ² intervals" in html and f"&lt;m&gt; g [{level}% CI]" in html
+        assert f"k of P(m) [{level}% CI]" in html and f"p clog/grain [{level}% CI]" in html
+    assert "95 % χ²" not in html50 and "[95% CI]" not in html50
+    assert "the two means above 0.67)" in html50 and "the two means above 1.96)" in html95

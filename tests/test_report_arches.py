@@ -9,7 +9,7 @@ def test_compare_draws_arch_heights_from_a_rig_run(cli, data_samples, tmp_path):
     rig = tmp_path / "rig"
     r = cli("rig", "acquire", "--config", data_samples / "rig" / "rig.toml", "--simulate", "--out", rig)
     assert r.returncode == 0, r.stderr
-    r = cli("rig", "hclog", rig)
+    r = cli("rig", "hclog", rig, "--confidence", "0.9")
     assert r.returncode == 0, r.stderr
     scan = data_samples / "scan"
     out = tmp_path / "report"
@@ -29,6 +29,20 @@ def test_compare_draws_arch_heights_from_a_rig_run(cli, data_samples, tmp_path):
     assert list(arches["mean_h_clog_d"]) == pytest.approx(list(measured.groupby("obstacle_height_d")["h_clog_d"].mean()))
     html = (out / "report.html").read_text()
     assert "Fig. 5b" in html and html.count("data:image/png;base64,") == 6
+    # the figure names the level rig hclog drew its intervals at
+    assert (by_height["ci_level"] == 0.9).all() and "against the rod-tip height h (90 % t-intervals)" in html
+
+
+def test_the_arch_figure_says_when_a_tables_level_is_unknown():
+    """A table reduced before ``ci_level`` was recorded still reads; its level is not guessed."""
+    from hopperlab.analysis.compare import _arch_interval_levels
+
+    new = {"heights": pd.DataFrame({"mean_h_clog_d": [1.0], "ci_level": [0.95]})}
+    old = {"heights": pd.DataFrame({"mean_h_clog_d": [1.0]})}
+    assert _arch_interval_levels([new]) == "95 % t-intervals"
+    assert _arch_interval_levels([new, old]) == (
+        "t-intervals at 95 %; level not recorded for tables reduced before it was")
+    assert _arch_interval_levels([old]) == "t-intervals; level not recorded for tables reduced before it was"
 
 
 def test_compare_arches_needs_a_reduced_rig_run(cli, data_samples, tmp_path):

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from hopperlab.errors import InputError
@@ -77,6 +78,11 @@ def test_hclog_tables_round_trip_and_check_their_columns(tmp_path):
     assert sorted(p.name for p in paths.values()) == sorted(name for name, _ in HCLOG_FILES.values())
     t = read_hclog_tables(tmp_path)
     assert list(t["heights"].columns) == HCLOG_HEIGHT_COLUMNS
+    # a table written before ci_level was recorded still reads, without it
+    older = pd.read_csv(tmp_path / "hclog_by_height.csv").drop(columns=["ci_level"])
+    older.to_csv(tmp_path / "hclog_by_height.csv", index=False)
+    assert "ci_level" not in read_hclog_tables(tmp_path)["heights"]
+    write_hclog_tables({"heights": heights, "images": images, "histograms": []}, tmp_path)
     assert t["heights"]["mean_h_clog_d"].tolist() == [1.25] and np.isnan(t["heights"]["std_d"].iloc[0])
     assert t["images"]["h_clog_d"].tolist() == [1.0] and len(t["histograms"]) == 0
     (tmp_path / "p_hclog_by_height.csv").unlink()
