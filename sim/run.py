@@ -227,7 +227,8 @@ def counted_discharges(table):
 def _check_resumable(cfg, out):
     """Errors unless ``out`` holds a checkpointed run of the same physics; returns its performance so far."""
     if not (out / "checkpoint" / "state.json").exists():
-        raise InputError(f"{out}: nothing to resume (no checkpoint/state.json)")
+        raise InputError(f"{out}: nothing to resume (no checkpoint/state.json: the run stopped before its first "
+                         "discharge, or never started); without --resume it starts afresh")
     stored = read_run_json(out)
     changed = _physics_changes(stored.get("config"), _jsonable(cfg))
     if changed:

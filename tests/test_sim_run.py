@@ -237,6 +237,11 @@ def test_cli_ctrl_c_while_the_bed_settles(tmp_path):
         "the same command (without --resume) starts afresh"]
     assert json.loads(out) == {"run": str(run), "discharges_written": 0, "cut": False, "built": False}
     assert not (run / "checkpoint").exists() and not (run / "discharges.csv").exists()
+    resumed = subprocess.run([sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--out", str(run),
+                              "--resume", "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 2 and resumed.stderr.strip().splitlines() == [
+        f"hopperlab: error: {run}: nothing to resume (no checkpoint/state.json: the run stopped before its first "
+        "discharge, or never started); without --resume it starts afresh"]
 
 
 def test_max_flow_tau_releases_a_long_discharge_censored(tmp_path):
