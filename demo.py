@@ -183,6 +183,7 @@ def run_demo(out_dir, *, heights=BENCH_HEIGHTS_D, strikes=60, workers=2, twin_di
 
 
 def _main(args):
+    from hopperlab.analysis.scan import describe_peak
     from hopperlab.errors import InputError
 
     if args.strikes < 3 or args.workers < 1 or args.twin_discharges < 1:
@@ -190,13 +191,8 @@ def _main(args):
     result = run_demo(args.out, strikes=args.strikes, workers=args.workers, twin_discharges=args.twin_discharges,
                       echo=lambda m: print(m, file=sys.stderr))
     for _, p in result["peaks"].iterrows():
-        if p["quantity"] != "mass":
-            continue
-        se = "" if p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
-        s = "" if "s_pk_d" not in p or p["s_pk_d"] != p["s_pk_d"] else f", s_pk = {p['s_pk_d']:.2f} d"
-        flag = "" if p["resolved"] else " (not resolved at these counts: plateau)"
-        print(f"{p['kind_family']} {p['obstacle']} D={p['obstacle_diameter_d']:g}d: h_pk = {p['h_pk_d']:.2f}{se} d{s}, "
-              f"m_pk/m_inf = {p['peak_norm']:.2f}{flag}")
+        if p["quantity"] == "mass":
+            print(f"{p['kind_family']} {p['obstacle']} D={p['obstacle_diameter_d']:g}d: {describe_peak(p)}")
     print(f"report: {result['report']}")
     return 0
 

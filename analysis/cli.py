@@ -58,7 +58,7 @@ def _summarize(args):
 
 def _compare(args):
     from hopperlab.analysis.compare import compare_runs
-    from hopperlab.analysis.scan import MIN_BOOTSTRAP
+    from hopperlab.analysis.scan import MIN_BOOTSTRAP, describe_peak
     from hopperlab.errors import InputError
 
     from hopperlab.fileio import check_output_dir
@@ -74,13 +74,6 @@ def _compare(args):
                           arch_paths=args.arches, beverloo_log=args.beverloo, confidence=args.confidence)
     peaks = result["peaks"]
     for _, p in peaks.iterrows():
-        if p["resolved"]:
-            se = "" if p["h_pk_se"] is None or p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
-            text = f"h_pk = {p['h_pk_d']:.2f}{se} d, peak = {p['peak_norm']:.2f}"
-        else:
-            text = f"plateau / not resolved at these counts (highest {p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d)"
-        if p["second_resolved"]:
-            text += f"; secondary maximum at h = {p['second_h_d']:.2f} d (z = {p['second_z']:.1f})"
-        print(f"{p['group']} {p['quantity']}: {text}", file=sys.stderr)
+        print(f"{p['group']} {p['quantity']}: {describe_peak(p)}", file=sys.stderr)
     print(f"wrote {result['report']} ({len(result['figures'])} figures)", file=sys.stderr)
     return 0

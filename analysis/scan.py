@@ -56,8 +56,8 @@ from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
 __all__ = ["CONTACT_KEYS", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
-           "locate_peak", "peak_resolution", "secondary_maximum", "scan_peak", "peak_table", "h_model_table",
-           "describe_differences"]
+           "locate_peak", "peak_resolution", "secondary_maximum", "scan_peak", "peak_table", "describe_peak",
+           "h_model_table", "describe_differences"]
 
 #: Contact values of the twin's ``config.contacts`` a reference must share with its runs.
 CONTACT_KEYS = ("mu", "mu_wall", "mu_obstacle", "kn_N_m", "kt_N_m", "gamma_n_per_s", "gamma_t_per_s", "timestep_s")
@@ -538,6 +538,28 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
             "second_h_d": second["x"], "second_norm": second["y"], "second_z": second["z"],
             "second_p": second["p"], "second_candidates": second["k"], "second_resolved": second["resolved"],
             "boot_h": boot_h}
+
+
+def describe_peak(p):
+    """One line on a :func:`peak_table` row: h_pk (s_pk) and the peak with their bootstrap standard
+    errors when the peak is resolved; otherwise only what the data say (the highest point, where).
+
+    An unresolved peak is never given an h_pk with an error bar: its bootstrap spread is the
+    reason it is not resolved.
+    """
+    def se(key):
+        v = p.get(key)
+        return "" if v is None or v != v else f" ± {v:.2f}"
+
+    if p["resolved"]:
+        s_pk = p.get("s_pk_d")
+        s = "" if s_pk is None or s_pk != s_pk else f", s_pk = {s_pk:.2f}{se('s_pk_se')} d"
+        text = f"h_pk = {p['h_pk_d']:.2f}{se('h_pk_se')} d{s}, peak = {p['peak_norm']:.2f}{se('peak_norm_se')}"
+    else:
+        text = f"plateau / not resolved at these counts (highest {p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d)"
+    if p.get("second_resolved"):
+        text += f"; secondary maximum at h = {p['second_h_d']:.2f} d (z = {p['second_z']:.1f})"
+    return text
 
 
 def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, confidence=0.95, *, explicit=None):

@@ -289,3 +289,16 @@ def test_arch_zones_shares_and_bimodality(tmp_path):
     assert z.loc[2.3, "mode_low_d"] == pytest.approx(0.2, abs=0.1) and z.loc[2.3, "mode_high_d"] == \
         pytest.approx(2.5, abs=0.15)
     assert z.loc[4.5, "share_outlet"] == 1.0 and z.loc[4.5, "share_tip"] == 0.0 and not z.loc[4.5, "bimodal"]
+
+
+def test_describe_peak_gives_an_error_bar_only_to_a_resolved_peak():
+    from hopperlab.analysis.scan import describe_peak
+
+    row = {"resolved": True, "h_pk_d": 3.1, "h_pk_se": 0.2, "s_pk_d": 1.9, "s_pk_se": 0.1, "peak_norm": 1.4,
+           "peak_norm_se": 0.12, "second_resolved": False}
+    assert describe_peak(row) == "h_pk = 3.10 ± 0.20 d, s_pk = 1.90 ± 0.10 d, peak = 1.40 ± 0.12"
+    flat = dict(row, resolved=False)
+    assert describe_peak(flat) == "plateau / not resolved at these counts (highest 1.40 near h = 3.10 d)"
+    second = dict(row, second_resolved=True, second_h_d=4.6, second_z=2.71)
+    assert describe_peak(second).endswith("; secondary maximum at h = 4.60 d (z = 2.7)")
+    assert describe_peak(dict(row, h_pk_se=float("nan"), s_pk_d=None)) == "h_pk = 3.10 d, peak = 1.40 ± 0.12"

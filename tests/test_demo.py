@@ -25,8 +25,14 @@ def _check_demo_output(r, out):
     assert n_img >= 8
     for title in ("paper Fig. 2", "Fig. 5b", "Live twin run", "Geometric model"):
         assert title in html
-    assert re.search(r"experiment rod D=0.5d: h_pk = \d", r.stdout)
-    assert re.search(r"simulation sphere D=2d: h_pk = \d", r.stdout)
+    # one line per mass peak, the report's own peaks.csv in words (no h_pk ± error for a plateau)
+    from hopperlab.analysis.scan import describe_peak
+
+    peaks = pd.read_csv(out / "report" / "peaks.csv")
+    lines = {f"{p['kind_family']} {p['obstacle']} D={p['obstacle_diameter_d']:g}d: {describe_peak(p)}"
+             for _, p in peaks[peaks["quantity"] == "mass"].iterrows()}
+    assert {ln.split(":")[0] for ln in lines} == {"experiment rod D=0.5d", "simulation sphere D=2d"}
+    assert lines <= set(r.stdout.splitlines()), r.stdout
 
 
 def _progress_lines(stderr, desc, unit):
