@@ -821,7 +821,6 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     if todo:
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        t0 = time.monotonic()
         opts = executor_options(sweep, executor, workers, scheduler)
         slurm = (sweep.get("executor") or {}).get("slurm")
         stop_file = out / STOP_FILE.format(host=socket.gethostname(), pid=os.getpid())
