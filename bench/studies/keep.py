@@ -100,15 +100,17 @@ def restore(name, out):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("args", nargs=2, metavar=("STUDY_OUT|NAME", "NAME|STUDY_OUT"))
-    ap.add_argument("--restore", action="store_true")
-    ap.add_argument("--command", default=None)
-    ap.add_argument("--wall-s", type=float, default=None)
+    # two positionals, not one with nargs=2: argparse's --help fails on a tuple metavar there
+    ap.add_argument("first", metavar="STUDY_OUT|NAME", help="STUDY_OUT to keep; NAME with --restore")
+    ap.add_argument("second", metavar="NAME|STUDY_OUT", help="NAME to keep it as; STUDY_OUT with --restore")
+    ap.add_argument("--restore", action="store_true", help="rebuild STUDY_OUT from bench/studies/results/NAME")
+    ap.add_argument("--command", default=None, help="the sweep command this invocation ran (provenance)")
+    ap.add_argument("--wall-s", type=float, default=None, help="its wall time [s] (provenance)")
     a = ap.parse_args(argv)
     if a.restore:
-        restore(*a.args)
+        restore(a.first, a.second)
     else:
-        keep(a.args[0], a.args[1], a.command, a.wall_s)
+        keep(a.first, a.second, a.command, a.wall_s)
 
 
 if __name__ == "__main__":
