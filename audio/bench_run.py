@@ -235,6 +235,15 @@ def _balance_only(run_dir, meta, hammer, balance, resolution_g, why="balance-onl
     }
 
 
+def _write_reduction(run_dir, summary):
+    """``discharges.csv`` and ``analysis.json`` (the summary without its rows) into ``run_dir``."""
+    from hopperlab.fileio import atomic_write_json
+    from hopperlab.rundir.discharges import write_discharges
+
+    write_discharges(run_dir, summary["discharges"])
+    atomic_write_json(Path(run_dir) / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+
+
 def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     """Join strikes, audio and balance of a bench run into its discharge table.
 
@@ -259,9 +268,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     from hopperlab.acquisition.config import BALANCE_RESOLUTION_G
     from hopperlab.audio import detect_avalanches
     from hopperlab.audio.reader import probe_all
-    from hopperlab.fileio import atomic_write_json
     from hopperlab.rundir.benchlogs import read_bench_log, segment_paths
-    from hopperlab.rundir.discharges import write_discharges
     from hopperlab.rundir.meta import audio_source, read_run_json, virtual_audio_note
 
     run_dir = Path(run_dir)
@@ -288,8 +295,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     if balance_only:
         summary = _balance_only(run_dir, meta, hammer, balance, resolution_g)
         if write:
-            write_discharges(run_dir, summary["discharges"])
-            atomic_write_json(run_dir / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+            _write_reduction(run_dir, summary)
         return summary
     if not clock_rows:
         raise InputError(f"{run_dir / 'clock.csv'}: no clock rows; the strikes cannot be placed on the audio")
@@ -335,8 +341,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
                        audio_source=audio_source(meta), virtual_audio=virtual_note, sample_rate=sr,
                        audio_duration_s=total_s, clock=clock, audio_quality=result.quality)
         if write:
-            write_discharges(run_dir, summary["discharges"])
-            atomic_write_json(run_dir / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+            _write_reduction(run_dir, summary)
         return summary
     by_index = {int(audible[e["strike_index"]]): e for e in result.events if e.get("strike_index") is not None}
     unattributed = sum(e.get("strike_index") is None for e in result.events)
@@ -395,10 +400,9 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         "sample_rate": sr, "audio_duration_s": total_s, "clock": clock,
         "audio_quality": result.quality, "n_noise_segments": len(result.noise),
     }
-    if write:
-        write_discharges(run_dir, rows)
-        atomic_write_json(run_dir / "analysis.json", summary)
     summary["discharges"] = rows
+    if write:
+        _write_reduction(run_dir, summary)
     return summary
 
 
@@ -484,8 +488,6 @@ def reduce_bench_runs(paths, *, recursive=False, out=None, progress=True, **dete
     """
     from tqdm import tqdm
 
-    from hopperlab.fileio import atomic_write_json
-    from hopperlab.rundir.discharges import write_discharges
     from hopperlab.rundir.meta import read_run_json, write_run_json
 
     runs = find_bench_runs(paths, recursive=recursive)
@@ -511,8 +513,7 @@ def reduce_bench_runs(paths, *, recursive=False, out=None, progress=True, **dete
         if out is not None:
             target.mkdir(parents=True, exist_ok=True)
             write_run_json(target, read_run_json(run))
-            write_discharges(target, summary["discharges"])
-            atomic_write_json(target / "analysis.json", {k: v for k, v in summary.items() if k != "discharges"})
+            _write_reduction(target, summary)
         summary["out"] = str(target)
         summaries.append(summary)
     if failed:
