@@ -1,7 +1,12 @@
 """``hopperlab demo`` end to end on a reduced budget (the README's ``make demo`` runs the default)."""
 
+import contextlib
 import json
+import os
 import re
+import signal
+import subprocess
+import sys
 
 import pandas as pd
 import pytest
@@ -41,12 +46,34 @@ def _progress_lines(stderr, desc, unit):
     return [(int(a), int(b)) for a, b in re.findall(pat, stderr, flags=re.M)]
 
 
+def _start_demo_and_kill_it_after_a_bench_run(out, *args):
+    """Start ``hopperlab demo``; kill its process group once one virtual-bench run is done.
+
+    Returns the stderr it wrote by then. The killed run has replaced the previous one's output and
+    written a bench run into it; the rest of a whole second demo (~80 s) would repeat the first.
+    """
+    proc = subprocess.Popen([sys.executable, "-m", "hopperlab", "demo", "--out", str(out), *map(str, args)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    lines = []
+    try:
+        for line in proc.stderr:
+            lines.append(line)
+            if any(done >= 1 for done, _ in _progress_lines(line, "virtual bench", "runs")):
+                break
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        proc.stderr.close()
+    return "".join(lines)
+
+
 @pytest.mark.slow
-def test_demo_twice_into_one_directory(cli, tmp_path):
-    """The small demo (12 strikes, one twin discharge) run twice into the same --out, stderr a pipe."""
+def test_demo_then_a_second_run_into_one_directory(cli, tmp_path):
+    """The small demo (12 strikes, one twin discharge), stderr a pipe; then a second run into its --out."""
     out = tmp_path / "demo"
-    args = ("demo", "--out", out, "--strikes", "12", "--twin-discharges", "1")
-    r = cli(*args, timeout=900)
+    args = ("--strikes", "12", "--twin-discharges", "1")
+    r = cli("demo", "--out", out, *args, timeout=900)
     _check_demo_output(r, out)
     # stderr is not a terminal: progress comes as plain lines (the bench step takes > 30 s of real time)
     bench = _progress_lines(r.stderr, "virtual bench", "runs")
@@ -58,13 +85,18 @@ def test_demo_twice_into_one_directory(cli, tmp_path):
     stale.write_text("left by the first run")
     mine = out / "my_notes.txt"
     mine.write_text("the user's, not the demo's")
-    first_report = (out / "report" / "report.html").read_text()
-    r = cli(*args, timeout=900)
-    _check_demo_output(r, out)
-    assert "replacing the previous demo run" in r.stderr
+    err = _start_demo_and_kill_it_after_a_bench_run(out, *args)
+    assert "replacing the previous demo run" in err, err
+    assert _progress_lines(err, "virtual bench", "runs")[-1][0] >= 1, err  # it benched into the replaced --out
     assert not stale.exists()  # the demo's own output was replaced...
+    assert not any((out / name).exists() for name in ("rig", "twin_live", "report"))
+    benched = [len(pd.read_csv(t)) for t in (out / "bench").glob("*/discharges.csv")]
+    assert 12 in benched, benched  # ...and a run of the new one analysed in its place
     assert mine.read_text() == "the user's, not the demo's"  # ...and nothing else touched
-    assert (out / "report" / "report.html").read_text() != first_report  # a new report (its timestamp)
+    # the killed run had written its marker first: a third run recognises the directory as the demo's
+    # (no "did not write" error) and clears what the killed run left
+    prepare_out_dir(out)
+    assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "my_notes.txt"])
 
 
 def test_demo_refuses_a_directory_it_did_not_write(cli, tmp_path):
