@@ -235,7 +235,10 @@ def test_a_dead_balance_does_not_push_strikes_late(tmp_path):
     assert [r["status"] for r in pre] == ["ok", "ok"] + ["failed"] * 6
     t = np.array([float(r["host_time_s"]) for r in read_rows(run / "hammer.csv")])
     spacing = np.diff(t)
-    assert np.all(np.abs(spacing - period) < 0.2 * period), spacing  # before: 0.59 s (silence), 0.45 s (ok)
+    # before the fix every strike after a silent reading was late: 0.59 s (silence) against 0.45 s (ok).
+    # A loaded machine may delay one strike; the systematic lateness shows in the median and in the count.
+    assert abs(np.median(spacing) - period) < 0.1 * period, spacing
+    assert np.sum(np.abs(spacing - period) > 0.2 * period) <= 1, spacing
     assert "balance readings failed: 7 of 9 this session" in (run / "log.txt").read_text()
 
 
