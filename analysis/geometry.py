@@ -33,7 +33,10 @@ from hopperlab.errors import ConfigError
 
 __all__ = [
     "CONE_HALF_ANGLE_DEG",
+    "BED_PACKING",
     "wall_radius",
+    "hopper_volume_d3",
+    "grains_below",
     "OBSTACLES",
     "GEOMETRY_KEYS",
     "GRAIN_KEYS",
@@ -57,6 +60,9 @@ _SQRT3 = math.sqrt(3.0)
 
 #: Half-angle of the cone from the vertical [deg]: the paper's hopper (wall at 60° from horizontal).
 CONE_HALF_ANGLE_DEG = 30.0
+#: Volume fraction of a poured bed of equal spheres (between random loose, 0.55, and random close
+#: packing, 0.64): what converts a volume of the hopper into a number of grains.
+BED_PACKING = 0.6
 #: The obstacles a hopper can hold (the bench and rig move a rod; the twin also has a sphere).
 OBSTACLES = ("none", "rod", "sphere")
 #: The keys of a ``[geometry]`` table, in ``run.json`` order.
@@ -464,3 +470,31 @@ def wall_radius(z, outlet_d, radius_d, half_angle_deg=CONE_HALF_ANGLE_DEG):
     """Radius of the hopper's inner wall at height ``z`` [d]: the cone (half-angle
     ``half_angle_deg``) from the outlet's a/2 at z = 0, capped by the cylinder's radius."""
     return np.minimum(outlet_d / 2 + np.asarray(z, dtype=float) * math.tan(math.radians(half_angle_deg)), radius_d)
+
+
+def hopper_volume_d3(z, outlet_d, radius_d, half_angle_deg=CONE_HALF_ANGLE_DEG):
+    """Inner volume of the hopper from the outlet (z = 0) up to height ``z`` [d³].
+
+    The cone's frustum up to its junction with the cylinder, and the cylinder above it: the
+    integral of π :func:`wall_radius`² over [0, z], in closed form. Heights below 0 give 0.
+
+    Examples
+    --------
+    A 60° cone (half-angle 30°) from a = 3 d reaches R = 4.5 d at z = 3√3 d:
+
+    >>> round(hopper_volume_d3(3 * math.sqrt(3), 3.0, 4.5), 4)  # π (4.5³ − 1.5³) / √3
+    159.1609
+    """
+    z = max(0.0, float(z))
+    r0 = outlet_d / 2
+    slope = math.tan(math.radians(half_angle_deg))  # dr/dz along the cone wall
+    z_junction = (radius_d - r0) / slope
+    zc = min(z, z_junction)
+    rc = r0 + zc * slope
+    cone = math.pi * (rc**3 - r0**3) / (3.0 * slope)
+    return cone + math.pi * radius_d**2 * max(0.0, z - z_junction)
+
+
+def grains_below(z, outlet_d, radius_d, half_angle_deg=CONE_HALF_ANGLE_DEG):
+    """Grains of diameter 1 d a bed at :data:`BED_PACKING` holds below height ``z`` [d] of the hopper."""
+    return BED_PACKING * hopper_volume_d3(z, outlet_d, radius_d, half_angle_deg) / (math.pi / 6.0)

@@ -66,7 +66,7 @@ Protocol keys (times in tau, speeds in sqrt(g d), lengths in d)
 import math
 from copy import deepcopy
 
-from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout
+from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout, grains_below
 from hopperlab.errors import ConfigError
 from hopperlab.fileio import load_toml
 
@@ -283,6 +283,25 @@ def _check_consistency(cfg, where):
                           f"(>= obstacle_height_d + obstacle_diameter_d/2 + 1)")
     elif geo["obstacle"] == "rod" and proto["release_height_d"] < geo["obstacle_height_d"] + 1:
         raise ConfigError(f"{where}: protocol.release_height_d must be >= obstacle_height_d + 1 with a rod")
+    _check_bed_fills_release_zone(cfg, where)
+
+
+def _check_bed_fills_release_zone(cfg, where):
+    """Refuse a bed that does not reach above the release height.
+
+    A release takes every grain below ``release_height_d`` back to the top (the paper's protocol);
+    a bed that ends below that height is moved whole at every release, and its "discharges" are
+    counts of a few grains falling through an empty hopper, not clogs. The zone's capacity is the
+    hopper's volume below the release height at :data:`~hopperlab.analysis.geometry.BED_PACKING`.
+    """
+    geo, n = cfg["geometry"], cfg["grains"]["count"]
+    height = cfg["protocol"]["release_height_d"]
+    held = grains_below(height, geo["outlet_d"], geo["cylinder_radius_d"])
+    if n < held:
+        raise ConfigError(f"{where}: grain.count = {n} does not fill the hopper above protocol.release_height_d = "
+                          f"{height:g} d (about {held:.0f} grains fill it up to there, and every release would "
+                          f"move the whole bed): give grain.count >= {math.ceil(held)}, several times that for "
+                          "a bed a release barely stirs")
 
 
 def _resolve_preset(contacts, where):

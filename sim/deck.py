@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, wall_radius
+from hopperlab.analysis.geometry import BED_PACKING, CONE_HALF_ANGLE_DEG, wall_radius
 
 __all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "PAIR_STYLES", "hopper_geometry",
            "wall_radius", "initial_positions", "contact_model", "pair_commands", "wall_fixes", "deck_commands", "floor_command"]
@@ -44,9 +44,10 @@ def hopper_geometry(cfg):
 
 
 def _cone_grains(a, height):
-    """Grains (packing 0.6) in the cone from the outlet up to ``height`` [d] (an upper bound)."""
+    """Grains (at BED_PACKING) in the cone from the outlet up to ``height`` [d], the cone continued
+    past the cylinder: an upper bound of what :func:`~hopperlab.analysis.geometry.grains_below` gives."""
     r0, r1 = a / 2, a / 2 + height / SQRT3
-    return 0.6 * math.pi * height / 3 * (r0 * r0 + r0 * r1 + r1 * r1) / (math.pi / 6)
+    return BED_PACKING * math.pi * height / 3 * (r0 * r0 + r0 * r1 + r1 * r1) / (math.pi / 6)
 
 
 def initial_positions(cfg, geom, rng):

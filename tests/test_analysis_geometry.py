@@ -9,6 +9,8 @@ from hopperlab.analysis.geometry import (
     gap_sphere,
     h_model,
     height_from_gap,
+    hopper_volume_d3,
+    wall_radius,
 )
 
 
@@ -52,3 +54,16 @@ def test_h_model_hand_value():
 def test_gap_rejects_unknown_obstacle():
     with pytest.raises(ValueError, match="cube"):
         gap("cube", 1.0, 3.0, 1.0)
+
+
+@pytest.mark.parametrize("a, big_r, half_angle", [(3.0, 6.5, 30.0), (2.5, 3.0, 30.0), (3.2, 8.0, 20.0)])
+def test_hopper_volume_is_the_integral_of_the_wall_radius(a, big_r, half_angle):
+    z_junction = (big_r - a / 2) / math.tan(math.radians(half_angle))
+    for z in (0.3 * z_junction, z_junction, z_junction + 4.0):
+        zz = np.linspace(0.0, z, 400_001)
+        numeric = np.trapezoid(np.pi * wall_radius(zz, a, big_r, half_angle) ** 2, zz)
+        assert hopper_volume_d3(z, a, big_r, half_angle) == pytest.approx(numeric, rel=1e-8)
+    # above the junction: a cylinder; below the outlet: nothing
+    assert hopper_volume_d3(z_junction + 3.0, a, big_r, half_angle) - hopper_volume_d3(z_junction + 1.0, a, big_r, half_angle) \
+        == pytest.approx(2.0 * np.pi * big_r**2)
+    assert hopper_volume_d3(-1.0, a, big_r, half_angle) == 0.0

@@ -381,6 +381,7 @@ BAD_TWIN_VALUES = st.sampled_from([
     "[geometry]\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 1e6\n",
     "[geometry]\noutlet_d = 2.5\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 0.5\n",
     "[contacts]\ntimestep_s = -1\n", "[protocol]\ndischarges = 0\n", "[geometry]\ncylinder_radius_d = 1e9\n",
+    "[grain]\ncount = 3\n",  # fewer grains than the release zone holds: a bed moved whole at every release
 ])
 
 

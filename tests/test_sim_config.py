@@ -3,7 +3,10 @@
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from hopperlab.analysis.geometry import grains_below
 from hopperlab.errors import ConfigError
 from hopperlab.sim.config import PRESETS, load_twin_config, reduced_units, validate_config
 
@@ -58,6 +61,7 @@ def test_unit_mapping_worked_by_hand():
     ("[geometry]\noutlet_d = 2.5\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 0.5\n",
      "geometry.obstacle_height_d"),
     ("[geometry]\nobstacle = 'rod'\nobstacle_diameter_d = 0.5\nobstacle_height_d = 1e6\n", "geometry.cylinder_radius_d"),
+    ("[grain]\ncount = 20\n", "grain.count"),  # the release zone (3 d above a 3 d outlet) holds ~63
 ])
 def test_bad_value_names_the_key(tmp_path, text, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")) as info:
@@ -92,6 +96,21 @@ def test_passage_between_obstacle_and_wall():
     assert passage("sphere", 0.5, 2.5, 2.0) == pytest.approx(math.hypot(1.25, 0.5) - 1.0)
     # a rod through the outlet: its side is a/2 - D/2 from the rim
     assert passage("rod", -1.0, 3.2, 0.5) == pytest.approx(1.6 - 0.25)
+
+
+@settings(max_examples=60, deadline=None)
+@given(a=st.floats(1.2, 8.0), extra_r=st.floats(1.1, 10.0), release=st.floats(0.0, 20.0))
+def test_a_bed_must_reach_above_the_release_height(a, extra_r, release):
+    """grain.count below what the hopper holds under the release height is refused, at it accepted:
+    the capacity is the analytic volume (cone frustum, then cylinder) at the bed packing."""
+    geometry = {"outlet_d": a, "cylinder_radius_d": a / 2 + extra_r}
+    height = max(release, 3.0, a)
+    held = grains_below(height, a, a / 2 + extra_r)
+    protocol = {"release_height_d": height}
+    assert validate_config({"geometry": geometry, "grain": {"count": math.ceil(held)}, "protocol": protocol})
+    if math.floor(held) < held and math.floor(held) >= 1:
+        with pytest.raises(ConfigError, match=rf"grain\.count = {math.floor(held)} does not fill the hopper"):
+            validate_config({"geometry": geometry, "grain": {"count": math.floor(held)}, "protocol": protocol})
 
 
 def test_release_height_clears_the_obstacle():

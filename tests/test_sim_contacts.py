@@ -16,7 +16,7 @@ ROD = {"outlet_d": 3.0, "cylinder_radius_d": 5.0, "obstacle": "rod", "obstacle_d
 
 
 def _cfg(contacts, geometry=SPHERE):
-    return validate_config({"geometry": geometry, "grain": {"count": 2}, "contacts": contacts})
+    return validate_config({"geometry": geometry, "contacts": contacts})  # the collision deck makes its own grains
 
 
 @pytest.fixture(scope="module")
