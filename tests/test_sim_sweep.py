@@ -75,6 +75,7 @@ discharges_per_point = 1
 [config]
 geometry.obstacle = "sphere"
 geometry.cylinder_radius_d = 5.0
+grain.count = 1000
 [[points]]
 "geometry.obstacle" = "none"
 [[points]]
