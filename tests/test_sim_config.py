@@ -11,8 +11,8 @@ from hopperlab.errors import ConfigError
 from hopperlab.sim.config import PRESETS, load_twin_config, reduced_units, validate_config
 
 
-def write(tmp_path, text):
-    path = tmp_path / "sim.toml"
+def write(tmp_path, text, name="sim.toml"):
+    path = tmp_path / name
     path.write_text(text, encoding="utf-8")
     return path
 
@@ -148,6 +148,22 @@ def test_readme_config_example_is_valid(tmp_path):
     cfg = load_twin_config(write(tmp_path, block))
     assert cfg["geometry"]["obstacle"] == "sphere" and cfg["protocol"]["release_height_d"] == 7.0
     assert cfg["contacts"]["kn_N_m"] == 7e4
+
+
+def test_docs_sweep_example_expands(tmp_path):
+    """The sweep file docs/twin.md shows loads and expands over the shipped twin.toml it names
+    (its first version scanned a D = 2 d sphere at h = 1 d, which leaves no passage)."""
+    import shutil
+    from pathlib import Path
+
+    from hopperlab.sim.sweep import expand_sweep, load_sweep
+
+    repo = Path(__file__).resolve().parent.parent
+    text = (repo / "docs" / "twin.md").read_text(encoding="utf-8")
+    block = next(b.split("```", 1)[0] for b in text.split("```toml\n")[1:] if b.startswith("base = "))
+    shutil.copy(repo / "data_samples" / "twin" / "twin.toml", tmp_path / "twin.toml")
+    tasks = expand_sweep(load_sweep(write(tmp_path, block, "sweep.toml")))
+    assert len({t["point"] for t in tasks}) == 5 + 1 + 3
 
 
 def test_preset_is_named_only_when_used_unchanged():
