@@ -36,7 +36,7 @@ def test_bench_ratio_and_loop_print_ratios():
 
 
 def test_bench_beverloo_flow_grows_with_the_outlet():
-    done = bench("beverloo", "--outlets", 4, 6, "--grains", 300, "--radius", 4.5, "--warmup-tau", 0.5,
+    done = bench("beverloo", "--outlets", 4, 6, "--grains", 400, "--radius", 4.5, "--warmup-tau", 0.5,
                  "--measure-tau", 1.0)
     assert done.returncode == 0, done.stderr
     w = [float(x) for x in re.findall(r"W = ([0-9.]+) grains/tau", done.stdout)]
@@ -56,7 +56,7 @@ def test_bench_ranks_prints_the_ratio_of_two_ranks_to_one():
 
 
 def test_bench_walls_prints_each_deck_against_the_straightforward_one():
-    done = bench("walls", "--grains", 200, "--radius", 4.0, "--steps", 300, "--repeats", 1)
+    done = bench("walls", "--grains", 450, "--radius", 4.0, "--steps", 300, "--repeats", 1)
     assert done.returncode == 0, done.stderr
     rows = re.findall(r"walls: (.+?): ([0-9.e+]+) atom-steps per CPU-s, ratio ([0-9.]+)", done.stdout)
     assert [r[0] for r in rows] == ["straightforward (granular pair, region walls)", "classic pair, region walls",
@@ -69,16 +69,16 @@ def test_bench_walls_prints_each_deck_against_the_straightforward_one():
 
 
 def test_bench_size_prints_each_size_against_the_first():
-    done = bench("size", "--sizes", "150:3.5", "300:4.5", "--steps", 300, "--repeats", 1)
+    done = bench("size", "--sizes", "400:3.5", "600:4.5", "--steps", 300, "--repeats", 1)
     assert done.returncode == 0, done.stderr
     rows = re.findall(r"size: N = (\d+), R = ([0-9.]+) d: ([0-9.e+]+) atom-steps per CPU-s, ratio ([0-9.]+)", done.stdout)
-    assert [(int(n), float(r)) for n, r, _, _ in rows] == [(150, 3.5), (300, 4.5)]
+    assert [(int(n), float(r)) for n, r, _, _ in rows] == [(400, 3.5), (600, 4.5)]
     base = float(rows[0][2])
     assert float(rows[0][3]) == 1.0
     assert float(rows[1][3]) == pytest.approx(float(rows[1][2]) / base, rel=0.01, abs=0.01)
     timers = re.findall(r"size: N = (\d+), R = [0-9.]+ d: LAMMPS's timer (.+); (\d+) neighbour-list builds per 1000 steps",
                         done.stdout)
-    assert [int(n) for n, _, _ in timers] == [150, 300]
+    assert [int(n) for n, _, _ in timers] == [400, 600]
     for _, shares, builds in timers:
         pct = [float(v) for v in re.findall(r"([0-9.]+) %", shares)]
         assert abs(sum(pct) - 100) < 1.5 and 0 < int(builds) <= 1000
