@@ -35,7 +35,7 @@ def register(subparsers):
     sw.add_argument("--wall-time", type=float, metavar="SECONDS", default=None,
                     help="stop every replica, checkpointed, this long from now (continue with the same command)")
     sw.add_argument("--points", metavar="NAME[,NAME...]", default=None,
-                    help="run only these points (as in index.csv, with or without the pNNN_ prefix); the "
+                    help="run (with --dry-run: plan) only these points (as in index.csv, with or without the pNNN_ prefix); the "
                          "others are left as they are")
     sw.add_argument("--dry-run", action="store_true",
                     help="print the plan (points, replicas, estimated CPU-hours and wall time, Slurm jobs and "
@@ -82,12 +82,12 @@ def cmd_sweep(args):
     if args.wall_time is not None and not args.wall_time > 0:
         raise InputError(f"--wall-time must be a positive number of seconds, got {args.wall_time!r}")
     sweep = load_sweep(args.sweep)
+    points = None if args.points is None else [p.strip() for p in args.points.split(",") if p.strip()]
     if args.dry_run:
         opts = executor_options(sweep, args.executor, args.workers, args.scheduler)
         out = Path(args.out) if Path(args.out).is_dir() else None
-        print(format_plan(plan_sweep(sweep, out, executor=opts["executor"], workers=opts["workers"])))
+        print(format_plan(plan_sweep(sweep, out, executor=opts["executor"], workers=opts["workers"], points=points)))
         return 0
-    points = None if args.points is None else [p.strip() for p in args.points.split(",") if p.strip()]
     if points is not None:
         from hopperlab.sim.sweep import expand_sweep, select_points
 

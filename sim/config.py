@@ -179,10 +179,12 @@ def load_twin_config(path):
     return validate_config(raw, where=str(path))
 
 
-def validate_config(raw, where="config"):
+def validate_config(raw, where="config", source=None):
     """Check a config mapping against the schema and fill in defaults.
 
     Unknown sections or keys are errors (a typo must not silently fall back to a default).
+    ``where`` names the config in errors; ``source`` (default ``where``) is the file an old layout
+    is said once for (a sweep validates every point of its file).
     """
     if not isinstance(raw, dict):
         raise ConfigError(f"{where}: expected a table of sections")
@@ -196,7 +198,7 @@ def validate_config(raw, where="config"):
         if not isinstance(values, dict):
             raise ConfigError(f"{where}: [{name}] must be a table")
         if name in _OLD_SECTIONS:
-            deprecated_layout(where, f"[{name}]", f"[{_OLD_SECTIONS[name]}]")
+            deprecated_layout(source or where, f"[{name}]", f"[{_OLD_SECTIONS[name]}]")
         for key, value in values.items():
             if key not in DEFAULTS[section]:
                 raise ConfigError(f"{where}: unknown key {name}.{key}")

@@ -26,7 +26,7 @@ Sweep file::
     replicas = 2                    # independent seeds per point
     discharges_per_point = 40       # split over the replicas
     seed = 1
-    cpu_hours_per_discharge = 0.3   # optional: measured cost of one discharge (--dry-run's estimate)
+    cpu_hours_per_discharge = 0.3   # optional: cost of one discharge, for --dry-run (a point that has run uses its own)
     [config]                        # overrides of the base, same sections as a sim config
     grain.count = 1500
     [axes]                          # "section.key" = list, or {start, stop, num} (linspace)
@@ -210,7 +210,7 @@ def expand_sweep(sweep):
             _set(cfg_r, RELEASE_KEY, release, where)
             _set(cfg_r, "protocol.seed", sweep["seed"] + 1000 * i + r, where)
             _set(cfg_r, "protocol.discharges", per_replica, where)
-            full = validate_config(cfg_r, where=f"{where} (point {point})")
+            full = validate_config(cfg_r, where=f"{where} (point {point})", source=where)  # an old layout is said once a file
             tasks.append({"point": point, "replica": r, "params": params, "config": full, "target": per_replica})
     return tasks
 
@@ -636,7 +636,7 @@ def _lost_worker(exc):
     return isinstance(exc, KilledWorker)
 
 
-def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256)):
+def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256), points=None):
     """What running the sweep into ``out`` would take, without running or submitting anything.
 
     Parameters
@@ -645,30 +645,56 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256))
         From :func:`load_sweep`.
     out : path, optional
         An existing sweep directory: its complete replicas and the discharges of its partial
-        ones are subtracted.
+        ones are subtracted, and the cost of a point whose replicas have run is the one they
+        booked (:func:`measured_costs`) instead of the sweep file's ``cpu_hours_per_discharge``.
     executor, workers : optional
         As for :func:`run_sweep` (default: the sweep file's ``[executor]``).
     cores : sequence of int
         Further numbers of concurrent replicas to estimate the wall time for.
+    points : list of str, optional
+        Plan only these points' replicas (as :func:`select_points` takes them).
 
     Returns
     -------
     dict
         ``points``, ``replicas``, ``discharges`` (the whole sweep), ``todo_replicas``,
-        ``todo_discharges``, ``cpu_hours_per_discharge`` (None when the file gives none),
-        ``cpu_hours`` (of what is left to do), ``wall_hours`` ({slots: hours}, each slot running
-        one replica at a time, the replicas in waves), ``executor`` (kind, slots, and for Slurm
-        ``jobs``, ``resubmit``, ``job_script``).
+        ``todo_discharges``, ``cpu_hours_per_discharge`` (the file's, None when it gives none),
+        ``costs`` ({point: its cost, for the points with discharges to run}: ``todo``,
+        ``cpu_hours_per_discharge``, ``atom_steps_per_discharge`` (None unless measured),
+        ``measured_over`` (the discharges the measurement rests on, 0 for the file's estimate)),
+        ``atom_steps_per_cpu_s`` (the rate measured points are converted at, None without any),
+        ``atom_steps`` (to run, over the measured points; None without any), ``cpu_hours`` (to run;
+        None when a point has no cost), ``wall_hours`` ({slots: hours}, each slot running one
+        replica at a time, the longest first), ``executor`` (kind, slots, and for Slurm ``jobs``,
+        ``resubmit``, ``job_script``).
     """
     tasks = expand_sweep(sweep)
+    if out is not None:
+        _check_same_sweep(out, tasks)
+    chosen = {(t["point"], t["replica"]) for t in select_points(tasks, points)}
     defaults = sweep.get("executor") or {}
     kind = executor or defaults.get("kind", "local")
     todo = {}
     for t in tasks:
         state, n = replica_state(replica_dir(out, t), t["target"]) if out is not None else ("pending", 0)
-        if state != "complete":
+        if state != "complete" and (t["point"], t["replica"]) in chosen:
             todo[(t["point"], t["replica"])] = max(0, t["target"] - n)
-    cost = sweep.get("cpu_hours_per_discharge")
+    file_cost = sweep.get("cpu_hours_per_discharge")
+    measured = measured_costs(out, tasks) if out is not None else {}
+    rate = _pooled_rate(measured.values())
+    costs = {}
+    for (point, _), n in todo.items():
+        if not n:
+            continue
+        c = costs.setdefault(point, {"todo": 0, "cpu_hours_per_discharge": file_cost,
+                                     "atom_steps_per_discharge": None, "measured_over": 0})
+        c["todo"] += n
+        m = measured.get(point)
+        if m and rate:
+            c.update(atom_steps_per_discharge=m["atom_steps"] / m["discharges"], measured_over=m["discharges"],
+                     cpu_hours_per_discharge=m["atom_steps"] / m["discharges"] / rate / 3600)
+    priced = all(c["cpu_hours_per_discharge"] is not None for c in costs.values())
+    replica_hours = [n * costs[p]["cpu_hours_per_discharge"] for (p, _), n in todo.items() if n] if priced else []
     info = {"kind": kind}
     slurm = defaults.get("slurm")
     if kind == "dask" and slurm and not defaults.get("scheduler"):
@@ -681,14 +707,65 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256))
     else:
         info["slots"] = None  # the mpi pool's size is mpiexec's -n minus one
     slots = sorted({c for c in (info["slots"], *cores) if c})
-    longest = max(todo.values(), default=0)
+    steps = [c["todo"] * c["atom_steps_per_discharge"] for c in costs.values() if c["atom_steps_per_discharge"]]
     return {"file": sweep.get("file"), "points": len({t["point"] for t in tasks}), "replicas": len(tasks),
             "replicas_per_point": sweep["replicas"], "discharges_per_replica": _span(t["target"] for t in tasks),
             "discharges": sum(t["target"] for t in tasks), "todo_replicas": len(todo),
-            "todo_discharges": sum(todo.values()), "cpu_hours_per_discharge": cost,
-            "cpu_hours": None if cost is None else cost * sum(todo.values()),
-            "wall_hours": {} if cost is None else {c: math.ceil(len(todo) / c) * longest * cost for c in slots},
+            "todo_discharges": sum(todo.values()), "cpu_hours_per_discharge": file_cost, "costs": costs,
+            "atom_steps_per_cpu_s": rate, "atom_steps": sum(steps) if measured and rate else None,
+            "cpu_hours": sum(replica_hours) if priced else None,
+            "wall_hours": {c: makespan(replica_hours, c) for c in slots} if priced else {},
             "executor": info}
+
+
+def measured_costs(out, tasks):
+    """What the replicas in ``out`` booked so far, per point: ``discharges`` (counted, as toward
+    the target), ``cpu_s`` and ``atom_steps`` (steps × grains, the same on any machine; decision
+    0025), summed over the replicas that have counted a discharge and booked time.
+
+    The booking includes each replica's start-up discharge (not counted) and the flow a stopped
+    replica was cut in (resumed, counted later), so the cost per counted discharge errs high. A
+    running replica's ``run.json`` is rewritten at its checkpoints, so its booking can lag its
+    table by up to ``protocol.checkpoint_every`` discharges.
+    """
+    from hopperlab.rundir.meta import read_run_json
+    from hopperlab.sim.run import booked_cost
+
+    booked = {}
+    for t in tasks:
+        rd = replica_dir(out, t)
+        if not (rd / "run.json").exists():
+            continue
+        _, n = replica_state(rd)
+        try:
+            steps, cpu = booked_cost(read_run_json(rd).get("performance") or {})
+        except InputError:
+            continue  # a damaged run.json: its replica resumes or is refused when it runs, not here
+        if n and steps and cpu:
+            b = booked.setdefault(t["point"], {"discharges": 0, "cpu_s": 0.0, "atom_steps": 0})
+            b["discharges"] += n
+            b["cpu_s"] += cpu
+            b["atom_steps"] += steps
+    return booked
+
+
+def _pooled_rate(booked):
+    """Atom-steps per CPU-second over every booking: one rate for all points, since a point's own
+    CPU per discharge mixes its cost with the machine it happened to run on (decision 0025)."""
+    booked = list(booked)
+    cpu = sum(b["cpu_s"] for b in booked)
+    return sum(b["atom_steps"] for b in booked) / cpu if cpu else None
+
+
+def makespan(hours, slots):
+    """Wall hours for jobs of ``hours`` on ``slots`` slots, each slot taking the longest job left
+    whenever it is free (within 4/3 of the best order; exact for equal jobs, which go in waves)."""
+    import heapq
+
+    free = [0.0] * max(1, min(slots, len(hours) or 1))
+    for h in sorted(hours, reverse=True):
+        heapq.heapreplace(free, free[0] + h)
+    return max(free)
 
 
 def _job_script(args):
@@ -726,13 +803,35 @@ def format_plan(plan):
              f"{plan['replicas']} replicas of {each} discharges "
              f"({plan['discharges']} discharges)",
              f"to run: {plan['todo_replicas']} replicas, {plan['todo_discharges']} discharges"]
-    if plan["cpu_hours"] is None:
-        lines.append("estimate: none (the sweep file gives no cpu_hours_per_discharge)")
+    costs = plan["costs"]
+    measured = {p: c for p, c in costs.items() if c["measured_over"]}
+    if not measured:
+        if plan["cpu_hours"] is None:
+            lines.append("estimate: none (the sweep file gives no cpu_hours_per_discharge)")
+        else:
+            lines.append(f"estimate: {plan['cpu_hours_per_discharge']:g} CPU-hours a discharge -> "
+                         f"{plan['cpu_hours']:,.0f} CPU-hours")
     else:
-        lines.append(f"estimate: {plan['cpu_hours_per_discharge']:g} CPU-hours a discharge -> "
-                     f"{plan['cpu_hours']:,.0f} CPU-hours")
+        rate = plan["atom_steps_per_cpu_s"]
+        total = (f"{plan['cpu_hours']:,.1f} CPU-hours" if plan["cpu_hours"] is not None else
+                 "CPU-hours unknown: the other points have not run and the sweep file gives no "
+                 "cpu_hours_per_discharge")
+        lines.append(f"estimate: {len(measured)} of {len(costs)} points to run measured by what their replicas "
+                     f"booked ({plan['atom_steps'] / 1e9:,.0f} G atom-steps to run; CPU-hours at this sweep's "
+                     f"{rate / 1e6:.2f} M atom-steps per CPU-second) -> {total}")
+        for point, c in costs.items():
+            hours = "" if c["cpu_hours_per_discharge"] is None else \
+                f" = {c['todo'] * c['cpu_hours_per_discharge']:,.1f} CPU-hours"
+            if c["measured_over"]:
+                lines.append(f"  {point}: {c['todo']} to run x {c['atom_steps_per_discharge'] / 1e9:.2f} G atom-steps "
+                             f"(measured over {c['measured_over']}){hours}")
+            else:
+                each = "no estimate" if c["cpu_hours_per_discharge"] is None else \
+                    f"{c['cpu_hours_per_discharge']:g} CPU-hours (the sweep file's estimate)"
+                lines.append(f"  {point}: {c['todo']} to run x {each}{hours}")
+    if plan["wall_hours"]:
         walls = ", ".join(f"{h:,.0f} h ({h / 24:.1f} days) on {c} slots" for c, h in plan["wall_hours"].items())
-        lines.append(f"wall time (one replica a slot at a time, in waves): {walls}")
+        lines.append(f"wall time (each slot runs one replica at a time, the longest first): {walls}")
     if "jobs" in ex:
         lines.append(f"executor: dask on Slurm: {ex['jobs']} jobs, {ex['slots']} slots; ended jobs replaced up to "
                      f"{ex['resubmit']} times; each job's script:")
@@ -803,13 +902,8 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "sweep.json"
     plan_data = {"file": sweep.get("file"), "release_height_d": sweep["release_height_d"], "tasks": tasks}
-    if plan.exists():
-        old = json.loads(plan.read_text()).get("tasks")
-        if _physics(old) != _physics(tasks):
-            raise InputError(f"{out}: holds a different sweep (sweep.json differs); use another --out")
-        if _canonical(old) != _canonical(tasks):  # only the discharge targets changed: same sweep, more or less work
-            atomic_write_json(plan, plan_data)
-    else:
+    old = _check_same_sweep(out, tasks)
+    if old is None or _canonical(old) != _canonical(tasks):  # new, or only the discharge targets changed
         atomic_write_json(plan, plan_data)
     results = {}
     todo = []
@@ -956,6 +1050,23 @@ def _from_disk(out, task):
     state, n = replica_state(replica_dir(out, task), task["target"])
     return {"point": task["point"], "replica": task["replica"], "state": state, "discharges": n,
             "cpu_s": _cpu(replica_dir(out, task))}
+
+
+def _check_same_sweep(out, tasks):
+    """The tasks ``out/sweep.json`` holds (None when there is none); refuses a directory that holds
+    another sweep: one whose tasks differ in anything but their discharge targets."""
+    plan = Path(out) / "sweep.json"
+    if not plan.exists():
+        return None
+    try:
+        old = json.loads(plan.read_text()).get("tasks")
+        if not isinstance(old, list) or not all(isinstance(t, dict) for t in old):
+            raise ValueError
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        raise InputError(f"{plan}: not a sweep plan (unreadable, or not the tasks of one); use another --out") from None
+    if _physics(old) != _physics(tasks):
+        raise InputError(f"{out}: holds a different sweep (sweep.json differs); use another --out")
+    return old
 
 
 def _canonical(tasks):

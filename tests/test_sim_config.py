@@ -220,6 +220,19 @@ def test_a_sweep_releases_every_point_from_one_height(tmp_path):
         _sweep(tmp_path, body + '[[points]]\n"protocol.release_height_d" = 9.0\n')
 
 
+def test_a_sweep_says_an_old_layout_once_for_its_file(tmp_path, capsys):
+    """A sweep validates its config at every point: the old [grains] is said once for the file, not
+    once a point (the paper campaign's 79 points printed 80 lines)."""
+    from hopperlab.sim.sweep import expand_sweep
+
+    sweep = _sweep(tmp_path, 'discharges_per_point = 2\n[axes]\n"geometry.outlet_d" = [3.0, 3.2, 3.4]\n'
+                             '[config.grains]\ncount = 1500\n')
+    tasks = expand_sweep(sweep)
+    assert len(tasks) == 3 and all(t["config"]["grains"]["count"] == 1500 for t in tasks)
+    err = [line for line in capsys.readouterr().err.splitlines() if "deprecated" in line]
+    assert err == [f"hopperlab: warning: {tmp_path / 'sweep.toml'}: [grains] is deprecated, use [grain]"]
+
+
 def test_grain_table_is_the_shared_layout_and_grains_still_reads(tmp_path, capsys):
     new = load_twin_config(write(tmp_path, "[grain]\ncount = 300\ndiameter_mm = 2.0\n"))
     assert capsys.readouterr().err == ""

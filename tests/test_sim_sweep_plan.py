@@ -1,0 +1,157 @@
+"""``sim sweep --dry-run`` on a sweep that has run: each point priced by what its replicas booked
+(atom-steps, converted to CPU-hours at the sweep's pooled rate, decision 0025), the others by the
+sweep file's estimate; the wall time of unequal replicas; a directory holding another sweep or a
+damaged plan refused in one line (real LAMMPS for the booked replicas, tiny configs)."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from hopperlab.cli import main
+from hopperlab.rundir.meta import read_run_json, write_run_json
+from hopperlab.sim.sweep import format_plan, load_sweep, makespan, plan_sweep
+
+SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
+SWEEP = """base = "tiny.toml"
+replicas = 1
+discharges_per_point = 1
+seed = 7
+{cost}
+[[points]]
+name = "narrow"
+discharges = {narrow}
+"geometry.outlet_d" = 2.5
+
+[[points]]
+name = "wide"
+"geometry.outlet_d" = 2.6
+
+[[points]]
+name = "block"
+"geometry.outlet_d" = [2.7, 2.8]
+"""
+
+
+def write(folder, narrow=1, cost=""):
+    shutil.copy(SAMPLES / "twin" / "tiny.toml", folder / "tiny.toml")
+    path = folder / "sweep.toml"
+    path.write_text(SWEEP.format(narrow=narrow, cost=cost))
+    return path
+
+
+@pytest.fixture(scope="module")
+def booked(tmp_path_factory):
+    """narrow and wide run to their one discharge each (the block's two points never run); their
+    run.json then book known costs, so that every number of the plan has a known answer."""
+    folder = tmp_path_factory.mktemp("booked")
+    out = folder / "out"
+    assert main(["sim", "sweep", str(write(folder)), "--out", str(out), "--no-progress",
+                 "--points", "narrow,wide"]) == 1  # the block is left pending: exit 1
+    for point, steps, cpu in (("p000_narrow", 1_000_000, 100.0), ("p001_wide", 3_000_000, 400.0)):
+        meta = read_run_json(out / "points" / point / "r0")
+        meta["performance"].update(steps=steps, grains=500, cpu_seconds=cpu)
+        write_run_json(out / "points" / point / "r0", meta)
+    return folder
+
+
+def _copy(booked, tmp_path):
+    shutil.copytree(booked / "out", tmp_path / "out")
+    return tmp_path / "out"
+
+
+@pytest.mark.parametrize("hours, slots, expected", [
+    ([9.0] * 632, 64, 90.0),            # equal replicas go in waves: ceil(632 / 64) = 10 of 9 h
+    ([5, 3, 3, 2, 2, 2], 2, 9.0),       # longest first: 5+2+2 | 3+3+2
+    ([10, 1, 1, 1], 2, 10.0),           # one replica longer than all the others together
+    ([4, 1], 8, 4.0),                   # more slots than replicas
+    ([], 4, 0.0),
+])
+def test_makespan_known_answers(hours, slots, expected):
+    assert makespan(hours, slots) == pytest.approx(expected)
+
+
+def test_a_point_that_ran_is_priced_by_its_booking(booked, tmp_path, capsys):
+    """narrow raised to 3 discharges: 2 to run at its booked 5e8 atom-steps each; the pooled rate is
+    (5e8 + 1.5e9) / (100 + 400) s = 4e6 atom-steps per CPU-second, so 5e8 / 4e6 / 3600 CPU-hours each."""
+    out = _copy(booked, tmp_path)
+    per = 5e8 / 4e6 / 3600
+    plan = plan_sweep(load_sweep(write(tmp_path, narrow=3)), out)
+    assert plan["atom_steps_per_cpu_s"] == pytest.approx(4e6)
+    assert set(plan["costs"]) == {"p000_narrow", "p002_block", "p003_block"}  # wide is complete
+    narrow = plan["costs"]["p000_narrow"]
+    assert narrow["todo"] == 2 and narrow["measured_over"] == 1
+    assert narrow["atom_steps_per_discharge"] == pytest.approx(5e8)
+    assert narrow["cpu_hours_per_discharge"] == pytest.approx(per)
+    assert plan["atom_steps"] == pytest.approx(1e9)
+    # the block has never run and the file gives no estimate: no total, and the plan says why
+    assert plan["cpu_hours"] is None and plan["wall_hours"] == {}
+    text = format_plan(plan)
+    assert "1 of 3 points to run measured" in text and "CPU-hours unknown" in text
+    assert "p000_narrow: 2 to run x 0.50 G atom-steps (measured over 1)" in text
+    assert "p002_block: 1 to run x no estimate" in text
+
+    # with the file's estimate for the rest: 2 x 0.5 h for the block, narrow at its own cost
+    plan = plan_sweep(load_sweep(write(tmp_path, narrow=3, cost="cpu_hours_per_discharge = 0.5")), out,
+                      cores=(1,))
+    assert plan["costs"]["p002_block"]["measured_over"] == 0
+    assert plan["costs"]["p000_narrow"]["cpu_hours_per_discharge"] == pytest.approx(per)  # not the file's 0.5
+    assert plan["cpu_hours"] == pytest.approx(2 * per + 2 * 0.5)
+    slots = plan["executor"]["slots"]
+    assert plan["wall_hours"][1] == pytest.approx(2 * per + 1.0)
+    assert plan["wall_hours"][slots] == pytest.approx(makespan([2 * per, 0.5, 0.5], slots))
+    assert "0.5 CPU-hours (the sweep file's estimate) = 0.5 CPU-hours" in format_plan(plan)
+
+    # --points plans only those points; the CLI prints the same plan
+    only = plan_sweep(load_sweep(write(tmp_path, narrow=3)), out, points=["narrow"])
+    assert only["todo_replicas"] == 1 and set(only["costs"]) == {"p000_narrow"}
+    assert only["cpu_hours"] == pytest.approx(2 * per)
+    capsys.readouterr()
+    assert main(["sim", "sweep", str(tmp_path / "sweep.toml"), "--out", str(out), "--dry-run",
+                 "--points", "narrow"]) == 0
+    assert f"-> {2 * per:,.1f} CPU-hours" in capsys.readouterr().out
+
+
+def test_an_unmeasured_sweep_keeps_the_files_estimate(tmp_path):
+    plan = plan_sweep(load_sweep(write(tmp_path, cost="cpu_hours_per_discharge = 0.25")), None, cores=())
+    assert plan["cpu_hours"] == pytest.approx(4 * 0.25) and plan["atom_steps"] is None
+    assert "estimate: 0.25 CPU-hours a discharge -> 1 CPU-hours" in format_plan(plan)
+
+
+@pytest.mark.parametrize("damage", ["not json {", "[]", '{"tasks": 5}', '{"tasks": [1, 2]}', "other sweep"])
+def test_a_directory_holding_another_or_a_damaged_plan_is_refused(booked, tmp_path, capsys, damage):
+    """Planned or run into such a --out, the sweep stops with one line (exit 2) and leaves the plan
+    as it was: a dry run must not price another sweep's replicas as this one's."""
+    out = _copy(booked, tmp_path)
+    plan_file = out / "sweep.json"
+    if damage == "other sweep":
+        stored = json.loads(plan_file.read_text())
+        stored["tasks"][0]["config"]["protocol"]["seed"] += 1
+        plan_file.write_text(json.dumps(stored))
+        said = "holds a different sweep"
+    else:
+        plan_file.write_text(damage)
+        said = "not a sweep plan"
+    before = plan_file.read_bytes()
+    sweep = write(tmp_path)
+    for extra in (["--dry-run"], ["--no-progress"]):
+        capsys.readouterr()
+        assert main(["sim", "sweep", str(sweep), "--out", str(out), *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and said in err[0], err
+        assert plan_file.read_bytes() == before
+
+
+def test_a_copy_with_a_slurm_section_continues_the_same_out(booked, tmp_path, capsys):
+    """docs/cluster.md: a study run here goes on on a cluster by a copy of its file with an
+    [executor.slurm] section; the executor is not physics, so the same --out accepts the copy."""
+    out = _copy(booked, tmp_path)
+    sweep = write(tmp_path, narrow=3)
+    sweep.write_text(sweep.read_text() + '\n[executor]\nkind = "dask"\n[executor.slurm]\njobs = 2\ncores = 1\n'
+                     'memory = "1GB"\nwalltime = "01:00:00"\n')
+    capsys.readouterr()
+    assert main(["sim", "sweep", str(sweep), "--out", str(out), "--dry-run"]) == 0
+    said = capsys.readouterr().out
+    assert "to run: 3 replicas, 4 discharges" in said and "executor: dask on Slurm: 2 jobs" in said
+    assert "#SBATCH -t 01:00:00" in said
