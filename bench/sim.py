@@ -338,8 +338,10 @@ def bench_contacts(speeds):
         for speed in speeds:
             cells = []
             for surface, obstacle in [(s, sphere) for s in SURFACES] + [("obstacle", rod)]:
+                # no grain count: the collision deck makes its own one or two grains (a count of 2 is
+                # refused by the config's bed check)
                 cfg = validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0, **obstacle},
-                                       "grain": {"count": 2}, "contacts": contacts})
+                                       "contacts": contacts})
                 r = collision(cfg, surface, speed)
                 label = {"obstacle": obstacle["obstacle"]}.get(surface, surface)
                 cells.append(f"{label} e={r['e']:.3f} t={r['contact_tau']:.4f} pull={r['max_pull']:.2g}")

@@ -82,3 +82,18 @@ def test_bench_size_prints_each_size_against_the_first():
     for _, shares, builds in timers:
         pct = [float(v) for v in re.findall(r"([0-9.]+) %", shares)]
         assert abs(sum(pct) - 100) < 1.5 and 0 < int(builds) <= 1000
+
+
+def test_bench_contacts_reproduces_decision_0008s_table():
+    """``bench/sim.py contacts`` is the measurement behind docs/decisions/0008: at v = 1 sqrt(gd) it
+    prints the restitution of every surface that the decision records (soft: grain 0.158, floor
+    0.159, cone 0.156, cylinder 0.157, sphere 0.174, rod 0.159; paper: 0.241, 0.242, 0.238, 0.239,
+    0.262, 0.242), and no surface pulls."""
+    r = bench("contacts", "--speeds", "1.0")
+    assert r.returncode == 0, r.stderr[-2000:]
+    recorded = {"soft": [0.158, 0.159, 0.156, 0.157, 0.174, 0.159], "paper": [0.241, 0.242, 0.238, 0.239, 0.262, 0.242]}
+    for name, expected in recorded.items():
+        line = next(line for line in r.stdout.splitlines() if line.startswith(f"contacts: {name}, v = 1.0"))
+        measured = [float(e) for e in re.findall(r"e=([\d.]+)", line)]
+        assert measured == pytest.approx(expected, abs=0.002), line
+        assert re.findall(r"pull=(\S+?)(?:;|$)", line) == ["0"] * 6, line
