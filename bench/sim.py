@@ -3,10 +3,10 @@
     python bench/sim.py ratio      [--grains 3000] [--steps 2000] [--repeats 5]
     python bench/sim.py loop       [--grains 3000] [--steps 20000]
     python bench/sim.py reference  RUN [--config ref.toml --minutes 60]
-    python bench/sim.py beverloo   [--outlets 4 5 6 7] [--grains 2000]
+    python bench/sim.py beverloo   [--outlets 4 5 6 7] [--grains 2000] [--contacts paper] [--timestep-factor 1]
     python bench/sim.py ranks      [--grains 6000] [--steps 5000] [--ranks 2]
     python bench/sim.py walls      [--grains 1500] [--radius 6.5] [--steps 6000] [--repeats 3]
-    python bench/sim.py contacts   [--speeds 0.3 1.0]
+    python bench/sim.py contacts   [--speeds 0.3 1.0] [--timestep-factors 1 2]
     python bench/sim.py size       [--sizes 1500:6.5 4000:8] [--steps 5000] [--repeats 3]
 
 ratio      The same deck (settled closed hopper, reference point) for a fixed number of steps
@@ -39,10 +39,13 @@ size       The loop's cost per atom-step at the preset study's two sizes (N grai
 contacts   Not a speed benchmark: one collision against every surface (grain, floor, cone, cylinder,
            sphere, rod tip) with the soft and the paper contacts: restitution e, contact time and
            the largest pull, next to the grain–grain values (docs/decisions/0008).
+``--timestep-factor(s)`` runs beverloo / contacts with the contacts' timestep times F, every other
+constant unchanged (a ``custom`` preset): the timestep check of docs/decisions/0028.
 The other benchmarks use one rank and one thread.
 """
 
 import argparse
+import itertools
 import json
 import re
 import resource
@@ -61,6 +64,18 @@ REF = {"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0}, "grain": {"count
 #: The soft contacts the preset study tries (bench/studies/fast_preset.toml), SI like the paper's.
 SOFT_CONTACTS = {"preset": "custom", "kn_N_m": 1400.0, "kt_N_m": 1800.0, "gamma_n_per_s": 1.13e5,
                  "gamma_t_per_s": 5.65e4, "timestep_s": 1.2e-5}
+
+
+def contacts_table(name, timestep_factor=1.0):
+    """The ``[contacts]`` of the paper preset or the soft contacts, with the timestep times
+    ``timestep_factor`` (then a ``custom`` preset with the same constants)."""
+    from hopperlab.sim.config import PRESETS
+
+    table = dict(SOFT_CONTACTS) if name == "soft" else {"preset": "paper"}
+    if timestep_factor != 1.0:
+        constants = SOFT_CONTACTS if name == "soft" else PRESETS["paper"]
+        table = {**constants, "preset": "custom", "timestep_s": constants["timestep_s"] * timestep_factor}
+    return table
 
 
 def _cfg(grains, contacts=None, **geometry):
@@ -327,25 +342,25 @@ def bench_size(sizes, steps, repeats=3):
     return max(rates[sizes[-1]]) / base
 
 
-def bench_contacts(speeds):
+def bench_contacts(speeds, timestep_factors=(1.0,)):
     from hopperlab.sim.collisions import SURFACES, collision
     from hopperlab.sim.config import validate_config
 
-    soft = SOFT_CONTACTS
     sphere = {"obstacle": "sphere", "obstacle_diameter_d": 2.0, "obstacle_height_d": 3.2}
     rod = {"obstacle": "rod", "obstacle_diameter_d": 1.0, "obstacle_height_d": 2.0}
-    for name, contacts in (("soft", soft), ("paper", {"preset": "paper"})):
-        for speed in speeds:
-            cells = []
-            for surface, obstacle in [(s, sphere) for s in SURFACES] + [("obstacle", rod)]:
-                # no grain count: the collision deck makes its own one or two grains (a count of 2 is
-                # refused by the config's bed check)
-                cfg = validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0, **obstacle},
-                                       "contacts": contacts})
-                r = collision(cfg, surface, speed)
-                label = {"obstacle": obstacle["obstacle"]}.get(surface, surface)
-                cells.append(f"{label} e={r['e']:.3f} t={r['contact_tau']:.4f} pull={r['max_pull']:.2g}")
-            print(f"contacts: {name}, v = {speed} sqrt(gd): " + "; ".join(cells), flush=True)
+    for (name, factor), speed in itertools.product(itertools.product(("soft", "paper"), timestep_factors), speeds):
+        contacts = contacts_table(name, factor)
+        label_dt = "" if factor == 1.0 else f" dt x{factor:g}"
+        cells = []
+        for surface, obstacle in [(s, sphere) for s in SURFACES] + [("obstacle", rod)]:
+            # no grain count: the collision deck makes its own one or two grains (a count of 2 is
+            # refused by the config's bed check)
+            cfg = validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": 5.0, **obstacle},
+                                   "contacts": contacts})
+            r = collision(cfg, surface, speed)
+            label = {"obstacle": obstacle["obstacle"]}.get(surface, surface)
+            cells.append(f"{label} e={r['e']:.3f} t={r['contact_tau']:.4f} pull={r['max_pull']:.2g}")
+        print(f"contacts: {name}{label_dt}, v = {speed} sqrt(gd): " + "; ".join(cells), flush=True)
 
 
 def bench_reference(run, config=None, minutes=None):
@@ -389,22 +404,31 @@ def bench_reference(run, config=None, minutes=None):
     return est
 
 
-def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau, contacts="paper"):
+def bench_beverloo(outlets, grains, radius, warmup_tau, measure_tau, contacts="paper", timestep_factor=1.0,
+                   windows=1):
     """Print one ``beverloo: a = A d: W = W grains/tau`` line per outlet (``compare --beverloo`` reads
-    them) and the fit of :func:`hopperlab.analysis.beverloo.beverloo_fit`."""
+    them) and the fit of :func:`hopperlab.analysis.beverloo.beverloo_fit`. With ``windows`` > 1, W is
+    the mean of that many consecutive windows of ``measure_tau`` (N kept constant by re-insertion),
+    printed with its standard error over the windows: the scatter one window's W carries."""
     from hopperlab.analysis.beverloo import beverloo_fit
     from hopperlab.sim.hopper import HopperSim
 
     rates = []
     for a in outlets:
-        cfg = _cfg(grains, SOFT_CONTACTS if contacts == "soft" else None, outlet_d=float(a), cylinder_radius_d=radius)
+        cfg = _cfg(grains, contacts_table(contacts, timestep_factor), outlet_d=float(a), cylinder_radius_d=radius)
         sim = HopperSim(cfg)
         sim.build()
         sim.open()
-        w = sim.flow_rate(warmup_tau, measure_tau)
+        each = [sim.flow_rate(warmup_tau if k == 0 else 0.0, measure_tau) for k in range(windows)]
         sim.close()
+        w = sum(each) / windows
         rates.append(w)
-        print(f"beverloo: a = {a} d: W = {w:.2f} grains/tau ({contacts} contacts)", flush=True)
+        dt = "" if timestep_factor == 1.0 else f", dt x{timestep_factor:g}"
+        spread = ""
+        if windows > 1:
+            se = (sum((x - w) ** 2 for x in each) / (windows - 1) / windows) ** 0.5
+            spread = f" +- {se:.2f} over {windows} windows of {measure_tau:g} tau ({', '.join(f'{x:.2f}' for x in each)})"
+        print(f"beverloo: a = {a} d: W = {w:.2f} grains/tau{spread} ({contacts} contacts{dt})", flush=True)
     fit = beverloo_fit(outlets, rates)
     k = fit["k_d"]
     print(f"beverloo: W = C (a - k d)^(5/2) with k = {k:.2f} d, C = {fit['C']:.3f} grains/tau/d^(5/2) "
@@ -434,6 +458,8 @@ def main(argv=None):
     bev.add_argument("--measure-tau", type=float, default=10.0)
     bev.add_argument("--contacts", choices=("paper", "soft"), default="paper",
                      help="the paper preset or the soft contacts of the preset study")
+    bev.add_argument("--timestep-factor", type=float, default=1.0, help="the contacts' timestep times F")
+    bev.add_argument("--windows", type=int, default=1, help="W as the mean of K windows of --measure-tau, with its error")
     rk = sub.add_parser("ranks")
     rk.add_argument("--grains", type=int, default=6000)
     rk.add_argument("--steps", type=int, default=5000)
@@ -445,6 +471,7 @@ def main(argv=None):
     wa.add_argument("--repeats", type=int, default=3)
     co = sub.add_parser("contacts")
     co.add_argument("--speeds", type=float, nargs="+", default=[0.3, 1.0])
+    co.add_argument("--timestep-factors", type=float, nargs="+", default=[1.0])
     sz = sub.add_parser("size")
     sz.add_argument("--sizes", nargs="+", default=["1500:6.5", "4000:8"], metavar="N:R",
                     help="grains and cylinder radius [d] of each size, the first the baseline")
@@ -460,7 +487,7 @@ def main(argv=None):
     elif args.what == "loop-rate":
         _loop_rate(args.cfg_json, args.ckpt, args.steps)
     elif args.what == "contacts":
-        bench_contacts(args.speeds)
+        bench_contacts(args.speeds, args.timestep_factors)
     elif args.what == "size":
         sizes = [(int(n), float(r)) for n, r in (v.split(":") for v in args.sizes)]
         bench_size(sizes, args.steps, args.repeats)
@@ -473,7 +500,8 @@ def main(argv=None):
     elif args.what == "reference":
         bench_reference(args.run, args.config, args.minutes)
     else:
-        bench_beverloo(args.outlets, args.grains, args.radius, args.warmup_tau, args.measure_tau, args.contacts)
+        bench_beverloo(args.outlets, args.grains, args.radius, args.warmup_tau, args.measure_tau, args.contacts,
+                       args.timestep_factor, args.windows)
     return 0
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
+from hopperlab.errors import ConfigError
 from hopperlab.fileio import atomic_write_json
 from hopperlab.rundir.snapshots import snapshot_path, write_snapshot
 from hopperlab.sim.config import reduced_units
@@ -43,6 +44,33 @@ __all__ = ["HopperSim"]
 
 _PHASES = ("resettle", "flow", "detect")
 
+
+
+def free_surface(z, k):
+    """Height of a bed's free surface [d] from its grains' heights ``z`` [d]: the height below which
+    all but ``k`` grains lie (``k`` about half a layer), so that a few grains still falling onto the
+    bed do not count.
+
+    In a sustained fast flow the grains put back on top rain onto the bed all the time; once more
+    than ``k`` of them are in the air, the ``k``-th highest grain is one of them, the next grains are
+    put back above it and fall longer, and the estimate climbs to the top of the box (seen at
+    a = 5 d: W = 22 grains/tau, about 40 tau). So when the grain at that height is not in a dense
+    layer (fewer than ``k + 1`` grains within the one diameter below it, itself included), the
+    count is taken among the grains that are: raining grains are far apart, a bed's top layer holds
+    a layer's worth. Where the old rule finds a dense layer, the result is that rule's, unchanged.
+    """
+    z = np.sort(np.asarray(z, dtype=float))
+    if not len(z):
+        return 0.0
+    k = min(len(z) - 1, k)
+    below = np.searchsorted(z, z, side="right") - np.searchsorted(z, z - 1.0, side="right")  # grains in (z_i - 1, z_i]
+    i = len(z) - 1 - k
+    if below[i] >= k + 1:
+        return float(z[i])
+    dense = z[below >= k + 1]
+    if not len(dense):
+        return float(z[i])
+    return float(dense[-1 - min(len(dense) - 1, k)])
 
 class HopperSim:
     """One simulated hopper.
@@ -243,8 +271,9 @@ class HopperSim:
         overlaps; returns how many grains moved on all ranks.
 
         The free surface is the height below which all but half a layer of grains lie (a high
-        percentile, not the maximum, which is a grain still falling). Sites are drawn for the
-        moved grains of all ranks in atom-ID order, so every rank computes the same ones.
+        percentile, not the maximum, which is a grain still falling): see :func:`free_surface`.
+        Sites are drawn for the moved grains of all ranks in atom-ID order, so every rank computes
+        the same ones.
         """
         ranks = self.ranks
         ids, x, v, radius, _ = self._arrays()
@@ -256,11 +285,7 @@ class HopperSim:
         stay[sel] = False
         big_r = self.geom["R"]
         per_layer = max(1.0, 1.1 * (big_r - 0.5) ** 2)
-        k = int(per_layer / 2)
-        # The (k+1)-th highest staying grain overall is among each rank's k+1 highest.
-        zs = np.sort(ranks.allgather(np.sort(x[stay, 2])[-1 - k:]))
-        k = min(len(zs) - 1, k)
-        surface = zs[-1 - k] if len(zs) else 0.0
+        surface = free_surface(ranks.allgather(x[stay, 2]), int(per_layer / 2))
         d_max = self.geom["d_max"]
         spacing = d_max + 0.05
         limit = big_r - d_max / 2 - 0.05
@@ -282,7 +307,10 @@ class HopperSim:
         z_top = self.geom["z_top"] - d_max
         while len(placed) < len(moved_ids):
             if z_layer > z_top:
-                raise RuntimeError("no room left above the bed to re-insert grains (box too short)")
+                raise ConfigError(f"the flow outran the grains put back: no room left above the bed for {len(moved_ids)} "
+                                  f"grain{'s' if len(moved_ids) != 1 else ''} (bed surface at {surface:.1f} d, box top at {self.geom['z_top']:.1f} d); an "
+                                  f"outlet of {self.geom['a']:g} d empties a hopper of radius {big_r:g} d faster than "
+                                  "they settle: give a wider hopper (geometry.cylinder_radius_d)")
             cand = np.column_stack([disc, np.full(len(disc), z_layer)])
             cand[:, :2] += self.rng.uniform(-0.02, 0.02, size=(len(cand), 2))
             if tree is not None:

@@ -35,13 +35,26 @@ def test_bench_ratio_and_loop_print_ratios():
     assert loop > 0 and plain > 0 and abs(ratio - loop / plain) < 0.01 * ratio  # rates printed to 3 digits
 
 
-def test_bench_beverloo_flow_grows_with_the_outlet():
+def test_bench_beverloo_flow_grows_with_the_outlet(tmp_path):
+    """Two windows a outlet at twice the paper timestep (the timestep check's run, decision 0028):
+    W is their mean, its error theirs, and ``compare --beverloo`` still reads the lines."""
+    from hopperlab.analysis.beverloo import read_beverloo_log
+
     done = bench("beverloo", "--outlets", 4, 6, "--grains", 400, "--radius", 4.5, "--warmup-tau", 0.5,
-                 "--measure-tau", 1.0)
+                 "--measure-tau", 1.0, "--windows", 2, "--timestep-factor", 2)
     assert done.returncode == 0, done.stderr
-    w = [float(x) for x in re.findall(r"W = ([0-9.]+) grains/tau", done.stdout)]
-    assert len(w) == 2 and 0 < w[0] < w[1]
+    rows = re.findall(r"W = ([0-9.]+) grains/tau \+- ([0-9.]+) over 2 windows of 1 tau \(([0-9.]+), ([0-9.]+)\) "
+                      r"\(paper contacts, dt x2\)", done.stdout)
+    assert len(rows) == 2, done.stdout
+    for w, se, x1, x2 in (map(float, r) for r in rows):
+        assert w == pytest.approx((x1 + x2) / 2, abs=0.006)
+        assert se == pytest.approx(abs(x1 - x2) / 2, abs=0.006)  # the standard error of two values
+    assert 0 < float(rows[0][0]) < float(rows[1][0])
     assert "k = " in done.stdout
+    log = tmp_path / "beverloo.log"
+    log.write_text(done.stdout)
+    table = read_beverloo_log(log)
+    assert list(table["outlet_d"]) == [4.0, 6.0] and list(table["w_grains_per_tau"]) == [float(r[0]) for r in rows]
 
 
 def test_bench_ranks_prints_the_ratio_of_two_ranks_to_one():

@@ -137,3 +137,26 @@ def test_the_size_gates_plan_in_cluster_md_is_the_kept_studys(capsys):
     doc = (STUDIES.parents[1] / "docs" / "cluster.md").read_text()
     lines = [line for line in shown.splitlines() if not line.startswith(("wall time", "executor"))]
     assert all(line in doc for line in lines), shown
+
+
+def test_the_timestep_study_is_the_paper_preset_at_twice_its_timestep():
+    """timestep.toml writes the paper constants out (a custom preset); they must stay the preset's,
+    with only the timestep doubled, and its arms must pair with the preset study's paper arms."""
+    from hopperlab.sim.config import PRESETS
+
+    tasks = expand_sweep(load_sweep(STUDIES / "timestep.toml"))
+    paper = {t["point"]: t["config"] for t in expand_sweep(load_sweep(STUDIES / "fast_preset.toml"))
+             if t["point"].endswith(("paper_ref", "paper_sphere"))}
+    for t in tasks:
+        contacts = t["config"]["contacts"]
+        assert contacts["preset"] == "custom"
+        assert {k: contacts[k] for k in PRESETS["paper"] if k != "timestep_s"} == \
+            {k: v for k, v in PRESETS["paper"].items() if k != "timestep_s"}
+        assert contacts["timestep_s"] == pytest.approx(2 * PRESETS["paper"]["timestep_s"])
+        twin = paper["p002_paper_ref" if t["point"].endswith("_ref") else "p003_paper_sphere"]
+        for section in ("geometry", "grains"):
+            assert t["config"][section] == twin[section]
+        assert {k: v for k, v in t["config"]["protocol"].items() if k not in ("seed", "discharges")} == \
+            {k: v for k, v in twin["protocol"].items() if k not in ("seed", "discharges")}
+        assert {k: contacts[k] for k in ("mu", "mu_wall", "mu_obstacle")} == \
+            {k: twin["contacts"][k] for k in ("mu", "mu_wall", "mu_obstacle")}

@@ -53,14 +53,18 @@ PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere 
          ("size, reference, paper", "paper_ref", "paper4000_ref"),
          ("size, sphere h = 3.2 d, paper", "paper_sphere", "paper4000_sphere"),
          ("release height 3 d vs 9.6 d, reference", "soft_ref_release3", "soft_ref"),
+         ("timestep 2x, reference, paper", "paper_dt2_ref", "paper_ref"),
+         ("timestep 2x, sphere h = 3.2 d, paper", "paper_dt2_sphere", "paper_sphere"),
          ("the physics: sphere h = 3.2 d against the reference, soft", "soft_sphere", "soft_ref"),
          ("the physics: sphere h = 3.2 d against the reference, paper", "paper_sphere", "paper_ref")]
 #: Ratios of two enhancements m(h)/m_inf, each (sphere arm, reference arm): does the change between
-#: them (stiffness; size, at the paper contacts) change what the h_pk scan measures? A size effect
+#: them (stiffness; size and timestep, at the paper contacts) change what the h_pk scan measures? A size effect
 #: common to the sphere and the reference cancels here, one that depends on the obstacle does not.
 ENHANCEMENT_PAIRS = [("enhancement soft / enhancement paper", ("soft_sphere", "soft_ref"), ("paper_sphere", "paper_ref")),
                      ("size: enhancement N = 1500 / N = 4000, paper", ("paper_sphere", "paper_ref"),
-                      ("paper4000_sphere", "paper4000_ref"))]
+                      ("paper4000_sphere", "paper4000_ref")),
+                     ("timestep: enhancement dt x2 / enhancement dt, paper", ("paper_dt2_sphere", "paper_dt2_ref"),
+                      ("paper_sphere", "paper_ref"))]
 #: The no-obstacle soft arms at several outlets (same contacts, N, R and release height).
 OUTLET_ARMS = ("outlet2.5", "outlet2.75", "soft_ref")
 #: Looks at the study's table planned in advance (docs/decisions/0023): the repeated intervals hold
