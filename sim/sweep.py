@@ -72,7 +72,7 @@ from hopperlab.errors import ConfigError, InputError, StopOnSigterm
 from hopperlab.fileio import atomic_write, atomic_write_json, load_toml
 
 __all__ = ["select_points", "load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
-           "run_sweep", "merge_points", "plan_sweep", "format_plan", "EXECUTORS", "DEFAULT_EXECUTOR", "executor_options"]
+           "run_sweep", "merge_points", "plan_sweep", "format_plan", "pooled_rate", "measured_costs", "makespan", "EXECUTORS", "DEFAULT_EXECUTOR", "executor_options"]
 
 EXECUTORS = ("local", "dask", "mpi")
 #: The executor of a sweep that names none (on the command line or in its ``[executor]``).
@@ -681,7 +681,7 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256),
             todo[(t["point"], t["replica"])] = max(0, t["target"] - n)
     file_cost = sweep.get("cpu_hours_per_discharge")
     measured = measured_costs(out, tasks) if out is not None else {}
-    rate = _pooled_rate(measured.values())
+    rate = pooled_rate(measured.values())
     costs = {}
     for (point, _), n in todo.items():
         if not n:
@@ -749,10 +749,11 @@ def measured_costs(out, tasks):
     return booked
 
 
-def _pooled_rate(booked):
-    """Atom-steps per CPU-second over every booking: one rate for all points, since a point's own
-    CPU per discharge mixes its cost with the machine it happened to run on (decision 0025)."""
-    booked = list(booked)
+def pooled_rate(booked):
+    """Atom-steps per CPU-second over every booking (dicts with ``atom_steps`` and ``cpu_s``) that
+    counted atom-steps; None without CPU time. One rate for all points or arms, since one's own CPU
+    per discharge mixes its cost with the machine it happened to run on (decision 0025)."""
+    booked = [b for b in booked if b["atom_steps"]]
     cpu = sum(b["cpu_s"] for b in booked)
     return sum(b["atom_steps"] for b in booked) / cpu if cpu else None
 

@@ -47,6 +47,7 @@ from hopperlab.analysis.stats import exponential_mean, usable_discharges
 from hopperlab.rundir.discharges import read_discharges
 from hopperlab.rundir.meta import read_run_json
 from hopperlab.sim.run import booked_cost
+from hopperlab.sim.sweep import pooled_rate as sweep_pooled_rate
 
 PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
@@ -156,8 +157,7 @@ def arm_table(*outs):
 
 def pooled_rate(rows):
     """Atom-steps per CPU-second over every arm of ``rows`` (None without CPU time)."""
-    cpu = sum(r["cpu_s"] for r in rows.values() if r["atom_steps"])
-    return sum(r["atom_steps"] for r in rows.values()) / cpu if cpu else None
+    return sweep_pooled_rate(rows.values())
 
 
 def pair_rows(rows):
