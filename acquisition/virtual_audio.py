@@ -15,12 +15,19 @@ empty: the grains were weighed by the real balance, the model decided only the s
 
 from hopperlab.acquisition.hammer import PULSE_MAX_MS
 
-__all__ = ["STRIKE_LATENCY_S", "VirtualAudio"]
+__all__ = ["STRIKE_LATENCY_S", "BENCH_LATENCY_S", "VirtualAudio"]
 
 #: Input latency of the virtual microphone beside real serial devices [s]: a strike's row is
 #: written once the hammer's DONE is back (the pulse, at most ``PULSE_MAX_MS``, plus the serial
 #: round trip), so the block holding the strike's first frame must be rendered later than that.
 STRIKE_LATENCY_S = PULSE_MAX_MS / 1000.0 + 0.15
+
+#: Input latency of the virtual bench's microphone [s]. The virtual hammer tells the model of a
+#: strike from its own thread, a moment after the pulse's host time; a block rendered before that
+#: call holds no ring, and with the virtual bench's 8 ms ring decay and 32 ms blocks the ring is
+#: then gone (a loaded CI machine once heard a strike as nothing this way). This much buffering
+#: leaves the hammer thread that long to be scheduled; a sound card's input buffer holds as much.
+BENCH_LATENCY_S = 0.1
 
 
 class VirtualAudio:
@@ -33,7 +40,7 @@ class VirtualAudio:
         The stream format (``[microphone]``).
     latency_s : float
         The microphone's input latency [s] (:data:`STRIKE_LATENCY_S` when the runner reports the
-        strikes; 0 when the virtual hammer does, at the pulse).
+        strikes; :data:`BENCH_LATENCY_S` when the virtual hammer does, at the pulse).
     run_dir : path-like, optional
         Where :meth:`close` appends the model's truth (None: nowhere).
     session : int

@@ -108,10 +108,11 @@ class VirtualBench(BenchDevices):
 
     def open_microphone(self, audio_dir, resume, clock_sink, session=0):
         from hopperlab.acquisition.microphone import Microphone
-        from hopperlab.acquisition.virtual_audio import VirtualAudio
+        from hopperlab.acquisition.virtual_audio import BENCH_LATENCY_S, VirtualAudio
 
         c = self.config.microphone
-        vmic = VirtualAudio(self.model, c["samplerate"], c["channels"], c["blocksize"]).microphone
+        vmic = VirtualAudio(self.model, c["samplerate"], c["channels"], c["blocksize"],
+                            latency_s=BENCH_LATENCY_S).microphone
         self.microphone_dev = vmic
         return Microphone(vmic, c["samplerate"], c["channels"], c["blocksize"], out_dir=audio_dir,
                           segment_s=c["segment_s"], resume=resume, clock_sink=clock_sink,

@@ -141,3 +141,71 @@ def test_analyze_bad_run_directories(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "hammer.csv: no such file" in err[0]
     assert not (run / "discharges.csv").exists()
+
+
+def _record_a_late_strike(latency_s, late):
+    """The virtual bench's hopper on its microphone; one strike at host time T that the model hears of
+    only when ``late(mic, T)`` returns (the virtual hammer's thread, scheduled late).
+
+    Returns (recorded audio, what the model renders for the same frames now that it knows the strike,
+    the strike's frame, the lag of each block's render behind its last frame's host time [s]).
+    """
+    import threading
+    import time
+
+    import numpy as np
+
+    from hopperlab.acquisition.config import load_bench_config, simulated
+    from hopperlab.acquisition.virtual_audio import VirtualAudio
+    from hopperlab.acquisition.virtual_hopper import HopperModel
+
+    config = simulated(load_bench_config(SAMPLE).with_overrides(simulate={"p_break": 0.0}))  # a ring, no flow
+    c = config.microphone
+    model = HopperModel.from_config(config)
+    mic = VirtualAudio(model, c["samplerate"], c["channels"], c["blocksize"], latency_s=latency_s).microphone
+    render, lags, blocks, lock = mic.source, [], [], threading.Lock()
+
+    def timed(frame0, n):
+        lags.append(time.monotonic() - mic.host_time_of(frame0 + n))
+        return render(frame0, n)
+
+    mic.source = timed
+    stream = mic.open_stream(lambda x, n, info, status: blocks.append(x.copy()), samplerate=c["samplerate"],
+                             channels=c["channels"], blocksize=c["blocksize"])
+    stream.start()
+    try:
+        time.sleep(0.3)
+        t = time.monotonic()
+        late(mic, t)
+        model.on_fire(0, 20, t)
+        time.sleep(0.3 + latency_s)
+    finally:
+        stream.stop()
+        stream.close()
+    x = np.concatenate(blocks)[:, 0]
+    f = int(round((t + model.clock_offset_s - mic.t0) * c["samplerate"]))
+    n = int(0.1 * c["samplerate"])
+    return x[f - n: f + n], render(f - n, 2 * n)[:, 0], n, lags
+
+
+def test_a_strike_the_hammer_thread_reports_late_keeps_its_whole_ring():
+    """The virtual bench's microphone renders each block BENCH_LATENCY_S after its last frame, so a strike the
+    virtual hammer's thread reports a block and more after its pulse is still heard whole; without that
+    latency the same strike loses its ring (the 8 ms ring of the virtual bench is gone within a 32 ms block)."""
+    import time
+
+    import numpy as np
+
+    from hopperlab.acquisition.virtual_audio import BENCH_LATENCY_S
+
+    x, truth, f, lags = _record_a_late_strike(BENCH_LATENCY_S, lambda mic, t: time.sleep(0.04))
+    assert min(lags) >= BENCH_LATENCY_S - 1e-3  # never rendered early
+    assert np.array_equal(x, truth) and np.abs(x[f:]).max() > 0.1  # the ring is there, sample for sample
+
+    def after_its_block(mic, t):  # the strike's first 50 ms rendered before the model hears of it
+        while mic.frames_delivered / mic.samplerate + mic.t0 < t + 0.05:
+            time.sleep(0.005)
+
+    x, truth, f, _ = _record_a_late_strike(0.0, after_its_block)
+    ring = slice(f, f + f // 3)  # the ring's first 33 ms (the strike is 0.1 s into the window)
+    assert np.abs(truth[ring]).max() > 0.1 and np.abs(x[ring]).max() < np.abs(truth[ring]).max() / 3  # lost: hum
