@@ -718,6 +718,17 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256),
             "executor": info}
 
 
+def _prices(sweep, out, opts, points):
+    """({point: CPU-seconds a discharge}, concurrent replicas) for a running sweep's progress, priced
+    as ``--dry-run`` prices them (:func:`plan_sweep`); no prices where that cannot say."""
+    try:
+        plan = plan_sweep(sweep, out, executor=opts["executor"], workers=opts["workers"], points=points)
+    except ConfigError:  # e.g. a Slurm section dask-jobqueue cannot render: the run itself reports it
+        return {}, None
+    return ({p: c["cpu_hours_per_discharge"] * 3600 for p, c in plan["costs"].items()
+             if c["cpu_hours_per_discharge"] is not None}, plan["executor"]["slots"])
+
+
 def measured_costs(out, tasks):
     """What the replicas in ``out`` booked so far, per point: ``discharges`` (counted, as toward
     the target), ``cpu_s`` and ``atom_steps`` (steps × grains, the same on any machine; decision
@@ -767,6 +778,33 @@ def makespan(hours, slots):
     for h in sorted(hours, reverse=True):
         heapq.heapreplace(free, free[0] + h)
     return max(free)
+
+
+def priced_left_s(left, cost_s, slots):
+    """Wall seconds the discharges still ``left`` take at their points' booked price.
+
+    Parameters
+    ----------
+    left : dict
+        ``{(point, replica): discharges still to run}``.
+    cost_s : dict
+        ``{point: CPU-seconds a discharge}`` (:func:`plan_sweep`'s ``costs``: what the point's
+        replicas booked, else the sweep file's estimate).
+    slots : int or None
+        Replicas running at once, each one a core.
+
+    Returns
+    -------
+    float or None
+        The :func:`makespan` of the replicas' CPU-seconds (a running replica's discharge in flight
+        counted whole); None when the slots are unknown or a point with discharges left has no price.
+        A sweep's own rate-based ETA says "?" until this call has finished a discharge, which at
+        the paper's constants and N = 4000 is twenty minutes; this one is there from the start.
+    """
+    work = [(p, n) for (p, _), n in left.items() if n > 0]
+    if not slots or any(cost_s.get(p) is None for p, _ in work):
+        return None
+    return makespan([n * cost_s[p] for p, n in work], slots)
 
 
 def _job_script(args):
@@ -893,7 +931,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     :func:`select_points` takes them) runs only those points' replicas: the others stay as they are,
     so a sweep's costly points can be given the cores first.
     """
-    from hopperlab.progress import progress as progress_bar
+    from hopperlab.progress import format_duration, progress as progress_bar
 
     deadline = None if wall_time_s is None else time.time() + wall_time_s
 
@@ -934,7 +972,20 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
             bar = progress_bar(sum(t["target"] for t in chosen_tasks), initial=sum(shown.values()), desc="sweep",
                                unit="discharge", enabled=progress, dynamic_ncols=True)
             replicas_done = len(chosen) - len(todo)
-            bar.set_postfix(replicas=f"{replicas_done}/{len(chosen)}")
+            cost_s, slots = _prices(sweep, out, opts, points) if progress else ({}, None)
+
+            def postfix():
+                left = priced_left_s({k: chosen_targets[k] - n for k, n in shown.items()}, cost_s, slots)
+                kw = {"replicas": f"{replicas_done}/{len(chosen)}"}
+                if left is not None:
+                    kw["left"] = f"{format_duration(left)} (priced as --dry-run)"
+                if deadline is not None:
+                    kw["stops"] = time.strftime("%H:%M" if deadline - time.time() < 86400 else "%Y-%m-%d %H:%M",
+                                                time.localtime(deadline)) + " (--wall-time)"
+                bar.set_postfix(**kw)
+
+            chosen_targets = {(t["point"], t["replica"]): t["target"] for t in chosen_tasks}
+            postfix()
             tables, polled = {}, time.monotonic()
             pending = set(futures)
 
@@ -963,7 +1014,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                 _write_index(out, tasks, results)
                 show(t, r["discharges"])
                 replicas_done += r["state"] == "complete"
-                bar.set_postfix(replicas=f"{replicas_done}/{len(chosen)}")
+                postfix()
 
             try:
                 while pending:

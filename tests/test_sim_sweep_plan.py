@@ -4,14 +4,16 @@ sweep file's estimate; the wall time of unequal replicas; a directory holding an
 damaged plan refused in one line (real LAMMPS for the booked replicas, tiny configs)."""
 
 import json
+import re
 import shutil
+import time
 from pathlib import Path
 
 import pytest
 
 from hopperlab.cli import main
 from hopperlab.rundir.meta import read_run_json, write_run_json
-from hopperlab.sim.sweep import format_plan, load_sweep, makespan, plan_sweep
+from hopperlab.sim.sweep import format_plan, load_sweep, makespan, plan_sweep, priced_left_s, run_sweep
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 SWEEP = """base = "tiny.toml"
@@ -70,6 +72,39 @@ def _copy(booked, tmp_path):
 ])
 def test_makespan_known_answers(hours, slots, expected):
     assert makespan(hours, slots) == pytest.approx(expected)
+
+
+def test_priced_left_known_answers():
+    left = {("a", 0): 2, ("a", 1): 1, ("b", 0): 3, ("c", 0): 0}
+    cost = {"a": 10.0, "b": 5.0}  # c has no price, and nothing left
+    assert priced_left_s(left, cost, 1) == pytest.approx(45.0)
+    assert priced_left_s(left, cost, 2) == pytest.approx(25.0)  # 20 | 15 + 10
+    assert priced_left_s(left, cost, 8) == pytest.approx(20.0)
+    assert priced_left_s({**left, ("c", 0): 1}, cost, 2) is None  # a point left unpriced: no guess
+    assert priced_left_s(left, cost, None) is None  # an mpi pool: its size is mpiexec's
+    assert priced_left_s({("a", 0): 0}, cost, 2) == 0.0
+
+
+def test_a_running_sweep_shows_the_priced_time_left_from_its_start(booked, tmp_path, monkeypatch, capsys):
+    """narrow raised to 3 discharges, one core: 2 x 125 s (its booking, as the dry run prices it) are left
+    before this call has finished a discharge, whose own rate-based ETA is still "?"; then 2:05, then none;
+    and the line says when --wall-time stops the sweep."""
+    import hopperlab.progress
+
+    real = hopperlab.progress.progress
+    monkeypatch.setattr(hopperlab.progress, "progress", lambda *a, **kw: real(*a, **dict(kw, interval_s=0.05)))
+    out = _copy(booked, tmp_path)
+    t0 = time.time()
+    run_sweep(load_sweep(write(tmp_path, narrow=3)), out, executor="local", workers=1, points=["narrow"],
+              wall_time_s=3600)
+    err = capsys.readouterr().err
+    lines = re.findall(r"^hopperlab: sweep (\d)/3 discharges \(\d+%\), elapsed [\d:]+, ETA ([\d:?]+), replicas=(\d)/1, "
+                       r"left=([\d:]+) \(priced as --dry-run\), stops=(\d\d:\d\d) \(--wall-time\)$", err, flags=re.M)
+    assert lines, err[-2000:]
+    assert lines[0][:2] == ("1", "?") and lines[0][3] == "4:10"  # before any discharge of this call
+    assert [left for n, _, _, left, _ in lines] == [{"1": "4:10", "2": "2:05", "3": "0:00"}[n] for n, *_ in lines]
+    assert lines[-1][:4] == ("3", "0:00", "1", "0:00")
+    assert {stop for *_, stop in lines} <= {time.strftime("%H:%M", time.localtime(t0 + 3600 + d)) for d in (0, 60)}
 
 
 def test_a_point_that_ran_is_priced_by_its_booking(booked, tmp_path, capsys):
