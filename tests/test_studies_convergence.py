@@ -158,3 +158,35 @@ def test_the_forest_plot_marks_the_pairs_that_differ(conv, tmp_path):
     assert all(p["verdict"] != "differ" for p in calm)
     conv.plot_pairs(calm, tmp_path / "calm.png", looks=3)
     assert _red_pixels(tmp_path / "differ.png") > 100 and _red_pixels(tmp_path / "calm.png") == 0
+
+
+def test_0009_holds_the_kept_studies_table_and_the_entry_pages_only_its_verdicts(conv, capsys):
+    """The study's running numbers have one home, decision 0009's "Results so far": its table must be what
+    convergence.py prints from the kept tables by the command 0009 gives. README.md and docs/twin.md
+    state only the verdicts, which must be the table's: the paper contacts show the obstacle's effect, the
+    soft ones lose it, and no size pair of the paper contacts differs (yet: a "differ" moves the scan)."""
+    import re
+    import shlex
+
+    repo = SCRIPT.parents[2]
+    text = (repo / "docs" / "decisions" / "0009-fast-preset-study.md").read_text(encoding="utf-8")
+    results = text[text.index("## Results so far"):]
+    command = re.search(r"`python bench/studies/convergence\.py ([^`]+)`", results).group(1)
+    args = [a for a in shlex.split(command)]
+    args = args[:args.index("--plot")] if "--plot" in args else args
+    block = results[results.index("```text\n") + 8:]
+    block = block[:block.index("```")]
+    capsys.readouterr()
+    assert conv.main([str(repo / a) for a in args]) == 0
+    assert capsys.readouterr().out == block  # regenerate 0009's block with that command after a session
+
+    verdicts = {line.rsplit(",", 5)[0]: line.rsplit(",", 1)[1] for line in block.splitlines()
+                if line.count(",") >= 5 and line.split(",")[-1] in ("differ", "undecided", "agree within 45 %")}
+    assert verdicts["the physics: sphere h = 3.2 d against the reference, paper"] == "differ"
+    assert verdicts["enhancement soft / enhancement paper"] == "differ"
+    size = [v for k, v in verdicts.items() if k.startswith("size") and k.endswith("paper")]
+    assert len(size) == 3 and "differ" not in size
+    readme = (repo / "README.md").read_text(encoding="utf-8")
+    twin = (repo / "docs" / "twin.md").read_text(encoding="utf-8")
+    assert "excludes 1 under the 95 % interval repeated" in readme and "It has shown no\n  difference so far" in readme
+    assert "excludes 1 under the repeated 95 % interval" in twin and "shows no\ndifference yet" in twin
