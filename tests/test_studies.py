@@ -124,19 +124,23 @@ def test_keep_records_each_invocations_machine_speed(tmp_path, monkeypatch):
     assert second_inv["atom_steps_total"] == 8000 * grains and second_inv["cpu_s_total"] == 46.0
 
 
-def test_the_size_gates_plan_in_cluster_md_is_the_kept_studys(capsys):
+def test_the_size_gates_plan_in_cluster_md_is_the_kept_studys():
     """docs/cluster.md shows what is left of the size gate, priced by the kept paper_size study's own
-    bookings; the lines must be what ``--dry-run`` prints on the kept study now (re-captured after
-    every keep)."""
-    from hopperlab.sim.sweep import format_plan, plan_sweep
+    bookings; the block must be what ``--dry-run`` prints on the kept study now, but for the
+    machine's own lines (``bench/studies/refresh_docs.py`` re-captures it after every keep)."""
+    from hopperlab.sim.sweep import plan_sweep
 
+    from helpers import load_script
+
+    refresh = load_script(STUDIES / "refresh_docs.py")
     plan = plan_sweep(load_sweep(STUDIES / "paper_size.toml"), RESULTS / "paper_size")
     assert set(plan["costs"]) <= {"p000_paper4000_ref", "p001_paper4000_sphere"}
     assert all(c["measured_over"] > 0 for c in plan["costs"].values())  # priced by bookings, not a guess
-    shown = format_plan(plan).replace(str(STUDIES / "paper_size.toml"), "bench/studies/paper_size.toml")
-    doc = (STUDIES.parents[1] / "docs" / "cluster.md").read_text()
-    lines = [line for line in shown.splitlines() if not line.startswith(("wall time", "executor"))]
-    assert all(line in doc for line in lines), shown
+    lines = refresh.gate_plan_lines()
+    assert lines[0].startswith("sweep bench/studies/paper_size.toml: 2 points")
+    doc = refresh.CLUSTER.read_text(encoding="utf-8")
+    assert refresh.block_after(doc, refresh.GATE_ANCHOR) == "\n".join(lines) + "\n", \
+        "stale: run bench/studies/refresh_docs.py"
 
 
 def test_the_timestep_study_is_the_paper_preset_at_twice_its_timestep():

@@ -160,25 +160,16 @@ def test_the_forest_plot_marks_the_pairs_that_differ(conv, tmp_path):
     assert _red_pixels(tmp_path / "differ.png") > 100 and _red_pixels(tmp_path / "calm.png") == 0
 
 
-def test_0009_holds_the_kept_studies_table_and_the_entry_pages_only_its_verdicts(conv, capsys):
+def test_0009_holds_the_kept_studies_table_and_the_entry_pages_only_its_verdicts():
     """The study's running numbers have one home, decision 0009's "Results so far": its table must be what
-    convergence.py prints from the kept tables by the command 0009 gives. README.md and docs/twin.md
-    state only the verdicts, which must be the table's: the paper contacts show the obstacle's effect, the
-    soft ones lose it, and no size pair of the paper contacts differs (yet: a "differ" moves the scan)."""
-    import re
-    import shlex
-
-    repo = SCRIPT.parents[2]
-    text = (repo / "docs" / "decisions" / "0009-fast-preset-study.md").read_text(encoding="utf-8")
-    results = text[text.index("## Results so far"):]
-    command = re.search(r"`python bench/studies/convergence\.py ([^`]+)`", results).group(1)
-    args = [a for a in shlex.split(command)]
-    args = args[:args.index("--plot")] if "--plot" in args else args
-    block = results[results.index("```text\n") + 8:]
-    block = block[:block.index("```")]
-    capsys.readouterr()
-    assert conv.main([str(repo / a) for a in args]) == 0
-    assert capsys.readouterr().out == block  # regenerate 0009's block with that command after a session
+    convergence.py prints from the kept tables by the command 0009 gives (``refresh_docs.py`` re-captures
+    it). README.md and docs/twin.md state only the verdicts, which must be the table's: the paper contacts
+    show the obstacle's effect, the soft ones lose it, and no size pair of the paper contacts differs
+    (yet: a "differ" moves the scan to N = 4000, decision 0024)."""
+    refresh = load_script(SCRIPT.parent / "refresh_docs.py")
+    text = refresh.DECISION.read_text(encoding="utf-8")
+    block = refresh.block_after(text, refresh.RESULTS_HEADING)
+    assert refresh.study_table(text, plot=False) == block, "stale: run bench/studies/refresh_docs.py"
 
     verdicts = {line.rsplit(",", 5)[0]: line.rsplit(",", 1)[1] for line in block.splitlines()
                 if line.count(",") >= 5 and line.split(",")[-1] in ("differ", "undecided", "agree within 45 %")}
@@ -186,7 +177,15 @@ def test_0009_holds_the_kept_studies_table_and_the_entry_pages_only_its_verdicts
     assert verdicts["enhancement soft / enhancement paper"] == "differ"
     size = [v for k, v in verdicts.items() if k.startswith("size") and k.endswith("paper")]
     assert len(size) == 3 and "differ" not in size
-    readme = (repo / "README.md").read_text(encoding="utf-8")
-    twin = (repo / "docs" / "twin.md").read_text(encoding="utf-8")
+    readme = (refresh.REPO / "README.md").read_text(encoding="utf-8")
+    twin = (refresh.REPO / "docs" / "twin.md").read_text(encoding="utf-8")
     assert "excludes 1 under the 95 % interval repeated" in readme and "It has shown no\n  difference so far" in readme
     assert "excludes 1 under the repeated 95 % interval" in twin and "shows no\ndifference yet" in twin
+
+
+def test_a_stale_block_is_replaced_and_nothing_else():
+    refresh = load_script(SCRIPT.parent / "refresh_docs.py")
+    text = "# t\n\nThe size gate of the preset study, planned:\n\n```text\nold\nlines\n```\n\nafter ```text\nx\n```\n"
+    new = refresh.replace_block(text, "The size gate of the preset study", "new\n")
+    assert new == text.replace("old\nlines\n", "new\n")
+    assert refresh.block_after(new, "The size gate") == "new\n"

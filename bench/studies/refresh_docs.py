@@ -1,0 +1,116 @@
+"""Re-capture the two blocks of the docs that show the kept studies, after ``keep.py``.
+
+    python bench/studies/refresh_docs.py           # rewrite the blocks that are stale
+    python bench/studies/refresh_docs.py --check   # say which are stale (exit 1), write nothing
+
+- docs/decisions/0009's "Results so far" text block: what ``convergence.py`` prints from the kept
+  tables, by the command 0009 gives right above it (its ``--plot`` is drawn too). This is the one
+  home of the studies' running numbers; the README and docs/twin.md state only its verdicts.
+- docs/cluster.md's plan of the size gate: the lines ``hopperlab sim sweep
+  bench/studies/paper_size.toml --out bench/studies/results/paper_size --dry-run`` prints, but for
+  the machine-dependent ones (wall time on this machine's cores, the executor).
+
+The narrative around them (what the numbers say, the session's bullet, what is left) stays a
+person's to write. ``tests/test_studies*.py`` fail while either block is stale.
+"""
+
+import argparse
+import contextlib
+import io
+import re
+import shlex
+import sys
+from pathlib import Path
+
+STUDIES = Path(__file__).resolve().parent
+REPO = STUDIES.parents[1]
+DECISION = REPO / "docs" / "decisions" / "0009-fast-preset-study.md"
+CLUSTER = REPO / "docs" / "cluster.md"
+RESULTS_HEADING = "## Results so far"
+GATE_ANCHOR = "The size gate of the preset study"
+GATE_SWEEP = "bench/studies/paper_size.toml"
+GATE_OUT = "bench/studies/results/paper_size"
+
+
+def _block_span(text, anchor):
+    """(start, end) of the first ```text block after ``anchor`` in ``text`` (its body only)."""
+    at = text.index(anchor)
+    start = text.index("```text\n", at) + len("```text\n")
+    return start, text.index("```", start)
+
+
+def block_after(text, anchor):
+    """The body of the first ```text block after ``anchor``."""
+    start, end = _block_span(text, anchor)
+    return text[start:end]
+
+
+def replace_block(text, anchor, body):
+    """``text`` with the body of the first ```text block after ``anchor`` replaced by ``body``."""
+    start, end = _block_span(text, anchor)
+    return text[:start] + body + text[end:]
+
+
+def convergence_args(decision_text):
+    """The arguments of the ``convergence.py`` command 0009 gives for its table (paths from the repo)."""
+    results = decision_text[decision_text.index(RESULTS_HEADING):]
+    command = re.search(r"`python bench/studies/convergence\.py ([^`]+)`", results).group(1)
+    return [a if a.startswith("--") else str(REPO / a) for a in shlex.split(command)]
+
+
+def study_table(decision_text, plot=True):
+    """What ``convergence.py`` prints for 0009's command now (its plot drawn only if ``plot``)."""
+    sys.path.insert(0, str(STUDIES))
+    try:
+        import convergence
+    finally:
+        sys.path.remove(str(STUDIES))
+    args = convergence_args(decision_text)
+    if not plot and "--plot" in args:
+        i = args.index("--plot")
+        del args[i:i + 2]
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        convergence.main(args)
+    return out.getvalue()
+
+
+def gate_plan_lines():
+    """The size gate's ``--dry-run`` lines as docs/cluster.md shows them (paths as typed from the repo)."""
+    from hopperlab.sim.sweep import format_plan, load_sweep, plan_sweep
+
+    plan = plan_sweep(load_sweep(REPO / GATE_SWEEP), REPO / GATE_OUT)
+    shown = format_plan(plan).replace(str(REPO / GATE_SWEEP), GATE_SWEEP)
+    return [line for line in shown.splitlines() if not line.startswith(("wall time", "executor"))]
+
+
+def refreshed(plot=True):
+    """{path: (old text, new text)} of the two documents (0009's forest plot redrawn if ``plot``)."""
+    decision = DECISION.read_text(encoding="utf-8")
+    cluster = CLUSTER.read_text(encoding="utf-8")
+    return {DECISION: (decision, replace_block(decision, RESULTS_HEADING, study_table(decision, plot))),
+            CLUSTER: (cluster, replace_block(cluster, GATE_ANCHOR, "\n".join(gate_plan_lines()) + "\n"))}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="say which blocks are stale (exit 1); write nothing")
+    args = parser.parse_args(argv)
+    from hopperlab.fileio import atomic_write
+
+    stale = 0
+    for path, (old, new) in refreshed(plot=not args.check).items():
+        if old == new:
+            print(f"{path.relative_to(REPO)}: up to date")
+            continue
+        stale += 1
+        if args.check:
+            print(f"{path.relative_to(REPO)}: stale (run bench/studies/refresh_docs.py)")
+        else:
+            atomic_write(path, new)
+            print(f"{path.relative_to(REPO)}: block re-captured")
+    return 1 if args.check and stale else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
