@@ -17,7 +17,9 @@ the closest explicit reference is used and ``reference_mismatch`` names the diff
 Uncertainties
 -------------
 - ratios of censored-exponential means: var(log θ̂) ≈ 1/d, so a ratio r = θ̂_a/θ̂_b has the
-  interval r·exp(±z·√(1/d_a + 1/d_b));
+  interval r·exp(±z·√(1/d_a + 1/d_b)). Here and below d is a mean's *effective* clogs: its
+  clogs, or fewer when its sample is broader than exponential
+  (:func:`~hopperlab.analysis.stats.effective_clogs`, docs/decisions/0029);
 - Q/Q∞: first-order propagation of the two standard errors;
 - h_pk: bootstrap over discharges (each run resampled with replacement, the peak located
   again), reported as the bootstrap standard deviation and 16–84 % range.
@@ -51,7 +53,7 @@ import pandas as pd
 from scipy import stats as sps
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, gap
-from hopperlab.analysis.stats import exponential_mean, flow_rate, usable_discharges, weibull_shape
+from hopperlab.analysis.stats import effective_clogs, exponential_mean, flow_rate, usable_discharges, weibull_shape
 from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
@@ -185,8 +187,8 @@ def _means(table):
     for q, col in QUANTITIES.items():
         ok = np.isfinite(t[col].to_numpy(float))
         sub = t[ok]
-        est = exponential_mean(sub[col].to_numpy(float), sub["clogged"].to_numpy(bool))
-        out[q] = (est.value, int(sub["clogged"].sum()))
+        values, observed = sub[col].to_numpy(float), sub["clogged"].to_numpy(bool)
+        out[q] = (exponential_mean(values, observed).value, effective_clogs(values, observed))
     est = flow_rate(t["mass_g"], t["duration_s"])
     m = t["mass_g"].to_numpy(float)
     d = t["duration_s"].to_numpy(float)
@@ -199,10 +201,12 @@ def _means(table):
 def mean_ratio(a, b, z):
     """Ratio of two censored-exponential means with its interval r·exp(±z·√(1/d_a + 1/d_b)).
 
-    ``a`` and ``b`` are (mean, number of clogs d); returns (r, low, high), all None when undefined.
+    ``a`` and ``b`` are (mean, effective clogs d = 1/var ln θ̂: the clogs, or fewer for a sample
+    broader than exponential, :func:`~hopperlab.analysis.stats.effective_clogs`); returns
+    (r, low, high), all None when undefined.
     """
     (va, da), (vb, db) = a, b
-    if va is None or vb is None or vb == 0 or da == 0 or db == 0:
+    if va is None or vb is None or vb == 0 or not da or not db:
         return None, None, None
     return log_ratio_interval(math.log(va / vb), math.sqrt(1.0 / da + 1.0 / db), z)
 
@@ -211,7 +215,8 @@ def log_ratio_interval(log_ratio, se, z):
     """A ratio from its logarithm with the interval exp(log_ratio ± z·se): (r, low, high).
 
     The form of every ratio of censored-exponential means here, since var ln⟨m⟩ = 1/d: ``se`` is
-    √(Σ 1/d) over the means that enter ``log_ratio``.
+    √(Σ 1/d) over the means that enter ``log_ratio``, with d each mean's effective clogs
+    (:func:`~hopperlab.analysis.stats.effective_clogs`).
     """
     return math.exp(log_ratio), math.exp(log_ratio - z * se), math.exp(log_ratio + z * se)
 
@@ -384,7 +389,8 @@ def peak_resolution(x, y, clogs, boot_x=(), confidence=0.95, near=NEAR_POINTS, m
     y : array_like, shape (n,)
         Means (normalised or not: only ratios between points enter).
     clogs : array_like, shape (n,)
-        Observed clogs d behind each mean (var ln θ̂ ≈ 1/d).
+        Effective clogs d behind each mean, var ln θ̂ = 1/d (the observed clogs, or fewer:
+        :func:`~hopperlab.analysis.stats.effective_clogs`).
     boot_x : array_like
         Bootstrap peak positions [units of x]; their 16–84 % range must be at most ``max_width_d``.
     near : int
@@ -500,7 +506,8 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
     Parameters
     ----------
     hs, ys, clogs : array_like, shape (n,)
-        Scan positions [d], normalised means and the clogs behind each.
+        Scan positions [d], normalised means and the effective clogs behind each (1/var ln θ̂,
+        :func:`~hopperlab.analysis.stats.effective_clogs`).
     ref_arrays, member_arrays
         (values, observed) of the reference's usable discharges and of each point's: every
         bootstrap resample draws each of them again with replacement (the reference's too,

@@ -11,6 +11,12 @@ from the lower bound's extra two degrees of freedom.
 The naive mean (all values averaged as if complete) is reported too: it is biased low
 whenever anything is censored.
 
+The exponential law gives var ln θ̂ = 1/d, the form of every ratio's interval here. A sample
+broader than exponential (Weibull k < 1; the shipped twin scan has k = 0.74 at h = 3.8 d) has a
+larger variance than that, and 1/d would make its intervals over-confident. So every interval
+uses the wider of the model's 1/d and the sample's own robust (sandwich) variance,
+:func:`effective_clogs` (docs/decisions/0029).
+
 Rows with ``excluded`` true are left out. Rows with ``duration_s == 0`` are failed releases
 (a strike that did not break the clog): counted in ``n_failed_releases`` and left out of the
 means, since no discharge happened.
@@ -25,6 +31,7 @@ from scipy import optimize, stats
 __all__ = [
     "Estimate",
     "exponential_mean",
+    "effective_clogs",
     "weibull_shape",
     "flow_rate",
     "mass_duration_slope",
@@ -110,7 +117,49 @@ def exponential_mean(values, observed, confidence=0.95):
     alpha = 1.0 - confidence
     low = 2.0 * total / stats.chi2.ppf(1.0 - alpha / 2.0, 2 * d + 2)
     high = 2.0 * total / stats.chi2.ppf(alpha / 2.0, 2 * d)
+    d_eff = effective_clogs(x, obs)
+    if d_eff < d:  # broader than exponential: the interval its own variance gives, where that is wider
+        half = stats.norm.ppf(1.0 - alpha / 2.0) / math.sqrt(d_eff)
+        low, high = min(low, total / d * math.exp(-half)), max(high, total / d * math.exp(half))
     return Estimate(total / d, float(low), float(high))
+
+
+def effective_clogs(values, observed):
+    """1 / var ln θ̂ of a right-censored sample's exponential mean θ̂ = Σx/d: the clogs d, or fewer.
+
+    The exponential law gives var ln θ̂ = 1/d. Without assuming it, the robust (sandwich) estimate
+    is Σ (c_i − x_i/θ̂)² / d² (c_i = 1 for a clog, 0 for a censored value), which is d·CV²/d² for
+    an uncensored sample. The wider of the two is used, so that a sample broader than exponential
+    gets the wider interval it needs, and one narrower keeps the model's (conservative) 1/d: the
+    result is min(d, d² / Σ (c_i − x_i/θ̂)²). The sandwich term is itself noisy (its relative
+    spread is about √(8/d) for an exponential sample), so the rule also widens some exponential
+    samples' intervals by chance; docs/decisions/0029 measured what that costs.
+
+    Parameters
+    ----------
+    values, observed : array_like, shape (n,)
+        As for :func:`exponential_mean`.
+
+    Returns
+    -------
+    float or None
+        None without an observed clog (nor a total above zero).
+
+    Examples
+    --------
+    >>> effective_clogs([1.0, 1.0, 1.0], [True, True, True])  # no spread: the model's d
+    3.0
+    >>> round(effective_clogs([0.1, 0.1, 0.1, 3.7], [True] * 4), 2)  # broader: CV² = 2.43
+    1.65
+    """
+    x = np.asarray(values, float)
+    c = np.asarray(observed, bool).astype(float)
+    d = float(c.sum())
+    total = float(x.sum())
+    if d == 0 or total <= 0:
+        return None
+    spread = float(np.sum((c - x * d / total) ** 2))
+    return d if spread <= d else d * d / spread
 
 
 def weibull_shape(values, observed, confidence=0.95):

@@ -6,6 +6,7 @@ import pytest
 
 from hopperlab.analysis.stats import (
     clog_probability_per_grain,
+    effective_clogs,
     exponential_mean,
     flow_rate,
     mass_duration_slope,
@@ -24,6 +25,67 @@ def test_exponential_mean_hand_values():
     assert e.value == 3.0  # (1+2+3)/2
     assert e.ci_low < 3.0 < e.ci_high
     assert exponential_mean([1.0, 2.0], [False, False]).value is None
+
+
+def test_effective_clogs_known_answers():
+    assert effective_clogs([1.0, 1.0, 1.0], [True] * 3) == 3.0  # no spread: the model's d
+    assert effective_clogs([0.1, 0.1, 0.1, 3.7], [True] * 4) == pytest.approx(4 / 2.43)  # d / CV², CV² = 2.43
+    # censored, by hand: θ = 3, c − x/θ = (2/3, 1/3, −1), Σ² = 14/9 < d = 2: narrower, the model's d kept
+    assert effective_clogs([1.0, 2.0, 3.0], [True, True, False]) == 2.0
+    # censored and broad: θ = 9.2/3, Σ (c − x/θ)² = 3.9705 > 3
+    x, c = np.array([0.1, 0.1, 5.0, 4.0]), np.array([1.0, 1.0, 1.0, 0.0])
+    spread = np.sum((c - x * 3 / 9.2) ** 2)
+    assert spread == pytest.approx(3.9705, abs=1e-4)
+    assert effective_clogs(x, c.astype(bool)) == pytest.approx(9 / spread)
+    assert effective_clogs([1.0, 2.0], [False, False]) is None
+
+
+@pytest.mark.parametrize("k, n", [(0.6, 40), (0.6, 120), (1.0, 40)])
+def test_a_sample_broader_than_exponential_gets_the_interval_it_needs(k, n):
+    """Weibull samples of shape k (0.6: broader than exponential; 1: exponential), seeded. The χ² interval
+    of the exponential law alone covers the true mean in only about 76 % of broad samples; widened by
+    the sample's own variance, in 92–94 %. An exponential sample keeps its 95 %."""
+    from scipy import stats
+
+    rng = np.random.default_rng(17)
+    truth = math.gamma(1 + 1 / k)
+    old = new = 0
+    reps = 600
+    for _ in range(reps):
+        x = rng.weibull(k, n)
+        e = exponential_mean(x, np.ones(n, bool))
+        new += e.ci_low <= truth <= e.ci_high
+        low, high = 2 * x.sum() / stats.chi2.ppf(0.975, 2 * n + 2), 2 * x.sum() / stats.chi2.ppf(0.025, 2 * n)
+        old += low <= truth <= high
+    if k < 1:
+        assert old / reps < 0.82 and new / reps >= 0.89
+    else:
+        assert 0.93 <= new / reps <= 0.98 and new - old <= 0.01 * reps  # hardly ever widened
+
+
+def test_the_ratio_of_two_broad_samples_is_not_over_confident():
+    """Two points with the same true mean, each a Weibull k = 0.5 sample of 60 with 15 % censored at a
+    fixed cut: the ratio's 95 % interval from the effective clogs excludes 1 in about 4 % of pairs, the
+    one from the clogs alone in about 14 % (the over-confident reading a peak test would make)."""
+    from hopperlab.analysis.scan import mean_ratio
+
+    rng = np.random.default_rng(23)
+    cut = 3.0  # ~15 % of Weibull(0.5) samples lie above it
+    wrong_new = wrong_old = 0
+    reps = 600
+    for _ in range(reps):
+        means = []
+        for _ in range(2):
+            x = rng.weibull(0.5, 60)
+            v, obs = np.minimum(x, cut), x < cut
+            means.append((v, obs))
+        (va, oa), (vb, ob) = means
+        ma, mb = exponential_mean(va, oa).value, exponential_mean(vb, ob).value
+        _, lo, hi = mean_ratio((ma, effective_clogs(va, oa)), (mb, effective_clogs(vb, ob)), 1.959964)
+        wrong_new += not lo <= 1 <= hi
+        _, lo, hi = mean_ratio((ma, int(oa.sum())), (mb, int(ob.sum())), 1.959964)
+        wrong_old += not lo <= 1 <= hi
+    assert wrong_old / reps > 0.1 and wrong_new / reps <= 0.08
 
 
 def test_censored_ci_covers_truth_and_naive_mean_is_biased():

@@ -49,8 +49,8 @@ def test_verdict_reads_the_interval(conv, low, high, expected):
     assert conv.verdict(low, high) == expected
 
 
-def _arm(m, clogs, a=3.0):
-    return {"m": m, "clogs": clogs, "a": a}
+def _arm(m, clogs, a=3.0, d_eff=None):
+    return {"m": m, "clogs": clogs, "d_eff": clogs if d_eff is None else d_eff, "a": a}
 
 
 def test_pairs_and_the_enhancement_ratio_by_hand(conv):

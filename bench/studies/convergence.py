@@ -10,7 +10,8 @@ are converted from atom-steps at one rate for every arm, the studies' pooled ato
 CPU-second: the arms ran on the machines of several sessions, whose speed per CPU-second differed by
 up to 2.3× (docs/decisions/0025), so an arm's own discharges per CPU-hour would mix its cost with its
 machine's. Then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
-(var ln⟨m⟩ = 1/d), its repeated 95 % interval [low, high] (below), and the smallest difference
+(var ln⟨m⟩ = 1/d, d the arm's effective clogs: its clogs, or fewer where its discharges are broader
+than exponential, :func:`hopperlab.analysis.stats.effective_clogs`), its repeated 95 % interval [low, high] (below), and the smallest difference
 the data exclude, read from the repeated interval: every ratio outside it is excluded, so any
 difference of more than max(high, 1/low) − 1 either way.
 Replicas still running count with what they have written (their censored tail excluded).
@@ -30,7 +31,7 @@ intervals no longer hold and the script says so.
 
 Last, the outlet dependence without obstacle (``thomas_durian.toml``'s a = 2.5, 2.75 d and the
 soft reference at 3 d): Thomas & Durian (PRL 2015) find ln⟨N⟩ linear in (a/d)³ for 3D hoppers;
-the weighted least-squares line ln⟨m⟩ = c₀ + c₁ (a/d)³ (weights d, since var ln⟨m⟩ = 1/d) is
+the weighted least-squares line ln⟨m⟩ = c₀ + c₁ (a/d)³ (weights the effective clogs d, since var ln⟨m⟩ = 1/d) is
 printed with the standard errors and the χ² of its residuals (points − 2 degrees of freedom).
 """
 
@@ -43,7 +44,7 @@ import pandas as pd
 from scipy import stats
 
 from hopperlab.analysis.scan import log_ratio_interval
-from hopperlab.analysis.stats import exponential_mean, usable_discharges
+from hopperlab.analysis.stats import effective_clogs, exponential_mean, usable_discharges
 from hopperlab.rundir.discharges import read_discharges
 from hopperlab.rundir.meta import read_run_json
 from hopperlab.sim.run import booked_cost
@@ -140,11 +141,12 @@ def arm_table(*outs):
             t = pd.concat(tables, ignore_index=True)
             clogged = t["clogged"].to_numpy(bool)
             m = exponential_mean(t["grains"].to_numpy(float), clogged)
+            d_eff = effective_clogs(t["grains"].to_numpy(float), clogged)
             tau = exponential_mean(t["duration_s"].to_numpy(float) / tau_s, clogged)
             d = int(clogged.sum())
             target = targets.get(point_dir.name)
             per = atom_steps / len(t) if len(t) and atom_steps else np.nan  # atom-steps per usable discharge
-            rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
+            rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "d_eff": d_eff, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
                          "tau": tau.value, "cpu_h": cpu / 3600, "atom_steps": atom_steps, "cpu_s": cpu,
                          "atom_steps_per_discharge": per, "target": target,
                          "atom_steps_to_go": max(0, target - len(t)) * per if target else np.nan}
@@ -171,9 +173,9 @@ def pair_rows(rows):
         if not (ra["m"] and rb["m"] and ra["clogs"] and rb["clogs"]):
             out.append({"label": label, "ratio": None})
             continue
-        out.append(_pair(label, np.log(ra["m"] / rb["m"]), np.sqrt(1 / ra["clogs"] + 1 / rb["clogs"])))
+        out.append(_pair(label, np.log(ra["m"] / rb["m"]), np.sqrt(1 / ra["d_eff"] + 1 / rb["d_eff"])))
     # Does a change keep the physics the scan measures? The ratio of two enhancements m(h)/m_inf,
-    # with var ln = 1/d summed over the four arms.
+    # with var ln = 1/d (effective clogs) summed over the four arms.
     for label, (sa, ra), (sb, rb) in ENHANCEMENT_PAIRS:
         arms = (sa, ra, sb, rb)
         if not all(a in rows for a in arms):
@@ -182,7 +184,7 @@ def pair_rows(rows):
             out.append({"label": label, "ratio": None})
             continue
         lr = np.log(rows[sa]["m"] / rows[ra]["m"]) - np.log(rows[sb]["m"] / rows[rb]["m"])
-        out.append(_pair(label, lr, np.sqrt(sum(1 / rows[a]["clogs"] for a in arms))))
+        out.append(_pair(label, lr, np.sqrt(sum(1 / rows[a]["d_eff"] for a in arms))))
     return out
 
 
@@ -262,7 +264,7 @@ def main(argv):
     fit = thomas_durian_fit([rows[a] for a in OUTLET_ARMS if a in rows])
     if fit is not None:
         print("\nThomas-Durian: ln<m> = c0 + c1 (a/d)^3 over a = "
-              + ", ".join(f"{a:g}" for a in fit["a"]) + " d (weights: clogs)")
+              + ", ".join(f"{a:g}" for a in fit["a"]) + " d (weights: effective clogs)")
         print(f"c0 = {fit['c0']:.2f} +- {fit['c0_se']:.2f}, c1 = {fit['c1']:.3f} +- {fit['c1_se']:.3f}, "
               f"chi2 = {fit['chi2']:.2f} on {fit['dof']} dof")
     return 0
@@ -270,13 +272,14 @@ def main(argv):
 
 def thomas_durian_fit(arms):
     """Weighted line ln⟨m⟩ = c₀ + c₁ (a/d)³ through arms with ``a``, ``m`` and ``clogs`` (≥ 3 outlets
-    with clogs; else None). Weights d (var ln⟨m⟩ = 1/d); standard errors from the weights alone."""
+    with clogs; else None). Weights the effective clogs ``d_eff`` (var ln⟨m⟩ = 1/d); standard errors from the
+    weights alone."""
     arms = [r for r in arms if r["m"] and r["clogs"] > 0]
     if len({r["a"] for r in arms}) < 3:
         return None
     x = np.array([r["a"] ** 3 for r in arms], float)
     y = np.log([r["m"] for r in arms])
-    w = np.array([r["clogs"] for r in arms], float)
+    w = np.array([r["d_eff"] for r in arms], float)
     design = np.column_stack([np.ones_like(x), x])
     cov = np.linalg.inv(design.T @ (design * w[:, None]))
     c0, c1 = cov @ design.T @ (w * y)

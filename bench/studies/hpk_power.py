@@ -33,6 +33,7 @@ import numpy as np
 
 from hopperlab.analysis.geometry import gap
 from hopperlab.analysis.scan import scan_peak
+from hopperlab.analysis.stats import effective_clogs
 
 #: Sphere heights of bench/studies/hpk_scan.toml [d] (its plugged point h = 2 d first).
 HEIGHTS = np.array([2.0, 2.6, 2.9, 3.2, 3.5, 3.8, 4.1, 4.4, 4.7, 5.0, 5.6, 6.2])
@@ -67,7 +68,7 @@ def read(hs, points, ref, rng, n_boot):
     """The analysis of one drawn scan (see :func:`hopperlab.analysis.scan.scan_peak`)."""
     base = ref[0].mean()
     ys = np.array([v.mean() / base for v, _ in points])
-    clogs = np.array([obs.sum() for _, obs in points], float)
+    clogs = np.array([effective_clogs(v, obs) for v, obs in points], float)
     return scan_peak(hs, ys, clogs, ref, points, n_boot, rng)
 
 
