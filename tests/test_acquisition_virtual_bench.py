@@ -166,8 +166,11 @@ def _record_a_late_strike(latency_s, late):
     render, lags, blocks, lock = mic.source, [], [], threading.Lock()
 
     def timed(frame0, n):
-        lags.append(time.monotonic() - mic.host_time_of(frame0 + n))
+        if stopping is None:  # the blocks flushed at the stop come early on purpose
+            lags.append(time.monotonic() - mic.host_time_of(frame0 + n))
         return render(frame0, n)
+
+    stopping = None
 
     mic.source = timed
     stream = mic.open_stream(lambda x, n, info, status: blocks.append(x.copy()), samplerate=c["samplerate"],
@@ -180,6 +183,7 @@ def _record_a_late_strike(latency_s, late):
         model.on_fire(0, 20, t)
         time.sleep(0.3 + latency_s)
     finally:
+        stopping = time.monotonic()
         stream.stop()
         stream.close()
     x = np.concatenate(blocks)[:, 0]

@@ -9,7 +9,9 @@ real time, each after its last frame was "captured", with the ``(indata, frames,
 time_info, status)`` arguments of a sounddevice callback; with ``latency_s`` each block
 arrives that much later (a sound card's input latency: the recorder's clock pairs take it
 into account from the block's capture time), which gives a source time to hear of an event
-that happened during the block (a strike the hammer reports after its pulse).
+that happened during the block (a strike the hammer reports after its pulse). Stopping the
+stream still delivers the blocks captured before the stop, so a latency delays the recording and
+loses none of it.
 """
 
 import threading
@@ -93,6 +95,7 @@ class _VirtualStream:
         self.mic = mic
         self.callback = callback
         self._stop = threading.Event()
+        self._stopped_at = None  # host time the stream was stopped
         self._thread = None
         self.error = None
 
@@ -110,13 +113,18 @@ class _VirtualStream:
         self._thread.start()
 
     def stop(self):
-        self._stop.set()
+        self._halt()
         if self._thread is not None:
             self._thread.join(timeout=10)
         if self.error is not None:
             raise self.error
 
     def close(self):
+        self._halt()
+
+    def _halt(self):
+        if self._stopped_at is None:
+            self._stopped_at = time.monotonic()
         self._stop.set()
 
     def _run(self):
@@ -124,12 +132,18 @@ class _VirtualStream:
         k = 0  # source block index
         overflow = False
         try:
-            while not self._stop.is_set():
-                due = mic.t0 + (k + 1) * bs / sr + mic.latency_s
-                delay = due - time.monotonic()
-                if delay > 0:
-                    self._stop.wait(delay)
-                    continue
+            while True:
+                captured = mic.t0 + (k + 1) * bs / sr  # host time of the block's last frame
+                if self._stop.is_set():
+                    # what was captured before the stop is still delivered (the latency delays the
+                    # blocks, it does not lose the last ones)
+                    if captured > self._stopped_at:
+                        break
+                else:
+                    delay = captured + mic.latency_s - time.monotonic()
+                    if delay > 0:
+                        self._stop.wait(delay)
+                        continue
                 block = np.asarray(mic.source(k * bs, bs), dtype=np.float32)
                 if block.shape != (bs, mic.channels):
                     raise ValueError(f"virtual microphone source returned shape {block.shape}, "
