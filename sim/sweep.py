@@ -974,18 +974,20 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
             replicas_done = len(chosen) - len(todo)
             cost_s, slots = _prices(sweep, out, opts, points) if progress else ({}, None)
 
+            def left_s():
+                return priced_left_s({k: chosen_targets[k] - n for k, n in shown.items()}, cost_s, slots)
+
             def postfix():
-                left = priced_left_s({k: chosen_targets[k] - n for k, n in shown.items()}, cost_s, slots)
                 kw = {"replicas": f"{replicas_done}/{len(chosen)}"}
-                if left is not None and priced:  # priced from the start: not a 0:00 at the end only
-                    kw["left"] = f"{format_duration(left)} (priced as --dry-run)"
+                if priced:  # priced from the start: not a 0:00 at the end only
+                    kw["left"] = f"{format_duration(left_s())} (priced as --dry-run)"
                 if deadline is not None:
                     kw["stops"] = time.strftime("%H:%M" if deadline - time.time() < 86400 else "%Y-%m-%d %H:%M",
                                                 time.localtime(deadline)) + " (--wall-time)"
                 bar.set_postfix(**kw)
 
             chosen_targets = {(t["point"], t["replica"]): t["target"] for t in chosen_tasks}
-            priced = priced_left_s({k: chosen_targets[k] - n for k, n in shown.items()}, cost_s, slots) is not None
+            priced = left_s() is not None
             postfix()
             tables, polled = {}, time.monotonic()
             pending = set(futures)
