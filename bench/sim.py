@@ -5,7 +5,8 @@
     python bench/sim.py reference  RUN [--config ref.toml --minutes 60]
     python bench/sim.py beverloo   [--outlets 4 5 6 7] [--grains 2000] [--contacts paper] [--timestep-factor 1]
     python bench/sim.py ranks      [--grains 6000] [--steps 5000] [--ranks 2]
-    python bench/sim.py walls      [--grains 1500] [--radius 6.5] [--steps 6000] [--repeats 3]
+    python bench/sim.py walls      [--grains 1500] [--radius 6.5] [--steps 6000] [--repeats 3] [--contacts soft]
+                                   [--sphere-height-d H]
     python bench/sim.py contacts   [--speeds 0.3 1.0] [--timestep-factors 1 2]
     python bench/sim.py size       [--sizes 1500:6.5 4000:8] [--steps 5000] [--repeats 3]
 
@@ -25,12 +26,14 @@ beverloo   Steady flow rate W through outlets that do not clog; fit W = C (a - k
 ranks      One run on several MPI ranks (``mpiexec -n K hopperlab sim run``): the clog/release loop
            from one flowing state on 1 rank and on K ranks (MPICH's ``mpiexec``, interleaved repeats):
            ratio of atom-steps/s (ideal: K; the machine must have K free cores).
-walls      The clog/release loop from one flowing state (reference, a = 3 d, soft contacts) with the
-           twin's deck (classic ``gran/hertz/history`` pair, analytic cylinder) against the
-           straightforward deck with the same contact law (``granular`` pair, one
-           ``wall/gran/region`` per surface testing every grain every step), and the step between
-           (classic pair, region walls): ratios of atom-steps per CPU-second (target >= 1.4),
-           interleaved repeats, best of each, with LAMMPS's own timer shares of the default deck.
+walls      The clog/release loop from one flowing state (reference, a = 3 d, or the sphere D = 2 d at
+           ``--sphere-height-d``; soft contacts unless ``--contacts paper``) with the twin's deck (classic ``gran/hertz/history`` pair, analytic
+           cylinder, each wall testing only the grains near it) against the straightforward deck with
+           the same contact law (``granular`` pair, one ``wall/gran/region`` per surface testing every
+           grain every step), and the steps between (classic pair, region walls; the twin's walls
+           testing every grain): ratios of atom-steps per CPU-second (target >= 1.4), and the near
+           walls' own ratio (decision 0030), interleaved repeats, best of each, with LAMMPS's own
+           timer shares of the default deck.
 size       The loop's cost per atom-step at the preset study's two sizes (N grains in R d, the
            paper contacts, release height 9.6 d; bench/studies/paper_size.toml): atom-steps per
            CPU-second of each size from its own flowing state, interleaved repeats, best of each,
@@ -178,8 +181,11 @@ def bench_loop(grains, steps):
         tmp = Path(tmp)
         _flowing_checkpoint(cfg, tmp / "ckpt")
         rates = {"loop": [], "plain": []}
+        # Both with walls testing every grain: a plain run of all the steps would need wall groups
+        # of the grains that could reach a wall in that time (decision 0030), not the loop's.
+        deck = {"near_walls": False}
         for _ in range(3):  # interleaved repeats, best of each: the machine is shared
-            loop, _ = HopperSim.from_checkpoint(cfg, tmp / "ckpt")
+            loop, _ = HopperSim.from_checkpoint(cfg, tmp / "ckpt", deck=deck)
             loop._run(1)
             loop.pair_seconds = 0.0
             t0, s0 = time.perf_counter(), loop.step
@@ -189,7 +195,7 @@ def bench_loop(grains, steps):
             wall = time.perf_counter() - t0
             rates["loop"].append((loop.step - s0) * grains / wall)
             loop.close()
-            plain, _ = HopperSim.from_checkpoint(cfg, tmp / "ckpt")
+            plain, _ = HopperSim.from_checkpoint(cfg, tmp / "ckpt", deck=deck)
             plain._run(1)
             # Without the loop nobody puts fallen grains back: let LAMMPS drop those that leave the
             # box (a few per thousand) and count the atoms actually integrated.
@@ -247,17 +253,22 @@ def bench_ranks(grains, steps, ranks, repeats=2):
 
 
 #: The decks ``walls`` compares (deck options of :class:`hopperlab.sim.hopper.HopperSim`).
-WALL_DECKS = {"straightforward (granular pair, region walls)": {"walls": "regions", "pair": "granular"},
-              "classic pair, region walls": {"walls": "regions", "pair": "classic"},
-              "twin (classic pair, analytic cylinder)": {}}
+WALL_DECKS = {"straightforward (granular pair, region walls)": {"walls": "regions", "pair": "granular", "near_walls": False},
+              "classic pair, region walls": {"walls": "regions", "pair": "classic", "near_walls": False},
+              "classic pair, analytic cylinder, walls test every grain": {"near_walls": False},
+              "twin (classic pair, analytic cylinder, walls test their near grains)": {}}
 
 
-def _study_cfg(grains, radius, contacts):
+def _study_cfg(grains, radius, contacts, sphere_height_d=None):
     """The preset study's reference point (bench/studies/fast_preset.toml's protocol) at ``grains``
-    grains in R = ``radius`` d with ``contacts``."""
+    grains in R = ``radius`` d with ``contacts``; with ``sphere_height_d``, its sphere point (the
+    sphere D = 2 d at that height) instead."""
     from hopperlab.sim.config import validate_config
 
-    return validate_config({"geometry": {"outlet_d": 3.0, "cylinder_radius_d": radius}, "grain": {"count": grains},
+    geometry = {"outlet_d": 3.0, "cylinder_radius_d": radius}
+    if sphere_height_d is not None:
+        geometry.update(obstacle="sphere", obstacle_diameter_d=2.0, obstacle_height_d=sphere_height_d)
+    return validate_config({"geometry": geometry, "grain": {"count": grains},
                             "contacts": {"mu": 0.5, "mu_wall": 0.5, **contacts},
                             "protocol": {"release_height_d": 9.6, "settle_tau": 1.0}})
 
@@ -277,9 +288,9 @@ def _loop_cpu_rate(cfg, ckpt, steps, deck=None):
     return rate
 
 
-def bench_walls(grains, radius, steps, repeats=3):
+def bench_walls(grains, radius, steps, repeats=3, contacts="soft", sphere_height_d=None):
     """The loop's atom-steps per CPU-second with each deck of :data:`WALL_DECKS`, same start."""
-    cfg = _study_cfg(grains, radius, SOFT_CONTACTS)
+    cfg = _study_cfg(grains, radius, SOFT_CONTACTS if contacts == "soft" else {"preset": "paper"}, sphere_height_d)
     rates = {name: [] for name in WALL_DECKS}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -291,20 +302,27 @@ def bench_walls(grains, radius, steps, repeats=3):
     base = max(rates[next(iter(WALL_DECKS))])
     for name, r in rates.items():
         print(f"walls: {name}: {max(r):.3g} atom-steps per CPU-s, ratio {max(r) / base:.2f}")
-    print(f"walls: N = {grains}, R = {radius} d, {steps} steps of the loop, best of {repeats}; the twin's deck "
+    every, near = (max(rates[name]) for name in list(WALL_DECKS)[-2:])
+    print(f"walls: walls testing their near grains against every grain: ratio {near / every:.2f}")
+    where = "reference" if sphere_height_d is None else f"sphere D = 2 d at h = {sphere_height_d:g} d"
+    print(f"walls: N = {grains}, R = {radius} d, {where}, {contacts} contacts, {steps} steps of the loop, best of {repeats}; the twin's deck "
           "in LAMMPS's timer: " + ", ".join(f"{k} {v:.0f} %" for k, v in shares.items()))
     return max(rates[list(WALL_DECKS)[-1]]) / base
 
 
 def _timer_shares(cfg, ckpt, steps):
-    """LAMMPS's own breakdown (``post yes``) of ``steps`` plain steps of the twin's deck [% of the loop]."""
+    """LAMMPS's own breakdown (``post yes``) of ``steps`` plain steps of the twin's deck [% of the loop].
+
+    One run: its wall groups hold the grains that could reach a wall in ``steps`` steps, more than
+    a check interval's (decision 0030), so the walls' share is an upper bound of the loop's.
+    """
     from hopperlab.sim.hopper import HopperSim
 
     log = Path(ckpt).parent / "timer.log"
     sim, _ = HopperSim.from_checkpoint(cfg, ckpt, log_path=log)
     sim._log(True)
     sim.lmp.command("thermo_modify lost ignore")  # nobody re-inserts the grains that leave here
-    sim.lmp.command(f"run {steps} post yes")
+    sim._run(steps, post=True)
     sim.close()
     text = log.read_text()
     section = text[text.rfind("MPI task timing breakdown"):]
@@ -469,6 +487,8 @@ def main(argv=None):
     wa.add_argument("--radius", type=float, default=6.5)
     wa.add_argument("--steps", type=int, default=6000)
     wa.add_argument("--repeats", type=int, default=3)
+    wa.add_argument("--contacts", choices=("soft", "paper"), default="soft")
+    wa.add_argument("--sphere-height-d", type=float, default=None, help="the sphere D = 2 d at this height, not the reference")
     co = sub.add_parser("contacts")
     co.add_argument("--speeds", type=float, nargs="+", default=[0.3, 1.0])
     co.add_argument("--timestep-factors", type=float, nargs="+", default=[1.0])
@@ -492,7 +512,7 @@ def main(argv=None):
         sizes = [(int(n), float(r)) for n, r in (v.split(":") for v in args.sizes)]
         bench_size(sizes, args.steps, args.repeats)
     elif args.what == "walls":
-        bench_walls(args.grains, args.radius, args.steps, args.repeats)
+        bench_walls(args.grains, args.radius, args.steps, args.repeats, args.contacts, args.sphere_height_d)
     elif args.what == "ratio":
         bench_ratio(args.grains, args.steps, args.repeats)
     elif args.what == "loop":

@@ -14,7 +14,7 @@ import numpy as np
 from hopperlab.analysis.geometry import BED_PACKING, CONE_HALF_ANGLE_DEG, wall_radius
 
 __all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "PAIR_STYLES", "hopper_geometry",
-           "wall_radius", "initial_positions", "contact_model", "pair_commands", "wall_fixes", "deck_commands", "floor_command"]
+           "wall_radius", "initial_positions", "contact_model", "pair_commands", "wall_fixes", "NEAR_GROUPS", "wall_distances", "deck_commands", "floor_command"]
 
 Z_EXIT = -1.0
 Z_BOTTOM = -4.0
@@ -150,13 +150,47 @@ def wall_fixes(obstacle):
     return ["wcone", "wcyl"] + (["wobst"] if obstacle != "none" else [])
 
 
-def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic", pair="classic"):
+#: The group each wall fix acts on with ``near_walls``: the grains near that wall, refreshed by
+#: the running twin before every run (:meth:`hopperlab.sim.hopper.HopperSim._refresh_near_walls`,
+#: docs/decisions/0030). LAMMPS refuses dynamic groups for region walls, hence static ones.
+NEAR_GROUPS = {"wcone": "near_cone", "wcyl": "near_cyl", "wobst": "near_obst"}
+
+
+def wall_distances(cfg, geom, x):
+    """Distance [d] of each grain centre ``x`` (n, 3) to each wall surface of :func:`deck_commands`.
+
+    A dict keyed by the wall fixes' IDs (:func:`wall_fixes`). Every surface is one of revolution
+    about the z axis, so a centre's nearest point lies in its own meridional half-plane: the cone
+    is the segment from (a/2, 0) to (R, z_cone) in (r, z), its outlet rim included; the cylinder is
+    r = R at any height (the analytic and the region cylinder touch the same grains, see
+    :func:`deck_commands`); the sphere is a circle; the rod is a half-line r = D/2 from its tip up,
+    with the flat tip. A grain touches a surface when the distance is below its radius.
+    """
+    x = np.asarray(x, dtype=float).reshape(-1, 3)
+    r, z = np.hypot(x[:, 0], x[:, 1]), x[:, 2]
+    a, big_r, z_cone = geom["a"], geom["R"], geom["z_cone"]
+    dr, dz = big_r - a / 2, z_cone
+    t = np.clip(((r - a / 2) * dr + z * dz) / (dr * dr + dz * dz), 0.0, 1.0)
+    out = {"wcone": np.hypot(r - a / 2 - t * dr, z - t * dz), "wcyl": np.abs(big_r - r)}
+    geo = cfg["geometry"]
+    if geo["obstacle"] != "none":
+        half, h = geo["obstacle_diameter_d"] / 2, geo["obstacle_height_d"]
+    if geo["obstacle"] == "sphere":
+        out["wobst"] = np.abs(np.hypot(r, z - h) - half)
+    elif geo["obstacle"] == "rod":
+        out["wobst"] = np.hypot(np.maximum(r - half, 0.0), np.maximum(h - z, 0.0))
+    return out
+
+
+def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic", pair="classic", near_walls=False):
     """LAMMPS commands defining the hopper: box, contacts, walls, obstacle, gravity, integrator.
 
     Every surface (cone, cylinder, obstacle, and the floor of :func:`floor_command`) is its own
     granular wall fix with the grains' law (:func:`contact_model`); a union of regions misbehaves
     at its edges. ``walls`` picks the layout (:data:`WALL_LAYOUTS`), ``pair`` the grain–grain
-    pair style (:data:`PAIR_STYLES`).
+    pair style (:data:`PAIR_STYLES`). With ``near_walls`` the cone, cylinder and obstacle act on
+    the (empty) groups of :data:`NEAR_GROUPS`, which whoever runs the deck must fill before every
+    run: the running twin does (the same trajectories, decision 0030); without, on every grain.
 
     Atoms are not created here (see :func:`initial_positions`); the closed outlet is
     :func:`floor_command`.
@@ -186,23 +220,27 @@ def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic", pair="
         f"timestep {units['dt']:.8g}",
         f"region cone cone z 0 0 {a / 2:.8g} {big_r:.8g} 0 {z_cone:.8g} side in open 1 open 2",
     ]
+    obstacle = geo["obstacle"]
+    group = {fix: "all" for fix in wall_fixes(obstacle)}
+    if near_walls:
+        group = {fix: NEAR_GROUPS[fix] for fix in group}
+        cmds += [f"group {name} empty" for name in group.values()]
     wall = contact_model(units, c["mu_wall"], wall=True)
-    cmds.append(f"fix wcone all wall/gran/region granular {wall} region cone contacts")
+    cmds.append(f"fix wcone {group['wcone']} wall/gran/region granular {wall} region cone contacts")
     if walls == "regions":
         cmds += [f"region cyl cylinder z 0 0 {big_r:.8g} {z_cone:.8g} {z_top + 10:.8g} side in open 1 open 2",
-                 f"fix wcyl all wall/gran/region granular {wall} region cyl contacts"]
+                 f"fix wcyl {group['wcyl']} wall/gran/region granular {wall} region cyl contacts"]
     else:
         # Inside the cone a grain is at least 0.58 d from the cylinder's radius, so the analytic
         # cylinder, which has no lower edge, touches only the grains the region cylinder would.
-        cmds.append(f"fix wcyl all wall/gran granular {wall} zcylinder {big_r:.8g} contacts")
-    obstacle = geo["obstacle"]
+        cmds.append(f"fix wcyl {group['wcyl']} wall/gran granular {wall} zcylinder {big_r:.8g} contacts")
     if obstacle == "sphere":
         cmds.append(f"region obst sphere 0 0 {geo['obstacle_height_d']:.8g} {geo['obstacle_diameter_d'] / 2:.8g} side out")
     elif obstacle == "rod":
         cmds.append(f"region obst cylinder z 0 0 {geo['obstacle_diameter_d'] / 2:.8g} "
                     f"{geo['obstacle_height_d']:.8g} {z_top + 10:.8g} side out")
     if obstacle != "none":
-        cmds.append(f"fix wobst all wall/gran/region granular "
+        cmds.append(f"fix wobst {group['wobst']} wall/gran/region granular "
                     f"{contact_model(units, c['mu_obstacle'], wall=True)} region obst contacts")
     cmds += [
         "fix grav all gravity 1.0 vector 0 0 -1",

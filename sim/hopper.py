@@ -35,8 +35,8 @@ from hopperlab.errors import ConfigError
 from hopperlab.fileio import atomic_write_json
 from hopperlab.rundir.snapshots import snapshot_path, write_snapshot
 from hopperlab.sim.config import reduced_units
-from hopperlab.sim.deck import (DECOMPOSITION, Z_EXIT, deck_commands, floor_command, hopper_geometry, initial_positions,
-                                wall_fixes, wall_radius)
+from hopperlab.sim.deck import (DECOMPOSITION, NEAR_GROUPS, Z_EXIT, deck_commands, floor_command, hopper_geometry,
+                                initial_positions, wall_distances, wall_fixes, wall_radius)
 from hopperlab.sim.lmp import open_lammps
 from hopperlab.sim.ranks import world
 
@@ -85,8 +85,9 @@ class HopperSim:
         The ranks this simulation runs on (default :func:`hopperlab.sim.ranks.world`: all the
         processes an MPI launcher started, else one).
     deck : dict, optional
-        ``walls`` and ``pair`` of :func:`hopperlab.sim.deck.deck_commands` (the same physics laid
-        out another way: the speed benchmark's baseline).
+        ``walls``, ``pair`` and ``near_walls`` of :func:`hopperlab.sim.deck.deck_commands` (the
+        same physics laid out another way: the speed benchmark's baselines). The twin's walls act
+        on the grains near them (``near_walls``, default True), refreshed before every run.
     """
 
     def __init__(self, cfg, log_path=None, ranks=None, deck=None):
@@ -97,7 +98,9 @@ class HopperSim:
         self.ranks = ranks if ranks is not None else world()
         self.lmp = open_lammps(log_path, self.ranks.comm)
         self.rng = np.random.default_rng(cfg["protocol"]["seed"])
-        self.deck = dict(deck or {})
+        self.deck = {"near_walls": True, **(deck or {})}
+        self.near_bits = {}  # wall fix -> mask bit of its group of near grains (with near_walls)
+        self.near_filled = False  # the groups hold the grains near their walls (not yet after a build or restart)
         proto = cfg["protocol"]
         self.dt = self.units["dt"]
         self.chunk = max(1, round(proto["check_interval_tau"] / self.dt))
@@ -118,6 +121,7 @@ class HopperSim:
         lmp = self.lmp
         for c in deck_commands(self.cfg, self.units, self.geom, **self.deck):
             lmp.command(c)
+        self._find_near_groups()
         pos = initial_positions(self.cfg, self.geom, self.rng)
         n = len(pos)
         lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, pos.ravel().tolist())
@@ -189,11 +193,66 @@ class HopperSim:
         if self.log_path is not None:
             self.lmp.command(f"log {self.log_path} append" if on else "log none")
 
-    def _run(self, n):
+    def _run(self, n, post=False):
+        """Advance LAMMPS ``n`` steps (the wall groups refreshed first); ``post`` prints LAMMPS's timer."""
+        self._refresh_near_walls(n)
         t0 = time.perf_counter()
-        self.lmp.command(f"run {int(n)} pre {'yes' if self.needs_setup else 'no'} post no")
+        self.lmp.command(f"run {int(n)} pre {'yes' if self.needs_setup else 'no'} post {'yes' if post else 'no'}")
         self.needs_setup = False
         self.pair_seconds += time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ walls near their grains
+    def _find_near_groups(self):
+        """The mask bit of each wall's group of near grains (LAMMPS: bit i for the i-th group)."""
+        if not self.deck["near_walls"]:
+            return
+        names = self.lmp.available_ids("group")
+        self.near_bits = {fix: 1 << names.index(NEAR_GROUPS[fix]) for fix in wall_fixes(self.cfg["geometry"]["obstacle"])}
+        # A restart written without these groups (an older deck) has them empty: fill before checking.
+        self.near_filled = False
+
+    def near_margin(self, n):
+        """How far [d] beyond contact a grain must be to stay clear of a wall for ``n`` steps.
+
+        In n steps (T = n dt) a grain moving at the fastest grain's speed v, gaining g T more,
+        travels (v + T) T; twice that, plus a quarter diameter, allows for a grain that a collision
+        speeds up beyond the fastest one's. The loop's chunks of 0.05 tau give about 0.5 d at v = 2-3 sqrt(g d).
+        """
+        t = n * self.dt
+        return 2.0 * (self._max_speed() + t) * t + 0.25
+
+    def _refresh_near_walls(self, n):
+        """Put in each wall's group the grains that could touch it within the next ``n`` steps.
+
+        A wall only tests its group's grains, so the trajectories are those of walls testing every
+        grain, as long as no grain outside a group touches its wall. That is checked on the way:
+        a grain found touching a wall it was not tested against stops the run (RuntimeError): the
+        margin (:meth:`near_margin`) was too thin and the last chunk is not to be trusted.
+        """
+        if not self.near_bits:
+            return
+        distances = self._check_near_walls()
+        _, _, _, radius, _ = self._arrays()
+        mask = self._local("mask")
+        margin = self.near_margin(n)
+        for fix, dist in distances.items():
+            bit = self.near_bits[fix]
+            mask[:] = np.where(dist < radius + margin, mask | bit, mask & ~bit)
+        self.near_filled = True
+
+    def _check_near_walls(self):
+        """Each grain's distance to each wall (:func:`~hopperlab.sim.deck.wall_distances`), after
+        checking that no grain touches a wall outside that wall's group (RuntimeError if one does)."""
+        _, x, _, radius, _ = self._arrays()
+        distances = wall_distances(self.cfg, self.geom, x)
+        if self.near_filled:
+            mask = self._local("mask")
+            for fix, dist in distances.items():
+                missed = (dist < radius) & ((mask & self.near_bits[fix]) == 0)
+                if self.ranks.sum(int(missed.sum())):
+                    raise RuntimeError(f"{fix}: a grain outside its near group touches the wall at step {self.step}; "
+                                       "the near-wall margin was too thin (docs/decisions/0030)")
+        return distances
 
     # ------------------------------------------------------------------ the loop
     def _begin_discharge(self):
@@ -353,7 +412,10 @@ class HopperSim:
             arr = lmp.numpy.extract_fix(fix, lammps.LMP_STYLE_ATOM, lammps.LMP_TYPE_ARRAY)
             # Columns: contact flag, force (3), then the contact point and radius; one row per local grain.
             arr = np.zeros((0, 4)) if arr is None or np.ndim(arr) != 2 else np.asarray(arr)[:len(id_arr)]
-            hit = np.flatnonzero(arr[:, 0] != 0)
+            tested = np.ones(len(arr), dtype=bool)
+            if fix in self.near_bits:  # a grain that left the group may keep its last contact's row
+                tested = (self._local("mask")[:len(arr)] & self.near_bits[fix]) != 0
+            hit = np.flatnonzero((arr[:, 0] != 0) & tested)
             wall_id.append(g(id_arr[hit]))
             wall_part.append(g(np.full(len(hit), part, dtype=np.int64)))
             wall_f.append(g(arr[hit, 1:4]))
@@ -403,6 +465,8 @@ class HopperSim:
         """
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
+        if self.near_bits:
+            self._check_near_walls()  # the last run's, before it is kept
         # unique even for two checkpoints at one step (a release moves grains without a step)
         name = self.ranks.bcast(f"restart.{self.step}.{os.urandom(4).hex()}.lmp")
         tmp = directory / f".{name}.tmp"
@@ -437,6 +501,10 @@ class HopperSim:
         # neighbour cutoff it could not bin).
         for c in deck_commands(cfg, sim.units, sim.geom, create_box=False, **sim.deck):
             sim.lmp.command(c)
+        sim._find_near_groups()
+        # Filled before the set-up below, which already evaluates (and rescales) the wall contacts:
+        # as walls testing every grain would, so a restart of either deck continues bit for bit.
+        sim._refresh_near_walls(sim.chunk)
         # One set-up now lets the fixes take back their per-atom restart data (wall contact
         # histories); until then LAMMPS refuses to migrate atoms, which re-insertion may need.
         sim.lmp.command("run 0 post no")

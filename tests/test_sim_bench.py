@@ -73,10 +73,13 @@ def test_bench_walls_prints_each_deck_against_the_straightforward_one():
     assert done.returncode == 0, done.stderr
     rows = re.findall(r"walls: (.+?): ([0-9.e+]+) atom-steps per CPU-s, ratio ([0-9.]+)", done.stdout)
     assert [r[0] for r in rows] == ["straightforward (granular pair, region walls)", "classic pair, region walls",
-                                    "twin (classic pair, analytic cylinder)"]
+                                    "classic pair, analytic cylinder, walls test every grain",
+                                    "twin (classic pair, analytic cylinder, walls test their near grains)"]
     base = float(rows[0][1])
     for _, rate, ratio in rows:  # rates are printed to 3 significant figures, ratios to 0.01
         assert float(ratio) == pytest.approx(float(rate) / base, rel=0.01, abs=0.01)
+    near = re.search(r"walls testing their near grains against every grain: ratio ([0-9.]+)", done.stdout)
+    assert float(near.group(1)) == pytest.approx(float(rows[3][1]) / float(rows[2][1]), rel=0.01, abs=0.01)
     shares = dict((k, float(v)) for k, v in re.findall(r"(Pair|Neigh|Comm|Output|Modify|Other) ([0-9.]+) %", done.stdout))
     assert set(shares) >= {"Pair", "Neigh", "Modify"} and abs(sum(shares.values()) - 100) < 1.5
 
