@@ -284,22 +284,23 @@ def replica_state(run_dir, target=None):
     """
     run_dir = Path(run_dir)
     done = run_dir / DONE_FILE
+    done_n = 0
     if done.exists():
         info = json.loads(done.read_text())
         if target is None or info["discharges"] >= target:
             return "complete", info["discharges"]
-        return "partial", info["discharges"]
+        done_n = info["discharges"]  # resumed for the raised target: its table grows past this
     table = run_dir / "discharges.csv"
     if not table.exists():
-        return "pending", 0
+        return ("partial", done_n) if done_n else ("pending", 0)
     from hopperlab.rundir.discharges import read_discharges
     from hopperlab.sim.run import counted_discharges
 
     try:
         t = read_discharges(table)
     except InputError:
-        return "partial", 0
-    return "partial", counted_discharges(t)
+        return "partial", done_n
+    return "partial", max(done_n, counted_discharges(t))
 
 
 @contextmanager
@@ -996,8 +997,9 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                 key = (t["point"], t["replica"])
                 n = min(n, t["target"])
                 if n > shown[key]:  # never backwards (a table caught mid-write reads short)
-                    bar.update(n - shown[key])
-                    shown[key] = n
+                    step, shown[key] = n - shown[key], n
+                    postfix()  # the time left falls with each discharge, not only when a replica ends
+                    bar.update(step)
 
             def say(message):
                 bar.write(message)

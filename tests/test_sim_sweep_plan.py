@@ -93,6 +93,7 @@ def test_a_running_sweep_shows_the_priced_time_left_from_its_start(booked, tmp_p
 
     real = hopperlab.progress.progress
     monkeypatch.setattr(hopperlab.progress, "progress", lambda *a, **kw: real(*a, **dict(kw, interval_s=0.05)))
+    monkeypatch.setattr("hopperlab.sim.sweep._POLL_TABLES_S", 0.05)  # the running replica's table, read often
     out = _copy(booked, tmp_path)
     t0 = time.time()
     run_sweep(load_sweep(write(tmp_path, narrow=3)), out, executor="local", workers=1, points=["narrow"],
@@ -103,6 +104,8 @@ def test_a_running_sweep_shows_the_priced_time_left_from_its_start(booked, tmp_p
     assert lines, err[-2000:]
     assert lines[0][:2] == ("1", "?") and lines[0][3] == "4:10"  # before any discharge of this call
     assert [left for n, _, _, left, _ in lines] == [{"1": "4:10", "2": "2:05", "3": "0:00"}[n] for n, *_ in lines]
+    # the time left falls with the discharge the running replica finished, not only when it ends
+    assert any(n == "2" and left == "2:05" for n, _, _, left, _ in lines), err[-2000:]
     assert lines[-1][:4] == ("3", "0:00", "1", "0:00")
     assert {stop for *_, stop in lines} <= {time.strftime("%H:%M", time.localtime(t0 + 3600 + d)) for d in (0, 60)}
 
