@@ -27,8 +27,9 @@ ranks      One run on several MPI ranks (``mpiexec -n K hopperlab sim run``): th
            from one flowing state on 1 rank and on K ranks (MPICH's ``mpiexec``, interleaved repeats):
            ratio of atom-steps/s (ideal: K; the machine must have K free cores).
 walls      The clog/release loop from one flowing state (reference, a = 3 d, or the sphere D = 2 d at
-           ``--sphere-height-d``; soft contacts unless ``--contacts paper``) with the twin's deck (classic ``gran/hertz/history`` pair, analytic
-           cylinder, each wall testing only the grains near it) against the straightforward deck with
+           ``--sphere-height-d``; soft contacts unless ``--contacts paper``) with the twin's deck
+           (classic ``gran/hertz/history`` pair, analytic cylinder, each wall testing only the grains
+           near it) against the straightforward deck with
            the same contact law (``granular`` pair, one ``wall/gran/region`` per surface testing every
            grain every step), and the steps between (classic pair, region walls; the twin's walls
            testing every grain): ratios of atom-steps per CPU-second (target >= 1.4), and the near

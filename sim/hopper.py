@@ -231,28 +231,28 @@ class HopperSim:
         """
         if not self.near_bits:
             return
-        distances = self._check_near_walls()
-        _, _, _, radius, _ = self._arrays()
+        clearance = self._check_near_walls()
         mask = self._local("mask")
         margin = self.near_margin(n)
-        for fix, dist in distances.items():
+        for fix, gap in clearance.items():
             bit = self.near_bits[fix]
-            mask[:] = np.where(dist < radius + margin, mask | bit, mask & ~bit)
+            mask[:] = np.where(gap < margin, mask | bit, mask & ~bit)
         self.near_filled = True
 
     def _check_near_walls(self):
-        """Each grain's distance to each wall (:func:`~hopperlab.sim.deck.wall_distances`), after
-        checking that no grain touches a wall outside that wall's group (RuntimeError if one does)."""
+        """Each grain's clearance [d] from each wall (distance of its centre,
+        :func:`~hopperlab.sim.deck.wall_distances`, minus its radius), after checking that no grain
+        touches a wall outside that wall's group (RuntimeError if one does)."""
         _, x, _, radius, _ = self._arrays()
-        distances = wall_distances(self.cfg, self.geom, x)
+        clearance = {fix: dist - radius for fix, dist in wall_distances(self.cfg, self.geom, x).items()}
         if self.near_filled:
             mask = self._local("mask")
-            for fix, dist in distances.items():
-                missed = (dist < radius) & ((mask & self.near_bits[fix]) == 0)
+            for fix, gap in clearance.items():
+                missed = (gap < 0) & ((mask & self.near_bits[fix]) == 0)
                 if self.ranks.sum(int(missed.sum())):
                     raise RuntimeError(f"{fix}: a grain outside its near group touches the wall at step {self.step}; "
                                        "the near-wall margin was too thin (docs/decisions/0030)")
-        return distances
+        return clearance
 
     # ------------------------------------------------------------------ the loop
     def _begin_discharge(self):
