@@ -164,3 +164,26 @@ def test_the_timestep_study_is_the_paper_preset_at_twice_its_timestep():
             {k: v for k, v in twin["protocol"].items() if k not in ("seed", "discharges")}
         assert {k: contacts[k] for k in ("mu", "mu_wall", "mu_obstacle")} == \
             {k: twin["contacts"][k] for k in ("mu", "mu_wall", "mu_obstacle")}
+
+
+def test_the_paper_outlet_study_is_paper_ref_at_other_outlets():
+    """thomas_durian_paper.toml's points must be fast_preset.toml's paper_ref but for the outlet, so
+    that the Thomas-Durian line is fitted through one contact law, size and protocol, and their names
+    must be the ones convergence.py fits."""
+    from helpers import load_script
+
+    conv = load_script(STUDIES / "convergence.py")
+    tasks = expand_sweep(load_sweep(STUDIES / "thomas_durian_paper.toml"))
+    ref = next(t["config"] for t in expand_sweep(load_sweep(STUDIES / "fast_preset.toml"))
+               if t["point"] == "p002_paper_ref")
+    outlets = {}
+    for t in tasks:
+        config = t["config"]
+        outlets[t["point"].split("_", 1)[1]] = config["geometry"]["outlet_d"]
+        assert {k: v for k, v in config["geometry"].items() if k != "outlet_d"} == \
+            {k: v for k, v in ref["geometry"].items() if k != "outlet_d"}
+        assert config["contacts"] == ref["contacts"] and config["grains"] == ref["grains"]
+        assert {k: v for k, v in config["protocol"].items() if k not in ("seed", "discharges")} == \
+            {k: v for k, v in ref["protocol"].items() if k not in ("seed", "discharges")}
+    assert outlets == {"paper_outlet2_5": 2.5, "paper_outlet2_75": 2.75} and ref["geometry"]["outlet_d"] == 3.0
+    assert dict(conv.OUTLET_FITS)["paper contacts"] == ("paper_outlet2_5", "paper_outlet2_75", "paper_ref")

@@ -29,8 +29,9 @@ intervals no longer hold and the script says so.
 ``--plot`` draws the pairs as a forest plot: each ratio with its nominal (thick) and repeated (thin)
 95 % interval on a log axis, the band of "agree within 45 %" shaded.
 
-Last, the outlet dependence without obstacle (``thomas_durian.toml``'s a = 2.5, 2.75 d and the
-soft reference at 3 d): Thomas & Durian (PRL 2015) find ln⟨N⟩ linear in (a/d)³ for 3D hoppers;
+Last, the outlet dependence without obstacle, for each contact law whose outlets are given
+(``thomas_durian.toml``'s a = 2.5, 2.75 d with the soft reference at 3 d; ``thomas_durian_paper.toml``'s
+with ``paper_ref``): Thomas & Durian (PRL 2015) find ln⟨N⟩ linear in (a/d)³ for 3D hoppers;
 the weighted least-squares line ln⟨m⟩ = c₀ + c₁ (a/d)³ (weights the effective clogs d, since var ln⟨m⟩ = 1/d) is
 printed with the standard errors and the χ² of its residuals (points − 2 degrees of freedom).
 """
@@ -67,8 +68,10 @@ ENHANCEMENT_PAIRS = [("enhancement soft / enhancement paper", ("soft_sphere", "s
                       ("paper4000_sphere", "paper4000_ref")),
                      ("timestep: enhancement dt x2 / enhancement dt, paper", ("paper_dt2_sphere", "paper_dt2_ref"),
                       ("paper_sphere", "paper_ref"))]
-#: The no-obstacle soft arms at several outlets (same contacts, N, R and release height).
-OUTLET_ARMS = ("outlet2.5", "outlet2.75", "soft_ref")
+#: Per contact law, its no-obstacle arms at several outlets (same contacts, N, R and release height):
+#: the Thomas-Durian line is fitted through each set that has three outlets with clogs.
+OUTLET_FITS = (("soft contacts", ("outlet2.5", "outlet2.75", "soft_ref")),
+               ("paper contacts", ("paper_outlet2_5", "paper_outlet2_75", "paper_ref")))
 #: Looks at the study's table planned in advance (docs/decisions/0023): the repeated intervals hold
 #: together over this many looks.
 MAX_LOOKS = 20
@@ -261,9 +264,11 @@ def main(argv):
             continue
         print(f"{p['label']},{p['ratio']:.2f},{p['low']:.2f}-{p['high']:.2f},"
               f"{p['rep_low']:.2f}-{p['rep_high']:.2f},{100 * p['excluded']:.0f} %,{p['verdict']}")
-    fit = thomas_durian_fit([rows[a] for a in OUTLET_ARMS if a in rows])
-    if fit is not None:
-        print("\nThomas-Durian: ln<m> = c0 + c1 (a/d)^3 over a = "
+    for law, arms in OUTLET_FITS:
+        fit = thomas_durian_fit([rows[a] for a in arms if a in rows])
+        if fit is None:
+            continue
+        print(f"\nThomas-Durian, {law}: ln<m> = c0 + c1 (a/d)^3 over a = "
               + ", ".join(f"{a:g}" for a in fit["a"]) + " d (weights: effective clogs)")
         print(f"c0 = {fit['c0']:.2f} +- {fit['c0_se']:.2f}, c1 = {fit['c1']:.3f} +- {fit['c1_se']:.3f}, "
               f"chi2 = {fit['chi2']:.2f} on {fit['dof']} dof")
