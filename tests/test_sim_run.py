@@ -132,6 +132,25 @@ def test_loop_counts_every_grain_exactly(tmp_path, monkeypatch):
     assert len(list((run / "snapshots").glob("clog_*.npz"))) == 5
 
 
+
+def test_snapshots_leave_the_trajectory_alone(tmp_path):
+    """A run with a snapshot at every clog and one without, from the same seed, with a sphere whose
+    wall contacts a snapshot reads: the same discharges, to the grain and to the step (decision 0031:
+    a study's arms without snapshots may stand for a scan's points with them)."""
+    geo = {"outlet_d": 3.0, "cylinder_radius_d": 4.2, "obstacle": "sphere", "obstacle_diameter_d": 1.0,
+           "obstacle_height_d": 2.5}
+    tables = {}
+    for snaps in (True, False):
+        cfg = small_cfg(discharges=3, **geo)
+        cfg["protocol"]["snapshots"] = snaps
+        run_sim(cfg, tmp_path / str(snaps), progress=False)
+        tables[snaps] = read_discharges(tmp_path / str(snaps))
+        assert len(list((tmp_path / str(snaps) / "snapshots").glob("clog_*.npz"))) == (
+            int(tables[snaps]["clogged"].sum()) if snaps else 0)
+    assert tables[True]["clogged"].sum() >= 2
+    cols = ["grains", "clogged", "start_s", "duration_s"]
+    assert tables[True][cols].equals(tables[False][cols])
+
 @pytest.mark.slow
 def test_resume_continues_numbering(tmp_path):
     run = tmp_path / "run"

@@ -189,3 +189,36 @@ def test_a_stale_block_is_replaced_and_nothing_else():
     new = refresh.replace_block(text, "The size gate of the preset study", "new\n")
     assert new == text.replace("old\nlines\n", "new\n")
     assert refresh.block_after(new, "The size gate") == "new\n"
+
+
+@pytest.mark.parametrize("m_a,n_a,target_a,n_b,target_b", [(1.537, 40, 100, 40, 100),  # about even odds
+                                                           (1.55, 60, 120, 50, 60),  # one arm nearly done
+                                                           (1.75, 30, 90, 30, 90)])  # likely
+def test_the_outlook_at_the_targets_is_what_continuing_gives(conv, m_a, n_a, target_a, n_b, target_b):
+    """Continue two exponential arms (every discharge a clog, arm b's mean 1) from today's means to
+    their targets, with today's means as the truth: the share of continuations whose repeated interval
+    excludes 1 at the targets is the outlook's P(differ) (seeded; 20000 continuations, binomial error
+    at most 0.0035, first-order error of the log of a mean of >= 10 new clogs about 0.01)."""
+    a = {"m": m_a, "clogs": n_a, "d_eff": n_a, "discharges": n_a, "target": target_a}
+    b = {"m": 1.0, "clogs": n_b, "d_eff": n_b, "discharges": n_b, "target": target_b}
+    ahead = conv.outlook(math.log(m_a), (a, b))
+    se_end = math.sqrt(1 / target_a + 1 / target_b)
+    assert ahead["se"] == pytest.approx(se_end)
+    assert ahead["rep_high"] == pytest.approx(m_a * math.exp(conv.repeated_z() * se_end))
+    rng = np.random.default_rng(31)
+    runs = 20000
+    end_a = (n_a * m_a + rng.gamma(target_a - n_a, m_a, runs)) / target_a
+    end_b = (n_b * 1.0 + rng.gamma(target_b - n_b, 1.0, runs)) / target_b
+    differ = (np.abs(np.log(end_a / end_b)) > conv.repeated_z() * se_end).mean()
+    assert ahead["p_differ"] == pytest.approx(differ, abs=0.015)
+
+
+def test_an_arm_at_its_target_adds_nothing_to_the_outlook(conv):
+    done = {"m": 2.0, "clogs": 50, "d_eff": 40.0, "discharges": 80, "target": 60}
+    ref = {"m": 1.0, "clogs": 50, "d_eff": 40.0, "discharges": 70, "target": 70}
+    ahead = conv.outlook(math.log(2.0), (done, ref))
+    (pair,) = conv.pair_rows({"paper_ref": done, "paper4000_ref": ref})
+    # nothing to come: the interval at the targets is today's, and P(differ) is today's verdict
+    assert ahead["rep_low"] == pytest.approx(pair["rep_low"]) and ahead["rep_high"] == pytest.approx(pair["rep_high"])
+    assert ahead["p_differ"] == (1.0 if pair["verdict"] == "differ" else 0.0)
+    assert conv.outlook(0.0, (done, {**ref, "target": None})) is None  # an arm without a target: no outlook

@@ -26,6 +26,11 @@ excludes 1, "agree within 45 %" when it lies inside [1/1.45, 1.45] (the differen
 study is one look; the number made so far is printed, and past ``MAX_LOOKS`` the repeated
 intervals no longer hold and the script says so.
 
+Then, for every pair whose arms all have targets, what it will say when they reach them if today's
+ratio is the truth (docs/decisions/0031): the repeated interval there, the smallest difference it
+excludes, and the probability that the pair reads "differ" by then (:func:`outlook`). It prices
+the rest of a study against what the rest can still change.
+
 ``--plot`` draws the pairs as a forest plot: each ratio with its nominal (thick) and repeated (thin)
 95 % interval on a log axis, the band of "agree within 45 %" shaded.
 
@@ -149,7 +154,8 @@ def arm_table(*outs):
             d = int(clogged.sum())
             target = targets.get(point_dir.name)
             per = atom_steps / len(t) if len(t) and atom_steps else np.nan  # atom-steps per usable discharge
-            rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "d_eff": d_eff, "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
+            rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "d_eff": d_eff, "discharges": len(t),
+                         "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
                          "tau": tau.value, "cpu_h": cpu / 3600, "atom_steps": atom_steps, "cpu_s": cpu,
                          "atom_steps_per_discharge": per, "target": target,
                          "atom_steps_to_go": max(0, target - len(t)) * per if target else np.nan}
@@ -176,7 +182,8 @@ def pair_rows(rows):
         if not (ra["m"] and rb["m"] and ra["clogs"] and rb["clogs"]):
             out.append({"label": label, "ratio": None})
             continue
-        out.append(_pair(label, np.log(ra["m"] / rb["m"]), np.sqrt(1 / ra["d_eff"] + 1 / rb["d_eff"])))
+        out.append(_pair(label, np.log(ra["m"] / rb["m"]), np.sqrt(1 / ra["d_eff"] + 1 / rb["d_eff"]),
+                         outlook(np.log(ra["m"] / rb["m"]), (ra, rb))))
     # Does a change keep the physics the scan measures? The ratio of two enhancements m(h)/m_inf,
     # with var ln = 1/d (effective clogs) summed over the four arms.
     for label, (sa, ra), (sb, rb) in ENHANCEMENT_PAIRS:
@@ -187,14 +194,45 @@ def pair_rows(rows):
             out.append({"label": label, "ratio": None})
             continue
         lr = np.log(rows[sa]["m"] / rows[ra]["m"]) - np.log(rows[sb]["m"] / rows[rb]["m"])
-        out.append(_pair(label, lr, np.sqrt(sum(1 / rows[a]["d_eff"] for a in arms))))
+        out.append(_pair(label, lr, np.sqrt(sum(1 / rows[a]["d_eff"] for a in arms)),
+                         outlook(lr, [rows[a] for a in arms])))
     return out
 
 
-def _pair(label, log_ratio, se):
+def _pair(label, log_ratio, se, ahead=None):
     r, lo, hi, rlo, rhi = ratio_with_intervals(log_ratio, se)
     return {"label": label, "ratio": r, "low": lo, "high": hi, "rep_low": rlo, "rep_high": rhi,
-            "excluded": max(rhi, 1 / rlo) - 1, "verdict": verdict(rlo, rhi)}
+            "excluded": max(rhi, 1 / rlo) - 1, "verdict": verdict(rlo, rhi), "outlook": ahead}
+
+
+def outlook(log_ratio, arms):
+    """What a pair will say when its arms reach their targets, if today's ratio is the truth.
+
+    Each arm's effective clogs grow in proportion to its discharges, d_f = d · target / n (an arm at
+    or past its target keeps d). To first order ln⟨m⟩ at the target is the clog-weighted mean of
+    today's ln⟨m⟩ and that of the d_f − d clogs still to come, so the log ratio then is normal about
+    today's with variance Σ (d_f − d)/d_f² (today's data are kept: only the new clogs scatter it). The
+    pair reads "differ" at the target when that log ratio leaves ± z·√(Σ 1/d_f), z the repeated
+    interval's (:func:`repeated_z`; the repeated intervals hold whenever the study stops).
+
+    Returns None unless every arm has a target and discharges; else a dict: ``se`` = √(Σ 1/d_f),
+    ``rep_low``/``rep_high`` the repeated interval at the targets about today's ratio, ``excluded``
+    the smallest difference it excludes, and ``p_differ``, the probability (conditional power at
+    today's ratio) that the pair reads "differ" at the targets.
+    """
+    if not all(a.get("target") and a.get("discharges") for a in arms):
+        return None
+    d_now = np.array([a["d_eff"] for a in arms], float)
+    d_end = d_now * np.maximum(1.0, np.array([a["target"] / a["discharges"] for a in arms], float))
+    se = float(np.sqrt(np.sum(1 / d_end)))
+    spread = float(np.sqrt(np.sum((d_end - d_now) / d_end ** 2)))
+    edge = repeated_z() * se
+    if spread == 0:
+        p = float(abs(log_ratio) > edge)
+    else:
+        p = float(stats.norm.cdf((log_ratio - edge) / spread) + stats.norm.cdf((-log_ratio - edge) / spread))
+    _, rlo, rhi = log_ratio_interval(log_ratio, se, repeated_z())
+    return {"se": se, "rep_low": rlo, "rep_high": rhi, "excluded": max(rhi, 1 / rlo) - 1, "p_differ": p}
 
 
 def plot_pairs(pairs, out_png, looks):
@@ -264,6 +302,14 @@ def main(argv):
             continue
         print(f"{p['label']},{p['ratio']:.2f},{p['low']:.2f}-{p['high']:.2f},"
               f"{p['rep_low']:.2f}-{p['rep_high']:.2f},{100 * p['excluded']:.0f} %,{p['verdict']}")
+    ahead = [p for p in pairs if p["ratio"] is not None and p["outlook"] is not None]
+    if ahead:
+        print("\nat the targets, if today's ratios are the truth (decision 0031):")
+        print("pair,repeated 95% CI at the targets,smallest difference excluded there,P(differ by the targets)")
+        for p in ahead:
+            o = p["outlook"]
+            print(f"{p['label']},{o['rep_low']:.2f}-{o['rep_high']:.2f},{100 * o['excluded']:.0f} %,"
+                  f"{o['p_differ']:.2g}")
     for law, arms in OUTLET_FITS:
         fit = thomas_durian_fit([rows[a] for a in arms if a in rows])
         if fit is None:
