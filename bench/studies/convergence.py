@@ -5,7 +5,9 @@
 For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
 ⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), the CPU-hours
 spent, the cost of a discharge in atom-steps (steps × grains: the same on any machine), discharges
-per CPU-hour, the arm's target (index.csv) and the CPU-hours still needed to reach it. CPU-hours
+per CPU-hour, the arm's target (index.csv) and the CPU-hours still needed to reach it, and, for an arm short of it, what its next discharge
+buys: 1/(d_eff² c) per G atom-steps, the fall of var ln⟨m⟩ = 1/d_eff per atom-step (the core goes
+to the arm that buys most, docs/decisions/0025). CPU-hours
 are converted from atom-steps at one rate for every arm, the studies' pooled atom-steps per
 CPU-second: the arms ran on the machines of several sessions, whose speed per CPU-second differed by
 up to 2.3× (docs/decisions/0025), so an arm's own discharges per CPU-hour would mix its cost with its
@@ -161,6 +163,10 @@ def arm_table(*outs):
                          "atom_steps_to_go": max(0, target - len(t)) * per if target else np.nan}
     rate = pooled_rate(rows)
     for r in rows.values():
+        # What the arm's next discharge buys (decision 0025): it lowers var ln<m> = 1/d by about
+        # 1/d^2, at c atom-steps; only arms still short of their target can be run.
+        short = r["target"] and r["atom_steps_to_go"] > 0 and r["d_eff"] > 0
+        r["gain_per_G"] = 1e9 / (r["d_eff"] ** 2 * r["atom_steps_per_discharge"]) if short else np.nan
         r["cpu_h_to_go"] = r["atom_steps_to_go"] / rate / 3600 if rate else np.nan
         r["per_cpu_h"] = 3600 * rate / r["atom_steps_per_discharge"] if rate else np.nan
     return rows
@@ -275,7 +281,7 @@ def main(argv):
         del argv[i:i + 2]
     rows = arm_table(*argv)
     print("arm,N,clogs,<m> [grains],95% CI,<tau> [tau],CPU-h,G atom-steps/discharge,discharges/CPU-h,target,"
-          "CPU-h to target")
+          "CPU-h to target,1/(d_eff^2 c) per G")
     for r in rows.values():
         ci = f"{r['m_low']:.0f}-{r['m_high']:.0f}" if r["m_low"] is not None else "-"
         m = f"{r['m']:.0f}" if r["m"] is not None else "-"
@@ -284,7 +290,7 @@ def main(argv):
         per = "-" if np.isnan(r["atom_steps_per_discharge"]) else f"{r['atom_steps_per_discharge'] / 1e9:.2f}"
         rate_h = "-" if np.isnan(r["per_cpu_h"]) else f"{r['per_cpu_h']:.1f}"
         print(f"{r['arm']},{r['N']},{r['clogs']},{m},{ci},{tau},{r['cpu_h']:.2f},{per},{rate_h},"
-              f"{r['target'] or '-'},{to_go}")
+              f"{r['target'] or '-'},{to_go},{'-' if np.isnan(r['gain_per_G']) else format(r['gain_per_G'], '.1e')}")
     rate = pooled_rate(rows)
     if rate:
         print(f"(discharges/CPU-h and CPU-h to target at the pooled rate of these studies, {rate / 1e6:.2f} M "
