@@ -187,3 +187,27 @@ def test_the_paper_outlet_study_is_paper_ref_at_other_outlets():
             {k: v for k, v in ref["protocol"].items() if k not in ("seed", "discharges")}
     assert outlets == {"paper_outlet2_5": 2.5, "paper_outlet2_75": 2.75} and ref["geometry"]["outlet_d"] == 3.0
     assert dict(conv.OUTLET_FITS)["paper contacts"] == ("paper_outlet2_5", "paper_outlet2_75", "paper_ref")
+
+
+def test_the_gate_arms_at_n1500_are_the_scans_reference_and_its_point_at_3_2_d():
+    """Decision 0031 (option 2) rests on this: fast_preset.toml's paper_ref and paper_sphere have the
+    configuration of hpk_scan.toml's reference and its h = 3.2 d point in everything but the seed,
+    the discharge count and the snapshots (which leave the trajectory alone: test_sim_run.py)."""
+    def by_point(name):
+        return {t["point"].split("_", 1)[1]: t["config"] for t in expand_sweep(load_sweep(STUDIES / name))}
+
+    study, scan = by_point("fast_preset.toml"), by_point("hpk_scan.toml")
+    at_3_2 = [k for k, c in scan.items() if c["geometry"].get("obstacle_height_d") == 3.2]
+    assert len(at_3_2) == 1
+    for arm, point in (("paper_ref", "reference"), ("paper_sphere", at_3_2[0])):
+        a, b = study[arm], scan[point]
+        assert a["geometry"] == b["geometry"] and a["contacts"] == b["contacts"] and a["grains"] == b["grains"]
+        skip = ("seed", "discharges", "snapshots")
+        assert {k: v for k, v in a["protocol"].items() if k not in skip} == \
+            {k: v for k, v in b["protocol"].items() if k not in skip}
+        assert b["protocol"]["snapshots"]
+    # pooled, no discharge may be counted twice: every replica of the four has its own seed
+    seeds = [t["config"]["protocol"]["seed"] for name, points in (("fast_preset.toml", ("paper_ref", "paper_sphere")),
+                                                                  ("hpk_scan.toml", ("reference", at_3_2[0])))
+             for t in expand_sweep(load_sweep(STUDIES / name)) if t["point"].split("_", 1)[1] in points]
+    assert len(seeds) == 16 and len(set(seeds)) == 16
