@@ -132,7 +132,6 @@ def test_loop_counts_every_grain_exactly(tmp_path, monkeypatch):
     assert len(list((run / "snapshots").glob("clog_*.npz"))) == 5
 
 
-
 def test_snapshots_leave_the_trajectory_alone(tmp_path):
     """A run with a snapshot at every clog and one without, from the same seed, with a sphere whose
     wall contacts a snapshot reads: the same discharges, to the grain and to the step (decision 0031:
@@ -150,6 +149,7 @@ def test_snapshots_leave_the_trajectory_alone(tmp_path):
     assert tables[True]["clogged"].sum() >= 2
     cols = ["grains", "clogged", "start_s", "duration_s"]
     assert tables[True][cols].equals(tables[False][cols])
+
 
 @pytest.mark.slow
 def test_resume_continues_numbering(tmp_path):

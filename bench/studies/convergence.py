@@ -5,10 +5,10 @@
 For every arm (a point of ``fast_preset.toml``, and ``release_height.toml``'s): genuine clogs d,
 ⟨m⟩ in grains (censored-exponential MLE, 95 % χ² interval), ⟨τ⟩ in τ = √(d/g), the CPU-hours
 spent, the cost of a discharge in atom-steps (steps × grains: the same on any machine), discharges
-per CPU-hour, the arm's target (index.csv) and the CPU-hours still needed to reach it, and, for an arm short of it, what its next discharge
-buys: 1/(d_eff² c) per G atom-steps, the fall of var ln⟨m⟩ = 1/d_eff per atom-step (the core goes
-to the arm that buys most, docs/decisions/0025). CPU-hours
-are converted from atom-steps at one rate for every arm, the studies' pooled atom-steps per
+per CPU-hour, the arm's target (index.csv), the CPU-hours still needed to reach it and, for an
+arm short of it, what its next discharge buys: 1/(d_eff² c) per G atom-steps, the fall of
+var ln⟨m⟩ = 1/d_eff per atom-step (the core goes to the arm that buys most, docs/decisions/0025).
+CPU-hours are converted from atom-steps at one rate for every arm, the studies' pooled atom-steps per
 CPU-second: the arms ran on the machines of several sessions, whose speed per CPU-second differed by
 up to 2.3× (docs/decisions/0025), so an arm's own discharges per CPU-hour would mix its cost with its
 machine's. Then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interval
@@ -188,8 +188,8 @@ def pair_rows(rows):
         if not (ra["m"] and rb["m"] and ra["clogs"] and rb["clogs"]):
             out.append({"label": label, "ratio": None})
             continue
-        out.append(_pair(label, np.log(ra["m"] / rb["m"]), np.sqrt(1 / ra["d_eff"] + 1 / rb["d_eff"]),
-                         outlook(np.log(ra["m"] / rb["m"]), (ra, rb))))
+        lr = np.log(ra["m"] / rb["m"])
+        out.append(_pair(label, lr, np.sqrt(1 / ra["d_eff"] + 1 / rb["d_eff"]), outlook(lr, (ra, rb))))
     # Does a change keep the physics the scan measures? The ratio of two enhancements m(h)/m_inf,
     # with var ln = 1/d (effective clogs) summed over the four arms.
     for label, (sa, ra), (sb, rb) in ENHANCEMENT_PAIRS:
@@ -208,7 +208,12 @@ def pair_rows(rows):
 def _pair(label, log_ratio, se, ahead=None):
     r, lo, hi, rlo, rhi = ratio_with_intervals(log_ratio, se)
     return {"label": label, "ratio": r, "low": lo, "high": hi, "rep_low": rlo, "rep_high": rhi,
-            "excluded": max(rhi, 1 / rlo) - 1, "verdict": verdict(rlo, rhi), "outlook": ahead}
+            "excluded": excluded(rlo, rhi), "verdict": verdict(rlo, rhi), "outlook": ahead}
+
+
+def excluded(rep_low, rep_high):
+    """The smallest difference a repeated interval [rep_low, rep_high] excludes, either way."""
+    return max(rep_high, 1 / rep_low) - 1
 
 
 def outlook(log_ratio, arms):
@@ -237,8 +242,8 @@ def outlook(log_ratio, arms):
         p = float(abs(log_ratio) > edge)
     else:
         p = float(stats.norm.cdf((log_ratio - edge) / spread) + stats.norm.cdf((-log_ratio - edge) / spread))
-    _, rlo, rhi = log_ratio_interval(log_ratio, se, repeated_z())
-    return {"se": se, "rep_low": rlo, "rep_high": rhi, "excluded": max(rhi, 1 / rlo) - 1, "p_differ": p}
+    *_, rlo, rhi = ratio_with_intervals(log_ratio, se)
+    return {"se": se, "rep_low": rlo, "rep_high": rhi, "excluded": excluded(rlo, rhi), "p_differ": p}
 
 
 def plot_pairs(pairs, out_png, looks):
