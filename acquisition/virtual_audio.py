@@ -27,7 +27,9 @@ STRIKE_LATENCY_S = PULSE_MAX_MS / 1000.0 + 0.15
 #: call holds no ring, and with the virtual bench's 8 ms ring decay and 32 ms blocks the ring is
 #: then gone (a loaded CI machine once heard a strike as nothing this way). This much buffering
 #: leaves the hammer thread that long to be scheduled; a sound card's input buffer holds as much.
-#: The blocks still buffered when the recorder stops are delivered then (none is lost).
+#: A strike told later still is placed at the end of what was rendered (:meth:`HopperModel.on_fire`),
+#: so the sound and the truth agree. The blocks still buffered when the recorder stops are delivered
+#: then (none is lost).
 BENCH_LATENCY_S = 0.1
 
 

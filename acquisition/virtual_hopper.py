@@ -176,6 +176,7 @@ class HopperModel:
         self._pan_base_g = -float(pan_mass_g)  # landed mass removed from the pan by refills
         self._column_base_g = 0.0  # discharged mass at the last refill
         self._audio_origin = None  # host time of audio frame 0
+        self._rendered_to = -math.inf  # host time of the end of the audio rendered so far
         self._origin_given = False
 
     @classmethod
@@ -204,9 +205,16 @@ class HopperModel:
 
     # -- hammer ------------------------------------------------------------------------
     def on_fire(self, seq, pulse_ms, host_time):
-        """Virtual hammer callback: a strike at ``host_time`` (host monotonic seconds)."""
+        """Virtual hammer callback: a strike at ``host_time`` (host monotonic seconds).
+
+        A strike the model hears of after the microphone has already rendered past ``host_time``
+        happens, for the model, at the end of what was rendered: its ring and flow are then in the
+        sound, and the truth says what the sound holds. (A loaded CI machine once ran the hammer's
+        thread later than the microphone's latency: the truth claimed a flow whose first 0.12 s the
+        recording did not have.)
+        """
         with self._lock:
-            t = float(host_time)
+            t = max(float(host_time), self._rendered_to)
             flowing = bool(self._flows) and self._flows[-1][1] > t
             broke = False
             if flowing or self._rng.random() < self.p_break:
@@ -282,6 +290,7 @@ class HopperModel:
                 self._audio_origin = seen
         shift = self.clock_offset_s - self._audio_origin  # host time -> audio time
         with self._lock:
+            self._rendered_to = max(self._rendered_to, (frame0 + n) / self.samplerate - shift)
             flows = [(max(s + shift, 0.0), e + shift) for s, e in self._flows if e + shift > 0]
             strikes = [t + shift for _, t, _ in self._strikes if t + shift >= 0]
         scene = Scene(tuple((a, b) for a, b in flows if b > a), tuple(strikes), self.samplerate, self._audio_seed,

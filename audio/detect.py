@@ -50,7 +50,7 @@ from hopperlab.audio.reader import check_channel, check_sample_rate, full_scale,
 from hopperlab.errors import InputError
 from hopperlab.rundir.benchlogs import read_strike_times
 
-__all__ = ["AvalancheResult", "detect_avalanches", "EVENT_COLUMNS"]
+__all__ = ["AvalancheResult", "detect_avalanches", "window_grid_samples", "EVENT_COLUMNS"]
 
 EVENT_COLUMNS = ["start_s", "end_s", "duration_s", "clogged", "kind", "level_db", "contrast_db", "granular_share"]
 STRIKE_EARLY_S = 0.05  # a pulse may start this much before its strike (clock jitter, smoothing)
@@ -330,7 +330,7 @@ def detect_avalanches(
     floor_db = levels["noise_floor_db"] if levels["noise_floor_db"] is not None else (off if off is not None else 0.0)
 
     floor_lin = 10.0 ** (floor_db / 20)
-    hop_w = max(1, int(round(WINDOW_HOP_S / fs)))
+    hop_w = _window_hop_frames(fs)
     gran = np.zeros(len(frames) // hop_w, bool)
     r_win = p_win = None
     pulses, flows, noise = [], [], []
@@ -440,6 +440,25 @@ def detect_avalanches(
 
 
 WINDOW_HOP_S = 0.016  # hop of the granular-feature windows [s]
+
+
+def _window_hop_frames(frame_s):
+    """Envelope frames per granular-feature window hop (:data:`WINDOW_HOP_S` at frames of ``frame_s``)."""
+    return max(1, int(round(WINDOW_HOP_S / frame_s)))
+
+
+def window_grid_samples(sample_rate, *, centre_hz=5000.0, hop_s=0.001):
+    """Samples per granular-feature window hop of :func:`detect_avalanches` at ``sample_rate`` [Hz].
+
+    An excerpt of a recording that starts at a multiple of this many samples has the envelope frames
+    and feature windows of the whole recording; one that starts elsewhere sees the same sound
+    through windows shifted by a fraction of a hop, and a flow at the edge of the window test
+    (a granular share near :data:`MIN_RUN_SHARE` over a run barely :data:`MIN_RUN_WINDOWS` long)
+    can then be judged otherwise (the live view once called a 0.23 s flow noise this way).
+    """
+    stream = EnvelopeStream(sample_rate, centre_hz, hop_s)
+    return stream.hop * _window_hop_frames(stream.frame_s)
+
 STEP_WINDOWS = 6  # windows either side of a level step (about 0.1 s)
 MIN_RUN_WINDOWS = 10  # a flow holds this many granular windows in a row (0.16 s: continuity)
 SHORT_MIN_WINDOWS = 3  # a pulse shorter than a run is judged on at least this many windows

@@ -319,11 +319,13 @@ class LiveRun:
 
         from hopperlab.audio import detect_avalanches
         from hopperlab.audio.bench_run import clock_offset
+        from hopperlab.audio.detect import window_grid_samples
         from hopperlab.audio.reader import read_window
 
         sr = self.sample_rate
         first = self.strikes[max(0, i - CONTEXT_STRIKES)].time_s
-        w0 = max(0, int((min(first, s.time_s - 2 * attach) - 0.2) * sr))
+        grid = window_grid_samples(sr)  # on the whole recording's windows: judged as bench analyze judges
+        w0 = max(0, int((min(first, s.time_s - 2 * attach) - 0.2) * sr) // grid * grid)
         w1 = int(end * sr)
         x = read_window(infos, w0, w1)
         strikes = [q.time_s - w0 / sr for q in self.strikes[max(0, i - CONTEXT_STRIKES): i + 1]

@@ -148,7 +148,8 @@ def _record_a_late_strike(latency_s, late):
     only when ``late(mic, T)`` returns (the virtual hammer's thread, scheduled late).
 
     Returns (recorded audio, what the model renders for the same frames now that it knows the strike,
-    the strike's frame, the lag of each block's render behind its last frame's host time [s]).
+    the strike's frame, the lag of each block's render behind its last frame's host time [s], how much
+    later than T the model placed the strike [s]).
     """
     import threading
     import time
@@ -189,27 +190,31 @@ def _record_a_late_strike(latency_s, late):
     x = np.concatenate(blocks)[:, 0]
     f = int(round((t + model.clock_offset_s - mic.t0) * c["samplerate"]))
     n = int(0.1 * c["samplerate"])
-    return x[f - n: f + n], render(f - n, 2 * n)[:, 0], n, lags
+    return x[f - n: f + n], render(f - n, 2 * n)[:, 0], n, lags, model.ground_truth()[0].strike_s - t
 
 
 def test_a_strike_the_hammer_thread_reports_late_keeps_its_whole_ring():
     """The virtual bench's microphone renders each block BENCH_LATENCY_S after its last frame, so a strike the
-    virtual hammer's thread reports a block and more after its pulse is still heard whole; without that
-    latency the same strike loses its ring (the 8 ms ring of the virtual bench is gone within a 32 ms block)."""
+    virtual hammer's thread reports a block and more after its pulse is still heard whole, at its pulse's time;
+    without that latency the same strike is heard, whole, where the model placed it: at the end of what had
+    been rendered when it heard of it, and the truth says so (the sound and the truth never disagree)."""
     import time
 
     import numpy as np
 
     from hopperlab.acquisition.virtual_audio import BENCH_LATENCY_S
 
-    x, truth, f, lags = _record_a_late_strike(BENCH_LATENCY_S, lambda mic, t: time.sleep(0.04))
+    x, truth, f, lags, moved_s = _record_a_late_strike(BENCH_LATENCY_S, lambda mic, t: time.sleep(0.04))
     assert min(lags) >= BENCH_LATENCY_S - 1e-3  # never rendered early
+    assert moved_s == 0.0  # at the pulse's host time
     assert np.array_equal(x, truth) and np.abs(x[f:]).max() > 0.1  # the ring is there, sample for sample
 
     def after_its_block(mic, t):  # the strike's first 50 ms rendered before the model hears of it
         while mic.frames_delivered / mic.samplerate + mic.t0 < t + 0.05:
             time.sleep(0.005)
 
-    x, truth, f, _ = _record_a_late_strike(0.0, after_its_block)
-    ring = slice(f, f + f // 3)  # the ring's first 33 ms (the strike is 0.1 s into the window)
-    assert np.abs(truth[ring]).max() > 0.1 and np.abs(x[ring]).max() < np.abs(truth[ring]).max() / 3  # lost: hum
+    x, truth, f, _, moved_s = _record_a_late_strike(0.0, after_its_block)
+    assert 0.05 <= moved_s < 0.1  # placed after what had been rendered (the window ends 0.1 s after the pulse)
+    moved = f + int(round(moved_s * f / 0.1))  # f frames are 0.1 s
+    assert np.array_equal(x, truth) and np.abs(x[moved: moved + f // 3]).max() > 0.1  # whole, not lost
+    assert np.abs(x[f: moved]).max() < 0.1  # and not at the pulse: hum

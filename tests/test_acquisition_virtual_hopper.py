@@ -114,3 +114,23 @@ def test_audio_is_loud_while_flowing_and_rings_at_strikes():
     onset = np.flatnonzero(np.abs(band) > 0.1)[0]
     assert abs(onset / sr - 1.0) < 0.002  # the ring starts at the strike
     assert np.abs(band[sr: sr + 80]).max() > 3 * flow.std()
+
+
+def test_a_strike_told_after_its_audio_was_rendered_sounds_when_told_and_the_truth_says_so():
+    from scipy.signal import butter, sosfilt
+
+    clock = FakeClock()
+    sr = 8000
+    m = HopperModel(rod(30.0), GRAIN, seed=5, p_break=1.0, tau_inf_s=1e6, samplerate=sr, clock=clock)
+    m.set_audio_origin(100.0)
+    head = [m.audio_source(i, 400)[:, 0] for i in range(0, 12000, 400)]  # rendered up to audio time 1.5 s
+    m.on_fire(0, 20, 101.0)  # the hammer's thread ran late: its strike at 1.0 s, already rendered as quiet
+    (truth,) = m.ground_truth(end_s=110.0)
+    assert truth.strike_s == pytest.approx(101.5) and truth.flow_start_s == pytest.approx(101.5)
+    x = np.concatenate(head + [m.audio_source(i, 400)[:, 0] for i in range(12000, 2 * 12000, 400)])
+    band = sosfilt(butter(4, 1000, "highpass", fs=sr, output="sos"), x)
+    onset = np.flatnonzero(np.abs(band) > 0.1)[0]
+    assert abs(onset / sr - 1.5) < 0.002  # the ring is where the truth puts the strike, not lost
+    # a strike on time is left at its host time
+    m.on_fire(1, 20, 103.5)
+    assert m.ground_truth(end_s=110.0)[1].strike_s == 103.5

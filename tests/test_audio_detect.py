@@ -244,3 +244,40 @@ def test_closely_spaced_strikes_do_not_claim_the_next_flow(tmp_path):
     assert all(e["clogged"] for e in ev), ev
     for e, (a, b), t in zip(ev, flows, strikes):
         assert e["start_s"] == pytest.approx(t) and abs(e["end_s"] - b) <= TOL
+
+
+@pytest.mark.parametrize("rate", [8000, 44100])
+def test_an_excerpt_on_the_window_grid_sees_the_windows_of_the_whole(tmp_path, rate):
+    """window_grid_samples: an excerpt starting at a multiple of it has the whole recording's envelope frames
+    and granular windows (past its first windows, where the filter and the spans start up); one starting a
+    few samples off the grid sees the same sound through shifted windows (the live view's windows, decision
+    0020, judged a borderline flow otherwise until they were put on the grid)."""
+    from hopperlab.audio.detect import window_grid_samples
+
+    sc = Scene([(1.01, 3.5), (5.02, 5.3), (7.0, 9.5)], [1.0, 5.0, 7.0], rate, seed=11, duration_s=10.0,
+               flow_db=[-30.0, -36.0, -42.0], hum_db=-40.0)
+    whole_path = tmp_path / "whole.wav"
+    write_wav(whole_path, sc)
+    x, _ = sf.read(whole_path, dtype="int16")
+    whole = detect_avalanches(whole_path)
+    grid = window_grid_samples(rate)
+    frame = grid // whole.window_frames  # samples per envelope frame
+    assert grid % frame == 0 and abs(grid / rate - 0.016) < 0.002  # a 16 ms window hop in whole frames
+
+    def windows(start):
+        path = tmp_path / f"from{start}.wav"
+        sf.write(path, x[start:], rate, subtype="PCM_16")
+        return detect_avalanches(path)
+
+    k = 97  # windows skipped: the excerpt starts 1.55 s in, in quiet
+    part = windows(k * grid)
+    skip = 8  # windows at the excerpt's start that see its edge
+    g_whole, g_part = whole.granular_windows[k + skip:], part.granular_windows[skip:]
+    n = min(len(g_whole), len(g_part))
+    assert n > 400 and g_part[:n].sum() > 100
+    assert np.array_equal(g_part[:n], g_whole[:n])
+    e0 = (k + skip) * whole.window_frames
+    m = min(len(whole.envelope_db) - e0, len(part.envelope_db) - skip * whole.window_frames)
+    assert np.allclose(part.envelope_db[skip * whole.window_frames:][:m], whole.envelope_db[e0:][:m], atol=1e-4)
+    off = windows(k * grid + frame // 2 + 1)  # half a frame and a sample off the grid
+    assert not np.array_equal(off.granular_windows[skip:][:n], g_whole[:n])
