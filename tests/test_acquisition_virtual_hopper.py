@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopperlab.acquisition.virtual_hopper import HopperModel, beverloo_rate_g_per_s, mean_duration_s
 from hopperlab.analysis.geometry import gap
@@ -134,3 +136,32 @@ def test_a_strike_told_after_its_audio_was_rendered_sounds_when_told_and_the_tru
     # a strike on time is left at its host time
     m.on_fire(1, 20, 103.5)
     assert m.ground_truth(end_s=110.0)[1].strike_s == 103.5
+
+
+@settings(max_examples=20, deadline=None)
+@given(events=st.lists(st.tuples(st.integers(1, 12), st.floats(-0.3, 0.05)), min_size=1, max_size=6),
+       seed=st.integers(0, 2**16))
+def test_whatever_the_order_of_rendering_and_strikes_the_recording_is_the_truths_sound(events, seed):
+    """Blocks rendered while strikes arrive, each strike told up to 0.3 s after (or a little before) the
+    audio reached it: the recording, block by block, equals what the model renders afterwards from its own
+    truth, and no strike is placed before the audio it was told after (the sound and the truth agree)."""
+    clock = FakeClock()
+    sr, block = 8000, 200
+    m = HopperModel(rod(30.0), GRAIN, seed=seed, p_break=0.8, tau_inf_s=0.15, samplerate=sr, clock=clock)
+    m.set_audio_origin(100.0)
+    recorded, frame, told = [], 0, []
+    for k, (blocks, lag_s) in enumerate(events):
+        for _ in range(blocks):
+            recorded.append(m.audio_source(frame, block)[:, 0])
+            frame += block
+        horizon = 100.0 + frame / sr
+        m.on_fire(k, 20, horizon + lag_s)
+        told.append((horizon, horizon + lag_s))
+    for _ in range(8):
+        recorded.append(m.audio_source(frame, block)[:, 0])
+        frame += block
+    x = np.concatenate(recorded)
+    assert np.array_equal(x, m.audio_source(0, frame)[:, 0])
+    truth = m.ground_truth(end_s=100.0 + frame / sr)
+    for t, (horizon, host) in zip(truth, told):
+        assert t.strike_s == max(host, horizon)

@@ -160,25 +160,26 @@ class GrowingRun:
     """A bench run directory written step by step as the runner would (append-only logs, one growing WAV
     segment whose header says 0 data bytes, as a recorder killed or still writing leaves it)."""
 
-    def __init__(self, root, *, dead_from=None, drift_from=None, drift_g=0.0, unheard_g=None):
+    def __init__(self, root, *, dead_from=None, drift_from=None, drift_g=0.0, unheard_g=None, taus=TAUS, seed=5,
+                 strike_shift_s=0.0):
         self.dir = root / "run"
         (self.dir / "audio").mkdir(parents=True)
-        strikes = [1.0 + PERIOD * k for k in range(len(TAUS))]
-        flows = [(t, t + tau) for t, tau in zip(strikes, TAUS) if tau > 0]
-        self.strikes = strikes
-        self.audio = Scene(flows, strikes, SR, seed=5, duration_s=strikes[-1] + PERIOD).render(
+        strikes = [1.0 + PERIOD * k for k in range(len(taus))]
+        flows = [(t, t + tau) for t, tau in zip(strikes, taus) if tau > 0]
+        self.audio = Scene(flows, strikes, SR, seed=seed, duration_s=strikes[-1] + PERIOD).render(
             0, int((strikes[-1] + PERIOD) * SR))
+        self.strikes = [t + strike_shift_s for t in strikes]  # as the hammer's log says (clock jitter)
         if dead_from is not None:  # the microphone is unplugged just before strike dead_from
             self.audio[int((strikes[dead_from] - 0.5) * SR):] = 0.0
         unheard_g = unheard_g or {}  # strike -> grams the pan gains without a sound (a flow too short to hear)
-        pan = np.concatenate([[0.0], np.cumsum([Q * tau + unheard_g.get(k, 0.0) for k, tau in enumerate(TAUS)])])
+        pan = np.concatenate([[0.0], np.cumsum([Q * tau + unheard_g.get(k, 0.0) for k, tau in enumerate(taus)])])
         self.readings = [round(m + (drift_g * (k - drift_from + 1) if drift_from is not None and k >= drift_from
                                     else 0.0), 2) for k, m in enumerate(pan)]  # before strike k
         meta = new_run_meta("virtual-bench", {"outlet_d": 3.2, "obstacle": "none"},
                             {"diameter_mm": 2.5, "density_kg_m3": 2500, "material": "glass"},
                             config={"balance": {"resolution_g": 0.01}, "microphone": {"samplerate": SR},
                                     "run": {"strike_period_s": PERIOD}, "refill": {"every_strikes": 0}},
-                            strikes_planned=len(TAUS), status="running", sessions=1,
+                            strikes_planned=len(taus), status="running", sessions=1,
                             audio_sessions=[{"session": 0, "first_frame": 0}])
         write_run_json(self.dir, meta)
         self.hammer = open_bench_log(self.dir, "hammer.csv")
@@ -262,6 +263,36 @@ def test_a_flow_too_short_to_hear_shows_a_blank_tau_like_bench_analyze(tmp_path,
     row = read_discharges(run.dir).iloc[3]
     assert math.isnan(row.duration_s) is unheard and (unheard or row.duration_s == 0.0)
     assert row.mass_g == pytest.approx(gain_g, abs=1e-9)
+
+
+def test_a_window_judges_a_borderline_flow_as_the_whole_recording_does(tmp_path, hopperlab):
+    """Flows of 0.17-0.3 s (seed 8; the one after strike 8 lasts 0.19 s, at the edge of what the window test
+    resolves), strikes logged 3 samples off the audio frames: the live view's windows start on the whole
+    recording's feature-window grid, so every strike's τ is bench analyze's (off the grid, the window heard
+    0.185 s after strike 8 where bench analyze heard nothing)."""
+    import io
+
+    taus = list(np.random.default_rng(8).uniform(0.17, 0.3, 10))
+    run = GrowingRun(tmp_path, taus=taus, seed=8, strike_shift_s=3 / SR)
+    view = LiveView(LiveRun(run.dir), stream=io.StringIO(), table=False)
+    for k in range(len(taus)):
+        _grow(run, view, k)
+    run.record_until(run.strikes[-1] + PERIOD - 0.01)
+    run.close()
+    meta = json.loads((run.dir / "run.json").read_text())
+    write_run_json(run.dir, meta | {"status": "complete"})
+    view.update()
+    rc, _, err = hopperlab("bench", "analyze", run.dir)
+    assert rc == 0, err
+    rows = read_discharges(run.dir)
+    live = {s.strike: s for s in view.run.strikes}
+    assert math.isnan(rows.duration_s.iloc[8]) and live[8].unheard  # the borderline flow: unheard by both
+    for k, row in enumerate(rows.itertuples()):
+        s = live[k]
+        assert s.tau_final and s.unheard == math.isnan(row.duration_s), (k, s, row)
+        if not s.unheard:
+            assert abs(s.tau_s - row.duration_s) <= 1e-3, (k, s, row)
+            assert abs(s.tau_s - taus[k]) <= TAU_TOL_S, (k, s)
 
 
 @pytest.mark.parametrize("drift_g", [2.5, -2.5])
