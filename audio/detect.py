@@ -470,6 +470,12 @@ RING_HEAD_S = 0.15  # a ring masks the flow behind it for at most this long [s]
 HOLD_GAP_S = 0.5  # longest stretch inside one flow that may fail the window test at the flow's level
 HOLD_DB = 6.0  # "at the flow's level": within this [dB] (its 10th percentile)
 RUN_P_MEDIAN = 0.3  # a run's median periodicity (shot noise: 0.15-0.22; voiced speech 0.5-0.8)
+#: The shortest flow after a strike that was heard every time [s]: judged after the ring (at most
+#: RING_HEAD_S) on at least SHORT_MIN_WINDOWS windows, whose edges fall anywhere on the window grid.
+#: Measured by ``bench/audio_resolution.py`` on the virtual bench's and a lab-like synthetic scene
+#: (decision 0032): from 0.24 s on, 768 of 768 seeded flows heard; at 0.20-0.22 s 3-6 % unheard.
+#: Shorter flows may go unheard: ``bench analyze`` leaves their τ blank when the balance weighed them.
+HEARD_FLOW_S = 0.24
 
 
 class _Segmenter:

@@ -377,13 +377,13 @@ class LiveRun:
         """How far m may be from Q̂·τ for strike ``s`` without a warning [g].
 
         ``DRIFT_STEPS`` resolution steps, plus what the τ error does to Q̂·τ: :data:`TAU_TOL_S` for
-        a heard flow, and for a strike that heard none the mass of a flow too short for the audio to
-        resolve (``RING_HEAD_S`` + ``SHORT_MIN_WINDOWS`` windows, see ``bench analyze``), plus
+        a heard flow, and for a strike that heard none the mass of a flow the audio may not hear
+        (:data:`~hopperlab.audio.detect.HEARD_FLOW_S`, see ``bench analyze``), plus
         :data:`RATE_SPREAD` of Q̂·τ.
         """
-        from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
+        from hopperlab.audio.detect import HEARD_FLOW_S
 
-        dt = TAU_TOL_S if s.tau_s > 0 else RING_HEAD_S + SHORT_MIN_WINDOWS * WINDOW_HOP_S
+        dt = TAU_TOL_S if s.tau_s > 0 else HEARD_FLOW_S
         return DRIFT_STEPS * self.resolution_g + rate * dt + RATE_SPREAD * rate * s.tau_s
 
     def _check_balance(self):

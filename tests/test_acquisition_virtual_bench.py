@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
+from hopperlab.audio.detect import HEARD_FLOW_S
 from hopperlab.cli import main
 from hopperlab.rundir.benchlogs import read_rows
 from hopperlab.rundir.discharges import read_discharges
@@ -62,9 +62,9 @@ def test_discharges_match_the_ground_truth(sample_run, capsys):
         reads.setdefault(int(r["strike"]), []).append((r["purpose"], float(r["host_time_s"])))
     landed = 0.02 + 0.04 + 0.005  # fall + settle (+ a margin): a flow's grains are at rest this long after it ends
     checked_mass = unheard = failed = 0
-    # A flow starting under the strike's ring is judged on what follows the ring (at most
-    # RING_HEAD_S) over at least SHORT_MIN_WINDOWS windows: shorter ones may go unheard.
-    resolvable_s = RING_HEAD_S + SHORT_MIN_WINDOWS * WINDOW_HOP_S
+    # A flow starting under the strike's ring is judged on what follows the ring: shorter ones than
+    # HEARD_FLOW_S may go unheard (measured, decision 0032).
+    resolvable_s = HEARD_FLOW_S
     for k, (row, t) in enumerate(zip(d.itertuples(), truth)):
         tau = float(t["duration_s"])
         if math.isnan(row.duration_s):  # the balance saw it, the audio could not resolve it

@@ -13,7 +13,7 @@ import threading
 
 import pytest
 
-from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
+from hopperlab.audio.detect import HEARD_FLOW_S
 from hopperlab.cli import main
 from hopperlab.rundir.benchlogs import read_rows, segment_paths
 from hopperlab.rundir.discharges import read_discharges
@@ -25,7 +25,7 @@ RESOLUTION_G = 0.01
 #: the audio's resolution for a flow it hears (the virtual bench's end-to-end test uses the same)
 TAU_TOL_S = 0.05
 #: a flow starting under its strike's ring is judged on what follows the ring: shorter ones may go unheard
-RESOLVABLE_S = RING_HEAD_S + SHORT_MIN_WINDOWS * WINDOW_HOP_S
+RESOLVABLE_S = HEARD_FLOW_S
 
 
 class Peers:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from hopperlab.audio.live import TAU_TOL_S, LiveRun, LiveView, strike_cells, write_png
-from hopperlab.audio.detect import RING_HEAD_S, SHORT_MIN_WINDOWS, WINDOW_HOP_S
+from hopperlab.audio.detect import HEARD_FLOW_S
 from hopperlab.audio.synth import Scene
 from hopperlab.rundir.benchlogs import open_bench_log, read_rows
 from hopperlab.rundir.discharges import read_discharges
@@ -69,7 +69,7 @@ def test_watch_once_reproduces_analyze_and_the_truth(live_run, hopperlab):
     d = read_discharges(run)
     truth = read_rows(run / "virtual_truth.csv")
     resolution = 0.01
-    resolvable_s = RING_HEAD_S + SHORT_MIN_WINDOWS * WINDOW_HOP_S  # shorter flows may go unheard (bench analyze)
+    resolvable_s = HEARD_FLOW_S  # shorter flows may go unheard (bench analyze)
     for s, row, t in zip(state["strikes"], d.itertuples(), truth):
         assert s["strike"] == row.index == int(t["strike"])
         assert s["tau_final"]
