@@ -440,6 +440,23 @@ def detect_avalanches(
 
 
 WINDOW_HOP_S = 0.016  # hop of the granular-feature windows [s]
+STEP_WINDOWS = 6  # windows either side of a level step (about 0.1 s)
+MIN_RUN_WINDOWS = 10  # a flow holds this many granular windows in a row (0.16 s: continuity)
+SHORT_MIN_WINDOWS = 3  # a pulse shorter than a run is judged on at least this many windows
+SHORT_BELOW_FLOW_DB = 10.0  # ... and must be at most this far below the level of the longer flows [dB]
+SHORT = "short"  # marks a short-pulse candidate in the segmenter's noise list
+BRIDGE_WINDOWS = 2  # non-granular windows inside a granular run that do not break it
+MIN_RUN_SHARE = 0.7  # share of granular windows in a run
+RING_HEAD_S = 0.15  # a ring masks the flow behind it for at most this long [s]
+HOLD_GAP_S = 0.5  # longest stretch inside one flow that may fail the window test at the flow's level
+HOLD_DB = 6.0  # "at the flow's level": within this [dB] (its 10th percentile)
+RUN_P_MEDIAN = 0.3  # a run's median periodicity (shot noise: 0.15-0.22; voiced speech 0.5-0.8)
+#: The shortest flow after a strike that was heard every time [s]: judged after the ring (at most
+#: RING_HEAD_S) on at least SHORT_MIN_WINDOWS windows, whose edges fall anywhere on the window grid.
+#: Measured by ``bench/audio_resolution.py`` on the virtual bench's and a lab-like synthetic scene
+#: (decision 0032): from 0.24 s on, 768 of 768 seeded flows heard; at 0.20-0.22 s 3-6 % unheard.
+#: Shorter flows may go unheard: ``bench analyze`` leaves their τ blank when the balance weighed them.
+HEARD_FLOW_S = 0.24
 
 
 def _window_hop_frames(frame_s):
@@ -458,24 +475,6 @@ def window_grid_samples(sample_rate, *, centre_hz=5000.0, hop_s=0.001):
     """
     stream = EnvelopeStream(sample_rate, centre_hz, hop_s)
     return stream.hop * _window_hop_frames(stream.frame_s)
-
-STEP_WINDOWS = 6  # windows either side of a level step (about 0.1 s)
-MIN_RUN_WINDOWS = 10  # a flow holds this many granular windows in a row (0.16 s: continuity)
-SHORT_MIN_WINDOWS = 3  # a pulse shorter than a run is judged on at least this many windows
-SHORT_BELOW_FLOW_DB = 10.0  # ... and must be at most this far below the level of the longer flows [dB]
-SHORT = "short"  # marks a short-pulse candidate in the segmenter's noise list
-BRIDGE_WINDOWS = 2  # non-granular windows inside a granular run that do not break it
-MIN_RUN_SHARE = 0.7  # share of granular windows in a run
-RING_HEAD_S = 0.15  # a ring masks the flow behind it for at most this long [s]
-HOLD_GAP_S = 0.5  # longest stretch inside one flow that may fail the window test at the flow's level
-HOLD_DB = 6.0  # "at the flow's level": within this [dB] (its 10th percentile)
-RUN_P_MEDIAN = 0.3  # a run's median periodicity (shot noise: 0.15-0.22; voiced speech 0.5-0.8)
-#: The shortest flow after a strike that was heard every time [s]: judged after the ring (at most
-#: RING_HEAD_S) on at least SHORT_MIN_WINDOWS windows, whose edges fall anywhere on the window grid.
-#: Measured by ``bench/audio_resolution.py`` on the virtual bench's and a lab-like synthetic scene
-#: (decision 0032): from 0.24 s on, 768 of 768 seeded flows heard; at 0.20-0.22 s 3-6 % unheard.
-#: Shorter flows may go unheard: ``bench analyze`` leaves their τ blank when the balance weighed them.
-HEARD_FLOW_S = 0.24
 
 
 class _Segmenter:
