@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.audio.envelope import SILENCE_DB, EnvelopeStream, estimate_levels, smooth_db
+from hopperlab.audio.envelope import CENTRE_HZ, FRAME_S, SILENCE_DB, EnvelopeStream, estimate_levels, smooth_db
 from hopperlab.audio.granular import GRANULAR_DEFAULTS, window_features
 from hopperlab.audio.reader import check_channel, check_sample_rate, full_scale, probe_all, segment_blocks, stream_dtype, to_mono
 from hopperlab.errors import InputError
@@ -93,7 +93,7 @@ class AvalancheResult:
     sample_rate: int
     duration_s: float
     envelope_db: np.ndarray = field(repr=False)
-    frame_s: float = 0.001
+    frame_s: float = FRAME_S
     strikes_s: np.ndarray = None
     noise: list = field(default_factory=list)
     quality: dict = field(default_factory=dict)
@@ -207,8 +207,8 @@ def detect_avalanches(
     *,
     strikes=None,
     channel=None,
-    centre_hz=5000.0,
-    hop_s=0.001,
+    centre_hz=CENTRE_HZ,
+    hop_s=FRAME_S,
     smooth_s=0.01,
     on_db=None,
     off_db=None,
@@ -464,7 +464,7 @@ def _window_hop_frames(frame_s):
     return max(1, int(round(WINDOW_HOP_S / frame_s)))
 
 
-def window_grid_samples(sample_rate, *, centre_hz=5000.0, hop_s=0.001):
+def window_grid_samples(sample_rate, *, centre_hz=CENTRE_HZ, hop_s=FRAME_S):
     """Samples per granular-feature window hop of :func:`detect_avalanches` at ``sample_rate`` [Hz].
 
     An excerpt of a recording that starts at a multiple of this many samples has the envelope frames

@@ -32,7 +32,13 @@ from hopperlab.errors import InputError
 #: hum and its low harmonics. The lab records at 44.1 kHz; the virtual bench at 8 kHz.
 MIN_SAMPLE_RATE_HZ = 8000
 
-__all__ = ["EnvelopeStream", "smooth_db", "estimate_levels", "SILENCE_DB", "MIN_SAMPLE_RATE_HZ"]
+#: Default centre of the band-pass F [Hz]: the middle of the granular collision band (2.8-8.3 kHz at 44.1 kHz).
+CENTRE_HZ = 5000.0
+#: Default envelope frame length [s] (the exact one is the nearest whole number of decimated samples).
+FRAME_S = 0.001
+
+__all__ = ["EnvelopeStream", "smooth_db", "estimate_levels", "SILENCE_DB", "MIN_SAMPLE_RATE_HZ", "CENTRE_HZ",
+           "FRAME_S"]
 
 SILENCE_DB = -200.0  # dB value given to digital silence (envelope exactly 0)
 
@@ -57,7 +63,7 @@ class EnvelopeStream:
         count for a channel sum).
     """
 
-    def __init__(self, sample_rate, centre_hz=5000.0, hop_s=0.001, *, integer=False, input_scale=1.0):
+    def __init__(self, sample_rate, centre_hz=CENTRE_HZ, hop_s=FRAME_S, *, integer=False, input_scale=1.0):
         if sample_rate < MIN_SAMPLE_RATE_HZ:
             raise InputError(f"sample rate {sample_rate} Hz is below the {MIN_SAMPLE_RATE_HZ} Hz this analysis needs")
         self.sample_rate = int(sample_rate)

@@ -9,6 +9,8 @@ package's command-line module.
 
 import argparse
 
+from hopperlab.audio.envelope import CENTRE_HZ
+
 __all__ = ["add_detection_options", "DETECTION_OPTIONS"]
 
 #: Keyword arguments of :func:`hopperlab.audio.detect.detect_avalanches` set by :func:`add_detection_options`
@@ -34,8 +36,8 @@ def add_detection_options(p, *, attach_default=1.0, attach_help=None):
     shared with ``hopperlab bench analyze``; their names are :data:`DETECTION_OPTIONS`."""
     p.add_argument("--channel", type=_channel, default="mix", metavar="N|mix",
                    help="0-based channel to analyse, or mix = mean of all channels (default)")
-    p.add_argument("--centre-hz", type=float, default=5000.0,
-                   help="centre of the pre-filter band [Hz] (default 5000: 2.8-8.3 kHz at 44.1 kHz)")
+    p.add_argument("--centre-hz", type=float, default=CENTRE_HZ,
+                   help=f"centre of the pre-filter band [Hz] (default {CENTRE_HZ:g}: 2.8-8.3 kHz at 44.1 kHz)")
     p.add_argument("--on-db", type=float, help="fixed on level [dB re full scale] (default: automatic)")
     p.add_argument("--off-db", type=float, help="fixed off level [dB re full scale] (default: automatic)")
     p.add_argument("--smooth-s", type=float, default=0.01, help="envelope smoothing [s] (default 0.01)")

@@ -1027,7 +1027,8 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                     # go on collecting them. Leaving at once would leave the engine waiting for
                     # replicas that run on for hours, unseen.
                     try:
-                        done = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED).done
+                        # Never wait longer than a poll of the tables: a replica's discharges show as they end.
+                        done = wait(pending, timeout=min(1.0, _POLL_TABLES_S), return_when=FIRST_COMPLETED).done
                         for fut in done:
                             collect(fut)
                             pending.discard(fut)
@@ -1071,9 +1072,11 @@ def _discharges_on_disk(out, task, cache):
     """Counted discharges of a replica's table so far (read again only when the table changed)."""
     table = replica_dir(out, task) / "discharges.csv"
     try:
-        stamp = table.stat().st_mtime_ns
+        st = table.stat()
     except FileNotFoundError:
         return 0
+    # With the size: a row caught half-written and finished within one tick of the file clock keeps its mtime.
+    stamp = (st.st_mtime_ns, st.st_size)
     key = (task["point"], task["replica"])
     if cache.get(key, (None,))[0] != stamp:
         cache[key] = (stamp, replica_state(table.parent, task["target"])[1])

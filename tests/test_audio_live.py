@@ -22,7 +22,7 @@ from hopperlab.audio.detect import HEARD_FLOW_S
 from hopperlab.audio.synth import Scene
 from hopperlab.rundir.benchlogs import open_bench_log, read_rows
 from hopperlab.rundir.discharges import read_discharges
-from hopperlab.rundir.meta import new_run_meta, write_run_json
+from hopperlab.rundir.meta import new_run_meta, read_run_json, write_run_json
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data_samples" / "bench.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -279,7 +279,7 @@ def test_a_window_judges_a_borderline_flow_as_the_whole_recording_does(tmp_path,
         _grow(run, view, k)
     run.record_until(run.strikes[-1] + PERIOD - 0.01)
     run.close()
-    meta = json.loads((run.dir / "run.json").read_text())
+    meta = read_run_json(run.dir)
     write_run_json(run.dir, meta | {"status": "complete"})
     view.update()
     rc, _, err = hopperlab("bench", "analyze", run.dir)
