@@ -15,8 +15,8 @@ from pathlib import Path
 
 from hopperlab.errors import InputError
 
-__all__ = ["atomic_write", "atomic_write_json", "check_outputs", "check_output_dir", "csv_rows", "json_safe", "AppendCSV", "read_text", "parse_toml",
-           "load_toml"]
+__all__ = ["atomic_write", "atomic_write_json", "check_outputs", "check_output_dir", "csv_rows", "json_safe", "AppendCSV", "read_text",
+           "read_json_object", "parse_toml", "load_toml"]
 
 
 def read_text(path, what="a text file", *, noun="file", error=InputError, encoding="utf-8"):
@@ -47,6 +47,24 @@ def read_text(path, what="a text file", *, noun="file", error=InputError, encodi
         raise error(f"{path}: not {what}") from None
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def read_json_object(path, *, noun="file", error=InputError):
+    """The JSON object (dict) a file holds, or a one-line error naming it.
+
+    Raises
+    ------
+    error
+        As :func:`read_text`, or ``<path>: not valid JSON (<where>)``, or ``<path>: expected a JSON object``.
+    """
+    text = read_text(path, "a UTF-8 JSON file", noun=noun, error=error)
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(obj, dict):
+        raise error(f"{path}: expected a JSON object")
+    return obj
 
 
 def csv_rows(lines, path, *, dicts=False, fieldnames=None):

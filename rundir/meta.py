@@ -25,14 +25,13 @@ the same ``geometry`` and ``grain`` objects (the rig scans the height, so it has
 ``sessions``, ``status``, ``updated_utc``. The rig writes it atomically as it goes.
 """
 
-import json
 from datetime import datetime, timezone
 from pathlib import Path
 
 from hopperlab import __version__
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, GEOMETRY_KEYS, GRAIN_KEYS, Geometry, Grain
 from hopperlab.errors import InputError
-from hopperlab.fileio import atomic_write_json
+from hopperlab.fileio import atomic_write_json, read_json_object
 
 __all__ = ["RUN_KINDS", "RIG_KINDS", "AUDIO_SOURCES", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
            "run_param", "NO_MICROPHONE", "VIRTUAL_MICROPHONE", "audio_source", "virtual_audio_note", "virtual_audio_runs"]
@@ -142,7 +141,7 @@ def read_run_json(path):
     path = Path(path)
     if path.is_dir():
         path = path / "run.json"
-    meta = _read_json_object(path, "")
+    meta = read_json_object(path)
     _validate_meta(meta, str(path))
     return meta
 
@@ -170,19 +169,6 @@ def run_param(meta, key):
     return None
 
 
-def _read_json_object(path, noun):
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"{path}: no such file{noun}")
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise InputError(f"{path}: expected a JSON object")
-    return meta
-
-
 def read_rig_json(path):
     """Read ``rig.json`` (``path`` is the file or its rig run directory).
 
@@ -195,7 +181,7 @@ def read_rig_json(path):
     path = Path(path)
     if path.is_dir():
         path = path / "rig.json"
-    meta = _read_json_object(path, " (not an imaging-rig run?)")
+    meta = read_json_object(path, noun="file (not an imaging-rig run?)")
     geometry = meta.get("geometry")
     if not isinstance(geometry, dict) or "obstacle_diameter_d" not in geometry:
         raise InputError(f"{path}: missing geometry.obstacle_diameter_d")

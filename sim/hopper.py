@@ -25,14 +25,15 @@ booked as *resettling* (release -> first grain out), *flowing* (first -> last gr
 
 import json
 import os
+import re
 import time
 from pathlib import Path
 
 import numpy as np
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
-from hopperlab.errors import ConfigError
-from hopperlab.fileio import atomic_write_json
+from hopperlab.errors import ConfigError, InputError
+from hopperlab.fileio import atomic_write_json, read_json_object
 from hopperlab.rundir.snapshots import snapshot_path, write_snapshot
 from hopperlab.sim.config import reduced_units
 from hopperlab.sim.deck import (DECOMPOSITION, NEAR_GROUPS, Z_EXIT, deck_commands, floor_command, hopper_geometry,
@@ -71,6 +72,43 @@ def free_surface(z, k):
     if not len(dense):
         return float(z[i])
     return float(dense[-1 - min(len(dense) - 1, k)])
+
+#: What a user can do with a run whose checkpoint is damaged (every row of its table is kept).
+_DAMAGED = ("it cannot be resumed; its discharges.csv keeps every discharge it wrote: continue with a new run "
+            "(another --out)")
+
+#: The loop's state in ``checkpoint/state.json`` (written by :meth:`HopperSim.checkpoint`) and each key's type.
+_STATE_KEYS = {"disc": (dict, type(None)), "steps": dict, "rng": dict, "step": int, "restart": str, "next_index": int}
+
+
+def read_checkpoint_state(directory):
+    """The loop's state of a checkpoint directory (``state.json``), checked before LAMMPS reads its restart.
+
+    Raises
+    ------
+    InputError
+        ``state.json`` missing, not JSON, or without a key of :data:`_STATE_KEYS` of its type (a
+        partial copy of a run directory, a hand edit): one line naming the file, and what is kept.
+    """
+    path = Path(directory) / "state.json"
+    try:
+        state = read_json_object(path, noun="checkpoint state")
+    except InputError as exc:
+        raise InputError(f"{exc}: a damaged checkpoint; {_DAMAGED}") from None
+    state.setdefault("restart", "restart.lmp")  # checkpoints from before the restart was named in it
+    for key, kind in _STATE_KEYS.items():
+        if key not in state:
+            raise InputError(f"{path}: a damaged checkpoint (no '{key}'); {_DAMAGED}")
+        value = state[key]
+        if isinstance(value, bool) or not isinstance(value, kind) or (kind is int and value < 0):
+            raise InputError(f"{path}: a damaged checkpoint ('{key}' = {json.dumps(value)[:40]}); {_DAMAGED}")
+    if Path(state["restart"]).name != state["restart"]:
+        raise InputError(f"{path}: a damaged checkpoint (restart {state['restart']!r} is not a file of the "
+                         f"checkpoint directory); {_DAMAGED}")
+    if not (path.parent / state["restart"]).is_file():
+        raise InputError(f"{path}: a damaged checkpoint (its restart {state['restart']} is missing); {_DAMAGED}")
+    return state
+
 
 class HopperSim:
     """One simulated hopper.
@@ -491,11 +529,17 @@ class HopperSim:
         The restart may be read on another number of ranks than the one that wrote it.
         """
         directory = Path(directory)
-        state = json.loads((directory / "state.json").read_text(encoding="utf-8"))
+        state = read_checkpoint_state(directory)
+        restart = directory / state["restart"]
         sim = cls(cfg, log_path, ranks, deck)
         sim.lmp.command(DECOMPOSITION)
-        # checkpoints written before the restart was named in state.json have "restart.lmp"
-        sim.lmp.command(f"read_restart {directory / state.get('restart', 'restart.lmp')}")
+        try:
+            sim.lmp.command(f"read_restart {restart}")
+        except Exception as exc:  # LAMMPS's own words, first line, without its source line
+            why = str(getattr(exc, "message", exc)).strip().strip("'\"").splitlines()[0]
+            why = re.sub(r"^ERROR( on proc \d+)?:\s*", "", why).split(" (src/", 1)[0].strip()
+            sim.close()
+            raise InputError(f"{restart}: a damaged checkpoint ({why}); {_DAMAGED}") from None
         # The pair style is given again rather than taken from the restart (the config is the one
         # source of the constants; LAMMPS's ``granular`` pair restart was seen to come back with a
         # neighbour cutoff it could not bin).
@@ -512,9 +556,17 @@ class HopperSim:
         sim.needs_setup = True
         sim.disc = state["disc"]
         sim.steps = state["steps"]
-        sim.rng.bit_generator.state = state["rng"]
-        if sim.step != state["step"]:
-            raise RuntimeError("restart file and state.json disagree on the step")
+        try:
+            sim.rng.bit_generator.state = state["rng"]
+        except (TypeError, ValueError, KeyError):
+            sim.close()
+            raise InputError(f"{directory / 'state.json'}: a damaged checkpoint (its 'rng' is not a generator's "
+                             f"state); {_DAMAGED}") from None
+        step = sim.step
+        if step != state["step"]:
+            sim.close()
+            raise InputError(f"{directory}: a damaged checkpoint (its restart is at step {step}, state.json says "
+                             f"{state['step']}); {_DAMAGED}")
         return sim, state
 
     def close(self):

@@ -229,6 +229,9 @@ def _check_resumable(cfg, out):
     if not (out / "checkpoint" / "state.json").exists():
         raise InputError(f"{out}: nothing to resume (no checkpoint/state.json: the run stopped before its first "
                          "discharge, or never started); without --resume it starts afresh")
+    from hopperlab.sim.hopper import read_checkpoint_state
+
+    read_checkpoint_state(out / "checkpoint")  # damaged: refused before LAMMPS starts
     stored = read_run_json(out)
     changed = _physics_changes(stored.get("config"), _jsonable(cfg))
     if changed:

@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.errors import ConfigError, InputError, StopOnSigterm
-from hopperlab.fileio import atomic_write, atomic_write_json, load_toml
+from hopperlab.fileio import atomic_write, atomic_write_json, load_toml, read_json_object
 
 __all__ = ["select_points", "load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
            "run_sweep", "merge_points", "plan_sweep", "format_plan", "pooled_rate", "measured_costs", "makespan", "EXECUTORS", "DEFAULT_EXECUTOR", "executor_options"]
@@ -283,10 +283,9 @@ def replica_state(run_dir, target=None):
     raised) is partial again: it resumes and adds discharges.
     """
     run_dir = Path(run_dir)
-    done = run_dir / DONE_FILE
     done_n = 0
-    if done.exists():
-        info = json.loads(done.read_text())
+    info = read_done(run_dir)
+    if info is not None:
         if target is None or info["discharges"] >= target:
             return "complete", info["discharges"]
         done_n = info["discharges"]  # resumed for the raised target: its table grows past this
@@ -301,6 +300,28 @@ def replica_state(run_dir, target=None):
     except InputError:
         return "partial", done_n
     return "partial", max(done_n, counted_discharges(t))
+
+
+def read_done(run_dir):
+    """The :data:`DONE_FILE` of a replica directory (``discharges``, ``cpu_s``, ``target``), None if it has none.
+
+    Raises
+    ------
+    InputError
+        The file is not JSON, or has no whole ``discharges`` count: one line naming it (the replica is
+        complete only by this file; deleting it makes the sweep resume the replica from its checkpoint).
+    """
+    done = Path(run_dir) / DONE_FILE
+    if not done.exists():
+        return None
+    info = read_json_object(done, noun="replica record")
+    n, cpu = info.get("discharges"), info.get("cpu_s")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0 or (
+            cpu is not None and (isinstance(cpu, bool) or not isinstance(cpu, (int, float))
+                                 or not math.isfinite(cpu) or cpu < 0)):
+        raise InputError(f"{done}: a damaged replica record (discharges {n!r}, cpu_s {cpu!r}); delete it and the "
+                         "sweep resumes the replica from its checkpoint")
+    return {"cpu_s": cpu, **info}
 
 
 @contextmanager
@@ -1143,10 +1164,8 @@ def _physics(tasks):
 
 
 def _cpu(run_dir):
-    done = Path(run_dir) / DONE_FILE
-    if done.exists():
-        return json.loads(done.read_text()).get("cpu_s")
-    return None
+    info = read_done(run_dir)
+    return None if info is None else info["cpu_s"]
 
 
 def merge_points(out, tasks):

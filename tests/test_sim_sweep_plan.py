@@ -4,16 +4,21 @@ sweep file's estimate; the wall time of unequal replicas; a directory holding an
 damaged plan refused in one line (real LAMMPS for the booked replicas, tiny configs)."""
 
 import json
+import math
 import re
 import shutil
 import time
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopperlab.cli import main
+from hopperlab.errors import InputError
 from hopperlab.rundir.meta import read_run_json, write_run_json
-from hopperlab.sim.sweep import format_plan, load_sweep, makespan, plan_sweep, priced_left_s, run_sweep
+from hopperlab.sim.sweep import (DONE_FILE, format_plan, load_sweep, makespan, plan_sweep, priced_left_s, read_done,
+                                 run_sweep)
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 SWEEP = """base = "tiny.toml"
@@ -179,6 +184,40 @@ def test_a_directory_holding_another_or_a_damaged_plan_is_refused(booked, tmp_pa
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and said in err[0], err
         assert plan_file.read_bytes() == before
+
+
+@pytest.mark.parametrize("damage", ["", "{", "[3]", '{"discharges": "1"}', '{"cpu_s": 4}', '{"discharges": -1}'])
+def test_a_damaged_replica_record_is_refused_in_one_line(booked, tmp_path, capsys, damage):
+    """wide's replica.json (what makes it complete) damaged: the dry run and the run stop with one line
+    naming it (exit 2), and leave it as it was, rather than price or skip the replica on a guess."""
+    out = _copy(booked, tmp_path)
+    record = out / "points" / "p001_wide" / "r0" / DONE_FILE
+    record.write_text(damage)
+    for extra in (["--dry-run"], ["--no-progress"]):
+        capsys.readouterr()
+        assert main(["sim", "sweep", str(write(tmp_path)), "--out", str(out), *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"hopperlab: error: {record}: "), err
+        assert record.read_text() == damage
+
+
+@settings(max_examples=150, deadline=None)
+@given(record=st.dictionaries(st.sampled_from(["discharges", "cpu_s", "target", "other"]),
+                              st.none() | st.booleans() | st.integers(-3, 50) | st.floats(allow_nan=True)
+                              | st.text(max_size=4), max_size=4) | st.text(max_size=20))
+def test_any_replica_record_is_read_whole_or_refused(tmp_path_factory, record):
+    """read_done: a count of discharges >= 0 and a CPU time (or None) back, or an InputError naming the file."""
+    folder = tmp_path_factory.mktemp("r")
+    (folder / DONE_FILE).write_text(record if isinstance(record, str) else json.dumps(record))
+    try:
+        info = read_done(folder)
+    except InputError as exc:
+        assert str(exc).startswith(f"{folder / DONE_FILE}: ") and "\n" not in str(exc)
+        return
+    assert isinstance(info["discharges"], int) and not isinstance(info["discharges"], bool)
+    assert info["discharges"] >= 0
+    assert info["cpu_s"] is None or (isinstance(info["cpu_s"], (int, float)) and 0 <= info["cpu_s"] < math.inf)
+    assert info == {"cpu_s": None, **record}
 
 
 def test_a_copy_with_a_slurm_section_continues_the_same_out(booked, tmp_path, capsys):
