@@ -16,7 +16,7 @@ from pathlib import Path
 from hopperlab.errors import InputError
 
 __all__ = ["atomic_write", "atomic_write_json", "check_outputs", "check_output_dir", "csv_rows", "json_safe", "AppendCSV", "read_text",
-           "read_json_object", "parse_toml", "load_toml"]
+           "read_json_object", "file_of", "check_dir_writable", "parse_toml", "load_toml"]
 
 
 def read_text(path, what="a text file", *, noun="file", error=InputError, encoding="utf-8"):
@@ -36,9 +36,12 @@ def read_text(path, what="a text file", *, noun="file", error=InputError, encodi
     Raises
     ------
     error
-        ``<path>: no such <noun>``, ``<path>: not <what>`` or ``<path>: cannot read (<reason>)``.
+        ``<path>: no such <noun>``, ``<path>: is a directory, not <what>``, ``<path>: not <what>`` or
+        ``<path>: cannot read (<reason>)``.
     """
     path = Path(path)
+    if path.is_dir():
+        raise error(f"{path}: is a directory, not {what}")
     if not path.is_file():
         raise error(f"{path}: no such {noun}")
     try:
@@ -47,6 +50,16 @@ def read_text(path, what="a text file", *, noun="file", error=InputError, encodi
         raise error(f"{path}: not {what}") from None
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def file_of(path, name):
+    """``path``, or the file ``name`` in it when ``path`` is a directory that holds it (a run directory).
+
+    A directory itself called ``name`` (a file replaced by a directory) stays ``path``, so that its
+    reader refuses it as a directory rather than as a missing ``name/name``.
+    """
+    path = Path(path)
+    return path / name if path.is_dir() and path.name != name else path
 
 
 def read_json_object(path, *, noun="file", error=InputError):
@@ -174,8 +187,6 @@ def check_output_dir(directory, *, inputs=(), force=False):
     ``force`` (the command then replaces the files of its own names there, atomically, and leaves
     the rest). Raises :class:`~hopperlab.errors.InputError` with one line naming the path.
     """
-    import tempfile
-
     d = Path(directory)
     if d.exists() and not d.is_dir():
         raise InputError(f"{d}: is a file; give a directory to write into")
@@ -186,8 +197,24 @@ def check_output_dir(directory, *, inputs=(), force=False):
     if d.is_dir() and any(d.iterdir()) and not force:
         raise InputError(f"{d}: holds files already; use --force to replace what this command writes there, "
                          "or give another directory")
+    check_dir_writable(d)
+
+
+def check_dir_writable(directory):
+    """Refuse a directory that cannot be written in or created (with its parents) before any work is done.
+
+    Raises :class:`~hopperlab.errors.InputError` with one line naming the path: a file where the
+    directory (or one of its parents) should be, or a place no file can be created in (a read-only or
+    missing mount, /proc, /sys): probed by creating and removing a temp file in the nearest existing
+    directory. Whether the directory may be written (it holds another run, --force) is the caller's.
+    """
+    import tempfile
+
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise InputError(f"{d}: is a file; give a directory to write into")
     probe = d
-    while not probe.exists():
+    while not probe.exists() and probe != probe.parent:
         probe = probe.parent
     if not probe.is_dir():
         raise InputError(f"{d}: cannot write: {probe} is not a directory")

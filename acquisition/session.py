@@ -37,7 +37,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from hopperlab.errors import ConfigError, InputError, StopOnSigterm, Terminated
-from hopperlab.fileio import AppendCSV
+from hopperlab.fileio import AppendCSV, check_dir_writable
 
 __all__ = ["Session", "Log", "DriverLog"]
 
@@ -185,6 +185,7 @@ class Session(abc.ABC):
         was_complete = resume and self.meta.get("status") == "complete"
         previous = int(self.meta.get("sessions", 0))
         self.session = previous + self.first_session
+        check_dir_writable(d)
         d.mkdir(parents=True, exist_ok=True)
         for sub in self.subdirs:
             (d / sub).mkdir(exist_ok=True)

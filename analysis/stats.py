@@ -98,7 +98,9 @@ def exponential_mean(values, observed, confidence=0.95):
     -------
     Estimate
         θ̂ = Σ values / d with its χ² interval; all None when d = 0
-        (no clog observed: the mean is unbounded by the data).
+        (no clog observed: the mean is unbounded by the data), and when the values sum to 0 or less
+        (masses within a balance's noise of zero, down to the −1 g a table allows: nothing measured
+        flowed, and a mean of zero or below is no exponential mean).
 
     Examples
     --------
@@ -111,9 +113,9 @@ def exponential_mean(values, observed, confidence=0.95):
     if x.shape != obs.shape:
         raise ValueError(f"values and observed differ in shape: {x.shape} vs {obs.shape}")
     d = int(obs.sum())
-    if d == 0:
-        return _NONE
     total = float(x.sum())
+    if d == 0 or not total > 0:
+        return _NONE
     alpha = 1.0 - confidence
     low = 2.0 * total / stats.chi2.ppf(1.0 - alpha / 2.0, 2 * d + 2)
     high = 2.0 * total / stats.chi2.ppf(alpha / 2.0, 2 * d)
@@ -208,7 +210,8 @@ def weibull_shape(values, observed, confidence=0.95):
 def flow_rate(mass_g, duration_s, confidence=0.95):
     """Mean flow rate during a discharge, Q = ⟨m/τ⟩ [g/s], with a t-interval.
 
-    Discharges with τ = 0 or a missing value are left out.
+    Discharges with τ = 0 or a missing value are left out. All None when the mean is 0 or less
+    (masses within a balance's noise of zero: nothing measured flowed; see :func:`exponential_mean`).
     """
     m = np.asarray(mass_g, float)
     t = np.asarray(duration_s, float)
@@ -218,6 +221,8 @@ def flow_rate(mass_g, duration_s, confidence=0.95):
     if n == 0:
         return _NONE
     mean = float(q.mean())
+    if not mean > 0:
+        return _NONE
     if n < 2:
         return Estimate(mean, None, None)
     half = stats.t.ppf(0.5 + confidence / 2.0, n - 1) * q.std(ddof=1) / math.sqrt(n)

@@ -306,9 +306,15 @@ def detect_avalanches(
     mix = infos[0].channels if channel == "mix" else 1
     stream = EnvelopeStream(infos[0].sample_rate, centre_hz, hop_s, integer=dtype.kind == "i",
                             input_scale=full_scale(dtype) / mix)
-    frames, power = _envelope_frames(infos, channel, stream, dtype, int(blocksize), progress)
     fs = stream.frame_s
     width = 2 * int(round(smooth_s / fs / 2)) + 1
+    if width < 3:  # smooth_s up to one frame: no smoothing at all
+        # Measured on the 9-flow synthetic session of tests/test_audio_detect.py (3 seeds): raw frames
+        # find 12-13 flows; a moving average of 3 frames (1 ms at 44.1 kHz) to 20 ms finds the 9.
+        raise InputError(f"smooth_s = {smooth_s:g} s is not longer than one envelope frame ({fs * 1e3:.4g} ms): the "
+                         f"level steps of an unsmoothed envelope split one flow into several; use smooth_s > "
+                         f"{fs:.4g} s (default 0.01)")
+    frames, power = _envelope_frames(infos, channel, stream, dtype, int(blocksize), progress)
     total_frames = sum(i.frames for i in infos)
     duration = total_frames / infos[0].sample_rate
     if len(frames) < width:
@@ -581,7 +587,8 @@ class _Segmenter:
                 gap = q[0] - out[-1][1]
                 lv0, lv1 = self._win_level(*out[-1]), self._win_level(*q)
                 close = gap <= self.gap_w and abs(lv0 - lv1) <= self.step_db
-                held = gap <= self.hold_w and abs(lv0 - lv1) <= HOLD_DB and \
+                # Pieces that touch (gap 0) were split by a level step: no sound between them holds anything.
+                held = 0 < gap <= self.hold_w and abs(lv0 - lv1) <= HOLD_DB and \
                     self._win_level(out[-1][1], q[0], q=0.1) >= min(lv0, lv1) - HOLD_DB
                 if close or held:
                     out[-1] = (out[-1][0], q[1])

@@ -87,8 +87,10 @@ def read_rows(path, columns=None):
     path = Path(path)
     if not path.exists():
         return []
+    if path.is_dir():
+        raise InputError(f"{path}: is a directory, not a text CSV file")
     try:
-        with open(path, encoding="utf-8", newline="") as fh:
+        with open(path, encoding="utf-8", newline="") as fh:  # newline="": a torn "\r" stays torn
             text = fh.read()
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a text CSV file") from None
@@ -195,6 +197,8 @@ class BenchLogTail:
         """
         if not self.path.exists():
             return []
+        if self.path.is_dir():
+            raise InputError(f"{self.path}: is a directory, not a text CSV file")
         if self.path.stat().st_size < self._offset:  # replaced by a shorter file: start again
             self._offset, self._header, self._line = 0, None, 1
         with open(self.path, "rb") as fh:

@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from hopperlab.errors import InputError
-from hopperlab.fileio import AppendCSV, atomic_write, csv_rows, read_text
+from hopperlab.fileio import AppendCSV, atomic_write, csv_rows, file_of, read_text
 from hopperlab.rundir.benchlogs import MAX_READING_G
 from hopperlab.rundir.meta import read_run_json, run_param
 
@@ -110,9 +110,7 @@ def read_discharges(path):
     InputError
         Naming the file, the line and the column of the first bad value.
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / "discharges.csv"
+    path = file_of(path, "discharges.csv")
     lines = read_text(path, "a text CSV file").splitlines()
     if not lines or not lines[0].strip():
         raise InputError(f"{path}: empty file (expected header {','.join(DISCHARGE_COLUMNS)})")

@@ -31,7 +31,7 @@ from pathlib import Path
 from hopperlab import __version__
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, GEOMETRY_KEYS, GRAIN_KEYS, Geometry, Grain
 from hopperlab.errors import InputError
-from hopperlab.fileio import atomic_write_json, read_json_object
+from hopperlab.fileio import atomic_write_json, file_of, read_json_object
 
 __all__ = ["RUN_KINDS", "RIG_KINDS", "AUDIO_SOURCES", "new_run_meta", "write_run_json", "read_run_json", "read_rig_json",
            "run_param", "NO_MICROPHONE", "VIRTUAL_MICROPHONE", "audio_source", "virtual_audio_note", "virtual_audio_runs"]
@@ -138,9 +138,7 @@ def write_run_json(run_dir, meta):
 
 def read_run_json(path):
     """Read and validate ``run.json`` (``path`` is the file or its run directory)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "run.json"
+    path = file_of(path, "run.json")
     meta = read_json_object(path)
     _validate_meta(meta, str(path))
     return meta
@@ -178,9 +176,7 @@ def read_rig_json(path):
         No such file, not JSON, or no ``geometry`` object with ``obstacle_diameter_d`` (what the
         arch analysis needs to label a run).
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / "rig.json"
+    path = file_of(path, "rig.json")
     meta = read_json_object(path, noun="file (not an imaging-rig run?)")
     geometry = meta.get("geometry")
     if not isinstance(geometry, dict) or "obstacle_diameter_d" not in geometry:

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 from hopperlab.errors import ConfigError, InputError
+from hopperlab.fileio import check_dir_writable
 from hopperlab.rundir.discharges import SIM_EXTRA_COLUMNS, DischargeWriter, read_discharges, write_discharges
 from hopperlab.rundir.meta import new_run_meta, read_run_json, write_run_json
 from hopperlab.sim.config import load_twin_config, reduced_units
@@ -242,6 +243,7 @@ def _check_resumable(cfg, out):
 
 def _start_run_dir(cfg, out):
     """Create run directory ``out`` with its run.json (an error if it already holds a run)."""
+    check_dir_writable(out)
     table = out / "discharges.csv"
     recorded = table.exists() and len(read_discharges(table)) > 0
     if recorded or (out / "checkpoint" / "state.json").exists():

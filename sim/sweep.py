@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.errors import ConfigError, InputError, StopOnSigterm
-from hopperlab.fileio import atomic_write, atomic_write_json, load_toml, read_json_object
+from hopperlab.fileio import atomic_write, atomic_write_json, check_dir_writable, load_toml, read_json_object
 
 __all__ = ["select_points", "load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
            "run_sweep", "merge_points", "plan_sweep", "format_plan", "pooled_rate", "measured_costs", "makespan", "EXECUTORS", "DEFAULT_EXECUTOR", "executor_options"]
@@ -960,6 +960,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     tasks = expand_sweep(sweep)
     chosen = {(t["point"], t["replica"]) for t in select_points(tasks, points)}
     out = Path(out)
+    check_dir_writable(out)
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "sweep.json"
     plan_data = {"file": sweep.get("file"), "release_height_d": sweep["release_height_d"], "tasks": tasks}

@@ -3,6 +3,8 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopperlab.analysis.stats import (
     clog_probability_per_grain,
@@ -150,3 +152,38 @@ def test_summary_excludes_rows_and_failed_releases():
     assert s["mean_mass_g"]["value"] == pytest.approx(20.0)
     assert s["flow_rate_g_per_s"]["value"] == pytest.approx(10.0)
     assert s["p_clog_per_grain"]["value"] == pytest.approx(3 / 603)
+
+_masses = st.lists(st.tuples(st.floats(-1.0, 50.0), st.booleans(), st.floats(0.01, 10.0)), min_size=1, max_size=12)
+
+
+def test_masses_that_sum_to_nothing_have_no_mean_nor_flow_rate():
+    """A balance within its noise of zero (every mass -1 g, or -0.2/0.1 alternating: the -1 g a table
+    allows): no <m>, no Q, rather than a negative mean or a crash."""
+    for masses in ([-1.0] * 5, [-0.2, 0.1] * 3):
+        table = pd.DataFrame({"index": range(len(masses)), "start_s": np.arange(len(masses)) * 20.0,
+                              "duration_s": 1.0, "mass_g": masses, "grains": 10.0, "clogged": True, "source": "t"})
+        s = summarize_discharges(table)
+        assert s["mean_mass_g"] == {"value": None, "ci_low": None, "ci_high": None}
+        assert s["flow_rate_g_per_s"] == {"value": None, "ci_low": None, "ci_high": None}
+        assert s["mean_duration_s"]["value"] == pytest.approx(1.0)  # the rest of the summary stands
+
+
+@settings(max_examples=300, deadline=None)
+@given(rows=_masses)
+def test_any_masses_give_a_positive_mean_inside_its_interval_or_none(rows):
+    """Masses down to -1 g, clogged or censored, any τ: <m> and Q are each None, or > 0 and inside
+    their interval; never an exception."""
+    m = np.array([r[0] for r in rows])
+    clogged = np.array([r[1] for r in rows])
+    tau = np.array([r[2] for r in rows])
+    est = exponential_mean(m, clogged)
+    if clogged.any() and m.sum() > 0:
+        assert est.value == pytest.approx(m.sum() / clogged.sum())
+        assert 0 < est.ci_low <= est.value <= est.ci_high
+    else:
+        assert est.value is None and est.ci_low is None and est.ci_high is None
+    q = flow_rate(m, tau)
+    if (m / tau).mean() > 0:
+        assert q.value == pytest.approx((m / tau).mean())
+    else:
+        assert q.value is None

@@ -281,3 +281,21 @@ def test_an_excerpt_on_the_window_grid_sees_the_windows_of_the_whole(tmp_path, r
     assert np.allclose(part.envelope_db[skip * whole.window_frames:][:m], whole.envelope_db[e0:][:m], atol=1e-4)
     off = windows(k * grid + frame // 2 + 1)  # half a frame and a sample off the grid
     assert not np.array_equal(off.granular_windows[skip:][:n], g_whole[:n])
+
+
+@pytest.mark.parametrize("smooth_s", [0.001, 0.003, 0.02])
+def test_the_narrowest_smoothing_allowed_finds_the_same_avalanches(session, smooth_s):
+    """smooth_s from just over one envelope frame (44 samples at 44.1 kHz: 0.9977 ms; the moving average
+    is then 3 frames wide) to 20 ms: every avalanche found, as with the default 10 ms."""
+    res = detect_avalanches(session, smooth_s=smooth_s)
+    assert_matches(res.events, FLOWS)
+
+
+@pytest.mark.parametrize("smooth_s", [0.0, 0.0005, 44 / 44100])
+def test_a_smoothing_of_one_frame_or_less_is_refused(session, smooth_s):
+    """Up to one frame the moving average is one frame wide: the raw envelope's level steps split one
+    flow into several (12-13 flows found of the 9 here), and two touching pieces once crashed the merge.
+    Refused in one line, before the recording is read."""
+    with pytest.raises(InputError, match=r"^smooth_s = .* s is not longer than one envelope frame \(0\.9977 ms\): "
+                                         r".*use smooth_s > 0\.0009977 s \(default 0\.01\)$"):
+        detect_avalanches(session, smooth_s=smooth_s)

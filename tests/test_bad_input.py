@@ -613,3 +613,21 @@ def test_rig_hclog_impossible_numbers(tmp_path, rig_run, column, value):
         w.writerows(rows)
     line = assert_refused(["rig", "hclog", run_dir, "--out", d / "tables"], [run_dir], [d / "tables" / "hclog_by_height.csv"])
     assert f"images.csv: line 4: {column} = '{value}'" in line
+
+
+@pytest.mark.parametrize("command, name", [
+    *[("summarize", n) for n in ("run.json", "discharges.csv")],
+    *[(c, n) for c in ("bench analyze", "bench watch") for n in ("hammer.csv", "balance.csv", "clock.csv", "run.json")],
+])
+def test_a_run_file_replaced_by_a_directory_is_named_as_one(tmp_path, command, name):
+    """A run's file that is a directory (a botched copy): one line saying so, not a traceback, nor a
+    "no such file" for name/name."""
+    d = fresh(tmp_path, "dirs")
+    run_dir = scan_copy(d)[1] if command == "summarize" else build_run(d)
+    (run_dir / name).unlink()
+    (run_dir / name).mkdir()
+    argv = {"summarize": ["summarize", run_dir], "bench analyze": ["bench", "analyze", run_dir, "-q"],
+            "bench watch": ["bench", "watch", run_dir, "--once"]}[command]
+    outputs = [run_dir / "discharges.csv"] if command == "bench analyze" else []
+    line = assert_refused(argv, [run_dir], outputs)
+    assert line.startswith(f"hopperlab: error: {run_dir / name}: is a directory, not a "), line
