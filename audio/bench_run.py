@@ -199,6 +199,19 @@ def _row(k, start_s, duration, mass, clogged, grain_mass, source, notes):
 SILENT_AUDIO = "the audio is silent throughout (microphone unplugged or muted?): balance only, τ unknown"
 
 
+def _check_recorded_as_configured(infos, meta, run_dir):
+    """The segments' sample rate and channel count are those the run's microphone recorded at
+    (run.json's ``config.microphone``): a segment of another recording would place every strike at
+    a wrong time (strike times are frames at that rate) and give τ that look right."""
+    mic = meta.get("config", {}).get("microphone", {})
+    for key, got in (("samplerate", infos[0].sample_rate), ("channels", infos[0].channels)):
+        want = mic.get(key)
+        if want is not None and got != want:
+            unit = " Hz" if key == "samplerate" else " channel(s)"
+            raise InputError(f"{infos[0].path}: {got}{unit}, but {run_dir / 'run.json'} says the microphone recorded "
+                             f"{want}{unit} ([microphone] {key}): not this run's audio")
+
+
 def _balance_only(run_dir, meta, hammer, balance, resolution_g, why="balance-only run: no audio, τ unknown"):
     """The discharge table of a run without a microphone, or whose recording is silent: masses only
     (module docstring); ``why`` starts every row's note."""
@@ -301,6 +314,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         raise InputError(f"{run_dir / 'clock.csv'}: no clock rows; the strikes cannot be placed on the audio")
     infos = probe_all(segments)
     sr = infos[0].sample_rate
+    _check_recorded_as_configured(infos, meta, run_dir)
     total_s = sum(i.frames for i in infos) / sr
     times = strike_audio_times(hammer, clock_rows, sr)
 

@@ -619,7 +619,8 @@ class LiveThread(threading.Thread):
 
 def check_png(run_dir, png):
     """Refuse a PNG path that cannot be written or lies inside the run directory (the view writes nothing
-    there). An existing file is replaced: a live figure is rewritten at every strike by design."""
+    there). An existing PNG image is replaced (a live figure is rewritten at every strike by design, and
+    a previous view's is what a watch started again replaces); any other existing file is refused."""
     from hopperlab.fileio import check_outputs
 
     if png is None:
@@ -627,6 +628,14 @@ def check_png(run_dir, png):
     if Path(run_dir).resolve() in Path(png).resolve().parents:
         raise InputError(f"{png}: inside the run directory; the live view writes nothing into a run")
     check_outputs([png], force=True)
+    if Path(png).is_file():
+        with open(png, "rb") as fh:
+            if fh.read(len(_PNG_SIGNATURE)) != _PNG_SIGNATURE:
+                raise InputError(f"{png}: exists and is not a PNG image; the live figure replaces only a figure "
+                                 "(give another file name)")
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"  # the first 8 bytes of every PNG file
 
 
 def start_live(run_dir, *, table=False, png=None, interval_s=1.0):

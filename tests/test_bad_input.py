@@ -567,10 +567,27 @@ def test_bench_watch_damaged_run(tmp_path, how, name):
 def test_bench_watch_bad_png(tmp_path, kind):
     d = fresh(tmp_path, "watch_png")
     run_dir = build_run(d)
-    out = damaged_output(d, kind, run_dir / "hammer.csv")
-    if kind == "exists":
-        return  # the live figure is rewritten at every strike (decision 0020): an existing PNG is its own
+    out = damaged_output(d, kind, run_dir / "hammer.csv")  # "exists": a text file, not a figure
     assert_refused(["bench", "watch", run_dir, "--once", "--png", out], [run_dir], [out])
+
+
+def test_bench_watch_replaces_a_previous_figure_only(tmp_path):
+    """The live figure is rewritten at every strike (decision 0020): an existing PNG (a previous view's) is
+    replaced by this run's figure; an existing file of anything else is refused and left as it was."""
+    d = fresh(tmp_path, "watch_again")
+    run_dir = build_run(d)
+    png = d / "live.png"
+    assert run(["bench", "watch", run_dir, "--once", "--png", png])[0] == 0
+    first = png.read_bytes()
+    assert first.startswith(b"\x89PNG\r\n\x1a\n")
+    png.write_bytes(first[:8] + b"an older figure")
+    assert run(["bench", "watch", run_dir, "--once", "--png", png])[0] == 0
+    assert png.read_bytes() == first
+    notes = d / "notes.png"
+    notes.write_text("my notes, named badly\n")
+    line = assert_refused(["bench", "watch", run_dir, "--once", "--png", notes], [run_dir, notes])
+    assert line == f"hopperlab: error: {notes}: exists and is not a PNG image; the live figure replaces only a figure " \
+                   "(give another file name)"
 
 
 @pytest.mark.parametrize("command", ["friction", "summarize", "bench"])
@@ -631,3 +648,27 @@ def test_a_run_file_replaced_by_a_directory_is_named_as_one(tmp_path, command, n
     outputs = [run_dir / "discharges.csv"] if command == "bench analyze" else []
     line = assert_refused(argv, [run_dir], outputs)
     assert line.startswith(f"hopperlab: error: {run_dir / name}: is a directory, not a "), line
+
+
+@settings(max_examples=8, **SETTINGS)
+@given(rate=st.sampled_from([8000, 16000, 44100]), channels=st.sampled_from([1, 2]))
+def test_bench_analyze_refuses_audio_recorded_otherwise_than_the_run_says(tmp_path, rate, channels):
+    """The run's segments are 16 kHz mono; run.json's [microphone] says `rate` Hz x `channels`: analysed
+    when they agree, else refused in one line naming both (strike times are frames at that rate: a
+    segment of another recording would give τ that look right)."""
+    from hopperlab.rundir.meta import read_run_json, write_run_json
+
+    d = fresh(tmp_path, "rate")
+    run_dir = build_run(d)
+    meta = read_run_json(run_dir)
+    meta.setdefault("config", {})["microphone"] = {"samplerate": rate, "channels": channels}
+    write_run_json(run_dir, meta)
+    argv = ["bench", "analyze", run_dir, "-q"]
+    if (rate, channels) == (16000, 1):
+        assert run(argv)[0] == 0
+        return
+    line = assert_refused(argv, [run_dir / "audio", run_dir / "run.json"], [run_dir / "discharges.csv"])
+    got, want = ("16000 Hz", f"{rate} Hz") if rate != 16000 else ("1 channel(s)", f"{channels} channel(s)")
+    assert line == (f"hopperlab: error: {run_dir / 'audio' / 'audio_0000.wav'}: {got}, but {run_dir / 'run.json'} "
+                    f"says the microphone recorded {want} ([microphone] {'samplerate' if rate != 16000 else 'channels'}): "
+                    "not this run's audio")
