@@ -58,7 +58,7 @@ def _summarize(args):
 
 def _compare(args):
     from hopperlab.analysis.compare import compare_runs
-    from hopperlab.analysis.scan import MIN_BOOTSTRAP, describe_peak
+    from hopperlab.analysis.scan import MAX_BOOTSTRAP, MIN_BOOTSTRAP, describe_peak
     from hopperlab.errors import InputError
 
     from hopperlab.fileio import check_output_dir
@@ -66,6 +66,9 @@ def _compare(args):
     if args.bootstrap < MIN_BOOTSTRAP:
         raise InputError(f"--bootstrap must be >= {MIN_BOOTSTRAP} (h_pk's error and whether a peak is resolved "
                          f"come from the resamples), got {args.bootstrap}")
+    if args.bootstrap > MAX_BOOTSTRAP:
+        raise InputError(f"--bootstrap must be <= {MAX_BOOTSTRAP} (more resamples change h_pk's error by less "
+                         f"than 0.2 % and only cost time), got {args.bootstrap}")
     if args.seed < 0:
         raise InputError(f"--seed must be >= 0, got {args.seed}")
     _check_confidence(args.confidence)

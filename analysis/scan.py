@@ -57,7 +57,7 @@ from hopperlab.analysis.stats import effective_clogs, exponential_mean, flow_rat
 from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
-__all__ = ["CONTACT_KEYS", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
+__all__ = ["CONTACT_KEYS", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "MAX_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
            "locate_peak", "peak_resolution", "secondary_maximum", "scan_peak", "peak_table", "describe_peak",
            "h_model_table", "describe_differences"]
 
@@ -70,6 +70,9 @@ MAX_PEAK_WIDTH_D = 0.6
 NEAR_POINTS = 2
 #: Fewest bootstrap resamples of a peak table: h_pk's standard error and that spread need two.
 MIN_BOOTSTRAP = 2
+#: Most bootstrap resamples: the relative error of a bootstrap standard error falls as 1/sqrt(2 B), 0.2 %
+#: here; more only costs time (about 0.5 ms a resample on the shipped scan: 50 s at this bound).
+MAX_BOOTSTRAP = 100_000
 QUANTITIES = {"mass": "mass_g", "duration": "duration_s"}
 
 
@@ -582,8 +585,9 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
         ``h_pk_width_d`` (of the 16–84 % range); ``second_h_d``, ``second_norm``, ``second_z``, ``second_p``,
         ``second_candidates``, ``second_resolved`` (from :func:`secondary_maximum`).
     """
-    if n_boot < MIN_BOOTSTRAP:
-        raise ValueError(f"n_boot must be >= {MIN_BOOTSTRAP}: h_pk's error and its spread need resamples")
+    if not MIN_BOOTSTRAP <= n_boot <= MAX_BOOTSTRAP:
+        raise ValueError(f"n_boot must be in [{MIN_BOOTSTRAP}, {MAX_BOOTSTRAP}]: h_pk's error and its spread need "
+                         f"resamples, and more than the maximum change nothing, got {n_boot}")
     rng = np.random.default_rng(seed)
     assigned = _assign(runs, references, explicit)
     groups = {}

@@ -148,6 +148,7 @@ def load_sweep(path):
     if not sweep["axes"] and not sweep["points"]:
         raise ConfigError(f"{path}: a sweep needs [axes] or [[points]]")
     expand_sweep(sweep)  # validates every point's config now, before any work starts
+    executor_options(sweep)  # and its [executor]
     return sweep
 
 
@@ -546,9 +547,21 @@ def executor_options(sweep, executor=None, workers=None, scheduler=None):
     """The executor a sweep runs on: each argument given (the command line), else the sweep file's
     ``[executor]`` value, else the default (:data:`DEFAULT_EXECUTOR`, a worker per core)."""
     file = sweep.get("executor") or {}
-    return {"executor": executor or file.get("kind", DEFAULT_EXECUTOR),
-            "workers": workers if workers is not None else file.get("workers"),
-            "scheduler": scheduler or file.get("scheduler")}
+    where = f"{sweep.get('file') or 'sweep'} [executor]"
+    if not isinstance(file, dict):
+        raise ConfigError(f"{where}: must be a table, got {file!r}")
+    kind = executor or file.get("kind", DEFAULT_EXECUTOR)
+    if kind not in EXECUTORS:
+        said = "--executor" if executor else f"{where} kind"
+        raise ConfigError(f"{said}: must be one of {', '.join(EXECUTORS)}, got {kind!r}")
+    count = workers if workers is not None else file.get("workers")
+    if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
+        said = "--workers" if workers is not None else f"{where} workers"
+        raise ConfigError(f"{said}: must be a whole number >= 1, got {count!r}")
+    address = scheduler or file.get("scheduler")
+    if address is not None and not isinstance(address, str):
+        raise ConfigError(f"{where} scheduler: must be an address (tcp://host:port), got {address!r}")
+    return {"executor": kind, "workers": count, "scheduler": address}
 
 
 @contextmanager
@@ -961,6 +974,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     chosen = {(t["point"], t["replica"]) for t in select_points(tasks, points)}
     out = Path(out)
     check_dir_writable(out)
+    opts = executor_options(sweep, executor, workers, scheduler)  # refused before anything is written
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "sweep.json"
     plan_data = {"file": sweep.get("file"), "release_height_d": sweep["release_height_d"], "tasks": tasks}
@@ -977,7 +991,6 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     if todo:
         from concurrent.futures import FIRST_COMPLETED, wait
 
-        opts = executor_options(sweep, executor, workers, scheduler)
         slurm = (sweep.get("executor") or {}).get("slurm")
         stop_file = out / STOP_FILE.format(host=socket.gethostname(), pid=os.getpid())
         stop_file.unlink(missing_ok=True)  # left by a killed command whose pid this one has now

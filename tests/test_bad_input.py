@@ -305,6 +305,7 @@ def test_compare_bad_out_directory(tmp_path, kind):
 
 @pytest.mark.parametrize("argv, words", [
     (["--bootstrap", "-1"], "--bootstrap"), (["--bootstrap", "0"], "--bootstrap"), (["--bootstrap", "1"], "--bootstrap"),
+    (["--bootstrap", "100001"], "--bootstrap must be <= 100000"), (["--bootstrap", "100000000000"], "--bootstrap"),
     (["--seed", "-1"], "--seed"), (["--by", "obstacle"], "obstacle"),
     (["--confidence", "1.5"], "--confidence"),
 ])

@@ -15,9 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hopperlab.cli import main
-from hopperlab.errors import InputError
+from hopperlab.errors import ConfigError, InputError
 from hopperlab.rundir.meta import read_run_json, write_run_json
-from hopperlab.sim.sweep import (DONE_FILE, format_plan, load_sweep, makespan, plan_sweep, priced_left_s, read_done,
+from hopperlab.sim.sweep import (DONE_FILE, executor_options, format_plan, load_sweep, makespan, plan_sweep, priced_left_s, read_done,
                                  run_sweep)
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
@@ -218,6 +218,38 @@ def test_any_replica_record_is_read_whole_or_refused(tmp_path_factory, record):
     assert info["discharges"] >= 0
     assert info["cpu_s"] is None or (isinstance(info["cpu_s"], (int, float)) and 0 <= info["cpu_s"] < math.inf)
     assert info == {"cpu_s": None, **record}
+
+
+@settings(max_examples=40, deadline=None)
+@given(kind=st.sampled_from(["local", "dask", "mpi", "slurm", "slurm2", "", 3]),
+       workers=st.none() | st.integers(-2, 3) | st.sampled_from([True, 1.5, "2"]),
+       flag=st.none() | st.integers(-1, 2))
+def test_an_executor_out_of_its_range_is_refused_before_anything_is_written(tmp_path_factory, kind, workers, flag):
+    """[executor] kind and workers in the file, --workers on the command line: accepted as given (the
+    flag over the file) when valid, else refused in one line naming where, by the dry run as by the run,
+    and before the run writes anything into --out; never replaced by a default."""
+    folder = tmp_path_factory.mktemp("ex")
+    table = f"[executor]\nkind = {json.dumps(kind)}\n" + ("" if workers is None else f"workers = {json.dumps(workers)}\n")
+    sweep = write(folder)
+    sweep.write_text(sweep.read_text() + table)
+    file_ok = kind in ("local", "dask", "mpi") and (workers is None or (type(workers) is int and workers >= 1))
+    if not file_ok:
+        with pytest.raises(ConfigError, match=r"sweep.toml \[executor\] (kind|workers): must be "):
+            load_sweep(sweep)
+        return
+    loaded = load_sweep(sweep)
+    out = folder / "out"
+    if flag is not None and flag < 1:
+        for dry in (True, False):
+            with pytest.raises(ConfigError, match=rf"^--workers: must be a whole number >= 1, got {flag}$"):
+                if dry:
+                    executor_options(loaded, workers=flag)
+                else:
+                    run_sweep(loaded, out, workers=flag, progress=False)
+        assert not out.exists()
+        return
+    opts = executor_options(loaded, workers=flag)
+    assert opts["executor"] == kind and opts["workers"] == (flag if flag is not None else workers)
 
 
 def test_a_copy_with_a_slurm_section_continues_the_same_out(booked, tmp_path, capsys):
