@@ -94,7 +94,7 @@ def beverloo_fit(outlet_d, w):
     Raises
     ------
     InputError
-        Fewer than two distinct outlets, or W not growing with a.
+        A W that is not a number > 0, fewer than two distinct outlets, or W not growing with a.
 
     Examples
     --------
@@ -104,7 +104,10 @@ def beverloo_fit(outlet_d, w):
     (1.5, 2.0)
     """
     a = np.asarray(outlet_d, float)
-    y = np.asarray(w, float) ** 0.4
+    w_all = np.asarray(w, float)
+    if not np.all(np.isfinite(w_all) & (w_all > 0)):
+        raise InputError(f"the Beverloo fit needs flow rates W > 0, got W = {w_all.tolist()} (a = {a.tolist()})")
+    y = w_all ** 0.4
     if np.unique(a).size < 2:
         raise InputError(f"the Beverloo fit needs at least two distinct outlets, got {sorted(set(a.tolist()))}")
     m, b = np.polyfit(a, y, 1)

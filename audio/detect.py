@@ -135,7 +135,9 @@ def _envelope_frames(infos, channel, stream, dtype, blocksize, progress):
         for info in infos:
             seg_frames0 = stream.frames_out
             for block in segment_blocks(info, dtype, blocksize):
-                frames, sq = stream.push_power(to_mono(block, channel))
+                # inf - inf in the filter is NaN, not a warning on stderr: the check below names the sample
+                with np.errstate(invalid="ignore", over="ignore"):
+                    frames, sq = stream.push_power(to_mono(block, channel))
                 if dtype.kind == "f" and len(frames) and not np.isfinite(frames).all():
                     k = stream.frames_out - len(frames) + int(np.argmin(np.isfinite(frames)))
                     t = (k - seg_frames0) * stream.frame_s

@@ -39,7 +39,8 @@ def plot_friction(path, tests, groups):
         ax.set_xlabel(r"$F_N$ [N]")
         ax.set_ylabel(r"$\mu = F_T/F_N$")
         ax.set_title(material)
-        ax.legend(frameon=False, fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # nothing labelled: no legend, nor matplotlib's warning
+            ax.legend(frameon=False, fontsize=8)
     ax = axes[-1]
     for material in materials:
         fitted = [g for g in groups if g["material"] == material and g["mu_inf"] is not None]
@@ -51,7 +52,8 @@ def plot_friction(path, tests, groups):
     ax.set_xlabel("rod diameter D [mm]")
     ax.set_ylabel(r"$\mu_\infty$")
     ax.set_title("large-load asymptote")
-    ax.legend(frameon=False, fontsize=8)
+    if ax.get_legend_handles_labels()[0]:  # nothing labelled: no legend, nor matplotlib's warning
+        ax.legend(frameon=False, fontsize=8)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")

@@ -255,6 +255,8 @@ def test_beverloo_from_a_bench_log_and_from_runs(hopperlab, tmp_path):
     assert bev["w_grains_per_tau"].tolist() == pytest.approx([1.5**2.5, 2.5**2.5])
     assert "k = 1.50 d" in (tmp_path / "rep2" / "report.html").read_text() and \
         any(f.endswith("beverloo.png") for f in result["figures"])
+    with pytest.raises(InputError, match=r"^the Beverloo fit needs flow rates W > 0, got W = \[-5\.0, 3\.0, 8\.0\]"):
+        beverloo_fit([3.0, 4.0, 5.0], [-5.0, 3.0, 8.0])  # once a NaN fit, a RuntimeWarning, and "W does not grow"
     bad = tmp_path / "bad.txt"
     bad.write_text("nothing here\n")
     rc, out, err = hopperlab("compare", *runs, *refs, "--beverloo", bad, "--out", tmp_path / "rep3")

@@ -152,6 +152,21 @@ def test_nan_samples_are_an_error_naming_the_time(tmp_path, samples):
         detect_avalanches(path)
 
 
+@pytest.mark.parametrize("value", [np.inf, -np.inf])
+def test_infinite_samples_are_the_same_one_line_without_a_warning(tmp_path, samples, value):
+    """inf - inf in the filter is NaN: the error names the time, and numpy prints no RuntimeWarning first."""
+    import warnings
+
+    x = samples.copy()
+    x[22050 * 3 + 7] = value
+    path = tmp_path / "inf.wav"
+    sf.write(str(path), x, 22050, subtype="FLOAT")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning would fail the test, not be printed
+        with pytest.raises(InputError, match=r"NaN or infinite sample near t = 3\.00"):
+            detect_avalanches(path)
+
+
 def test_recording_shorter_than_the_analysis_window(tmp_path):
     path = tmp_path / "short.wav"
     sf.write(str(path), np.zeros(100, np.int16), 22050, subtype="PCM_16")

@@ -95,6 +95,19 @@ def test_group_with_too_few_loads_says_why():
     assert g["mu_mean"] == pytest.approx(0.01) and len(tests) == 4
 
 
+def test_a_plot_of_groups_without_a_fit_warns_nothing(hopperlab, tmp_path):
+    """Every group at a single load (no mu_inf to draw): the figure is written and stderr holds the fit's
+    one line, no matplotlib warning (no legend without a labelled curve)."""
+    table = tmp_path / "one_load.csv"
+    table.write_text("material,rod_diameter_mm,normal_mass_g,tension_mass_g\n"
+                     + "".join(f"carbon,1.0,250,{9 + k * 0.1:.1f}\n" for k in range(4)))
+    png = tmp_path / "f.png"
+    rc, out, err = hopperlab("friction", "mu", table, "--plot", png)
+    assert rc == 0 and png.stat().st_size > 0, err
+    assert err.strip().splitlines() == ["hopperlab: carbon D=1 mm: no fit: only 1 distinct normal load(s); the "
+                                        "asymptote needs at least 3"]  # what the fit says, and nothing else
+
+
 def test_readme_sample_command(hopperlab, tmp_path):
     png = tmp_path / "friction.png"
     rc, out, err = hopperlab("friction", "mu", SAMPLES / "pullout_tests.csv", "--plot", png,
