@@ -70,8 +70,8 @@ from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout, grai
 from hopperlab.errors import ConfigError
 from hopperlab.fileio import load_toml
 
-__all__ = ["DEFAULTS", "PRESETS", "PRESET_KEYS", "CUSTOM", "G_M_S2", "load_twin_config", "validate_config", "default_release_height",
-           "reduced_units"]
+__all__ = ["DEFAULTS", "PRESETS", "PRESET_KEYS", "CUSTOM", "G_M_S2", "load_twin_config", "validate_config",
+           "check_geometry_maxima", "default_release_height", "reduced_units"]
 
 G_M_S2 = 9.80665
 
@@ -219,15 +219,27 @@ def _check_shared(cfg, given, where):
     """Check the geometry and grain through their one definition (:mod:`hopperlab.analysis.geometry`)."""
     geo = Geometry.from_table(cfg["geometry"], where, keys=tuple(DEFAULTS["geometry"]))
     cfg["geometry"].update({k: getattr(geo, k) for k in DEFAULTS["geometry"]})
-    for (section, key), (high, why) in _MAXIMA.items():
-        if section == "geometry" and cfg["geometry"][key] is not None and cfg["geometry"][key] > high:
-            raise ConfigError(f"{where}: geometry.{key} must be <= {high:g} ({why}), got {cfg['geometry'][key]!r}")
+    check_geometry_maxima(cfg["geometry"], where)
     names = given.get("grains", {})
     section = next(iter(names.values()), "grain")
     grain = Grain.from_table({k: v for k, v in cfg["grains"].items() if k != "count"}, where, section=section)
     cfg["grains"].update(grain.as_dict())
     # diameters are uniform in [1 - p, 1 + p] d (sim/hopper.py): the smallest must pass
     geo.require_passage(where, smallest_grain_d=1.0 - grain.polydispersity)
+
+
+def check_geometry_maxima(geometry, where, error=ConfigError):
+    """Refuse a (checked) geometry beyond what the twin can run (``_MAXIMA``): a config's, or a
+    snapshot's, whose cylinder sizes the analyses' maps.
+
+    Raises
+    ------
+    error
+        ``<where>: geometry.<key> must be <= <maximum> (<why>), got <value>``.
+    """
+    for (section, key), (high, why) in _MAXIMA.items():
+        if section == "geometry" and geometry.get(key) is not None and geometry[key] > high:
+            raise error(f"{where}: geometry.{key} must be <= {high:g} ({why}), got {geometry[key]!r}")
 
 
 def _check_value(section, key, value, where):
