@@ -34,15 +34,21 @@ from pathlib import Path
 
 import numpy as np
 
+from hopperlab.analysis.geometry import GEOMETRY_KEYS, Geometry
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write
+from hopperlab.sim.config import check_geometry_maxima
 
 __all__ = ["SNAPSHOT_FORMAT", "WALL_PARTS", "snapshot_path", "write_snapshot", "read_snapshot", "list_snapshots"]
 
 SNAPSHOT_FORMAT = "hopperlab-clog-snapshot"
 WALL_PARTS = ("cone", "cylinder", "obstacle")
-_ARRAYS = {"id": 1, "x": 2, "radius": 1, "v": 2, "pair_id": 2, "pair_fn": 2, "pair_ft": 2,
-           "wall_id": 1, "wall_part": 1, "wall_f": 2}
+# Each array's shape: its row count (N grains, P contacts, W wall contacts) and its columns (None: a vector).
+_ARRAYS = {"id": ("N", None), "x": ("N", 3), "radius": ("N", None), "v": ("N", 3),
+           "pair_id": ("P", 2), "pair_fn": ("P", 3), "pair_ft": ("P", 3),
+           "wall_id": ("W", None), "wall_part": ("W", None), "wall_f": ("W", 3)}
+_IDS = ("id", "pair_id", "wall_id", "wall_part")  # integers; every other array holds finite numbers
+_ROWS = {"N": "grain", "P": "grain-grain contact", "W": "wall contact"}
 
 
 def snapshot_path(run_dir, index):
@@ -63,12 +69,35 @@ def write_snapshot(path, *, index, time_tau, geometry, **arrays):
 
 
 def read_snapshot(path):
-    """Read a snapshot into a dict of arrays (``geometry`` parsed to a dict).
+    """Read a snapshot into a dict of arrays (``geometry`` parsed to a dict), every value checked.
+
+    The analyses trust what this returns: each array of the table above is there with its shape
+    (one row per grain, contact or wall contact, the same count in the arrays of a kind), ids and
+    ``wall_part`` integers, every other array finite, radii > 0, at least one grain, grain ids
+    unique and every contact's ids among them, ``wall_part`` an index of :data:`WALL_PARTS`; the
+    geometry a JSON object checked by :class:`~hopperlab.analysis.geometry.Geometry` (with the
+    cylinder and the obstacle the twin always records) and within the twin's limits
+    (:func:`~hopperlab.sim.config.check_geometry_maxima`). A snapshot without grains is refused:
+    the twin writes every grain at a clog, so it is a damaged file, not an empty clog.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``clog_<index>.npz`` file.
+
+    Returns
+    -------
+    dict
+        The arrays by key; ``index`` and ``version`` ints, ``time_tau`` a float, ``geometry`` the
+        recorded dict with every key of :data:`~hopperlab.analysis.geometry.GEOMETRY_KEYS` holding
+        its checked value (a default where the snapshot has none, None where it does not apply).
 
     Raises
     ------
     InputError
-        If the file is missing, not an ``.npz`` of this format, or lacks a key.
+        One line naming the file: missing, not an ``.npz`` of this format, or a key missing or
+        holding what no clog can (a wrong shape, a non-finite number, no grains, a geometry that
+        is not JSON or not a hopper).
     """
     path = Path(path)
     if not path.is_file():
@@ -80,15 +109,90 @@ def read_snapshot(path):
         raise InputError(f"{path}: not a readable .npz snapshot ({exc})") from None
     if str(out.get("format", "")) != SNAPSHOT_FORMAT:
         raise InputError(f"{path}: not a {SNAPSHOT_FORMAT} file")
-    for key, ndim in _ARRAYS.items():
+    _check_arrays(out, path)
+    out["version"] = _scalar(out, "version", path, "an integer", int)
+    if out["version"] != 1:
+        raise InputError(f"{path}: snapshot version {out['version']}; this hopperlab reads version 1")
+    out["index"] = _scalar(out, "index", path, "an integer", int)
+    if out["index"] < 0:
+        raise InputError(f"{path}: index must be >= 0, got {out['index']}")
+    out["time_tau"] = _scalar(out, "time_tau", path, "a finite number", float)
+    out["geometry"] = _geometry(_scalar(out, "geometry", path, "JSON text", str), path)
+    return out
+
+
+def _scalar(out, key, path, what, kind):
+    """The 0-d value ``out[key]`` as ``kind`` (int, float or str), or one line naming ``path``."""
+    if key not in out:
+        raise InputError(f"{path}: missing {key!r}")
+    value = out[key]
+    dtype_ok = {int: "iu", float: "iuf", str: "U"}[kind]
+    if value.shape != () or value.dtype.kind not in dtype_ok or (kind is float and not np.isfinite(value)):
+        raise InputError(f"{path}: {key!r} must be {what}, got {value!r}")
+    return kind(value)
+
+
+def _check_arrays(out, path):
+    """Shapes, kinds and values of the arrays (see :func:`read_snapshot`)."""
+    rows = {}
+    for key, (count, columns) in _ARRAYS.items():
         if key not in out:
             raise InputError(f"{path}: missing array {key!r}")
-        if out[key].ndim != ndim:
-            raise InputError(f"{path}: array {key!r} has {out[key].ndim} dimensions, expected {ndim}")
-    out["geometry"] = json.loads(str(out["geometry"]))
-    out["index"] = int(out["index"])
-    out["time_tau"] = float(out["time_tau"])
-    return out
+        a = out[key]
+        expected = f"({count},)" if columns is None else f"({count}, {columns})"
+        if a.ndim != (1 if columns is None else 2) or (columns is not None and a.shape[1] != columns):
+            raise InputError(f"{path}: array {key!r} has shape {a.shape}, expected {expected}")
+        first = rows.setdefault(count, (key, len(a)))
+        if len(a) != first[1]:
+            raise InputError(f"{path}: array {key!r} has {len(a)} rows but {first[0]!r} has {first[1]}: "
+                             f"both hold one row per {_ROWS[count]}")
+        if key in _IDS:
+            if a.dtype.kind not in "iu":
+                raise InputError(f"{path}: array {key!r} must hold integers, got {a.dtype}")
+        elif a.dtype.kind not in "iuf":
+            raise InputError(f"{path}: array {key!r} must hold numbers, got {a.dtype}")
+        elif not np.isfinite(a).all():
+            row = int(np.argwhere(~np.isfinite(a))[0][0])
+            raise InputError(f"{path}: array {key!r} holds a non-finite value at row {row} "
+                             f"({a[row].tolist()!r})")
+    if rows["N"][1] == 0:  # the twin writes every grain at a clog: none means a damaged file
+        raise InputError(f"{path}: holds no grains; a clog snapshot holds every grain of the run")
+    radius = out["radius"]
+    if (radius <= 0).any():
+        row = int(np.argmax(radius <= 0))
+        raise InputError(f"{path}: array 'radius' must be > 0, got {float(radius[row])!r} at row {row}")
+    ids = out["id"]
+    unique = np.unique(ids)
+    if len(unique) != len(ids):
+        raise InputError(f"{path}: array 'id' names a grain twice (grain ids are unique)")
+    for key in ("pair_id", "wall_id"):
+        stray = np.setdiff1d(out[key], unique)
+        if len(stray):
+            raise InputError(f"{path}: array {key!r} names grain {int(stray[0])}, which is not in 'id'")
+    parts = out["wall_part"]
+    if ((parts < 0) | (parts >= len(WALL_PARTS))).any():
+        bad = int(parts[(parts < 0) | (parts >= len(WALL_PARTS))][0])
+        raise InputError(f"{path}: array 'wall_part' holds {bad}; expected "
+                         f"{', '.join(f'{i} ({name})' for i, name in enumerate(WALL_PARTS))}")
+
+
+def _geometry(text, path):
+    """The geometry JSON text parsed and checked (see :func:`read_snapshot`): the recorded dict, with
+    every key of ``GEOMETRY_KEYS`` holding the checked value."""
+    try:
+        geo = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: geometry is not valid JSON ({exc})") from None
+    if not isinstance(geo, dict):
+        raise InputError(f"{path}: geometry must be a JSON object, got {type(geo).__name__}")
+    # As for run.json: the shared keys checked by their one definition. The twin always records its
+    # cylinder and obstacle: a snapshot without them is cut short, not a hopper without an obstacle.
+    hopper = Geometry.from_table({k: geo[k] for k in GEOMETRY_KEYS if k in geo}, str(path),
+                                 required=("cylinder_radius_d", "obstacle"), error=InputError)
+    # Its values, defaults filled in (a null half-angle is the paper's), as the analyses read them.
+    geo = {**geo, **{k: getattr(hopper, k) for k in GEOMETRY_KEYS}}
+    check_geometry_maxima(geo, str(path), error=InputError)
+    return geo
 
 
 def list_snapshots(run_dir):
