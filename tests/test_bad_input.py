@@ -12,9 +12,11 @@ pre-existing output untouched and write no output that looks complete.
 import contextlib
 import hashlib
 import io
+import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -473,6 +475,59 @@ def test_sim_analyze_damaged_run(tmp_path, how, target):
         return  # a table cut at a row: fewer rows marked, still a valid table
     shutil.rmtree(d / "an", ignore_errors=True)
     assert_refused(argv, [run_dir], [d / "an" / "clog_structure.json"])
+
+
+def _emptied(entries):
+    for key in ("id", "x", "radius", "v", "wall_id", "wall_part", "wall_f"):
+        entries[key] = entries[key][:0]
+
+
+def _geometry_text(text):
+    return lambda entries: entries.update(geometry=np.array(text))
+
+
+def _twin_geometry_with(**change):
+    from helpers import twin_geometry
+
+    geo = {k: v for k, v in twin_geometry(3.2).items() if k not in change or change[k] is not None}
+    return _geometry_text(json.dumps({**geo, **{k: v for k, v in change.items() if v is not None}}))
+
+
+# Snapshots the twin's own writer writes, then damaged inside (the audit's cases): name -> change
+SNAPSHOT_CONTENT_DAMAGE = {
+    "x with two columns": lambda e: e.update(x=e["x"][:, :2]),
+    "radius not one per grain": lambda e: e.update(radius=e["radius"][:5]),
+    "geometry not JSON": _geometry_text("{outlet_d: 3"),
+    "geometry a JSON list": _geometry_text("[3.0, 5.0]"),
+    "outlet_d missing": _twin_geometry_with(outlet_d=None),
+    "outlet_d a string": _twin_geometry_with(outlet_d="3.0"),
+    "outlet_d negative": _twin_geometry_with(outlet_d=-3.0),
+    "obstacle a cube": _twin_geometry_with(obstacle="cube"),
+    "z infinite": lambda e: e["x"].__setitem__((slice(None), 2), np.inf),
+    "no grains": _emptied,
+}
+
+
+@settings(max_examples=20, **SETTINGS)
+@given(kind=st.sampled_from(sorted(SNAPSHOT_CONTENT_DAMAGE)), clog=st.integers(1, 4))
+def test_sim_analyze_snapshot_holding_what_no_clog_can(tmp_path, kind, clog):
+    """A snapshot well formed as a file but holding no clog (a wrong shape, a geometry that is
+    not a hopper, an infinite coordinate, no grains) is refused naming it: no traceback, no
+    analysis with an infinite arch height or a clog counted that has no grain."""
+    from helpers import build_twin_point
+
+    d = fresh(tmp_path, "simrun")
+    run_dir = build_twin_point(d, 3.2, on_obstacle=2, load=0.25, arch_z=1.2, masses=[1.0, 2.0, 3.0, 4.0],
+                               analyze=False)
+    path = run_dir / "snapshots" / f"clog_{clog:05d}.npz"
+    with np.load(path) as data:
+        entries = {k: data[k] for k in data.files}
+    SNAPSHOT_CONTENT_DAMAGE[kind](entries)
+    with open(path, "wb") as fh:
+        np.savez_compressed(fh, **entries)
+    line = assert_refused(["sim", "analyze", run_dir, "--out", d / "an"], [run_dir],
+                          [d / "an" / "clog_structure.json", d / "an" / "clogs.csv"])
+    assert line.startswith(f"hopperlab: error: {path}: "), line
 
 
 @pytest.fixture(scope="module")
