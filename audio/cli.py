@@ -80,7 +80,10 @@ def durations(recordings, *, strikes=None, channel="mix", fmt="csv", output=None
 
     result = detect_avalanches(recordings, strikes=strikes, channel=channel, progress=progress, **params)
     if result.quality["verdict"] == "silent":
-        raise InputError(f"{', '.join(result.params['files'])}: silent throughout (every sample 0, or constant): nothing "
+        p = result.params
+        mixed = (f" (the mean of its {p['channels']} channels: channels in anti-phase cancel; try --channel 0)"
+                 if p["channel"] == "mix" and p["channels"] > 1 else "")
+        raise InputError(f"{', '.join(p['files'])}: silent throughout{mixed} (every sample 0, or constant): nothing "
                          "can be measured; is the microphone plugged in and unmuted?")
     text = format_events(result, fmt)
     if plot:  # before the table, so a bad --plot-window leaves no output behind

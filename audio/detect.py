@@ -115,7 +115,11 @@ def _strike_times(strikes):
     if strikes is None:
         return None, None
     if isinstance(strikes, (str, Path)):
-        return read_strike_times(strikes), str(strikes)
+        t = read_strike_times(strikes)
+        if not len(t):  # else every flow would read "spontaneous", as if the file said no strike happened
+            raise InputError(f"{strikes}: no strike placed on the audio (no row with an audio_time_s); "
+                             "without --strikes every flow is found unattributed")
+        return t, str(strikes)
     t = np.asarray(strikes, np.float64).ravel()
     if len(t) and (not np.all(np.isfinite(t)) or np.any(t < 0)):
         raise InputError("strikes: every strike time must be a finite number >= 0 s")

@@ -194,6 +194,12 @@ def probe_all(paths):
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
+    seen = set()
+    for p in paths:  # segments play one after the other: one given twice would be heard twice
+        key = Path(p).resolve()
+        if key in seen:
+            raise InputError(f"{p}: given twice; each segment of a recording is given once, in order")
+        seen.add(key)
     infos = [probe(p) for p in paths]
     if not infos:
         raise InputError("no recording given")

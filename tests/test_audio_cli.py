@@ -121,6 +121,32 @@ def test_bad_input_exits_2_with_one_line(hopperlab, tmp_path):
     assert exc.value.code == 2
 
 
+def test_inputs_that_would_give_a_wrong_table_are_refused(hopperlab, tmp_path):
+    """A segment given twice (it would be heard twice, its flows doubled), a strike table without a strike
+    on the audio (every flow would read "spontaneous"), a stereo recording whose channels cancel in the mix
+    (named as such, with the way out): one line each, exit 2, no table."""
+    target = tmp_path / "out.csv"
+    same = tmp_path / "same.wav"
+    shutil.copy(SAMPLE, same)
+    code, _, err = hopperlab("audio", "durations", SAMPLE, tmp_path / ".." / tmp_path.name / "same.wav", same, "-o", target)
+    assert code == 2 and err == f"hopperlab: error: {same}: given twice; each segment of a recording is given once, in order\n"
+    no_strikes = tmp_path / "hammer.csv"
+    no_strikes.write_text("strike,audio_time_s,status\n0,,ERR busy\n")
+    code, _, err = hopperlab("audio", "durations", SAMPLE, "--strikes", no_strikes, "-o", target)
+    assert code == 2 and err == (f"hopperlab: error: {no_strikes}: no strike placed on the audio (no row with an "
+                                 "audio_time_s); without --strikes every flow is found unattributed\n")
+    x, rate = sf.read(str(SAMPLE))
+    anti = tmp_path / "anti.wav"
+    sf.write(str(anti), np.stack([x, -x], axis=1), rate, subtype="FLOAT")
+    code, _, err = hopperlab("audio", "durations", anti, "-o", target)
+    assert code == 2 and err.count("\n") == 1
+    assert "silent throughout (the mean of its 2 channels: channels in anti-phase cancel; try --channel 0)" in err
+    assert not target.exists()
+    code, out, _ = hopperlab("audio", "durations", anti, "--channel", 1)
+    assert code == 0 and [(round(float(r["start_s"]), 1), round(float(r["end_s"]), 1)) for r in
+                          csv.DictReader(io.StringIO(out))] == [(round(a, 1), round(b, 1)) for a, b in read_truth()]
+
+
 def test_strikes_after_the_end_are_reported(hopperlab, tmp_path):
     hammer = tmp_path / "hammer.csv"
     hammer.write_text(HAMMER.read_text() + "4,1030.0,30.0,30,0,0,ok\n")
