@@ -33,6 +33,7 @@ from hopperlab.errors import ConfigError
 
 __all__ = [
     "CONE_HALF_ANGLE_DEG",
+    "MAX_LENGTH_D",
     "BED_PACKING",
     "wall_radius",
     "hopper_volume_d3",
@@ -102,15 +103,24 @@ def deprecated_layout(where, old, new):
 MIN_PASSAGE = 0.9
 
 
-def _number(key, value, *, positive=True, below=None):
+#: Longest length a hopper's geometry may give [d]: 25 m of the paper's 2.5 mm grains. Beyond, the
+#: value is a unit slip (millimetres or micrometres given as grain diameters), not a hopper.
+MAX_LENGTH_D = 10_000.0
+
+
+def _number(key, value, *, positive=True, below=None, why=""):
     """``value`` as a float, or :class:`GeometryError` naming ``key``."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise GeometryError(key, f"must be a finite number, got {value!r}")
     if positive and value <= 0:
         raise GeometryError(key, f"must be > 0, got {value!r}")
     if below is not None and value >= below:
-        raise GeometryError(key, f"must be < {below:g}, got {value!r}")
+        raise GeometryError(key, f"must be < {below:g}{why}, got {value!r}")
     return float(value)
+
+
+def _length(key, value):
+    return _number(key, value, below=MAX_LENGTH_D, why=" d (a length in grain diameters: a unit slip?)")
 
 
 @dataclass(frozen=True)
@@ -118,7 +128,7 @@ class Geometry:
     """The hopper: cone, outlet, obstacle (and the twin's cylinder), lengths in grain diameters [d].
 
     The constructor checks every value (:class:`GeometryError`, a :class:`ConfigError`):
-    lengths finite and > 0, the half-angle in (0, 90), ``obstacle`` one of :data:`OBSTACLES`;
+    lengths finite, > 0 and below :data:`MAX_LENGTH_D`, the half-angle in (0, 90), ``obstacle`` one of :data:`OBSTACLES`;
     with an obstacle its diameter is required (its height may be left None only where a config
     scans it, the imaging rig). The obstacle must not cut the hopper wall (:func:`passage` < 0);
     :meth:`require_passage` also refuses one that leaves less than a grain (for configs). With a
@@ -146,11 +156,11 @@ class Geometry:
         put = object.__setattr__
         if self.obstacle not in OBSTACLES:
             raise GeometryError("geometry.obstacle", f"must be one of {', '.join(OBSTACLES)}, got {self.obstacle!r}")
-        put(self, "outlet_d", _number("geometry.outlet_d", self.outlet_d))
+        put(self, "outlet_d", _length("geometry.outlet_d", self.outlet_d))
         put(self, "cone_half_angle_deg", _number("geometry.cone_half_angle_deg", self.cone_half_angle_deg, below=90))
         for key in ("obstacle_diameter_d", "obstacle_height_d", "cylinder_radius_d"):
             if getattr(self, key) is not None:
-                put(self, key, _number(f"geometry.{key}", getattr(self, key)))
+                put(self, key, _length(f"geometry.{key}", getattr(self, key)))
         if self.obstacle == "none":
             put(self, "obstacle_diameter_d", None)
             put(self, "obstacle_height_d", None)

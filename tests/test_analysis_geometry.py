@@ -67,3 +67,20 @@ def test_hopper_volume_is_the_integral_of_the_wall_radius(a, big_r, half_angle):
     assert hopper_volume_d3(z_junction + 3.0, a, big_r, half_angle) - hopper_volume_d3(z_junction + 1.0, a, big_r, half_angle) \
         == pytest.approx(2.0 * np.pi * big_r**2)
     assert hopper_volume_d3(-1.0, a, big_r, half_angle) == 0.0
+
+
+@pytest.mark.parametrize("key", ["outlet_d", "obstacle_diameter_d", "obstacle_height_d", "cylinder_radius_d"])
+def test_a_length_no_hopper_has_is_refused_naming_it(key):
+    """1e300 d in a run.json (seen by an audit: compare took it) or 10^4 d: a unit slip, not a hopper;
+    just under the bound is accepted."""
+    from hopperlab.analysis.geometry import MAX_LENGTH_D, Geometry, GeometryError
+
+    sane = {"outlet_d": 3.0, "obstacle": "rod", "obstacle_diameter_d": 0.5, "obstacle_height_d": 2.0,
+            "cylinder_radius_d": 20.0}
+    for value in (1e300, MAX_LENGTH_D):
+        with pytest.raises(GeometryError, match=rf"^geometry\.{key} must be < 10000 d \(a length in grain "
+                                                r"diameters: a unit slip\?\), got "):
+            Geometry(**{**sane, key: value})
+    if key != "obstacle_diameter_d":  # (a rod that wide cuts the wall at any height: refused otherwise)
+        big = MAX_LENGTH_D * 0.999
+        Geometry(**{**sane, key: big, **({"cylinder_radius_d": big / 2 + 2} if key == "outlet_d" else {})})
