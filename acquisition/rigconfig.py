@@ -41,12 +41,13 @@ Example (all lengths of the run in grain diameters ``_d``, of the stage in µm o
     h_pk_d = 3.0
 """
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hopperlab.acquisition.config import load_toml
-from hopperlab.analysis.geometry import Geometry, Grain
+from hopperlab.analysis.geometry import Geometry, GeometryError, Grain
 from hopperlab.errors import ConfigError
 
 __all__ = ["RigConfig", "load_rig_config", "rig_config_from_dict"]
@@ -163,6 +164,11 @@ def rig_config_from_dict(data, source="<rig config>", base_dir=None):
     if hopper.obstacle != "rod":
         raise ConfigError(f"{w}: 'obstacle' must be \"rod\" (the imaging rig moves a rod), got {hopper.obstacle!r}")
     geometry = hopper.as_dict()
+    for h in run["heights_d"]:  # each scanned height a hopper that can exist (not a km above it, not in its wall)
+        try:
+            dataclasses.replace(hopper, obstacle_height_d=h)
+        except GeometryError as exc:
+            raise ConfigError(f"{source}: [run] heights_d: {h:g} d: {str(exc).replace('geometry.', '', 1)}") from None
     grain = {k: v for k, v in Grain.from_table(secs["grain"], source).as_dict().items() if k in _SECTIONS["grain"]}
 
     w = f"{source}: [stage]"

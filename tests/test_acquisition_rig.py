@@ -240,6 +240,9 @@ def test_camera_reads_a_real_opencv_source(tmp_path):
     (("images_per_height = 4", "images_per_height = 2.5"), r"'images_per_height' must be a whole number"),
     (("kind = \"arduino\"", "kind = \"newport\""), r"\[stage\]: 'kind' must be \"arduino\" or \"zaber\""),
     (("up_sign = 1", "up_sign = -1"), r"height 1 d puts the stage at a negative position"),
+    (("heights_d = [1.0, 2.5, 4.5]", "heights_d = [1.0, 1e6]"),  # once 4 faults later, a run left behind
+     r"\[run\] heights_d: 1e\+06 d: obstacle_height_d must be < 10000 d \(a length in grain diameters"),
+    (("heights_d = [1.0, 2.5, 4.5]", "heights_d = [-2.0, 1.0]"), r"\[run\] heights_d: -2 d: obstacle_height_d must be > 0"),
     (("discard_frames = 2", "discard_frames = 2\nfps = 30"), r"\[camera\]: unknown key\(s\) 'fps'"),
     (("[grain]", "[grains]"), r"unknown section\(s\) 'grains'"),
 ])
