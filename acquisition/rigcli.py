@@ -3,7 +3,7 @@
 import sys
 from pathlib import Path
 
-from hopperlab.imaging.distribution import BIN_WIDTH_D
+from hopperlab.imaging.distribution import BIN_WIDTH_D, bin_width_d_option
 from hopperlab.output import add_force_option
 
 __all__ = ["register"]
@@ -32,7 +32,7 @@ def register(sub):
                     "p_hclog_by_height.csv into --out (default: the run directory).")
     r.add_argument("run", metavar="RUN")
     r.add_argument("--out", metavar="DIR", help="where to write the CSVs (default: RUN)")
-    r.add_argument("--bin-width-d", type=float, default=BIN_WIDTH_D, help="p(h_clog) bin width [d] (default %(default)s)")
+    r.add_argument("--bin-width-d", type=bin_width_d_option, default=BIN_WIDTH_D, help="p(h_clog) bin width [d] (default %(default)s)")
     r.add_argument("--confidence", type=float, default=0.95, help="level of the <h_clog> interval (default 0.95)")
     r.add_argument("--format", choices=("csv", "json"), default="csv",
                    help="stdout: the per-height table as CSV, or the whole document as JSON")

@@ -4,7 +4,7 @@ import glob
 from pathlib import Path
 
 from hopperlab.errors import InputError
-from hopperlab.imaging.distribution import BIN_WIDTH_D
+from hopperlab.imaging.distribution import BIN_WIDTH_D, check_bin_width_d
 from hopperlab.imaging.hclog import MEAN_FILTER_PX, RESULT_KEYS, measure_hclog_stages, read_image, to_gray
 
 __all__ = ["IMAGE_SUFFIXES", "MAX_N_THETA", "MIN_RHO_STEP_PX", "expand_inputs", "measure_files", "error_entry",
@@ -120,8 +120,7 @@ def hclog_batch(inputs, calibration_path, *, threshold=None, invert=False, n_the
     if not rho_step_px >= MIN_RHO_STEP_PX:
         raise InputError(f"--rho-step-px must be >= {MIN_RHO_STEP_PX} px (finer adds nothing to bilinear "
                          f"sampling and only costs memory), got {rho_step_px}")
-    if not bin_width_d > 0:
-        raise InputError(f"--bin-width-d must be > 0, got {bin_width_d}")
+    check_bin_width_d(bin_width_d, "--bin-width-d")
     calibration = load_calibration(calibration_path)
     images = measure_files(inputs, calibration, debug_dir=debug_dir, progress=progress, threshold=threshold,
                            invert=invert, n_theta=n_theta, rho_step_px=rho_step_px)

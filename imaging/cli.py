@@ -2,7 +2,7 @@
 
 import sys
 
-from hopperlab.imaging.distribution import BIN_WIDTH_D
+from hopperlab.imaging.distribution import BIN_WIDTH_D, bin_width_d_option
 from hopperlab.output import add_force_option
 
 __all__ = ["register"]
@@ -29,7 +29,7 @@ def register(sub):
     h.add_argument("--debug-dir", metavar="DIR", help="write the analysis panels of each image there")
     h.add_argument("--hist-csv", metavar="FILE", help="write the histogram p(h_clog) as CSV")
     h.add_argument("--hist-png", metavar="FILE", help="plot p(h_clog) to a PNG")
-    h.add_argument("--bin-width-d", type=float, default=BIN_WIDTH_D, help="histogram bin width [d] (default %(default)s)")
+    h.add_argument("--bin-width-d", type=bin_width_d_option, default=BIN_WIDTH_D, help="histogram bin width [d] (default %(default)s)")
     h.add_argument("--group-by-dir", action="store_true",
                    help="one p(h_clog) per image directory (e.g. one per obstacle height), overlaid in the PNG")
     add_force_option(h)

@@ -1,18 +1,65 @@
 """The distribution p(h_clog) of arch heights over a set of images (Supplement's arch-height figure)."""
 
+import argparse
 import csv
 import io
-import math
 
 import numpy as np
 
+from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write
 from hopperlab.rundir.rigtables import HIST_COLUMNS
 
-__all__ = ["BIN_WIDTH_D", "hclog_histogram", "write_histogram_csv", "plot_histogram"]
+__all__ = ["BIN_WIDTH_D", "MIN_BIN_WIDTH_D", "MAX_BIN_WIDTH_D", "MAX_HIST_BINS", "check_bin_width_d",
+           "bin_width_d_option", "hclog_histogram", "write_histogram_csv", "plot_histogram"]
 
 #: Default bin width of p(h_clog) [d] (``imaging hclog``, ``rig hclog``).
 BIN_WIDTH_D = 0.5
+#: Bounds of the bin width [d]. A hundredth of a grain is finer than any side view resolves (the
+#: samples' 20 px/d make a pixel 0.05 d); a bin of ten grains already holds every arch of a hopper
+#: outlet (p(h_clog) spans 0 to ~6 d, Supplement's arch-height figure), so a wider one is one bar.
+MIN_BIN_WIDTH_D = 0.01
+MAX_BIN_WIDTH_D = 10.0
+#: Most bins one p(h_clog) may have (100 d of arch heights at the finest width): beyond it the
+#: table and its plot only cost memory and time.
+MAX_HIST_BINS = 10_000
+
+
+def check_bin_width_d(bin_width_d, name="bin_width_d"):
+    """``bin_width_d`` as a float, or an :class:`InputError` naming ``name`` and the value.
+
+    Raises
+    ------
+    InputError
+        Not in [:data:`MIN_BIN_WIDTH_D`, :data:`MAX_BIN_WIDTH_D`] (NaN and inf included).
+    """
+    problem = _bin_width_problem(bin_width_d)
+    if problem:
+        raise InputError(f"{name} {problem}")
+    return float(bin_width_d)
+
+
+def _bin_width_problem(bin_width_d, shown=None):
+    try:
+        ok = MIN_BIN_WIDTH_D <= bin_width_d <= MAX_BIN_WIDTH_D
+    except TypeError:
+        ok = False
+    if ok:
+        return None
+    return (f"must be a bin width in [{MIN_BIN_WIDTH_D:g}, {MAX_BIN_WIDTH_D:g}] grain diameters, "
+            f"got {repr(bin_width_d) if shown is None else shown}")
+
+
+def bin_width_d_option(text):
+    """argparse ``type`` of ``--bin-width-d``: a float within the bounds of :func:`check_bin_width_d`."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a bin width in grain diameters, got {text!r}") from None
+    problem = _bin_width_problem(value, shown=text)
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
+    return value
 
 
 def hclog_histogram(h_clog_d, bin_width_d=BIN_WIDTH_D):
@@ -23,24 +70,33 @@ def hclog_histogram(h_clog_d, bin_width_d=BIN_WIDTH_D):
     h_clog_d : array_like
         Arch heights [d]; NaN (failed images) are left out.
     bin_width_d : float
-        Bin width [d]; bins are aligned on multiples of it.
+        Bin width [d], within the bounds of :func:`check_bin_width_d`; bins are aligned on multiples of it.
 
     Returns
     -------
     dict
         ``bin_width_d``, ``n``, ``mean_d``, ``median_d``, ``std_d`` and ``bins``: a list of
         rows with the keys of :data:`~hopperlab.rundir.rigtables.HIST_COLUMNS` (``p_per_d`` sums to 1 / ``bin_width_d``).
+
+    Raises
+    ------
+    InputError
+        A bin width out of bounds, or heights spanning more than :data:`MAX_HIST_BINS` bins of it.
     """
-    if not bin_width_d > 0:
-        raise ValueError(f"bin_width_d must be > 0, got {bin_width_d!r}")
+    bin_width_d = check_bin_width_d(bin_width_d)
     h = np.asarray(h_clog_d, dtype=float)
     h = h[np.isfinite(h)]
     out = {"bin_width_d": float(bin_width_d), "n": int(h.size), "mean_d": None, "median_d": None,
            "std_d": None, "bins": []}
     if h.size == 0:
         return out
-    lo = math.floor(h.min() / bin_width_d)
-    hi = max(math.floor(h.max() / bin_width_d) + 1, lo + 1)
+    first, last = np.floor(h.min() / bin_width_d), np.floor(h.max() / bin_width_d)
+    # a bin index beyond 2**53 is not an exact float, and np.arange refuses one beyond int64
+    if not (abs(first) < 2.0 ** 53 and abs(last) < 2.0 ** 53 and last - first < MAX_HIST_BINS):
+        raise InputError(f"bin_width_d {bin_width_d!r}: arch heights from {h.min():g} to {h.max():g} d cannot be "
+                         f"binned in at most {MAX_HIST_BINS} bins of that width")
+    lo = int(first)
+    hi = max(int(last) + 1, lo + 1)
     edges = bin_width_d * np.arange(lo, hi + 1)
     counts = np.zeros(edges.size - 1, dtype=int)
     idx = np.clip(np.floor(h / bin_width_d).astype(int) - lo, 0, counts.size - 1)

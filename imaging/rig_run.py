@@ -16,7 +16,7 @@ from pathlib import Path
 
 from hopperlab.analysis.arches import ZONE_D
 from hopperlab.errors import InputError
-from hopperlab.imaging.distribution import BIN_WIDTH_D
+from hopperlab.imaging.distribution import BIN_WIDTH_D, check_bin_width_d
 
 __all__ = ["rig_hclog"]
 
@@ -68,6 +68,7 @@ def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_
     run = Path(run_dir)
     if not 0 < confidence < 1:
         raise InputError(f"confidence must be in (0, 1), got {confidence!r}")
+    check_bin_width_d(bin_width_d, "--bin-width-d")
     rows = [r for r in read_image_rows(run) if r["status"] == "ok"]
     if not rows:
         raise InputError(f"{run / 'images.csv'}: no image taken (no row with status ok)")

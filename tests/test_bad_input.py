@@ -12,6 +12,7 @@ pre-existing output untouched and write no output that looks complete.
 import contextlib
 import hashlib
 import io
+import math
 import shutil
 from pathlib import Path
 
@@ -176,6 +177,33 @@ def test_imaging_hclog_bad_output(tmp_path, kind, which):
     shutil.copy(SAMPLES / "imaging" / "calibration.json", cal)
     out = damaged_output(d, kind, cal)
     assert_refused(["imaging", "hclog", img, "--calibration", cal, which, out], [img, cal], [out])
+
+
+#: --bin-width-d values outside [MIN_BIN_WIDTH_D, MAX_BIN_WIDTH_D]: 1e-9 once tried to allocate 20 GiB
+BAD_BIN_WIDTHS = st.one_of(
+    st.sampled_from([1e-9, 0.0, -0.5, math.inf, math.nan, 1e9]),
+    st.floats(max_value=0.01, exclude_max=True), st.floats(min_value=10.0, exclude_min=True))
+
+
+@settings(max_examples=12, **SETTINGS)
+@given(width=BAD_BIN_WIDTHS)
+def test_imaging_hclog_bin_width_out_of_bounds(tmp_path, width):
+    d = fresh(tmp_path, "img_bins")
+    img, cal = d / "clog.jpg", d / "calibration.json"
+    shutil.copy(SAMPLES / "imaging" / "clog_02_h2.00d.jpg", img)
+    shutil.copy(SAMPLES / "imaging" / "calibration.json", cal)
+    outs = [d / "h.csv", d / "p.csv"]
+    line = assert_refused(["imaging", "hclog", img, "--calibration", cal, "-o", outs[0], "--hist-csv", outs[1],
+                           f"--bin-width-d={width!r}"], [img, cal], outs)
+    assert "--bin-width-d" in line and "[0.01, 10]" in line and repr(width) in line
+
+
+@pytest.mark.parametrize("width", ["1e-9", "inf", "1e9", "nan", "0.005", "a half"])
+def test_rig_hclog_bin_width_out_of_bounds(tmp_path, width):
+    """Refused at parse time, before the run directory is even read (here: it does not exist)."""
+    line = assert_refused(["rig", "hclog", tmp_path / "run", "--out", tmp_path / "t", f"--bin-width-d={width}"],
+                          [], [tmp_path / "t" / "hclog_by_height.csv"])
+    assert "--bin-width-d" in line and width in line
 
 
 FRICTION_VALUES = st.sampled_from(["nan", "inf", "-3", "0", "1e300", "abc", ""])

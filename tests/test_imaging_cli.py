@@ -3,6 +3,7 @@
 import csv
 import io
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopperlab.imaging import load_calibration
 from hopperlab.imaging.synth import render_side_view, write_sample_set
@@ -169,6 +172,46 @@ def test_histogram_of_known_heights():
     assert [(b["h_low_d"], b["count"]) for b in h["bins"]] == [(-0.5, 1), (0.0, 2), (0.5, 1), (1.0, 1)]
     assert sum(b["p_per_d"] for b in h["bins"]) * 0.5 == pytest.approx(1.0)
     assert h["mean_d"] == pytest.approx(0.4)
+
+
+def test_histogram_bin_width_bounds_are_inclusive():
+    from hopperlab.imaging.distribution import MAX_BIN_WIDTH_D, MIN_BIN_WIDTH_D, hclog_histogram
+
+    fine = hclog_histogram([0.0, 0.005, 0.015], bin_width_d=MIN_BIN_WIDTH_D)
+    assert [b["count"] for b in fine["bins"]] == [2, 1]
+    coarse = hclog_histogram([0.1, 9.9, 12.0], bin_width_d=MAX_BIN_WIDTH_D)
+    assert [(b["h_low_d"], b["count"]) for b in coarse["bins"]] == [(0.0, 2), (10.0, 1)]
+
+
+@pytest.mark.parametrize("width", [1e-9, 0.0, -1.0, math.inf, math.nan, 1e9, "0.5", None])
+def test_histogram_refuses_a_bin_width_out_of_bounds(width):
+    from hopperlab.errors import InputError
+    from hopperlab.imaging.distribution import hclog_histogram
+
+    with pytest.raises(InputError, match=r"bin_width_d must be a bin width in \[0.01, 10\] grain diameters"):
+        hclog_histogram([1.0, 2.0], bin_width_d=width)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(h=st.lists(st.floats(-1e6, 1e6) | st.sampled_from([math.nan, math.inf, 1e300, -1e300]), max_size=20),
+       width=st.floats(0.01, 10.0))
+def test_histogram_is_a_density_or_one_line_refusal(h, width):
+    """Whatever the heights: at most MAX_HIST_BINS bins holding every finite height once, or InputError."""
+    from hopperlab.errors import InputError
+    from hopperlab.imaging.distribution import MAX_HIST_BINS, hclog_histogram
+
+    finite = [v for v in h if math.isfinite(v)]
+    try:
+        hist = hclog_histogram(h, bin_width_d=width)
+    except InputError as exc:
+        assert "\n" not in str(exc) and (max(finite) - min(finite)) / width > MAX_HIST_BINS - 2 or \
+            max(map(abs, finite)) / width >= 2.0 ** 53
+        return
+    assert hist["n"] == len(finite) == sum(b["count"] for b in hist["bins"]) and len(hist["bins"]) <= MAX_HIST_BINS
+    if finite:
+        assert sum(b["p_per_d"] for b in hist["bins"]) * width == pytest.approx(1.0)
+        low, high = hist["bins"][0]["h_low_d"], hist["bins"][-1]["h_high_d"]
+        assert low <= min(finite) + 1e-9 * abs(low) and max(finite) <= high + 1e-9 * abs(high)
 
 
 def test_debug_panels_also_for_an_image_without_packing(hopperlab, sample_dir, tmp_path):
