@@ -224,6 +224,9 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
         from hopperlab.analysis.beverloo import read_beverloo_log
 
         bev = read_beverloo_log(beverloo_log)  # read before anything is written: a bad log leaves no output
+    from hopperlab.analysis.arches import load_arch_run
+
+    arch_runs = [load_arch_run(p) for p in arch_paths]  # so are the rig runs' tables: checked as they are read
     warnings = _mismatch_warnings(scan)
     from hopperlab.rundir.meta import virtual_audio_note, virtual_audio_runs
 
@@ -309,8 +312,8 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     if section is not None:
         sections.append(section)
         figures += [f[0] for f in section.figures]
-    if arch_paths:
-        sections.append(_arch_section(arch_paths, peaks, out, seed=seed, confidence=confidence))
+    if arch_runs:
+        sections.append(_arch_section(arch_runs, peaks, out, seed=seed, confidence=confidence))
         figures += [f[0] for f in sections[-1].figures]
     for sec in extra_sections:
         sections.append(sec)
@@ -409,16 +412,15 @@ def _beverloo_section(bev, refs, out):
                    figures=[(png, "W against a with the fit; right: W^(2/5) against a.", "beverloo.csv")])
 
 
-def _arch_section(arch_paths, peaks, out, seed=0, confidence=0.95):
-    """Fig. 5b, the arch-height distributions and the arch zones (outlet / tip) from imaging-rig runs."""
+def _arch_section(arch_runs, peaks, out, seed=0, confidence=0.95):
+    """Fig. 5b, the arch-height distributions and the arch zones (outlet / tip) from imaging-rig runs
+    (each of :func:`hopperlab.analysis.arches.load_arch_run`)."""
     import pandas as pd
 
-    from hopperlab.analysis.arches import (RESOLUTION_D, ZONE_D, arch_zones, load_arch_run, plot_arch_distributions,
-                                           plot_arch_heights)
+    from hopperlab.analysis.arches import RESOLUTION_D, ZONE_D, arch_zones, plot_arch_distributions, plot_arch_heights
     from hopperlab.analysis.report import Section
     from hopperlab.analysis.stats import BIMODALITY_BOOT, BIMODALITY_MIN_N
 
-    arch_runs = [load_arch_run(p) for p in arch_paths]
     table = pd.concat([r["heights"].assign(obstacle_diameter_d=r["geometry"]["obstacle_diameter_d"], run=r["path"])
                        for r in arch_runs], ignore_index=True)
     atomic_write(out / "arches.csv", table.to_csv(index=False))

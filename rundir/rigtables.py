@@ -28,7 +28,7 @@ Reduced, written whole and atomically by :func:`write_hclog_tables` (the reducti
 from pathlib import Path
 
 from hopperlab.errors import InputError
-from hopperlab.fileio import atomic_write
+from hopperlab.fileio import atomic_write, csv_rows, read_text
 from hopperlab.rundir.benchlogs import check_numbers, read_rows
 
 __all__ = ["IMAGE_COLUMNS", "RIG_TRUTH_COLUMNS", "HIST_COLUMNS", "HCLOG_IMAGE_COLUMNS", "HCLOG_HEIGHT_COLUMNS",
@@ -98,8 +98,28 @@ def write_hclog_tables(doc, out_dir):
     return paths
 
 
+# table key -> column -> (required, integer, (low, high) or None) for check_numbers. Required are
+# what the arch analysis draws; a cell the reduction leaves empty (no image measured at a height,
+# one image: no interval) is not; it never writes "nan" or "inf" (records_csv leaves such a cell
+# empty), so those are damage
+_HCLOG_NUMBERS = {
+    "heights": {"obstacle_height_d": (True, False, None), "imaging_tip_height_d": (False, False, None),
+                "n_images": (False, True, (0, None)), "n_measured": (False, True, (0, None)),
+                "mean_h_clog_d": (False, False, None), "ci_low_d": (False, False, None),
+                "ci_high_d": (False, False, None), "ci_level": (False, False, (0, 1)),
+                "std_d": (False, False, (0, None)), "median_d": (False, False, None),
+                "p_at_orifice": (False, False, (0, 1))},
+    "histograms": {"obstacle_height_d": (True, False, None), "h_low_d": (True, False, None),
+                   "h_high_d": (True, False, None), "h_center_d": (True, False, None),
+                   "count": (False, True, (0, None)), "p_per_d": (True, False, (0, None))},
+    "images": {"obstacle_height_d": (True, False, None), "image": (False, True, (0, None)),
+               "stage_um": (False, False, None), "tip_height_d": (False, False, None),
+               "h_clog_d": (False, False, None)},
+}
+
+
 def read_hclog_tables(run_dir):
-    """The h_clog tables of a reduced rig run as DataFrames.
+    """The h_clog tables of a reduced rig run as DataFrames, their numbers checked.
 
     Returns
     -------
@@ -109,9 +129,12 @@ def read_hclog_tables(run_dir):
     Raises
     ------
     InputError
-        No ``hclog_by_height.csv`` (the run was not reduced), a table that is not a readable CSV,
-        or one that lacks a column.
+        No ``hclog_by_height.csv`` (the run was not reduced), a directory or an empty file in a
+        table's place, a table that is not a readable CSV, one that lacks a column, or a cell that
+        is not a finite number where one belongs (the message names the file, the line and the column).
     """
+    import io
+
     import pandas as pd
 
     run_dir = Path(run_dir)
@@ -123,12 +146,25 @@ def read_hclog_tables(run_dir):
                 raise InputError(f"{path}: no such file (run 'hopperlab rig hclog {run_dir}' first)")
             out[key] = None
             continue
-        try:
-            table = pd.read_csv(path)
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path}: not a readable CSV ({exc})") from None
-        missing = [c for c in columns if c not in table and c not in HCLOG_LATER_COLUMNS]
+        if path.is_dir():
+            raise InputError(f"{path}: a directory, not the table 'hopperlab rig hclog' writes")
+        lines = read_text(path, "a text CSV file").splitlines()
+        if not lines or not lines[0].strip():
+            raise InputError(f"{path}: empty, not even a header (run 'hopperlab rig hclog {run_dir}' again)")
+        header = csv_rows(lines[:1], path)[0]
+        missing = [c for c in columns if c not in header and c not in HCLOG_LATER_COLUMNS]
         if missing:
             raise InputError(f"{path}: missing column(s) {', '.join(missing)}")
+        rows = csv_rows(lines, path, dicts=True)
+        for line, row in enumerate(rows, start=2):
+            # csv.DictReader keys the fields beyond the header's None, and gives a short row's missing ones None
+            n = len(header) + len(row[None]) if None in row else sum(v is not None for v in row.values())
+            if n != len(header):
+                raise InputError(f"{path}: line {line}: {n} fields, the header has {len(header)} (a damaged table?)")
+        check_numbers(path, _HCLOG_NUMBERS[key], rows)
+        try:
+            table = pd.read_csv(io.StringIO("\n".join(lines) + "\n"))
+        except (pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+            raise InputError(f"{path}: not a readable CSV ({exc})") from None
         out[key] = table
     return out

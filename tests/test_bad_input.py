@@ -527,6 +527,114 @@ def test_rig_hclog_damaged_run(tmp_path, rig_run, how, target):
     assert_refused(argv, [run_dir], [d / "tables" / "hclog_by_height.csv"])
 
 
+@pytest.fixture(scope="module")
+def reduced_rig_run(rig_run, tmp_path_factory):
+    """The virtual rig run reduced by ``rig hclog``: what ``compare --arches`` reads."""
+    out = tmp_path_factory.mktemp("rig_reduced") / "run"
+    shutil.copytree(rig_run, out)
+    code, _, err = run(["rig", "hclog", out])
+    assert code == 0, err
+    return out
+
+
+#: every file ``compare`` writes before its arch section (and the section's own, and the report)
+COMPARE_OUTPUTS = ["summary.csv", "scan.csv", "peaks.csv", "scan.json", "fig2_scan.png", "flow_rate.png",
+                   "arches.csv", "fig5b_arches.png", "p_hclog_0.png", "arch_zones.csv", "report.html"]
+#: table -> its numeric columns (a cell of any may be damaged)
+HCLOG_NUMERIC = {"hclog_by_height.csv": ["obstacle_height_d", "n_images", "n_measured", "mean_h_clog_d", "ci_low_d",
+                                         "ci_high_d", "ci_level", "std_d", "median_d", "p_at_orifice"],
+                 "p_hclog_by_height.csv": ["obstacle_height_d", "h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"],
+                 "hclog_images.csv": ["obstacle_height_d", "image", "stage_um", "tip_height_d", "h_clog_d"]}
+
+
+def compare_arches_refused(d, rig, out=None, *extra):
+    """``compare --arches rig`` refused in one line, leaving ``out`` as it was (absent: still absent)."""
+    ref, rod = scan_copy(d)
+    out = out or d / "report"
+    existed = out.exists()
+    line = assert_refused(["compare", rod, "--reference", ref, "--out", out, "--bootstrap", "5", "--arches", rig,
+                           *extra], [ref, rod, rig, *([out] if existed else [])], [out / name for name in COMPARE_OUTPUTS])
+    assert existed or not out.exists()
+    return line
+
+
+@pytest.mark.parametrize("cell, words", [
+    ("abc", "line 2: mean_h_clog_d = 'abc' is not a number"),
+    ("nan", "line 2: mean_h_clog_d = 'nan' is not a finite number")])
+def test_compare_arches_bad_mean_is_refused_before_any_output(tmp_path, reduced_rig_run, cell, words):
+    rig = tmp_path / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    path = rig / "hclog_by_height.csv"
+    rows = path.read_text().splitlines()
+    header = rows[0].split(",")
+    first = rows[1].split(",")
+    first[header.index("mean_h_clog_d")] = cell
+    path.write_text("\n".join([rows[0], ",".join(first), *rows[2:]]) + "\n")
+    line = compare_arches_refused(tmp_path, rig)
+    assert f"{path}: {words}" in line
+
+
+def test_compare_arches_table_that_is_a_directory(tmp_path, reduced_rig_run):
+    rig = tmp_path / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    (rig / "hclog_by_height.csv").unlink()
+    (rig / "hclog_by_height.csv").mkdir()
+    assert "hclog_by_height.csv: a directory, not the table" in compare_arches_refused(tmp_path, rig)
+
+
+def test_compare_arches_damaged_keeps_a_previous_report(tmp_path, reduced_rig_run):
+    """With --force over yesterday's report: refused before any of its files is replaced."""
+    ref, rod = scan_copy(tmp_path)
+    out = tmp_path / "report"
+    assert run(["compare", rod, "--reference", ref, "--out", out, "--bootstrap", "5"])[0] == 0
+    rig = tmp_path / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    (rig / "p_hclog_by_height.csv").write_text("obstacle_height_d,h_low_d,h_high_d,h_center_d,count,p_per_d\n"
+                                               "1.0,0.0,0.5,0.25,-3,0.1\n")
+    shutil.rmtree(ref), shutil.rmtree(rod)
+    line = compare_arches_refused(tmp_path, rig, out, "--force")
+    assert "p_hclog_by_height.csv: line 2: count = -3 is out of range" in line
+
+
+@settings(max_examples=12, **SETTINGS)
+@given(data=st.data(), table=st.sampled_from(sorted(HCLOG_NUMERIC)),
+       value=st.sampled_from(["abc", "nan", "inf", "-inf", "1e999", "NA", "1.5.2", "0x10"]))
+def test_compare_arches_bad_cell_in_any_table(tmp_path, reduced_rig_run, data, table, value):
+    import csv
+
+    d = fresh(tmp_path, "arch_cell")
+    rig = d / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    path = rig / table
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    k = data.draw(st.integers(0, len(rows) - 1), label="row")
+    column = data.draw(st.sampled_from(HCLOG_NUMERIC[table]), label="column")
+    rows[k][column] = value
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    line = compare_arches_refused(d, rig)
+    assert f"{path}: line {k + 2}: {column} = " in line
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(how=FILE_DAMAGE, table=st.sampled_from(sorted(HCLOG_NUMERIC)))
+def test_compare_arches_damaged_table(tmp_path, reduced_rig_run, how, table):
+    d = fresh(tmp_path, "arch_dmg")
+    rig = d / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    damage(rig / table, how)
+    ref, rod = scan_copy(d)
+    argv = ["compare", rod, "--reference", ref, "--out", d / "report", "--bootstrap", "5", "--arches", rig]
+    code, _, _ = run(argv)
+    if code == 0 and how[0] == "truncate":
+        return  # cut at a row boundary or inside a last number: still a table
+    shutil.rmtree(d / "report", ignore_errors=True)
+    shutil.rmtree(ref), shutil.rmtree(rod)
+    assert table in compare_arches_refused(d, rig)
+
+
 @pytest.mark.parametrize("scheduler", ["tcp://127.0.0.1:1", "not a url", "tcp://"])
 def test_sweep_with_an_unreachable_or_malformed_scheduler(tmp_path, scheduler):
     shutil.copy(SAMPLES / "twin" / "tiny.toml", tmp_path / "tiny.toml")
