@@ -36,9 +36,12 @@ def read_text(path, what="a text file", *, noun="file", error=InputError, encodi
     Raises
     ------
     error
-        ``<path>: no such <noun>``, ``<path>: not <what>`` or ``<path>: cannot read (<reason>)``.
+        ``<path>: no such <noun>``, ``<path>: a directory, not <what>``, ``<path>: not <what>`` or
+        ``<path>: cannot read (<reason>)``.
     """
     path = Path(path)
+    if path.is_dir():
+        raise error(f"{path}: a directory, not {what}")
     if not path.is_file():
         raise error(f"{path}: no such {noun}")
     try:

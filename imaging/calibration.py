@@ -29,7 +29,7 @@ from pathlib import Path
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG
 from hopperlab.errors import ConfigError
-from hopperlab.fileio import parse_toml
+from hopperlab.fileio import parse_toml, read_text
 
 __all__ = ["Calibration", "load_calibration", "calibration_from_dict"]
 
@@ -111,12 +111,7 @@ def load_calibration(path):
         Naming the file and the offending key.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such calibration file")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read calibration ({exc})") from None
+    text = read_text(path, "a UTF-8 calibration file", noun="calibration file", error=ConfigError)
     if path.suffix.lower() == ".toml":
         data = parse_toml(text, path, ConfigError)
     else:

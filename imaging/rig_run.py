@@ -69,9 +69,11 @@ def rig_hclog(run_dir, *, bin_width_d=BIN_WIDTH_D, confidence=0.95, orifice_cut_
     if not 0 < confidence < 1:
         raise InputError(f"confidence must be in (0, 1), got {confidence!r}")
     check_bin_width_d(bin_width_d, "--bin-width-d")
-    rows = [r for r in read_image_rows(run) if r["status"] == "ok"]
+    table = read_image_rows(run, need_header=True)
+    rows = [r for r in table if r["status"] == "ok"]
     if not rows:
-        raise InputError(f"{run / 'images.csv'}: no image taken (no row with status ok)")
+        raise InputError(f"{run / 'images.csv'}: no image taken (" + (
+            f"{len(table)} row(s), none with status ok)" if table else "a header, no row)"))
     files = [str(run / r["file"]) for r in rows]
     doc = hclog_batch(files, run / "calibration.json", bin_width_d=bin_width_d, progress=progress, **options)
     images = []

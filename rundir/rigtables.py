@@ -57,19 +57,29 @@ def height_dir_name(h_d):
     return f"h{h_d:.2f}d"
 
 
-def read_image_rows(run_dir):
+def read_image_rows(run_dir, *, need_header=False):
     """Rows of ``images.csv`` as dicts of strings (a torn last line left by a crash is skipped),
     their numbers checked (finite; integers where counted).
+
+    Parameters
+    ----------
+    run_dir : path-like
+    need_header : bool
+        Refuse a file without even its header line (the reduction); without it, such a file (a crash
+        before the first line was complete, which ``--resume`` continues) has no rows.
 
     Raises
     ------
     InputError
-        No ``images.csv`` (not an imaging-rig run), not text, or a column missing.
+        No ``images.csv`` (not an imaging-rig run), not text, empty with ``need_header``, or a column missing.
     """
     path = Path(run_dir) / "images.csv"
     if not path.exists():
         raise InputError(f"{path}: no such file (not an imaging-rig run?)")
     rows = read_rows(path, IMAGE_COLUMNS)
+    if need_header and not rows and not read_text(path, "a text CSV file").partition("\n")[0].strip():
+        raise InputError(f"{path}: empty, not even its header line (a run stopped before its first image, or "
+                         f"not written by 'rig acquire')")
     check_numbers(path, _IMAGE_NUMBERS, rows)
     return rows
 
@@ -146,8 +156,6 @@ def read_hclog_tables(run_dir):
                 raise InputError(f"{path}: no such file (run 'hopperlab rig hclog {run_dir}' first)")
             out[key] = None
             continue
-        if path.is_dir():
-            raise InputError(f"{path}: a directory, not the table 'hopperlab rig hclog' writes")
         lines = read_text(path, "a text CSV file").splitlines()
         if not lines or not lines[0].strip():
             raise InputError(f"{path}: empty, not even a header (run 'hopperlab rig hclog {run_dir}' again)")

@@ -527,6 +527,39 @@ def test_rig_hclog_damaged_run(tmp_path, rig_run, how, target):
     assert_refused(argv, [run_dir], [d / "tables" / "hclog_by_height.csv"])
 
 
+@settings(max_examples=8, **SETTINGS)
+@given(text=st.text(alphabet=" \t\r\n", max_size=6))
+def test_rig_hclog_images_csv_without_a_header(tmp_path, rig_run, text):
+    """An empty (or blank) images.csv is said to be one, not "no image taken"."""
+    d = fresh(tmp_path, "rig_empty")
+    run_dir = d / "run"
+    shutil.copytree(rig_run, run_dir)
+    (run_dir / "images.csv").write_text(text)
+    line = assert_refused(["rig", "hclog", run_dir, "--out", d / "t"], [run_dir], [d / "t" / "hclog_by_height.csv"])
+    assert line.endswith("images.csv: empty, not even its header line (a run stopped before its first image, "
+                         "or not written by 'rig acquire')")
+
+
+@pytest.mark.parametrize("keep, words", [(1, "no image taken (a header, no row)"),
+                                         (None, "no image taken (12 row(s), none with status ok)")])
+def test_rig_hclog_images_csv_without_an_image(tmp_path, rig_run, keep, words):
+    run_dir = tmp_path / "run"
+    shutil.copytree(rig_run, run_dir)
+    lines = (run_dir / "images.csv").read_text().splitlines()
+    if keep is None:
+        lines = [lines[0]] + [line.replace(",ok,", ",camera timeout,") for line in lines[1:]]
+    (run_dir / "images.csv").write_text("\n".join(lines[:keep]) + "\n")
+    line = assert_refused(["rig", "hclog", run_dir, "--out", tmp_path / "t"], [run_dir],
+                          [tmp_path / "t" / "hclog_by_height.csv"])
+    assert line.endswith(f"images.csv: {words}")
+
+
+def test_imaging_hclog_calibration_that_is_a_directory(tmp_path):
+    line = assert_refused(["imaging", "hclog", SAMPLES / "imaging" / "clog_02_h2.00d.jpg", "--calibration", tmp_path,
+                           "-o", tmp_path / "h.csv"], [SAMPLES / "imaging"], [tmp_path / "h.csv"])
+    assert line == f"hopperlab: error: {tmp_path}: a directory, not a UTF-8 calibration file"
+
+
 @pytest.fixture(scope="module")
 def reduced_rig_run(rig_run, tmp_path_factory):
     """The virtual rig run reduced by ``rig hclog``: what ``compare --arches`` reads."""
@@ -579,7 +612,7 @@ def test_compare_arches_table_that_is_a_directory(tmp_path, reduced_rig_run):
     shutil.copytree(reduced_rig_run, rig)
     (rig / "hclog_by_height.csv").unlink()
     (rig / "hclog_by_height.csv").mkdir()
-    assert "hclog_by_height.csv: a directory, not the table" in compare_arches_refused(tmp_path, rig)
+    assert "hclog_by_height.csv: a directory, not a text CSV file" in compare_arches_refused(tmp_path, rig)
 
 
 def test_compare_arches_damaged_keeps_a_previous_report(tmp_path, reduced_rig_run):

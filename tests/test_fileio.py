@@ -66,3 +66,15 @@ def test_a_failed_atomic_write_leaves_no_temp_file(tmp_path):
     with pytest.raises(OSError):
         atomic_write(target, "text")
     assert [p.name for p in tmp_path.iterdir()] == ["out"] and list(target.iterdir()) == []
+
+
+def test_read_text_says_a_directory_is_one():
+    from hopperlab.errors import ConfigError
+    from hopperlab.fileio import read_json_object, read_text
+
+    with pytest.raises(InputError, match=r"^\S+: a directory, not a text CSV file$"):
+        read_text(tmp := Path(__file__).parent, "a text CSV file")
+    with pytest.raises(ConfigError, match=f"^{tmp}: a directory, not a UTF-8 JSON file$"):
+        read_json_object(tmp, error=ConfigError)
+    with pytest.raises(InputError, match=r": no such config file$"):
+        read_text(tmp / "nothing.toml", noun="config file")
