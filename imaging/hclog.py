@@ -27,6 +27,7 @@ from hopperlab.imaging.rays import ray_grid, sample_rays
 
 __all__ = [
     "MIN_HCLOG_D",
+    "MIN_PACKED_ABOVE",
     "RESULT_KEYS",
     "read_image",
     "to_gray",
@@ -46,6 +47,10 @@ MEAN_FILTER_PX = 5
 #: The lowest arch height an image can show [d]: the arch rests on the orifice's rim, its grains at
 #: most half a grain below the orifice plane; an edge found lower is not a clog.
 MIN_HCLOG_D = -0.5
+#: The least mean ray intensity ⟨I(ρ, θ)⟩ beyond ρ_clog of a clog: above its arch the hopper is packed
+#: (the samples and the virtual rig: 0.99), while the "edge" found in an image of noise has a sponge of
+#: noise beyond it (uniform or Gaussian noise, 640x480: at most 0.53).
+MIN_PACKED_ABOVE = 0.75
 
 
 class Stages(NamedTuple):
@@ -320,6 +325,12 @@ def measure_hclog_stages(gray, calibration, *, threshold=None, invert=False, n_t
     if h_px / calibration.px_per_d < MIN_HCLOG_D:
         exc = InputError(f"the packing's edge lies {-h_px / calibration.px_per_d:.2f} d below the orifice plane: "
                          "not a clog (an image of noise, or a calibration that does not fit this image)")
+        exc.stages, exc.threshold = stages, thr
+        raise exc
+    packed = float(profile[grid.rho_px >= rho_clog].mean())
+    if packed < MIN_PACKED_ABOVE:
+        exc = InputError(f"no packing above the edge at {h_px / calibration.px_per_d:.2f} d (mean ray intensity "
+                         f"beyond it {packed:.2f} < {MIN_PACKED_ABOVE}): not a clog (an image of noise?)")
         exc.stages, exc.threshold = stages, thr
         raise exc
     result = {

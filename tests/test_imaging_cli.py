@@ -214,6 +214,21 @@ def test_histogram_is_a_density_or_one_line_refusal(h, width):
         assert low <= min(finite) + 1e-9 * abs(low) and max(finite) <= high + 1e-9 * abs(high)
 
 
+def test_a_noise_image_is_left_out_and_alone_exits_2(hopperlab, tmp_path):
+    """Beside a real clog a noise image is an error entry; alone it is one error line, exit 2."""
+    noise = tmp_path / "noise.png"
+    cv2.imwrite(str(noise), np.random.default_rng(2).integers(0, 256, (480, 640), dtype=np.uint8))
+    real = SAMPLES / "clog_02_h2.00d.jpg"
+    rc, out, err = hopperlab("imaging", "hclog", real, noise, "--calibration", SAMPLES / "calibration.json")
+    assert rc == 0
+    rows = {Path(r["file"]).name: r for r in _rows_text(out)}
+    assert float(rows[real.name]["h_clog_d"]) == pytest.approx(1.84, abs=0.01) and rows["noise.png"]["h_clog_d"] == ""
+    assert "not a clog" in rows["noise.png"]["error"] and err.count("\n") == 1 and "(left out)" in err
+    rc, out, err = hopperlab("imaging", "hclog", noise, "--calibration", SAMPLES / "calibration.json")
+    assert rc == 2 and out == "" and err.count("\n") == 1
+    assert err.startswith("hopperlab: error: no image could be measured") and "no packing above the edge" in err
+
+
 def test_debug_panels_also_for_an_image_without_packing(hopperlab, sample_dir, tmp_path):
     d, _ = sample_dir
     image = np.zeros((240, 320), np.uint8)

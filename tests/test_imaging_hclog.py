@@ -5,6 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopperlab.errors import InputError
 from hopperlab.imaging import calibration_from_dict, measure_hclog, measure_hclog_mask
@@ -225,3 +227,43 @@ def test_an_image_of_another_size_than_the_calibration_is_refused(tmp_path):
     measure_hclog_stages(image, cal)  # its own size: measured
     with pytest.raises(InputError, match="1280x960 px, but the calibration .* was made on 640x480 px images"):
         measure_hclog_stages(cv2.resize(image, (1280, 960)), cal)
+
+
+def _sample_calibration():
+    from hopperlab.imaging.calibration import load_calibration
+
+    return load_calibration(Path(__file__).resolve().parents[1] / "data_samples" / "imaging" / "calibration.json")
+
+
+def test_an_image_of_noise_is_not_a_clog():
+    """Uniform noise (seed 2) was measured as h_clog = 6.77 d: its "edge" has a sponge of noise beyond
+    it (mean ray intensity 0.53), where a clog has its packing (the sample: 0.99)."""
+    import cv2
+
+    from hopperlab.imaging.hclog import MIN_PACKED_ABOVE, measure_hclog_stages
+
+    cal = _sample_calibration()
+    noise = np.random.default_rng(2).integers(0, 256, (480, 640), dtype=np.uint8)
+    with pytest.raises(InputError, match=r"no packing above the edge at 6\.77 d \(mean ray intensity beyond it "
+                                         r"0\.53 < 0\.75\): not a clog \(an image of noise\?\)"):
+        measure_hclog_stages(noise, cal)
+    image = cv2.imread(str(Path(__file__).resolve().parents[1] / "data_samples" / "imaging" / "clog_02_h2.00d.jpg"),
+                       cv2.IMREAD_GRAYSCALE)
+    result, stages = measure_hclog_stages(image, cal)  # the real sample still measured, its packing near 1
+    assert result["h_clog_d"] == pytest.approx(1.84, abs=0.01)
+    assert stages.profile[stages.grid.rho_px >= result["rho_clog_px"]].mean() > 0.98 > MIN_PACKED_ABOVE
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2 ** 32 - 1), shape=st.sampled_from([(480, 640), (240, 320)]))
+def test_no_uniform_noise_image_is_measured(seed, shape):
+    """Whatever the seed: noise is refused by one of the verdicts (below the orifice, packing from the
+    first sample, no packing above the edge, none at all), never given an h_clog."""
+    from hopperlab.imaging.calibration import calibration_from_dict
+    from hopperlab.imaging.hclog import measure_hclog_stages
+
+    cal = _sample_calibration() if shape == (480, 640) else calibration_from_dict(
+        {"px_per_d": 10, "orifice_center_px": [160, 200], "orifice_diameter_d": 5})
+    noise = np.random.default_rng(seed).integers(0, 256, shape, dtype=np.uint8)
+    with pytest.raises(InputError, match="not a clog|packing covers the rays|no packing found"):
+        measure_hclog_stages(noise, cal)
