@@ -13,6 +13,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -178,6 +179,33 @@ def test_imaging_hclog_bad_output(tmp_path, kind, which):
     shutil.copy(SAMPLES / "imaging" / "calibration.json", cal)
     out = damaged_output(d, kind, cal)
     assert_refused(["imaging", "hclog", img, "--calibration", cal, which, out], [img, cal], [out])
+
+
+#: --bin-width-d values outside [MIN_BIN_WIDTH_D, MAX_BIN_WIDTH_D]: 1e-9 once tried to allocate 20 GiB
+BAD_BIN_WIDTHS = st.one_of(
+    st.sampled_from([1e-9, 0.0, -0.5, math.inf, math.nan, 1e9]),
+    st.floats(max_value=0.01, exclude_max=True), st.floats(min_value=10.0, exclude_min=True))
+
+
+@settings(max_examples=12, **SETTINGS)
+@given(width=BAD_BIN_WIDTHS)
+def test_imaging_hclog_bin_width_out_of_bounds(tmp_path, width):
+    d = fresh(tmp_path, "img_bins")
+    img, cal = d / "clog.jpg", d / "calibration.json"
+    shutil.copy(SAMPLES / "imaging" / "clog_02_h2.00d.jpg", img)
+    shutil.copy(SAMPLES / "imaging" / "calibration.json", cal)
+    outs = [d / "h.csv", d / "p.csv"]
+    line = assert_refused(["imaging", "hclog", img, "--calibration", cal, "-o", outs[0], "--hist-csv", outs[1],
+                           f"--bin-width-d={width!r}"], [img, cal], outs)
+    assert "--bin-width-d" in line and "[0.01, 10]" in line and repr(width) in line
+
+
+@pytest.mark.parametrize("width", ["1e-9", "inf", "1e9", "nan", "0.005", "a half"])
+def test_rig_hclog_bin_width_out_of_bounds(tmp_path, width):
+    """Refused at parse time, before the run directory is even read (here: it does not exist)."""
+    line = assert_refused(["rig", "hclog", tmp_path / "run", "--out", tmp_path / "t", f"--bin-width-d={width}"],
+                          [], [tmp_path / "t" / "hclog_by_height.csv"])
+    assert "--bin-width-d" in line and width in line
 
 
 FRICTION_VALUES = st.sampled_from(["nan", "inf", "-3", "0", "1e300", "abc", ""])
@@ -553,6 +581,147 @@ def test_rig_hclog_damaged_run(tmp_path, rig_run, how, target):
         return  # an append-only table cut at a row is what a crash leaves
     shutil.rmtree(d / "tables", ignore_errors=True)
     assert_refused(argv, [run_dir], [d / "tables" / "hclog_by_height.csv"])
+
+
+@settings(max_examples=8, **SETTINGS)
+@given(text=st.text(alphabet=" \t\r\n", max_size=6))
+def test_rig_hclog_images_csv_without_a_header(tmp_path, rig_run, text):
+    """An empty (or blank) images.csv is said to be one, not "no image taken"."""
+    d = fresh(tmp_path, "rig_empty")
+    run_dir = d / "run"
+    shutil.copytree(rig_run, run_dir)
+    (run_dir / "images.csv").write_text(text)
+    line = assert_refused(["rig", "hclog", run_dir, "--out", d / "t"], [run_dir], [d / "t" / "hclog_by_height.csv"])
+    assert line.endswith("images.csv: empty, not even its header line (a run stopped before its first image, "
+                         "or not written by 'rig acquire')")
+
+
+@pytest.mark.parametrize("keep, words", [(1, "no image taken (a header, no row)"),
+                                         (None, "no image taken (12 row(s), none with status ok)")])
+def test_rig_hclog_images_csv_without_an_image(tmp_path, rig_run, keep, words):
+    run_dir = tmp_path / "run"
+    shutil.copytree(rig_run, run_dir)
+    lines = (run_dir / "images.csv").read_text().splitlines()
+    if keep is None:
+        lines = [lines[0]] + [line.replace(",ok,", ",camera timeout,") for line in lines[1:]]
+    (run_dir / "images.csv").write_text("\n".join(lines[:keep]) + "\n")
+    line = assert_refused(["rig", "hclog", run_dir, "--out", tmp_path / "t"], [run_dir],
+                          [tmp_path / "t" / "hclog_by_height.csv"])
+    assert line.endswith(f"images.csv: {words}")
+
+
+def test_imaging_hclog_calibration_that_is_a_directory(tmp_path):
+    line = assert_refused(["imaging", "hclog", SAMPLES / "imaging" / "clog_02_h2.00d.jpg", "--calibration", tmp_path,
+                           "-o", tmp_path / "h.csv"], [SAMPLES / "imaging"], [tmp_path / "h.csv"])
+    assert line == f"hopperlab: error: {tmp_path}: is a directory, not a UTF-8 calibration file"
+
+
+@pytest.fixture(scope="module")
+def reduced_rig_run(rig_run, tmp_path_factory):
+    """The virtual rig run reduced by ``rig hclog``: what ``compare --arches`` reads."""
+    out = tmp_path_factory.mktemp("rig_reduced") / "run"
+    shutil.copytree(rig_run, out)
+    code, _, err = run(["rig", "hclog", out])
+    assert code == 0, err
+    return out
+
+
+#: every file ``compare`` writes before its arch section (and the section's own, and the report)
+COMPARE_OUTPUTS = ["summary.csv", "scan.csv", "peaks.csv", "scan.json", "fig2_scan.png", "flow_rate.png",
+                   "arches.csv", "fig5b_arches.png", "p_hclog_0.png", "arch_zones.csv", "report.html"]
+#: table -> its numeric columns (a cell of any may be damaged)
+HCLOG_NUMERIC = {"hclog_by_height.csv": ["obstacle_height_d", "n_images", "n_measured", "mean_h_clog_d", "ci_low_d",
+                                         "ci_high_d", "ci_level", "std_d", "median_d", "p_at_orifice"],
+                 "p_hclog_by_height.csv": ["obstacle_height_d", "h_low_d", "h_high_d", "h_center_d", "count", "p_per_d"],
+                 "hclog_images.csv": ["obstacle_height_d", "image", "stage_um", "tip_height_d", "h_clog_d"]}
+
+
+def compare_arches_refused(d, rig, out=None, *extra):
+    """``compare --arches rig`` refused in one line, leaving ``out`` as it was (absent: still absent)."""
+    ref, rod = scan_copy(d)
+    out = out or d / "report"
+    existed = out.exists()
+    line = assert_refused(["compare", rod, "--reference", ref, "--out", out, "--bootstrap", "5", "--arches", rig,
+                           *extra], [ref, rod, rig, *([out] if existed else [])], [out / name for name in COMPARE_OUTPUTS])
+    assert existed or not out.exists()
+    return line
+
+
+@pytest.mark.parametrize("cell, words", [
+    ("abc", "line 2: mean_h_clog_d = 'abc' is not a number"),
+    ("nan", "line 2: mean_h_clog_d = 'nan' is not a finite number")])
+def test_compare_arches_bad_mean_is_refused_before_any_output(tmp_path, reduced_rig_run, cell, words):
+    rig = tmp_path / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    path = rig / "hclog_by_height.csv"
+    rows = path.read_text().splitlines()
+    header = rows[0].split(",")
+    first = rows[1].split(",")
+    first[header.index("mean_h_clog_d")] = cell
+    path.write_text("\n".join([rows[0], ",".join(first), *rows[2:]]) + "\n")
+    line = compare_arches_refused(tmp_path, rig)
+    assert f"{path}: {words}" in line
+
+
+def test_compare_arches_table_that_is_a_directory(tmp_path, reduced_rig_run):
+    rig = tmp_path / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    (rig / "hclog_by_height.csv").unlink()
+    (rig / "hclog_by_height.csv").mkdir()
+    assert "hclog_by_height.csv: is a directory, not a text CSV file" in compare_arches_refused(tmp_path, rig)
+
+
+def test_compare_arches_damaged_keeps_a_previous_report(tmp_path, reduced_rig_run):
+    """With --force over yesterday's report: refused before any of its files is replaced."""
+    ref, rod = scan_copy(tmp_path)
+    out = tmp_path / "report"
+    assert run(["compare", rod, "--reference", ref, "--out", out, "--bootstrap", "5"])[0] == 0
+    rig = tmp_path / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    (rig / "p_hclog_by_height.csv").write_text("obstacle_height_d,h_low_d,h_high_d,h_center_d,count,p_per_d\n"
+                                               "1.0,0.0,0.5,0.25,-3,0.1\n")
+    shutil.rmtree(ref), shutil.rmtree(rod)
+    line = compare_arches_refused(tmp_path, rig, out, "--force")
+    assert "p_hclog_by_height.csv: line 2: count = -3 is out of range" in line
+
+
+@settings(max_examples=12, **SETTINGS)
+@given(data=st.data(), table=st.sampled_from(sorted(HCLOG_NUMERIC)),
+       value=st.sampled_from(["abc", "nan", "inf", "-inf", "1e999", "NA", "1.5.2", "0x10"]))
+def test_compare_arches_bad_cell_in_any_table(tmp_path, reduced_rig_run, data, table, value):
+    import csv
+
+    d = fresh(tmp_path, "arch_cell")
+    rig = d / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    path = rig / table
+    rows = list(csv.DictReader(path.read_text().splitlines()))
+    k = data.draw(st.integers(0, len(rows) - 1), label="row")
+    column = data.draw(st.sampled_from(HCLOG_NUMERIC[table]), label="column")
+    rows[k][column] = value
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    line = compare_arches_refused(d, rig)
+    assert f"{path}: line {k + 2}: {column} = " in line
+
+
+@settings(max_examples=10, **SETTINGS)
+@given(how=FILE_DAMAGE, table=st.sampled_from(sorted(HCLOG_NUMERIC)))
+def test_compare_arches_damaged_table(tmp_path, reduced_rig_run, how, table):
+    d = fresh(tmp_path, "arch_dmg")
+    rig = d / "rig"
+    shutil.copytree(reduced_rig_run, rig)
+    damage(rig / table, how)
+    ref, rod = scan_copy(d)
+    argv = ["compare", rod, "--reference", ref, "--out", d / "report", "--bootstrap", "5", "--arches", rig]
+    code, _, _ = run(argv)
+    if code == 0 and how[0] == "truncate":
+        return  # cut at a row boundary or inside a last number: still a table
+    shutil.rmtree(d / "report", ignore_errors=True)
+    shutil.rmtree(ref), shutil.rmtree(rod)
+    assert table in compare_arches_refused(d, rig)
 
 
 @pytest.mark.parametrize("scheduler", ["tcp://127.0.0.1:1", "not a url", "tcp://"])
