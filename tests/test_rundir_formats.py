@@ -200,7 +200,7 @@ DAMAGED_SNAPSHOTS = {
     "obstacle_missing": (lambda e: e.update(geometry=_geo_text(obstacle=_DROP)), "geometry.obstacle: required key missing"),
     "cylinder_missing": (lambda e: e.update(geometry=_geo_text(cylinder_radius_d=_DROP)),
                          "geometry.cylinder_radius_d: required key missing"),
-    "cylinder_huge": (lambda e: e.update(geometry=_geo_text(cylinder_radius_d=1e6)),
+    "cylinder_huge": (lambda e: e.update(geometry=_geo_text(cylinder_radius_d=500.0)),
                       "geometry.cylinder_radius_d must be <= 100"),
 }
 
