@@ -173,6 +173,10 @@ class Session(abc.ABC):
             self._replaced = self.replace_empty_start()
             if self._replaced is None:
                 raise InputError(f"{d}: already holds a {self.label}; use --resume to continue it or choose another --out")
+        elif not resume and d.is_dir() and any(d.iterdir()):
+            # Files of something else (a day's notes, another tool's output): a run is not mixed into them.
+            raise InputError(f"{d}: holds other files and no {self.label}; a new {self.label} goes into a new or "
+                             "empty directory (choose another --out)")
         if resume:
             self.meta = self.read_meta()
             old = self.meta.get("kind")

@@ -190,6 +190,6 @@ def run_virtual_bench(config, out_dir, *, resume=False, progress=False, echo=Non
     finally:
         bench.close()
         truth = model.ground_truth()
-        if out_dir.is_dir():
+        if out_dir.is_dir() and truth:  # no strike: the run was refused, or stopped first; nothing to add
             append_truth(out_dir, truth, session)
     return VirtualBenchResult(out_dir, truth, model, bench.faults_fired)

@@ -71,3 +71,18 @@ def test_check_dir_writable_refuses_exactly_a_path_through_a_file(tmp_path_facto
     else:
         check_dir_writable(path)
     assert sorted(root.rglob("*")) == listing
+
+
+@pytest.mark.parametrize("command", ["bench acquire", "rig acquire"])
+def test_a_new_run_is_not_mixed_into_a_directory_of_other_files(tmp_path, capsys, command):
+    """--out holding a day's notes and no run: refused in one line, the notes alone as they were
+    (an empty directory, or a run to --resume, are what a run goes into)."""
+    out = tmp_path / "day1"
+    out.mkdir()
+    (out / "notes.txt").write_text("rod 0.5 mm, humid\n")
+    assert main([*_commands(tmp_path)[command], "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    label = "run" if command == "bench acquire" else "rig run"
+    assert len(err) == 1 and err[0].startswith(f"hopperlab: error: {out}: holds other files and no "), err
+    assert [p.name for p in out.iterdir()] == ["notes.txt"] and (out / "notes.txt").read_text() == "rod 0.5 mm, humid\n"
+    assert label in err[0]
