@@ -60,7 +60,7 @@ def test_unit_mapping_worked_by_hand():
     # a D = 2 d sphere dipping into a 2.5 d outlet leaves 0.35 d to the rim: nothing can flow
     ("[geometry]\noutlet_d = 2.5\nobstacle = 'sphere'\nobstacle_diameter_d = 2.0\nobstacle_height_d = 0.5\n",
      "geometry.obstacle_height_d"),
-    ("[geometry]\nobstacle = 'rod'\nobstacle_diameter_d = 0.5\nobstacle_height_d = 1e6\n", "geometry.cylinder_radius_d"),
+    ("[geometry]\nobstacle = 'rod'\nobstacle_diameter_d = 0.5\nobstacle_height_d = 500.0\n", "geometry.cylinder_radius_d"),
     ("[grain]\ncount = 20\n", "grain.count"),  # the release zone (3 d above a 3 d outlet) holds ~63
 ])
 def test_bad_value_names_the_key(tmp_path, text, key):
