@@ -879,7 +879,9 @@ def format_plan(plan):
              f"to run: {plan['todo_replicas']} replicas, {plan['todo_discharges']} discharges"]
     costs = plan["costs"]
     measured = {p: c for p, c in costs.items() if c["measured_over"]}
-    if not measured:
+    if not plan["todo_discharges"]:
+        lines.append("estimate: nothing to run (every replica complete)")
+    elif not measured:
         if plan["cpu_hours"] is None:
             lines.append("estimate: none (the sweep file gives no cpu_hours_per_discharge)")
         else:

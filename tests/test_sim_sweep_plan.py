@@ -156,6 +156,16 @@ def test_a_point_that_ran_is_priced_by_its_booking(booked, tmp_path, capsys):
     assert f"-> {2 * per:,.1f} CPU-hours" in capsys.readouterr().out
 
 
+def test_a_dry_run_of_complete_replicas_says_nothing_is_left(booked, tmp_path, capsys):
+    """--points narrow,wide: both complete, the sweep file without an estimate. Once a TypeError (the
+    thomas_durian_paper study, complete, could not be planned); now 0 CPU-hours and why."""
+    out = _copy(booked, tmp_path)
+    capsys.readouterr()
+    assert main(["sim", "sweep", str(write(tmp_path)), "--out", str(out), "--dry-run", "--points", "narrow,wide"]) == 0
+    said = capsys.readouterr().out
+    assert "to run: 0 replicas, 0 discharges" in said and "estimate: nothing to run (every replica complete)" in said
+
+
 def test_an_unmeasured_sweep_keeps_the_files_estimate(tmp_path):
     plan = plan_sweep(load_sweep(write(tmp_path, cost="cpu_hours_per_discharge = 0.25")), None, cores=())
     assert plan["cpu_hours"] == pytest.approx(4 * 0.25) and plan["atom_steps"] is None
