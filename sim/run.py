@@ -232,7 +232,14 @@ def _check_resumable(cfg, out):
                          "discharge, or never started); without --resume it starts afresh")
     from hopperlab.sim.hopper import read_checkpoint_state
 
-    read_checkpoint_state(out / "checkpoint")  # damaged: refused before LAMMPS starts
+    state = read_checkpoint_state(out / "checkpoint")  # damaged: refused before LAMMPS starts
+    table, n = out / "discharges.csv", state["next_index"]
+    kept = set(read_discharges(table)["index"]) if table.exists() else set()
+    lost = n - len(kept & set(range(n)))
+    if lost:  # the loop would go on numbering after rows that are not there (and call one the start-up's)
+        raise InputError(f"{table}: {lost} of the {n} discharges written before the checkpoint are missing (the "
+                         "table was deleted, cut or replaced): resuming would renumber the run; put the table "
+                         "back, or start a new run (another --out)")
     stored = read_run_json(out)
     changed = _physics_changes(stored.get("config"), _jsonable(cfg))
     if changed:

@@ -71,14 +71,28 @@ def _damage_state_truncated(run):
     return None  # the JSON parser's words: checked by their start and end
 
 
+def _damage_table_deleted(run):
+    (run / "discharges.csv").unlink()
+    return (f"{run / 'discharges.csv'}: 2 of the 2 discharges written before the checkpoint are missing (the table "
+            "was deleted, cut or replaced): resuming would renumber the run; put the table back, or start a new "
+            "run (another --out)")
+
+
+def _damage_table_cut(run):
+    path = run / "discharges.csv"
+    path.write_text("".join(path.read_text().splitlines(keepends=True)[:2]))  # the header and the start-up row
+    return (f"{path}: 1 of the 2 discharges written before the checkpoint are missing (the table was deleted, cut "
+            "or replaced): resuming would renumber the run; put the table back, or start a new run (another --out)")
+
+
 @pytest.mark.parametrize("damage", [_damage_restart_truncated, _damage_step, _damage_restart_missing,
-                                    _damage_state_truncated])
+                                    _damage_state_truncated, _damage_table_deleted, _damage_table_cut])
 def test_a_damaged_checkpoint_is_refused_in_one_line_and_its_table_kept(checkpointed, tmp_path, damage):
     config, run = checkpointed
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
-    table = (copy / "discharges.csv").read_bytes()
     expected = damage(copy)
+    table = (copy / "discharges.csv").read_bytes() if (copy / "discharges.csv").exists() else None
     done = _resume(config, copy)
     assert done.returncode == 2, done.stderr
     lines = done.stderr.strip().splitlines()
@@ -88,7 +102,7 @@ def test_a_damaged_checkpoint_is_refused_in_one_line_and_its_table_kept(checkpoi
         assert lines[0].endswith(f": a damaged checkpoint; {DAMAGED}")
     else:
         assert lines[0] == f"hopperlab: error: {expected}"
-    assert (copy / "discharges.csv").read_bytes() == table
+    assert ((copy / "discharges.csv").read_bytes() if (copy / "discharges.csv").exists() else None) == table
 
 
 def test_the_undamaged_copy_resumes(checkpointed, tmp_path):
