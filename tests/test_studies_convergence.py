@@ -136,7 +136,10 @@ def test_the_shipped_study_table_counts_what_its_tables_hold(conv, capsys):
     assert rows["paper_ref"]["per_cpu_h"] == pytest.approx(3600 * rate * usable / atom_steps)
     # what its next discharge buys (decision 0025): 1/(d_eff^2 c) per G atom-steps, while it is short of its target
     d_eff = rows["paper_ref"]["d_eff"]
-    assert rows["paper_ref"]["gain_per_G"] == pytest.approx(1e9 / (d_eff ** 2 * atom_steps / usable))
+    if usable < 120:  # only an arm short of its target can buy anything
+        assert rows["paper_ref"]["gain_per_G"] == pytest.approx(1e9 / (d_eff ** 2 * atom_steps / usable))
+    else:  # at its 120 since session 17
+        assert np.isnan(rows["paper_ref"]["gain_per_G"])
     done = conv.arm_table(RESULTS / "thomas_durian_paper")
     assert done["paper_outlet2_5"]["clogs"] == 60 and np.isnan(done["paper_outlet2_5"]["gain_per_G"])
     assert conv.main([str(RESULTS / "fast_preset")]) == 0
