@@ -25,7 +25,6 @@ booked as *resettling* (release -> first grain out), *flowing* (first -> last gr
 
 import json
 import os
-import re
 import time
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from hopperlab.rundir.snapshots import snapshot_path, write_snapshot
 from hopperlab.sim.config import reduced_units
 from hopperlab.sim.deck import (DECOMPOSITION, NEAR_GROUPS, Z_EXIT, deck_commands, floor_command, hopper_geometry,
                                 initial_positions, wall_distances, wall_fixes, wall_radius)
-from hopperlab.sim.lmp import open_lammps
+from hopperlab.sim.lmp import lammps_message, open_lammps
 from hopperlab.sim.ranks import world
 
 __all__ = ["HopperSim"]
@@ -535,11 +534,9 @@ class HopperSim:
         sim.lmp.command(DECOMPOSITION)
         try:
             sim.lmp.command(f"read_restart {restart}")
-        except Exception as exc:  # LAMMPS's own words, first line, without its source line
-            why = str(getattr(exc, "message", exc)).strip().strip("'\"").splitlines()[0]
-            why = re.sub(r"^ERROR( on proc \d+)?:\s*", "", why).split(" (src/", 1)[0].strip()
+        except Exception as exc:
             sim.close()
-            raise InputError(f"{restart}: a damaged checkpoint ({why}); {_DAMAGED}") from None
+            raise InputError(f"{restart}: a damaged checkpoint ({lammps_message(exc)}); {_DAMAGED}") from None
         # The pair style is given again rather than taken from the restart (the config is the one
         # source of the constants; LAMMPS's ``granular`` pair restart was seen to come back with a
         # neighbour cutoff it could not bin).

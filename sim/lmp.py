@@ -7,13 +7,14 @@ The ``lammps[mpi]`` wheel links ``liblammps.so`` against MPICH's ``libmpi.so.12`
 
 import ctypes
 import os
+import re
 import sys
 from contextlib import contextmanager
 from pathlib import Path
 
 from hopperlab.errors import ConfigError
 
-__all__ = ["mpi_library_dir", "open_lammps", "lmp_executable", "lammps_input_error"]
+__all__ = ["mpi_library_dir", "open_lammps", "lmp_executable", "lammps_input_error", "lammps_message"]
 
 _PRELOADED = []
 
@@ -113,6 +114,14 @@ def lmp_executable():
     return exe, env
 
 
+def lammps_message(exc):
+    """The first line of a LAMMPS exception's text, without its ``ERROR:`` (or ``ERROR on proc N:``)
+    prefix and LAMMPS's source location: what a one-line error quotes."""
+    text = str(getattr(exc, "message", exc)).strip().strip("'\"")
+    first = re.sub(r"^ERROR( on proc \d+)?:\s*", "", text.splitlines()[0] if text else "")
+    return first.split(" (src/", 1)[0].strip()
+
+
 def lammps_input_error(exc, cfg, where="config"):
     """A one-line :class:`~hopperlab.errors.InputError` for a LAMMPS error raised by a config, or None.
 
@@ -123,11 +132,9 @@ def lammps_input_error(exc, cfg, where="config"):
     """
     from hopperlab.errors import InputError
 
-    text = str(getattr(exc, "message", exc)).strip().strip("'\"")
-    if not text.startswith("ERROR"):
+    if not str(getattr(exc, "message", exc)).strip().strip("'\"").startswith("ERROR"):
         return None
-    first = text.splitlines()[0].removeprefix("ERROR:").strip()
-    first = first.split(" (src/", 1)[0]
+    first = lammps_message(exc)
     if "Lost atoms" in first:
         from hopperlab.sim.config import PRESETS
 
