@@ -997,7 +997,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
         stop_file = out / STOP_FILE.format(host=socket.gethostname(), pid=os.getpid())
         stop_file.unlink(missing_ok=True)  # left by a killed command whose pid this one has now
         parent_pid = os.getpid() if opts["executor"] == "local" else None
-        interrupted = None
+        stopped_by = None
         with StopOnSigterm(), \
                 _open_engine(opts["executor"], opts["workers"], opts["scheduler"], slurm, replicas=len(todo)) as (ex, keeper):
             todo.sort(key=lambda t: (t["replica"], t["point"]))
@@ -1067,13 +1067,25 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                         # Never wait longer than a poll of the tables: a replica's discharges show as they end.
                         done = wait(pending, timeout=min(1.0, _POLL_TABLES_S), return_when=FIRST_COMPLETED).done
                         for fut in done:
-                            collect(fut)
                             pending.discard(fut)
+                            try:
+                                collect(fut)
+                            except Exception as exc:  # a replica refused (say a damaged checkpoint)
+                                # Stop the others as Ctrl-C does, then raise it: raising at once left the
+                                # engine's exit waiting for every running replica, for hours, unseen.
+                                t = futures[fut]
+                                results[(t["point"], t["replica"])] = _from_disk(out, t)
+                                if stopped_by is None:
+                                    stopped_by = exc
+                                    pending = _stop_replicas(stop_file, pending, futures, results, out,
+                                                             cancel_queued=opts["executor"] == "local")
+                                    say(f"hopperlab: replica {t['point']}/r{t['replica']} failed; stopping the "
+                                        f"sweep: waiting for {len(pending)} replica(s) to checkpoint")
                         if progress and time.monotonic() - polled >= _POLL_TABLES_S:
                             polled = time.monotonic()
                             for fut in pending:
                                 show(futures[fut], _discharges_on_disk(out, futures[fut], tables))
-                        if (interrupted is None and pending and keeper is not None
+                        if (stopped_by is None and pending and keeper is not None
                                 and not keeper(len(pending), say)):
                             for fut in pending:
                                 fut.cancel()
@@ -1082,20 +1094,20 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                             _write_index(out, tasks, results)
                             break
                     except KeyboardInterrupt as exc:
-                        if interrupted is None:
-                            interrupted = exc
+                        if stopped_by is None:
+                            stopped_by = exc
                             pending = _stop_replicas(stop_file, pending, futures, results, out,
                                                      cancel_queued=opts["executor"] == "local")
                         say(f"hopperlab: stopping the sweep: waiting for {len(pending)} replica(s); a running one "
                             "checkpoints at its next check (one still settling its bed stops there, with nothing to keep)")
             finally:
                 bar.close()
-                if interrupted is not None:
+                if stopped_by is not None:
                     _write_index(out, tasks, results)
                     stop_file.unlink(missing_ok=True)
-        if interrupted is not None:
+        if stopped_by is not None:
             merge_points(out, tasks)
-            raise interrupted
+            raise stopped_by
     merge_points(out, tasks)
     return [dict(t, **{k: v for k, v in results[(t["point"], t["replica"])].items() if k != "point"})
             for t in tasks]

@@ -174,3 +174,39 @@ def test_a_sweep_stopped_while_its_replica_settles_leaves_it_pending_and_no_debr
     assert sorted(p.name for p in point.iterdir()) == ["r0.lock"]
     index = pd.read_csv(out / "index.csv")
     assert index["state"].tolist() == ["pending"] and index["discharges"].tolist() == [0]
+
+
+TWO_REPLICAS = """
+replicas = 2
+discharges_per_point = {total}
+[axes]
+"geometry.outlet_d" = [2.5]
+"""
+
+
+def test_a_refused_replica_stops_the_others_checkpointed_and_is_said_in_one_line(tmp_path):
+    """One replica refused (a damaged checkpoint) while the other has hundreds of discharges to go:
+    the sweep stops that one as Ctrl-C would and then says why, with exit 2. It used to re-raise at
+    once, and the process pool's exit then waited for the other replica to end."""
+    path = write_sweep(tmp_path, TWO_REPLICAS.format(total=2))
+    out = tmp_path / "out"
+    assert subprocess.run([sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out),
+                           "--workers", "2", "--no-progress"], capture_output=True).returncode == 0
+    r0, r1 = sorted(out.glob("points/*/r[01]"))
+    rows_before = len(read_discharges(r0))
+    damaged = r1 / "checkpoint" / "state.json"
+    damaged.write_text("{")
+    path.write_text(path.read_text().replace("discharges_per_point = 2", "discharges_per_point = 400"))
+    proc = subprocess.run([sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out),
+                           "--workers", "2", "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert any(line.startswith(f"hopperlab: replica {r1.parent.name}/r1 failed; stopping the sweep") for line in lines)
+    assert lines[-1].startswith(f"hopperlab: error: {damaged}: not valid JSON")
+    index = pd.read_csv(out / "index.csv")
+    assert list(index["state"]) == ["partial", "partial"], index
+    kept = read_discharges(r0)  # stopped long before its 200, checkpointed, every earlier row kept
+    assert rows_before <= len(kept) < 200 and kept["note"].iloc[-1] == CUT_NOTE
+    assert (r0 / "checkpoint" / "state.json").exists() and damaged.read_text() == "{"
+    assert not list(out.glob("stop.*.request"))
