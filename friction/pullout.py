@@ -9,7 +9,8 @@ two loads, each either as a force or as the mass hung:
 Masses are converted with standard gravity. Other columns are kept as text.
 
 Plausibility: a load above :data:`MAX_FORCE_N` is refused for the whole table (the usual cause
-is grams under a ``_N`` header); a row whose tension exceeds :data:`MU_MAX` times its normal
+is grams under a ``_N`` header), and so is a rod wider than :data:`MAX_ROD_DIAMETER_MM` (micrometres
+under the ``_mm`` header); a row whose tension exceeds :data:`MU_MAX` times its normal
 load is left out with its reason (a rod among beads slides at μ ~ 0.01-0.1; the usual cause is
 swapped columns).
 """
@@ -20,11 +21,14 @@ from pathlib import Path
 from hopperlab.errors import InputError
 from hopperlab.fileio import csv_rows, read_text
 
-__all__ = ["STANDARD_GRAVITY", "MAX_FORCE_N", "MU_MAX", "read_pullouts"]
+__all__ = ["STANDARD_GRAVITY", "MAX_FORCE_N", "MAX_ROD_DIAMETER_MM", "MU_MAX", "read_pullouts"]
 
 STANDARD_GRAVITY = 9.80665  # m/s²
 #: The largest load a pull-out test plausibly uses [N] (20 kg hung; the paper's plate: up to 3 kg).
 MAX_FORCE_N = 200.0
+#: The widest rod a pull-out test plausibly uses [mm]: the paper's rods pass through holes in a box
+#: 75 mm deep, among beads of 2-2.5 mm; its obstacles are 0.3-3 grain diameters.
+MAX_ROD_DIAMETER_MM = 50.0
 #: The largest plausible F_T / F_N of one test.
 MU_MAX = 1.0
 
@@ -103,6 +107,9 @@ def read_pullouts(path):
         diameter, why = _positive(fields[col["rod_diameter_mm"]], "rod_diameter_mm")
         if why:
             problems.append(why)
+        elif diameter > MAX_ROD_DIAMETER_MM:  # a whole column in the wrong unit, not one bad row
+            raise InputError(f"{path}: line {lineno}: rod_diameter_mm = {diameter:g} is not a plausible rod "
+                             f"(above {MAX_ROD_DIAMETER_MM:g} mm); give the diameter in millimetres")
         row = {"line": lineno, "material": material, "rod_diameter_mm": diameter}
         for key, (name, scale) in source.items():
             value, why = _positive(fields[col[name]], name)

@@ -8,6 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from hopperlab.friction import STANDARD_GRAVITY, fit_friction, read_pullouts
 
@@ -198,3 +200,25 @@ def test_implausible_pullouts_are_not_silently_fitted(hopperlab, tmp_path):
     rc, out, err = hopperlab("friction", "mu", grams)
     assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1
     assert "line 2: normal_force_N = 250 N is not a plausible pull-out load" in err and "normal_mass_g" in err
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(diameter=st.floats(min_value=1e-3, max_value=1e6, allow_nan=False), row=st.integers(0, 3))
+def test_a_rod_wider_than_any_pullout_rod_refuses_the_table(hopperlab, tmp_path, diameter, row):
+    """A diameter in micrometres under the _mm header (1500 for 1.5 mm) used to be fitted as its own
+    rod. Above MAX_ROD_DIAMETER_MM the table is refused in one line; at or below it, it is fitted."""
+    from hopperlab.friction.pullout import MAX_ROD_DIAMETER_MM
+
+    header = ["material", "rod_diameter_mm", "normal_force_N", "tension_N"]
+    rows = [["glass", 2.0, f, 0.02 * f] for f in (2, 4, 6, 8)]
+    rows[row][1] = repr(diameter)
+    path = _write(tmp_path / f"d{row}.csv", header, rows)
+    out = tmp_path / f"mu{row}.csv"
+    out.unlink(missing_ok=True)
+    rc, _, err = hopperlab("friction", "mu", path, "-o", tmp_path / "groups.csv", "--force", "--tests-csv", out)
+    if diameter > MAX_ROD_DIAMETER_MM:
+        assert rc == 2 and len(err.strip().splitlines()) == 1 and not out.exists()
+        assert f"line {row + 2}: rod_diameter_mm = {diameter:g} is not a plausible rod" in err
+    else:
+        assert rc == 0, err
+        assert sorted(float(r["rod_diameter_mm"]) for r in _rows(out.read_text())) == sorted([2.0] * 3 + [diameter])
