@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from hopperlab.errors import InputError
-from hopperlab.rundir.benchlogs import cell_float
+from hopperlab.rundir.benchlogs import cell_float, segment_path
 
 __all__ = ["ATTACH_SPACING", "UNHEARD_FLOW_STEPS", "is_unheard_flow", "strike_increment", "reduce_bench_run", "reduce_bench_runs", "find_bench_runs", "strike_audio_times", "clock_offset",
            "format_report", "summary_json"]
@@ -212,6 +212,46 @@ def _check_recorded_as_configured(infos, meta, run_dir):
                              f"{want}{unit} ([microphone] {key}): not this run's audio")
 
 
+def _check_segments_whole(infos, meta, run_dir):
+    """The segments play back as one unbroken recording: none is missing, none but the last is cut short,
+    and each session starts at the frame ``run.json`` says. Strike times are frames counted from the
+    first segment, so frames lost anywhere before the end would place every later strike early, and
+    its τ would look right. Returns what a cut-short last segment lacks (its frames are analysed and
+    a strike beyond them has τ unknown), else None.
+
+    A recorder killed mid-segment leaves its header unfinalised, which is read to its last complete
+    frame and is not "cut short" here; a finalised header promising more frames than its file holds
+    (a copy that stopped) is.
+    """
+    numbers = [int(i.path.stem.rsplit("_", 1)[1]) for i in infos]
+    gaps = sorted(set(range(numbers[-1] + 1)) - set(numbers))
+    if gaps:
+        missing = segment_path(run_dir / "audio", gaps[0])
+        raise InputError(f"{missing}: missing (the recording has {len(infos)} of its {numbers[-1] + 1} segments): "
+                         "every strike after it would be placed too early; restore it")
+    for info in infos[:-1]:
+        if info.declared_frames is not None:
+            raise InputError(f"{info.path}: cut short (its header promises {info.declared_frames} frames, the file "
+                             f"holds {info.frames}) before the end of the recording: every later strike would be "
+                             f"placed {(info.declared_frames - info.frames) / info.sample_rate:.3f} s too early; "
+                             "restore it")
+    ends = np.cumsum([0] + [i.frames for i in infos])
+    for s in meta.get("audio_sessions", []):
+        k = s.get("first_segment")
+        if k is None or not isinstance(k, int) or isinstance(k, bool):
+            continue  # a run written before first_segment was recorded says only where each session starts
+        if k >= len(infos) or ends[k] != s.get("first_frame"):
+            held = "no segment" if k >= len(infos) else f"{ends[k]} frames before it"
+            raise InputError(f"{run_dir / 'run.json'}: session {s.get('session')} started at frame "
+                             f"{s.get('first_frame')} in segment {k}, but the audio holds {held}: a segment was "
+                             "cut, replaced or lost; the strikes cannot be placed on this audio")
+    last = infos[-1]
+    if last.declared_frames is None:
+        return None
+    return {"file": str(last.path), "declared_frames": int(last.declared_frames), "frames": int(last.frames),
+            "missing_s": (last.declared_frames - last.frames) / last.sample_rate}
+
+
 def _balance_only(run_dir, meta, hammer, balance, resolution_g, why="balance-only run: no audio, τ unknown"):
     """The discharge table of a run without a microphone, or whose recording is silent: masses only
     (module docstring); ``why`` starts every row's note."""
@@ -315,6 +355,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     infos = probe_all(segments)
     sr = infos[0].sample_rate
     _check_recorded_as_configured(infos, meta, run_dir)
+    cut_short = _check_segments_whole(infos, meta, run_dir)
     total_s = sum(i.frames for i in infos) / sr
     times = strike_audio_times(hammer, clock_rows, sr)
 
@@ -413,6 +454,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         "n_unattributed_events": unattributed,
         "sample_rate": sr, "audio_duration_s": total_s, "clock": clock,
         "audio_quality": result.quality, "n_noise_segments": len(result.noise),
+        "audio_cut_short": cut_short,
     }
     summary["discharges"] = rows
     if write:
@@ -564,6 +606,11 @@ def format_report(summary):
         f"unattributed audio events: {summary['n_unattributed_events']}",
         f"<tau> = {fmt(tau, 's')}; <m> = {fmt(mass, 'g')} (censored exponential means, 95% CI)",
     ]
+    cut = summary.get("audio_cut_short")
+    if cut:
+        lines.append(f"audio cut short: {cut['file']} holds {cut['frames']} of the {cut['declared_frames']} frames "
+                     f"its header promises ({cut['missing_s']:.3f} s missing at the end); the frames present "
+                     "were analysed, a strike after them has τ unknown")
     q = summary.get("audio_quality") or {}
     if q:
         contrast = "n/a" if q.get("contrast_db") is None else f"{q['contrast_db']:.1f} dB"

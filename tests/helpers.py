@@ -57,7 +57,8 @@ def build_run(tmp_path, offset_s=0.0, flows=FLOWS, masses=(10.00, 10.48, 11.12))
     meta = new_run_meta("bench", {"outlet_d": 3.2, "obstacle": "none"},
                         {"diameter_mm": 2.5, "density_kg_m3": 2500, "material": "glass"},
                         bench={"grain_mass_g": 0.02}, strikes_planned=4, status="complete", sessions=2,
-                        audio_sessions=[{"session": 0, "first_frame": 0}, {"session": 1, "first_frame": 6 * SR}])
+                        audio_sessions=[{"session": 0, "first_frame": 0, "first_segment": 0},
+                                        {"session": 1, "first_frame": 6 * SR, "first_segment": 1}])
     write_run_json(run, meta)
     with open_bench_log(run, "clock.csv") as clock:
         for t in (0.5 * i for i in range(18)):

@@ -176,3 +176,64 @@ def test_a_silent_recording_is_reduced_from_the_balance_alone(tmp_path):
     assert all(note.startswith(SILENT_AUDIO) for note in d["note"])
     assert summary["audio_quality"]["verdict"] == "silent" and summary["n_no_flow"] == 0
     assert format_report(summary).startswith(SILENT_AUDIO)
+
+
+# -- the segments must play back as one recording --------------------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=20, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(segment=st.sampled_from([0, 1]), cut_frames=st.integers(1, 3 * SR - 1), odd_byte=st.booleans())
+def test_a_cut_segment_is_refused_unless_it_ends_the_recording(tmp_path_factory, segment, cut_frames, odd_byte):
+    """A finalised segment cut short (a copy that stopped) loses frames. Before the last segment that
+    moves every later strike onto the wrong audio: it used to be analysed without a word. The last
+    segment cut is analysed up to its end and the report says what is missing."""
+    from hopperlab.audio.bench_run import format_report
+    from hopperlab.errors import InputError
+
+    run = build_run(tmp_path_factory.mktemp("cut"))
+    wav = run / "audio" / f"audio_000{segment}.wav"
+    data = wav.read_bytes()
+    wav.write_bytes(data[:len(data) - 2 * cut_frames - odd_byte])  # 16-bit mono: 2 bytes a frame
+    lost = cut_frames + odd_byte  # a partial frame left at the end is not a frame
+    if segment == 0:
+        with pytest.raises(InputError) as exc:
+            reduce_bench_run(run)
+        message = str(exc.value)
+        assert message.startswith(f"{wav}: cut short (its header promises {6 * SR} frames, the file holds "
+                                  f"{6 * SR - lost})") and "\n" not in message
+        assert f"placed {lost / SR:.3f} s too early" in message
+        assert not (run / "discharges.csv").exists()
+        return
+    summary = reduce_bench_run(run)
+    assert summary["audio_cut_short"] == {"file": str(wav), "declared_frames": 3 * SR, "frames": 3 * SR - lost,
+                                          "missing_s": pytest.approx(lost / SR)}
+    assert f"audio cut short: {wav} holds {3 * SR - lost} of the {3 * SR} frames" in format_report(summary)
+    d = read_discharges(run)
+    assert d["start_s"].tolist() == pytest.approx(STRIKES, abs=1e-9)  # the strikes stay where they were
+    if lost / SR < 9.0 - 7.6 - 0.2:  # the last flow (7.0-7.6 s) still ends inside what is left
+        assert d["duration_s"].tolist() == pytest.approx([0.5, 0.8, 1.0, 0.6], abs=0.02)
+
+
+@pytest.mark.parametrize("damage, said", [
+    ("delete 0", "audio_0000.wav: missing (the recording has 1 of its 2 segments)"),
+    ("delete 1", "session 1 started at frame 96000 in segment 1, but the audio holds no segment"),
+    ("first_frame", "session 1 started at frame 95000 in segment 1, but the audio holds 96000 frames before it"),
+])
+def test_a_lost_segment_or_a_session_off_its_frame_is_refused(tmp_path, damage, said):
+    import json
+
+    run = build_run(tmp_path)
+    if damage.startswith("delete"):
+        (run / "audio" / f"audio_000{damage[-1]}.wav").unlink()
+    else:
+        meta = json.loads((run / "run.json").read_text())
+        meta["audio_sessions"][1]["first_frame"] = 95000
+        (run / "run.json").write_text(json.dumps(meta))
+    from hopperlab.errors import InputError
+
+    with pytest.raises(InputError) as exc:
+        reduce_bench_run(run)
+    assert said in str(exc.value) and "\n" not in str(exc.value)
+    assert not (run / "discharges.csv").exists()
