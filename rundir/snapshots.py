@@ -77,7 +77,8 @@ def read_snapshot(path):
     unique and every contact's ids among them, ``wall_part`` an index of :data:`WALL_PARTS`; the
     geometry a JSON object checked by :class:`~hopperlab.analysis.geometry.Geometry` (with the
     cylinder and the obstacle the twin always records) and within the twin's limits
-    (:func:`~hopperlab.sim.config.check_geometry_maxima`). A snapshot without grains is refused:
+    (:func:`~hopperlab.sim.config.check_geometry_maxima`); every grain centre inside the twin's box
+    (:func:`_check_in_box`). A snapshot without grains is refused:
     the twin writes every grain at a clog, so it is a damaged file, not an empty clog.
 
     Parameters
@@ -118,7 +119,25 @@ def read_snapshot(path):
         raise InputError(f"{path}: index must be >= 0, got {out['index']}")
     out["time_tau"] = _scalar(out, "time_tau", path, "a finite number", float)
     out["geometry"] = _geometry(_scalar(out, "geometry", path, "JSON text", str), path)
+    _check_in_box(out, path)
     return out
+
+
+def _check_in_box(out, path):
+    """Every grain centre inside the twin's box: ``|x|, |y| <= R + BOX_MARGIN_D``, ``z >= Z_BOTTOM``
+    and below the longest length a geometry may have (``MAX_LENGTH_D``). The box's walls are fixed
+    (LAMMPS loses a grain that crosses them), so a centre outside is a damaged file; read as a clog,
+    its grains would fall outside every bin, and every arch height would come out null."""
+    from hopperlab.analysis.geometry import MAX_LENGTH_D
+    from hopperlab.sim.deck import BOX_MARGIN_D, Z_BOTTOM
+
+    half = out["geometry"]["cylinder_radius_d"] + BOX_MARGIN_D
+    x = out["x"]
+    outside = (np.abs(x[:, 0]) > half) | (np.abs(x[:, 1]) > half) | (x[:, 2] < Z_BOTTOM) | (x[:, 2] > MAX_LENGTH_D)
+    if outside.any():
+        row = int(np.argmax(outside))
+        raise InputError(f"{path}: array 'x' puts grain {int(out['id'][row])} at {x[row].tolist()!r} d, outside "
+                         f"the twin's box (|x|, |y| <= {half:g} d, {Z_BOTTOM:g} d <= z <= {MAX_LENGTH_D:g} d)")
 
 
 def _scalar(out, key, path, what, kind):

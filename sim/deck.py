@@ -13,11 +13,13 @@ import numpy as np
 
 from hopperlab.analysis.geometry import BED_PACKING, CONE_HALF_ANGLE_DEG, wall_radius
 
-__all__ = ["Z_EXIT", "Z_BOTTOM", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "PAIR_STYLES", "hopper_geometry",
+__all__ = ["Z_EXIT", "Z_BOTTOM", "BOX_MARGIN_D", "DECOMPOSITION", "WALL_DAMPING_FACTOR", "WALL_LAYOUTS", "PAIR_STYLES", "hopper_geometry",
            "wall_radius", "initial_positions", "contact_model", "pair_commands", "wall_fixes", "NEAR_GROUPS", "wall_distances", "deck_commands", "floor_command"]
 
 Z_EXIT = -1.0
 Z_BOTTOM = -4.0
+#: The box reaches this far past the cylinder in x and y [d]; its walls are fixed, so no grain is outside.
+BOX_MARGIN_D = 1.0
 #: Slope dz/dr of the cone wall: cot of the half-angle (√3 for the paper's 30°).
 SQRT3 = 1.0 / math.tan(math.radians(CONE_HALF_ANGLE_DEG))
 #: Sub-domains of a run on several ranks: a grid across the hopper, none along its axis, so each
@@ -200,7 +202,7 @@ def deck_commands(cfg, units, geom, *, create_box=True, walls="analytic", pair="
     geo = cfg["geometry"]
     a, big_r, z_cone, z_top, d_max = geom["a"], geom["R"], geom["z_cone"], geom["z_top"], geom["d_max"]
     c = cfg["contacts"]
-    half_box = big_r + 1.0
+    half_box = big_r + BOX_MARGIN_D
     cmds = []
     if create_box:
         cmds += [

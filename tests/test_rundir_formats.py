@@ -285,6 +285,29 @@ def test_any_damaged_array_is_one_line_naming_the_snapshot(tmp_path, n, p, w, se
     assert repr(key) in text or (how == "rows" and "both hold one row per" in text), text
 
 
+
+@settings(max_examples=80, **HYPO)
+@given(n=st.integers(1, 30), seed=st.integers(0, 2**16), row=st.integers(0, 10**6), axis=st.integers(0, 2),
+       value=st.floats(-1e300, 1e300, allow_nan=False))
+def test_a_grain_outside_the_twins_box_is_refused(tmp_path, n, seed, row, axis, value):
+    """Finite but absurd positions (1e200 d) used to read as a clog whose every arch height is null.
+    A centre outside the twin's box (|x|, |y| <= R + 1 d, -4 d <= z <= 1e4 d) is now one line naming
+    the grain; anywhere inside reads back exactly."""
+    arrays = _sound_snapshot(n, 0, 0, seed)
+    k = row % n
+    arrays["x"][k, axis] = value
+    path = tmp_path / "clog_00001.npz"
+    write_snapshot(path, index=1, time_tau=0.5, geometry=twin_geometry(2.6), **arrays)
+    inside = abs(value) <= 6.0 if axis < 2 else -4.0 <= value <= 1e4  # twin_geometry: R = 5 d
+    if inside:
+        assert read_snapshot(path)["x"][k, axis] == value
+        return
+    with pytest.raises(InputError) as caught:
+        read_snapshot(path)
+    text = str(caught.value)
+    assert text.startswith(f"{path}: array 'x' puts grain {int(arrays['id'][k])} at ") and "\n" not in text
+    assert "outside the twin's box (|x|, |y| <= 6 d, -4 d <= z <= 10000 d)" in text
+
 JSON_VALUES = st.recursive(st.none() | st.booleans() | st.integers(-10, 10) | st.floats(allow_nan=True)
                            | st.text(max_size=6), lambda inner: st.lists(inner, max_size=3)
                            | st.dictionaries(st.text(max_size=4), inner, max_size=3), max_leaves=6)
