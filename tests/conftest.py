@@ -1,4 +1,5 @@
 import importlib.util
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +20,26 @@ def run_cli(*args, cwd=None, timeout=600):
 @pytest.fixture
 def cli():
     return run_cli
+
+
+@pytest.fixture(scope="session")
+def loopback_bind(tmp_path_factory):
+    """Path of ``tests/loopback_bind.c`` built as a shared library, for ``LD_PRELOAD``.
+
+    Programs whose listeners the tests cannot keep off the network by their own options (MPICH's
+    Hydra, Slurm's daemons and srun bind every interface) get it through ``helpers.loopback_env``.
+    Built once per session (per xdist worker); without gcc the tests that need it fail, they do not
+    skip: they would otherwise pass while listening on every interface.
+    """
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.fail("gcc is missing: it builds tests/loopback_bind.c (make setup installs it, with g++)")
+    lib = tmp_path_factory.mktemp("loopback") / "loopback_bind.so"
+    done = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-Wall", "-o", str(lib),
+                           str(REPO / "tests" / "loopback_bind.c"), "-ldl"], capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.fail(f"gcc could not build tests/loopback_bind.c:\n{done.stderr}")
+    return lib
 
 
 @pytest.fixture(scope="session")

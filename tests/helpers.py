@@ -14,11 +14,15 @@
 - :func:`replay_transcript`: a firmware transcript (acquisition/firmware/transcripts) replayed over
   a serial port to a virtual device.
 - :func:`listening_sockets`: the TCP sockets listening on this machine, from /proc (the tests that
-  services bind 127.0.0.1 only).
+  services bind 127.0.0.1 only); :func:`descendants` and :func:`listening_of`: those a process
+  tree holds.
+- :func:`loopback_env`: the environment for a child that launches services (mpiexec, the test
+  Slurm's daemons and srun), whose listeners then bind the loopback only.
 - :func:`write_tiny_sweep`: a sweep file over the tiny twin (``data_samples/twin/tiny.toml``).
 """
 
 import importlib.util
+import os
 import signal
 import socket
 import struct
@@ -223,6 +227,60 @@ def listening_sockets(inodes=None):
             raw = b"".join(struct.pack("<I", struct.unpack(">I", raw[i:i + 4])[0]) for i in range(0, len(raw), 4))
             found.append((socket.inet_ntop(family, raw), int(hexport, 16), f[9]))
     return found
+
+
+def descendants(pid):
+    """``pid`` and every live process below it (from /proc's parent links)."""
+    children = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            # the command name is in parentheses and may hold spaces: the parent is after the last ")"
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(d.name))
+    found, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        found.append(p)
+        todo.extend(children.get(p, ()))
+    return found
+
+
+def listening_of(pids):
+    """``{(command, address, port)}`` of the TCP sockets in LISTEN held open by the processes ``pids``."""
+    holders = {}  # inode -> commands (a listener's fd is often inherited by the children)
+    for pid in pids:
+        try:
+            comm = Path(f"/proc/{pid}/comm").read_text().strip()
+            fds = list(Path(f"/proc/{pid}/fd").iterdir())
+        except OSError:  # ended meanwhile
+            continue
+        for fd in fds:
+            try:
+                link = os.readlink(fd)
+            except OSError:
+                continue
+            if link.startswith("socket:["):
+                holders.setdefault(link[8:-1], set()).add(comm)
+    return {(comm, address, port) for address, port, inode in listening_sockets(set(holders))
+            for comm in holders[inode]}
+
+
+def loopback_env(shim, env=None):
+    """``env`` (default: this process's) for a child that launches services, listening on the loopback only.
+
+    ``shim`` is the ``loopback_bind`` fixture's library, put first in ``LD_PRELOAD``: Hydra's and
+    Slurm's listeners bind every interface and have no option against it. ``UCX_NET_DEVICES=lo``
+    because launched ranks are left to their launcher (``sim.lmp``), and UCX binds each network
+    device's own address, which the shim does not rewrite.
+    """
+    env = dict(os.environ if env is None else env)
+    env["LD_PRELOAD"] = " ".join(p for p in (str(shim), env.get("LD_PRELOAD", "")) if p)
+    env["UCX_NET_DEVICES"] = "lo"
+    return env
 
 
 def replay_transcript(path, ser, read_reply, directives):

@@ -8,6 +8,9 @@ client commands (``sbatch``, ``srun``, ``squeue``, ``scancel``, ``sacct``). One 
 machine's CPUs and memory; ``proctrack/linuxproc`` and ``task/none`` need no cgroups, so it runs
 in a container as root. :meth:`SlurmCluster.stop` cancels every job, ends the daemons and any
 process still carrying this cluster's ``SLURM_CONF`` (a job's leftovers), also after a failure.
+Given the tests' loopback shim, the daemons (and so slurmstepd) run with it, and
+:attr:`SlurmCluster.launcher_env` gives it to srun: they bind every interface otherwise, whatever
+addresses ``slurm.conf`` names.
 """
 
 import os
@@ -18,6 +21,8 @@ import socket
 import subprocess
 import time
 from pathlib import Path
+
+from helpers import descendants, loopback_env
 
 __all__ = ["SlurmCluster", "missing_slurm"]
 
@@ -76,9 +81,12 @@ class SlurmCluster:
     root : path
         Empty directory for the key, sockets, state, spool and logs (a short path: the munge
         socket's name must fit a unix socket's 108 bytes).
+    loopback : path, optional
+        The ``loopback_bind`` fixture's library: preloaded into the daemons and into
+        :attr:`launcher_env` (``helpers.loopback_env``). Without it they listen on every interface.
     """
 
-    def __init__(self, root):
+    def __init__(self, root, loopback=None):
         self.root = Path(root)
         self.conf = self.root / "slurm.conf"
         self.node = socket.gethostname().split(".")[0]
@@ -86,7 +94,9 @@ class SlurmCluster:
         self.memory_mb = _memory_mb()
         self.partition = "debug"
         self.procs = {}
-        self.env = dict(os.environ, SLURM_CONF=str(self.conf))
+        self.env = dict(os.environ, SLURM_CONF=str(self.conf))  # the client commands'
+        #: for srun (and the daemons): :attr:`env` with the loopback shim, when there is one
+        self.launcher_env = loopback_env(loopback, self.env) if loopback else self.env
 
     def _write_conf(self):
         r = self.root
@@ -137,7 +147,7 @@ class SlurmCluster:
     def _spawn(self, name, cmd):
         log = open(self.root / "log" / f"{name}.out", "wb")
         self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                            env=self.env, start_new_session=True)
+                                            env=self.launcher_env, start_new_session=True)
         log.close()
 
     def start(self, timeout=60):
@@ -182,9 +192,11 @@ class SlurmCluster:
                 parts.append(f"--- {f.name}\n{f.read_text(errors='replace')[-tail:]}")
         return "\n".join(parts)
 
-    def run(self, *cmd, check=True, timeout=60):
-        """Run a Slurm client command against this cluster; returns the CompletedProcess."""
-        done = subprocess.run(list(map(str, cmd)), capture_output=True, text=True, env=self.env, timeout=timeout)
+    def run(self, *cmd, check=True, timeout=60, env=None):
+        """Run a Slurm client command against this cluster (in ``env``, default :attr:`env`);
+        returns the CompletedProcess."""
+        done = subprocess.run(list(map(str, cmd)), capture_output=True, text=True, env=env or self.env,
+                              timeout=timeout)
         if check and done.returncode != 0:
             raise RuntimeError(f"{' '.join(map(str, cmd))} failed ({done.returncode}): {done.stderr.strip()}")
         return done
@@ -212,6 +224,15 @@ class SlurmCluster:
             except OSError:
                 continue
         return pids
+
+    def pids(self):
+        """The daemons, their children and every process carrying this cluster's ``SLURM_CONF``
+        (slurmstepd, job steps, srun and the other clients while they run)."""
+        found = set(self._our_processes())
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                found.update(descendants(proc.pid))
+        return found
 
     def stop(self):
         """Cancel every job, end the daemons and whatever this cluster started; never raises."""

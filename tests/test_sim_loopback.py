@@ -1,7 +1,8 @@
 """A twin process no MPI launcher started listens on the loopback only (MPICH's UCX would
 otherwise open a TCP port on every network interface at MPI_Init); a launcher's ranks and a
 UCX_NET_DEVICES the user set are left alone. Real LAMMPS and MPICH, the listening sockets read
-from /proc."""
+from /proc. Also the tests' own loopback shim (``tests/loopback_bind.c``), which keeps the
+launchers' listeners (Hydra, Slurm) on the loopback: what it rewrites and what it leaves."""
 
 import json
 import os
@@ -65,3 +66,38 @@ def test_a_launched_rank_is_left_to_its_launcher(var, monkeypatch):
     with lmp._loopback_for_a_lone_rank():
         assert os.environ.get("UCX_NET_DEVICES") == (None if var else "lo")
     assert "UCX_NET_DEVICES" not in os.environ
+
+
+SHIM_PROBE = r"""
+import json, os, socket
+names = {}
+def bound(family, address):
+    s = socket.socket(family, socket.SOCK_STREAM)
+    if address is not None:
+        s.bind((address, 0))
+    s.listen()
+    return s.getsockname()[0]
+names["any4"] = bound(socket.AF_INET, "0.0.0.0")
+names["any6"] = bound(socket.AF_INET6, "::")
+names["unbound4"] = bound(socket.AF_INET, None)  # listen() alone: the kernel would pick every interface
+names["unbound6"] = bound(socket.AF_INET6, None)
+names["loopback4"] = bound(socket.AF_INET, "127.0.0.2")
+u = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+u.bind(os.environ["UNIX_PATH"])
+u.listen()
+names["unix"] = u.getsockname()
+print(json.dumps(names))
+"""
+
+
+def test_the_shim_binds_the_wildcard_to_the_loopback_and_leaves_the_rest(tmp_path, loopback_bind):
+    from helpers import loopback_env
+
+    env = {**loopback_env(loopback_bind), "UNIX_PATH": str(tmp_path / "s")}
+    r = subprocess.run([sys.executable, "-c", SHIM_PROBE], capture_output=True, text=True, timeout=60, env=env)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout) == {"any4": "127.0.0.1", "any6": "::1", "unbound4": "127.0.0.1",
+                                    "unbound6": "::1", "loopback4": "127.0.0.2", "unix": str(tmp_path / "s")}
+    plain = subprocess.run([sys.executable, "-c", SHIM_PROBE], capture_output=True, text=True, timeout=60,
+                           env={**os.environ, "UNIX_PATH": str(tmp_path / "t")})
+    assert json.loads(plain.stdout)["any4"] == "0.0.0.0"  # the probe sees what the shim changes

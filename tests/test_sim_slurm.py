@@ -4,6 +4,8 @@ The cluster is Debian's slurmctld + slurmd + munge, started by the module's fixt
 are ``hopperlab sim sweep`` processes as a user runs them, whose ``[executor.slurm]`` makes a
 dask-jobqueue ``SLURMCluster``: real ``sbatch`` job scripts, real job ids, ``scancel`` and time
 limits enforced by slurmctld. The twin is the tiny 250-grain hopper (``data_samples/twin/tiny.toml``).
+The daemons and srun run with the tests' loopback shim (``helpers.loopback_env``): every listener
+they and a step open is on 127.0.0.1.
 """
 
 import os
@@ -19,7 +21,7 @@ import pytest
 
 from hopperlab.rundir.discharges import load_run, read_discharges
 
-from helpers import listening_sockets, wait_for
+from helpers import descendants, listening_of, listening_sockets, wait_for
 from slurm_cluster import SlurmCluster, missing_slurm
 
 TWIN = Path(__file__).resolve().parent.parent / "data_samples" / "twin"
@@ -27,11 +29,11 @@ pytestmark = pytest.mark.slow  # minutes of scheduler time: started first under 
 
 
 @pytest.fixture(scope="module")
-def slurm(tmp_path_factory):
+def slurm(tmp_path_factory, loopback_bind):
     reason = missing_slurm()
     if reason:
         pytest.skip(reason)
-    cluster = SlurmCluster(tmp_path_factory.mktemp("slurm"))
+    cluster = SlurmCluster(tmp_path_factory.mktemp("slurm"), loopback=loopback_bind)
     try:
         yield cluster.start()
     finally:
@@ -248,7 +250,8 @@ def test_twin_on_two_ranks_under_srun(tmp_path, slurm):
     config = tmp_path / "tiny.toml"
     config.write_text((TWIN / "tiny.toml").read_text().replace("[protocol]", "[protocol]\ndischarges = 2"))
     cmd = [sys.executable, "-m", "hopperlab", "sim", "run", str(config), "--no-progress", "--out"]
-    r = slurm.run("srun", "--mpi=pmi2", "-n", "2", "-t", "5", "-J", "twin2", *cmd, tmp_path / "srun", timeout=300)
+    r = slurm.run("srun", "--mpi=pmi2", "-n", "2", "-t", "5", "-J", "twin2", *cmd, tmp_path / "srun", timeout=300,
+                  env=slurm.launcher_env)
     assert len(r.stdout.splitlines()) == 1  # rank 0 reports, once
     run = load_run(tmp_path / "srun")
     assert run.meta["performance"]["ranks"] == 2 and run.meta["performance"]["grains"] == 250
@@ -261,7 +264,34 @@ def test_twin_on_two_ranks_under_srun(tmp_path, slurm):
         info = slurm.job_info(jobs[-1])
     assert info["JobState"] == "COMPLETED" and info["NumTasks"] == "2"
     hydra = subprocess.run([str(Path(sys.executable).with_name("mpiexec")), "-n", "2", *cmd, str(tmp_path / "hydra")],
-                           capture_output=True, text=True, timeout=300)
+                           capture_output=True, text=True, timeout=300, env=slurm.launcher_env)
     assert hydra.returncode == 0, hydra.stderr[-3000:]
     a, b = read_discharges(tmp_path / "srun"), read_discharges(tmp_path / "hydra")
     assert len(a) == 3 and a.equals(b)
+
+
+def test_the_daemons_and_an_srun_step_listen_on_the_loopback_only(tmp_path, slurm):
+    """Every TCP listener of slurmctld, slurmd, srun, slurmstepd and the step's two ranks while a
+    twin runs under ``srun --mpi=pmi2 -n 2``: 127.0.0.1 or ::1. Without the shim the daemons and
+    srun bind 0.0.0.0 (slurm.conf's 127.0.0.1 only says where to reach them), and without
+    UCX_NET_DEVICES=lo the ranks' UCX listens on the network devices' addresses too."""
+    config = tmp_path / "tiny.toml"
+    config.write_text((TWIN / "tiny.toml").read_text().replace("[protocol]", "[protocol]\ndischarges = 1"))
+    cmd = ["srun", "--mpi=pmi2", "-n", "2", "-t", "5", "-J", "listen", sys.executable, "-m", "hopperlab", "sim",
+           "run", str(config), "--no-progress", "--out", str(tmp_path / "run")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=slurm.launcher_env)
+    seen, samples = set(), 0
+    try:
+        while proc.poll() is None:
+            seen |= listening_of(slurm.pids() | set(descendants(proc.pid)))
+            samples += 1
+            time.sleep(0.02)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err[-3000:]
+    commands = {command for command, _, _ in seen}
+    assert {"slurmctld", "slurmd", "srun", "python"} <= commands, (samples, seen)  # the probe is not blind
+    assert {address for _, address, _ in seen} <= {"127.0.0.1", "::1"}, sorted(seen)

@@ -15,7 +15,7 @@ from hopperlab.errors import ConfigError
 from hopperlab.rundir.discharges import load_run, read_discharges
 from hopperlab.sim.sweep import expand_sweep, load_sweep, plan_sweep, run_sweep
 
-from helpers import write_tiny_sweep as write_sweep
+from helpers import loopback_env, write_tiny_sweep as write_sweep
 
 
 
@@ -277,7 +277,7 @@ def test_dask_sweep_leaves_a_replica_partial_when_its_worker_dies_too_often(tmp_
         assert list(t["index"]) == list(range(len(t))) and int((~t["excluded"] & t["clogged"]).sum()) == 1
 
 
-def test_mpi_sweep_under_mpiexec(tmp_path):
+def test_mpi_sweep_under_mpiexec(tmp_path, loopback_bind):
     import subprocess
     import sys
 
@@ -291,7 +291,7 @@ discharges_per_point = 2
     out = tmp_path / "out"
     r = subprocess.run([str(mpiexec), "-n", "3", sys.executable, "-m", "mpi4py.futures", "-m", "hopperlab", "sim",
                         "sweep", str(path), "--out", str(out), "--executor", "mpi", "--no-progress"],
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, env=loopback_env(loopback_bind))
     assert r.returncode == 0, r.stderr[-2000:]
     table = pd.read_csv(out / "index.csv")
     assert list(table["state"]) == ["complete", "complete"]
