@@ -56,6 +56,7 @@ memory = "1GiB"
 walltime = "{walltime}"
 queue = "{slurm.partition}"
 interface = "lo"          # scheduler and workers talk over the loopback only
+worker_extra_args = ["--dashboard-address", "127.0.0.1:0"]  # a worker's HTTP server: dask's default is every interface
 log_directory = "{tmp_path / 'joblogs'}"
 # no scheduler_options: the sweep's default puts the dashboard on 127.0.0.1, on a free port
 {extra}
@@ -131,12 +132,19 @@ def test_sweep_on_two_slurm_jobs_matches_the_local_executor(tmp_path, slurm, cli
         # while the sweep runs, the dashboard's port listens on the loopback and nowhere else
         bound = {address for address, port, _ in listening_sockets() if port == int(line[1])}
         assert bound == {"127.0.0.1"}, bound
-        proc.wait(timeout=300)
+        # and the jobs' processes (the dask nannies and workers) listen on the loopback only
+        jobs_listen, deadline = set(), time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline:
+            jobs_listen |= listening_of(slurm.pids() - set(descendants(proc.pid)))
+            time.sleep(0.1)
+        proc.wait(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, log.read_text()[-3000:]
+    assert "python" in {command for command, _, _ in jobs_listen}, jobs_listen  # the workers were seen
+    assert {address for _, address, _ in jobs_listen} <= {"127.0.0.1", "::1"}, sorted(jobs_listen)
     table = pd.read_csv(tmp_path / "out" / "index.csv")
     assert list(table["state"]) == ["complete"] * 4 and (table["discharges"] == 1).all()
     jobs = set(table["slurm_job"])

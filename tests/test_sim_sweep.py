@@ -222,10 +222,11 @@ def sweep_killing_a_worker(tmp_path):
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
     sweep = load_sweep(path)
-    # no dashboard; the scheduler's HTTP server (metrics) on a free port, not dask's fixed 8787, which
-    # another dask scheduler on the machine (a test on the other xdist worker) may hold: a warning here
+    # no dashboard; the scheduler's HTTP server (metrics) on 127.0.0.1 (":0" is every interface) and a
+    # free port, not dask's fixed 8787, which another dask scheduler on the machine (a test on the other
+    # xdist worker) may hold: a warning here
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  scheduler_kwargs={"dashboard_address": ":0"}) as cluster, \
+                                  scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster, \
             distributed.Client(cluster) as client:
         pids = client.run(os.getpid)  # worker address -> pid
         result = {}
