@@ -15,7 +15,7 @@ from hopperlab.errors import ConfigError
 from hopperlab.rundir.discharges import load_run, read_discharges
 from hopperlab.sim.sweep import expand_sweep, load_sweep, plan_sweep, run_sweep
 
-from helpers import write_tiny_sweep as write_sweep
+from helpers import loopback_env, write_tiny_sweep as write_sweep
 
 
 
@@ -222,10 +222,11 @@ def sweep_killing_a_worker(tmp_path):
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
     sweep = load_sweep(path)
-    # no dashboard; the scheduler's HTTP server (metrics) on a free port, not dask's fixed 8787, which
-    # another dask scheduler on the machine (a test on the other xdist worker) may hold: a warning here
+    # no dashboard; the scheduler's HTTP server (metrics) on 127.0.0.1 (":0" is every interface) and a
+    # free port, not dask's fixed 8787, which another dask scheduler on the machine (a test on the other
+    # xdist worker) may hold: a warning here
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  scheduler_kwargs={"dashboard_address": ":0"}) as cluster, \
+                                  scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}) as cluster, \
             distributed.Client(cluster) as client:
         pids = client.run(os.getpid)  # worker address -> pid
         result = {}
@@ -277,7 +278,7 @@ def test_dask_sweep_leaves_a_replica_partial_when_its_worker_dies_too_often(tmp_
         assert list(t["index"]) == list(range(len(t))) and int((~t["excluded"] & t["clogged"]).sum()) == 1
 
 
-def test_mpi_sweep_under_mpiexec(tmp_path):
+def test_mpi_sweep_under_mpiexec(tmp_path, loopback_bind):
     import subprocess
     import sys
 
@@ -291,7 +292,7 @@ discharges_per_point = 2
     out = tmp_path / "out"
     r = subprocess.run([str(mpiexec), "-n", "3", sys.executable, "-m", "mpi4py.futures", "-m", "hopperlab", "sim",
                         "sweep", str(path), "--out", str(out), "--executor", "mpi", "--no-progress"],
-                       capture_output=True, text=True, timeout=600)
+                       capture_output=True, text=True, timeout=600, env=loopback_env(loopback_bind))
     assert r.returncode == 0, r.stderr[-2000:]
     table = pd.read_csv(out / "index.csv")
     assert list(table["state"]) == ["complete", "complete"]
