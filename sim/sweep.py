@@ -422,7 +422,8 @@ def _discard(run_dir):
 _LIVE_JOB_STATES = {"PENDING", "CONFIGURING", "RUNNING", "RESIZING", "SUSPENDED", "REQUEUED", "REQUEUE_HOLD",
                     "REQUEUE_FED", "SIGNALING", "STAGE_OUT"}
 #: Where a Slurm sweep's dask scheduler serves its dashboard unless ``[executor.slurm]
-#: scheduler_options`` says otherwise: this machine only, on a free port (printed at start).
+#: scheduler_options`` says otherwise: this machine only, on a free port (printed at start). Its
+#: workers' HTTP servers likewise, each on its own node, unless ``worker_extra_args`` names one.
 DASHBOARD_ADDRESS = "127.0.0.1:0"
 #: ``SLURMCluster`` keywords that belong to the cluster, not to its job script (left out of --dry-run's).
 _CLUSTER_ONLY_KEYS = {"n_workers", "scheduler_options", "silence_logs", "asynchronous", "security", "dashboard_address",
@@ -540,6 +541,15 @@ def _slurm_args(slurm, where="[executor.slurm]"):
     options = dict(args.get("scheduler_options") or {})
     options.setdefault("dashboard_address", DASHBOARD_ADDRESS)
     args["scheduler_options"] = options
+    # Each worker serves HTTP too (dask's default: every interface of its compute node, even with
+    # interface = "lo"): that node only, on a free port, unless the file chooses.
+    extra = args.get("worker_extra_args")
+    if extra is not None and (not isinstance(extra, list) or not all(isinstance(a, str) for a in extra)):
+        raise ConfigError(f"{where}: worker_extra_args must be a list of strings, got {extra!r}")
+    extra = list(extra or [])
+    if not any(a.split("=")[0] in ("--dashboard-address", "--dashboard", "--no-dashboard") for a in extra):
+        extra += ["--dashboard-address", DASHBOARD_ADDRESS]
+    args["worker_extra_args"] = extra
     return args, jobs, resubmit
 
 

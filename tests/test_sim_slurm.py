@@ -56,9 +56,9 @@ memory = "1GiB"
 walltime = "{walltime}"
 queue = "{slurm.partition}"
 interface = "lo"          # scheduler and workers talk over the loopback only
-worker_extra_args = ["--dashboard-address", "127.0.0.1:0"]  # a worker's HTTP server: dask's default is every interface
 log_directory = "{tmp_path / 'joblogs'}"
-# no scheduler_options: the sweep's default puts the dashboard on 127.0.0.1, on a free port
+# no scheduler_options, no worker_extra_args: the sweep's defaults put the scheduler's dashboard and
+# the workers' HTTP servers on 127.0.0.1, on free ports
 {extra}
 """)
     return path

@@ -139,6 +139,14 @@ def test_a_slurm_sweeps_dashboard_answers_on_this_machine_only_unless_the_file_s
     args, _, _ = _slurm_args(mine)
     assert args["scheduler_options"] == {"dashboard_address": ":8788", "port": 8786}
     assert mine["scheduler_options"] == {"dashboard_address": ":8788", "port": 8786}  # the file's table untouched
+    # the workers' HTTP servers too (dask's default is every interface of the node), unless the file chooses
+    assert args["worker_extra_args"] == ["--dashboard-address", DASHBOARD_ADDRESS]
+    for chosen in (["--no-dashboard"], ["--dashboard-address", ":8789"], ["--dashboard-address=:8789", "--nthreads", "1"]):
+        assert _slurm_args({"cores": 1, "worker_extra_args": chosen})[0]["worker_extra_args"] == chosen
+    assert _slurm_args({"cores": 1, "worker_extra_args": ["--nthreads", "1"]})[0]["worker_extra_args"] == [
+        "--nthreads", "1", "--dashboard-address", DASHBOARD_ADDRESS]
+    with pytest.raises(ConfigError, match=r"worker_extra_args must be a list of strings"):
+        _slurm_args({"cores": 1, "worker_extra_args": "--no-dashboard"})
 
 
 def test_shipped_scan_record_is_refused_now(data_samples):
