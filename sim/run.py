@@ -123,8 +123,8 @@ def _run_sim(cfg, out, *, resume, progress, stop):
             ranks.on_root(_truncate_table, out, state["next_index"])
         else:
             ranks.on_root(_start_run_dir, cfg, out)
+            t_build, cpu_build = time.monotonic(), time.process_time()
             sim = HopperSim(cfg, log_path, ranks)
-            t_build = time.monotonic()
             wall = proto["max_wall_time_s"]
             if not sim.build(stop=lambda: ranks.any(
                     interrupted["flag"] or (stop is not None and stop(sim))
@@ -136,7 +136,10 @@ def _run_sim(cfg, out, *, resume, progress, stop):
                         "cut": False, "built": False, "performance": None}
             sim.open()
             state = {"next_index": 0, "phase": "flowing"}
-            perf0 = {}
+            # The bed's filling and settling, booked apart from the loop's cost (steps, cpu_seconds),
+            # which prices discharges (decision 0025); a run's whole CPU is the sum of the two.
+            perf0 = {"build_cpu_seconds": ranks.sum(time.process_time() - cpu_build),
+                     "build_wall_seconds": time.monotonic() - t_build}
     except BaseException:
         _restore_handlers(old_handlers)
         raise
@@ -287,7 +290,8 @@ def _truncate_table(out, next_index):
 
 def booked_cost(perf):
     """(atom-steps, CPU seconds) that a run.json ``performance`` block books: the twin's cost, the
-    first the same on any machine (steps × grains), the second this machine's (docs/decisions/0025)."""
+    first the same on any machine (steps × grains), the second this machine's (docs/decisions/0025).
+    Both are the clog/release loop's; the bed's build is booked apart (``build_cpu_seconds``)."""
     return (perf.get("steps") or 0) * (perf.get("grains") or 0), perf.get("cpu_seconds") or 0.0
 
 
@@ -305,6 +309,8 @@ def _performance(sim, perf0, steps, wall_s, cpu_s):
         "lammps_seconds": lammps_s,
         "wall_seconds": perf0.get("wall_seconds", 0.0) + wall_s,
         "cpu_seconds": cpu,
+        "build_cpu_seconds": perf0.get("build_cpu_seconds"),  # None: a run begun before it was booked
+        "build_wall_seconds": perf0.get("build_wall_seconds"),
         "atom_steps_per_s_in_loop": (all_steps * n / lammps_s) if lammps_s > 0 else None,
         "grains": n,
         "ranks": sim.ranks.size,

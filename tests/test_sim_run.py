@@ -177,14 +177,20 @@ def test_run_json_books_the_loops_cpu_time_and_steps(tmp_path):
     from hopperlab.rundir.meta import read_run_json
 
     run = tmp_path / "run"
+    c0 = time.process_time()
     run_sim(small_cfg(discharges=1), run, progress=False)
+    first = time.process_time() - c0
     before = read_run_json(run)["performance"]
+    # the bed's build is booked apart: with the first call's loop it makes the whole call's CPU
+    assert before["build_cpu_seconds"] > 0 and before["build_wall_seconds"] > 0
+    assert 0.85 * first <= before["build_cpu_seconds"] + before["cpu_seconds"] <= first, (before, first)
     c0 = time.process_time()
     run_sim(small_cfg(discharges=3), run, resume=True, progress=False)
     spent = time.process_time() - c0
     after = read_run_json(run)["performance"]
     booked = after["cpu_seconds"] - before["cpu_seconds"]
     assert 0.85 * spent <= booked <= spent, (booked, spent)
+    assert after["build_cpu_seconds"] == before["build_cpu_seconds"]  # a resume builds nothing
     # the loop's steps, from its start (the start-up row's release) to LAMMPS's step at the
     # checkpoint the resume ended on: none lost or counted twice over the resume
     start_step = float(read_discharges(run)["start_tau"].iloc[0]) / after["timestep_tau"]

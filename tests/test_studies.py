@@ -105,23 +105,25 @@ def test_keep_records_each_invocations_machine_speed(tmp_path, monkeypatch):
         if (src / r["dir"]).exists():
             shutil.copytree(src / r["dir"], out / r["dir"])
 
-    def book(rep, steps, cpu):
+    def book(rep, steps, cpu, build=None):
         meta = json.loads((out / rep / "run.json").read_text())
-        meta["performance"].update(steps=steps, cpu_seconds=cpu)
+        meta["performance"].update(steps=steps, cpu_seconds=cpu, build_cpu_seconds=build)
         (out / rep / "run.json").write_text(json.dumps(meta))
 
     first, second = rows[0]["dir"], rows[1]["dir"]
     grains = json.loads((out / first / "run.json").read_text())["performance"]["grains"]
     book(first, 1000, 10.0)
-    book(second, 3000, 20.0)
+    book(second, 3000, 20.0, build=4.5)  # the first began before builds were booked
     keep.keep(out, "demo_study", "hopperlab sim sweep x.toml --out S", 60.0)
-    book(second, 7000, 36.0)  # the second session ran only this replica: 4000 steps in 16 CPU-s
+    book(second, 7000, 36.0, build=4.5)  # the second session ran only this replica: 4000 steps in 16 CPU-s
     keep.keep(out, "demo_study", "hopperlab sim sweep x.toml --out S", 60.0)
     prov = json.loads((tmp_path / "results" / "demo_study" / "provenance.json").read_text())
     first_inv, second_inv = prov["invocations"]
     assert first_inv["atom_steps_per_cpu_s"] == round(4000 * grains / 30.0)
     assert second_inv["atom_steps_per_cpu_s"] == round(4000 * grains / 16.0)
     assert second_inv["atom_steps_total"] == 8000 * grains and second_inv["cpu_s_total"] == 46.0
+    assert second_inv["cpu_s_builds"] == 4.5 and second_inv["replicas_build_unbooked"] == len(
+        [r for r in rows if (out / r["dir"] / "discharges.csv").exists()]) - 1
 
 
 def test_the_size_gates_plan_in_cluster_md_is_the_kept_studys():

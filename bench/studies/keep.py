@@ -11,7 +11,9 @@ the same sweep command continues where this session stopped, on any machine), an
 atom-steps kept so far, and the invocation's own atom-steps per CPU-second: the speed of the
 machine it ran on, which differs between sessions' machines by up to 2.3×, docs/decisions/0025).
 LAMMPS logs and snapshots stay behind, and so does a replica stopped inside its first discharge
-(its CPU time is recorded as ``cpu_s_set_aside``; it starts afresh).
+(its CPU time is recorded as ``cpu_s_set_aside``; it starts afresh). ``cpu_s_total`` is the
+clog/release loops'; the beds' builds are ``cpu_s_builds``, over the replicas that booked them
+(``replicas_build_unbooked`` began before session 18, when the build was not booked).
 """
 
 import argparse
@@ -47,12 +49,18 @@ def keep(out, name, command, wall_s):
     from hopperlab.sim.run import counted_discharges
 
     unfinished, discharges, cpu, set_aside = [], 0, 0.0, 0.0
+    builds_cpu, builds_unbooked = 0.0, 0  # the beds' builds, booked apart from the loop since session 18
     atom_steps, new_steps, new_cpu = 0, 0, 0.0
     for r in rows:
         rep = out / r["dir"]
         if not (rep / "discharges.csv").exists():
             continue
-        rep_steps, rep_cpu = booked_cost(read_run_json(rep).get("performance", {}))
+        perf = read_run_json(rep).get("performance", {})
+        rep_steps, rep_cpu = booked_cost(perf)
+        if perf.get("build_cpu_seconds") is None:
+            builds_unbooked += 1
+        else:
+            builds_cpu += perf["build_cpu_seconds"]
         table = read_discharges(rep)
         if len(table) == 0:
             # Stopped inside its first discharge: nothing to keep (a run directory's table is never
@@ -80,7 +88,8 @@ def keep(out, name, command, wall_s):
                             cwd=Path(__file__).parent).stdout.strip()
     invocations = old.get("invocations", []) + [{
         "command": command, "commit": commit, "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
-        "cpu_s_set_aside": round(set_aside, 1), "atom_steps_total": atom_steps,
+        "cpu_s_set_aside": round(set_aside, 1), "cpu_s_builds": round(builds_cpu, 1),
+        "replicas_build_unbooked": builds_unbooked, "atom_steps_total": atom_steps,
         "atom_steps_per_cpu_s": round(new_steps / new_cpu) if new_cpu > 0 else None,
         "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}]
     provenance = {"sweep": name, "replicas": len(rows), "complete": sum(r["state"] == "complete" for r in rows),
