@@ -240,8 +240,10 @@ def _check_segments_whole(infos, meta, run_dir):
         k = s.get("first_segment")
         if k is None or not isinstance(k, int) or isinstance(k, bool):
             continue  # a run written before first_segment was recorded says only where each session starts
-        if k >= len(infos) or ends[k] != s.get("first_frame"):
-            held = "no segment" if k >= len(infos) else f"{ends[k]} frames before it"
+        # k == len(infos) at the frame where the audio ends: a session killed before its first frame
+        # reached the disk (its strikes are then judged as after the recording stopped)
+        if k > len(infos) or ends[k] != s.get("first_frame"):
+            held = f"only {len(infos)} segment(s)" if k > len(infos) else f"{ends[k]} frames before it"
             raise InputError(f"{run_dir / 'run.json'}: session {s.get('session')} started at frame "
                              f"{s.get('first_frame')} in segment {k}, but the audio holds {held}: a segment was "
                              "cut, replaced or lost; the strikes cannot be placed on this audio")

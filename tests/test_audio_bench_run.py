@@ -218,8 +218,8 @@ def test_a_cut_segment_is_refused_unless_it_ends_the_recording(tmp_path_factory,
 
 @pytest.mark.parametrize("damage, said", [
     ("delete 0", "audio_0000.wav: missing (the recording has 1 of its 2 segments)"),
-    ("delete 1", "session 1 started at frame 96000 in segment 1, but the audio holds no segment"),
     ("first_frame", "session 1 started at frame 95000 in segment 1, but the audio holds 96000 frames before it"),
+    ("first_segment", "session 1 started at frame 96000 in segment 3, but the audio holds only 2 segment(s)"),
 ])
 def test_a_lost_segment_or_a_session_off_its_frame_is_refused(tmp_path, damage, said):
     import json
@@ -229,7 +229,8 @@ def test_a_lost_segment_or_a_session_off_its_frame_is_refused(tmp_path, damage, 
         (run / "audio" / f"audio_000{damage[-1]}.wav").unlink()
     else:
         meta = json.loads((run / "run.json").read_text())
-        meta["audio_sessions"][1]["first_frame"] = 95000
+        key, value = ("first_frame", 95000) if damage == "first_frame" else ("first_segment", 3)
+        meta["audio_sessions"][1][key] = value
         (run / "run.json").write_text(json.dumps(meta))
     from hopperlab.errors import InputError
 
@@ -237,3 +238,16 @@ def test_a_lost_segment_or_a_session_off_its_frame_is_refused(tmp_path, damage, 
         reduce_bench_run(run)
     assert said in str(exc.value) and "\n" not in str(exc.value)
     assert not (run / "discharges.csv").exists()
+
+
+def test_a_session_whose_audio_never_reached_the_disk_is_judged_as_after_the_recording(tmp_path):
+    """Killed before its first frame was written (or its only segment lost at the end): the last
+    session starts where the audio ends, so no strike is misplaced; its strikes have τ unknown and
+    say why, their masses kept."""
+    run = build_run(tmp_path)
+    (run / "audio" / "audio_0001.wav").unlink()
+    summary = reduce_bench_run(run)
+    d = read_discharges(run)
+    assert d["duration_s"].tolist()[:3] == pytest.approx([0.5, 0.8, 1.0], abs=0.02)
+    assert np.isnan(d["duration_s"].iloc[3]) and "after the recording of session 1 stopped" in d["note"].iloc[3]
+    assert d["mass_g"].iloc[3] == pytest.approx(0.55) and summary["n_unjudged"] == 1
