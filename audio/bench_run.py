@@ -212,46 +212,76 @@ def _check_recorded_as_configured(infos, meta, run_dir):
                              f"{want}{unit} ([microphone] {key}): not this run's audio")
 
 
-def _check_segments_whole(infos, meta, run_dir):
-    """The segments play back as one unbroken recording: none is missing, none but the last is cut short,
-    and each session starts at the frame ``run.json`` says. Strike times are frames counted from the
-    first segment, so frames lost anywhere before the end would place every later strike early, and
-    its τ would look right. Returns what a cut-short last segment lacks (its frames are analysed and
-    a strike beyond them has τ unknown), else None.
+def _session_starts(infos, meta, run_dir):
+    """Where each session's audio starts in the segments played back to back, checked.
 
-    A recorder killed mid-segment leaves its header unfinalised, which is read to its last complete
-    frame and is not "cut short" here; a finalised header promising more frames than its file holds
-    (a copy that stopped) is.
+    Strike times are frames the runner counted from ``audio_sessions[].first_frame``. When the
+    runner also recorded the session's ``first_segment``, the session is anchored there: its strikes
+    are placed from the frame where that segment starts, whatever the segments before it hold. Two
+    things move that frame from the recorded one, and both are allowed and said: the segment before
+    it cut short (a copy that stopped: its session's last seconds are missing, and a strike there is
+    judged as after the recording stopped), and a header that was stale when the run resumed (an
+    older runner counted its frames with libsndfile, which stops at the header's count; the recovery
+    reader reads the frames after it too).
+
+    Refused, because every later strike of its session would be placed too early with τ that look
+    right: a missing segment, a segment cut short before the last of its session (or, in a run
+    that did not record ``first_segment``, before the last), and a session whose recorded start
+    is not at a segment boundary the files explain.
+
+    Returns
+    -------
+    starts : dict
+        Session -> ``(first_frame recorded, frame where its audio starts)``.
+    notes : list of str
+        What was allowed (cut segments, moved sessions), for the report.
     """
     numbers = [int(i.path.stem.rsplit("_", 1)[1]) for i in infos]
     gaps = sorted(set(range(numbers[-1] + 1)) - set(numbers))
     if gaps:
-        missing = segment_path(run_dir / "audio", gaps[0])
-        raise InputError(f"{missing}: missing (the recording has {len(infos)} of its {numbers[-1] + 1} segments): "
-                         "every strike after it would be placed too early; restore it")
-    for info in infos[:-1]:
-        if info.declared_frames is not None:
-            raise InputError(f"{info.path}: cut short (its header promises {info.declared_frames} frames, the file "
-                             f"holds {info.frames}) before the end of the recording: every later strike would be "
-                             f"placed {(info.declared_frames - info.frames) / info.sample_rate:.3f} s too early; "
-                             "restore it")
+        raise InputError(f"{segment_path(run_dir / 'audio', gaps[0])}: missing (the recording has {len(infos)} of "
+                         f"its {numbers[-1] + 1} segments): every strike after it would be placed too early; "
+                         "restore it")
+    sessions = sorted(meta.get("audio_sessions", []), key=lambda s: int(s.get("session", 0)))
+    anchored = bool(sessions) and all(isinstance(s.get("first_segment"), int) and not isinstance(s["first_segment"], bool)
+                                      for s in sessions)
     ends = np.cumsum([0] + [i.frames for i in infos])
-    for s in meta.get("audio_sessions", []):
-        k = s.get("first_segment")
-        if k is None or not isinstance(k, int) or isinstance(k, bool):
-            continue  # a run written before first_segment was recorded says only where each session starts
-        # k == len(infos) at the frame where the audio ends: a session killed before its first frame
-        # reached the disk (its strikes are then judged as after the recording stopped)
-        if k > len(infos) or ends[k] != s.get("first_frame"):
-            held = f"only {len(infos)} segment(s)" if k > len(infos) else f"{ends[k]} frames before it"
-            raise InputError(f"{run_dir / 'run.json'}: session {s.get('session')} started at frame "
-                             f"{s.get('first_frame')} in segment {k}, but the audio holds {held}: a segment was "
-                             "cut, replaced or lost; the strikes cannot be placed on this audio")
-    last = infos[-1]
-    if last.declared_frames is None:
-        return None
-    return {"file": str(last.path), "declared_frames": int(last.declared_frames), "frames": int(last.frames),
-            "missing_s": (last.declared_frames - last.frames) / last.sample_rate}
+    firsts = {s["first_segment"] for s in sessions} if anchored else set()
+    notes = []
+    for k, info in enumerate(infos):
+        if info.declared_frames is None:
+            continue
+        missing = (info.declared_frames - info.frames) / info.sample_rate
+        if k + 1 < len(infos) and (k + 1) not in firsts:
+            raise InputError(f"{info.path}: cut short (its header promises {info.declared_frames} frames, the file "
+                             f"holds {info.frames}) before the end of its session's recording: every later "
+                             f"strike would be placed {missing:.3f} s too early; restore it")
+        notes.append(f"{info.path.name} cut short: it holds {info.frames} of the {info.declared_frames} frames its "
+                     f"header promises ({missing:.3f} s missing at the end of its session); a strike after them "
+                     "has τ unknown")
+    starts = {}
+    for s in sessions:
+        session, first = int(s.get("session", 0)), s.get("first_frame")
+        if not anchored:
+            if first is not None:
+                starts[session] = (first, first)
+            continue
+        k = s["first_segment"]
+        # k == len(infos): a session killed before its first frame reached the disk starts where the audio ends
+        at = int(ends[k]) if k <= len(infos) else None
+        explained = at is not None and k > 0 and (infos[k - 1].declared_frames is not None
+                                                  or (infos[k - 1].raw is not None and at > first))
+        if at is None or (at != first and not explained):
+            held = f"only {len(infos)} segment(s)" if at is None else f"{at} frames before it"
+            raise InputError(f"{run_dir / 'run.json'}: session {session} started at frame {first} in segment {k}, "
+                             f"but the audio holds {held}: a segment was cut, replaced or lost; the strikes "
+                             "cannot be placed on this audio")
+        if at != first:
+            notes.append(f"session {session} placed from frame {at} of the audio, not {first}: "
+                         + ("the segment before it is cut short" if infos[k - 1].declared_frames is not None else
+                            "the segment before it held frames after its header's count when the run resumed"))
+        starts[session] = (first, at)
+    return starts, notes
 
 
 def _balance_only(run_dir, meta, hammer, balance, resolution_g, why="balance-only run: no audio, τ unknown"):
@@ -322,7 +352,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     """
     from hopperlab.acquisition.config import BALANCE_RESOLUTION_G
     from hopperlab.audio import detect_avalanches
-    from hopperlab.audio.reader import probe_all
+    from hopperlab.audio.reader import SegmentInfo, holds_no_frames, probe_all
     from hopperlab.rundir.benchlogs import read_bench_log, segment_paths
     from hopperlab.rundir.meta import audio_source, read_run_json, virtual_audio_note
 
@@ -354,15 +384,28 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         return summary
     if not clock_rows:
         raise InputError(f"{run_dir / 'clock.csv'}: no clock rows; the strikes cannot be placed on the audio")
-    infos = probe_all(segments)
+    # A segment with no frames (a recorder killed as it opened it) holds no audio; it keeps its place
+    # among the segments, which the sessions' first_segment counts.
+    empty = {p for p in segments if holds_no_frames(p)}
+    if len(empty) == len(segments):
+        raise InputError(f"{run_dir / 'audio'}: no audio frames in any of its {len(segments)} segment(s)")
+    infos = probe_all([p for p in segments if p not in empty])
     sr = infos[0].sample_rate
     _check_recorded_as_configured(infos, meta, run_dir)
-    cut_short = _check_segments_whole(infos, meta, run_dir)
+    channels, full = infos[0].channels, iter(infos)
+    placed = [SegmentInfo(p, sr, channels, 0, "empty") if p in empty else next(full) for p in segments]
+    infos = [i for i in placed if i.frames > 0]
+    session_starts, audio_notes = _session_starts(placed, meta, run_dir)
+    audio_notes += [f"{p.name} holds no frames (a recorder stopped as it opened it)" for p in sorted(empty)]
     total_s = sum(i.frames for i in infos) / sr
     times = strike_audio_times(hammer, clock_rows, sr)
+    # A session's strikes are counted from its recorded first frame; its audio starts where its first
+    # segment does (the same frame unless a note says why not).
+    moved = {s: (at - first) / sr for s, (first, at) in session_starts.items()}
+    times = times + np.array([moved.get(int(r["session"] or 0), 0.0) for r in hammer])
 
     # Where each session's recording ends (a crash or a stop cuts the flow there).
-    starts = sorted((int(s["session"]), s["first_frame"] / sr) for s in meta.get("audio_sessions", []))
+    starts = sorted((s, at / sr) for s, (_, at) in session_starts.items())
     session_end = {s: (starts[i + 1][1] if i + 1 < len(starts) else total_s) for i, (s, _) in enumerate(starts)}
     stops = np.array([session_end.get(int(r["session"] or 0), total_s) for r in hammer])
 
@@ -388,7 +431,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
     # there is the next session's.
     heard = stops - times
     audible = np.flatnonzero(heard > 0)
-    result = detect_avalanches([str(p) for p in segments], strikes=times[audible], progress=progress,
+    result = detect_avalanches([str(i.path) for i in infos], strikes=times[audible], progress=progress,
                                **detect_kwargs)
     if result.quality["verdict"] == "silent":
         # Neither flows nor rings were heard: read as audio, every strike would be a failed release
@@ -440,7 +483,9 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
             notes[notes.index("no flow after strike")] = (
                 f"the balance gained {mass:.3g} g but the audio heard no flow: a discharge shorter than the "
                 "audio resolves, τ left blank")
-        rows.append(_row(k, t, duration, mass, clogged, grain_mass, source, notes))
+        # start_s on the run's own audio clock (hammer.csv's), not where a moved session sits in the files
+        start = t - moved.get(int(r["session"] or 0), 0.0)
+        rows.append(_row(k, start, duration, mass, clogged, grain_mass, source, notes))
         readings.append((base, end_row))
     _blank_balance_glitches(rows, readings, UNHEARD_FLOW_STEPS * resolution_g)
 
@@ -456,7 +501,7 @@ def reduce_bench_run(run_dir, *, write=True, progress=False, **detect_kwargs):
         "n_unattributed_events": unattributed,
         "sample_rate": sr, "audio_duration_s": total_s, "clock": clock,
         "audio_quality": result.quality, "n_noise_segments": len(result.noise),
-        "audio_cut_short": cut_short,
+        "audio_notes": audio_notes,
     }
     summary["discharges"] = rows
     if write:
@@ -608,11 +653,7 @@ def format_report(summary):
         f"unattributed audio events: {summary['n_unattributed_events']}",
         f"<tau> = {fmt(tau, 's')}; <m> = {fmt(mass, 'g')} (censored exponential means, 95% CI)",
     ]
-    cut = summary.get("audio_cut_short")
-    if cut:
-        lines.append(f"audio cut short: {cut['file']} holds {cut['frames']} of the {cut['declared_frames']} frames "
-                     f"its header promises ({cut['missing_s']:.3f} s missing at the end); the frames present "
-                     "were analysed, a strike after them has τ unknown")
+    lines += [f"audio: {note}" for note in summary.get("audio_notes") or []]
     q = summary.get("audio_quality") or {}
     if q:
         contrast = "n/a" if q.get("contrast_db") is None else f"{q['contrast_db']:.1f} dB"

@@ -17,7 +17,7 @@ import numpy as np
 
 from hopperlab.errors import InputError
 
-__all__ = ["SegmentInfo", "probe", "probe_all", "stream_dtype", "full_scale", "to_mono", "segment_blocks",
+__all__ = ["SegmentInfo", "probe", "probe_all", "holds_no_frames", "stream_dtype", "full_scale", "to_mono", "segment_blocks",
            "read_window", "check_channel", "check_sample_rate"]
 
 # WAVE format tags understood by the raw reader.
@@ -146,6 +146,21 @@ def _declared_frames(path, frames):
     if declared == 0xFFFFFFFF or block_align <= 0 or declared // block_align <= frames:
         return None
     return declared // block_align
+
+
+def holds_no_frames(path):
+    """True for a file of 0 bytes or a WAV whose data chunk holds no complete frame: what a recorder
+    killed as it opened a segment leaves (:func:`probe` refuses both as recordings)."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    if path.stat().st_size == 0:
+        return True
+    layout = _riff_layout(path)
+    if layout is None or layout[0] is None:
+        return False
+    (_, _, _, block_align, _), _, _, on_disk, _ = layout
+    return on_disk < max(block_align, 1)
 
 
 def probe(path):

@@ -185,35 +185,90 @@ from hypothesis import strategies as st  # noqa: E402
 
 @settings(max_examples=20, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(segment=st.sampled_from([0, 1]), cut_frames=st.integers(1, 3 * SR - 1), odd_byte=st.booleans())
-def test_a_cut_segment_is_refused_unless_it_ends_the_recording(tmp_path_factory, segment, cut_frames, odd_byte):
-    """A finalised segment cut short (a copy that stopped) loses frames. Before the last segment that
-    moves every later strike onto the wrong audio: it used to be analysed without a word. The last
-    segment cut is analysed up to its end and the report says what is missing."""
+def test_a_segment_cut_at_the_end_of_its_session_misplaces_nothing(tmp_path_factory, segment, cut_frames, odd_byte):
+    """A finalised segment cut short (a copy that stopped) loses its session's last frames. The next
+    session is placed from where its own first segment starts, so its strikes stay on their flows;
+    a strike after the cut has τ unknown. The report says what is missing and what was moved."""
     from hopperlab.audio.bench_run import format_report
-    from hopperlab.errors import InputError
 
     run = build_run(tmp_path_factory.mktemp("cut"))
     wav = run / "audio" / f"audio_000{segment}.wav"
     data = wav.read_bytes()
     wav.write_bytes(data[:len(data) - 2 * cut_frames - odd_byte])  # 16-bit mono: 2 bytes a frame
     lost = cut_frames + odd_byte  # a partial frame left at the end is not a frame
-    if segment == 0:
-        with pytest.raises(InputError) as exc:
-            reduce_bench_run(run)
-        message = str(exc.value)
-        assert message.startswith(f"{wav}: cut short (its header promises {6 * SR} frames, the file holds "
-                                  f"{6 * SR - lost})") and "\n" not in message
-        assert f"placed {lost / SR:.3f} s too early" in message
-        assert not (run / "discharges.csv").exists()
-        return
+    frames = (6 if segment == 0 else 3) * SR
     summary = reduce_bench_run(run)
-    assert summary["audio_cut_short"] == {"file": str(wav), "declared_frames": 3 * SR, "frames": 3 * SR - lost,
-                                          "missing_s": pytest.approx(lost / SR)}
-    assert f"audio cut short: {wav} holds {3 * SR - lost} of the {3 * SR} frames" in format_report(summary)
+    notes = summary["audio_notes"]
+    assert notes[0].startswith(f"{wav.name} cut short: it holds {frames - lost} of the {frames} frames")
+    assert f"audio: {notes[0]}" in format_report(summary)
     d = read_discharges(run)
-    assert d["start_s"].tolist() == pytest.approx(STRIKES, abs=1e-9)  # the strikes stay where they were
-    if lost / SR < 9.0 - 7.6 - 0.2:  # the last flow (7.0-7.6 s) still ends inside what is left
-        assert d["duration_s"].tolist() == pytest.approx([0.5, 0.8, 1.0, 0.6], abs=0.02)
+    assert d["start_s"].tolist() == pytest.approx(STRIKES, abs=1e-9)  # on the run's own clock
+    audio_end = (6.0 if segment == 0 else 9.0) - lost / SR  # where the cut session's audio now ends
+    assert d["duration_s"].iloc[3] == pytest.approx(0.6, abs=0.02) or segment == 1 and audio_end < 7.8
+    if segment == 0:  # session 1 moved back by the frames lost before it, onto its own audio
+        assert notes[1] == (f"session 1 placed from frame {6 * SR - lost} of the audio, not {6 * SR}: "
+                            "the segment before it is cut short")
+        if audio_end > 1.7:
+            assert d["duration_s"].iloc[0] == pytest.approx(0.5, abs=0.02)
+        if audio_end < 5.0:
+            assert np.isnan(d["duration_s"].iloc[2]) and "after the recording of session 0 stopped" in d["note"].iloc[2]
+
+
+def _three_segments(run):
+    """build_run's session 0 split into two segments (0-3 s, 3-6 s); session 1 in the third."""
+    import json
+
+    import soundfile as sf
+
+    audio = run / "audio"
+    (audio / "audio_0001.wav").rename(audio / "audio_0002.wav")
+    x, sr = sf.read(str(audio / "audio_0000.wav"), dtype="int16")
+    sf.write(str(audio / "audio_0000.wav"), x[:3 * sr], sr, subtype="PCM_16")
+    sf.write(str(audio / "audio_0001.wav"), x[3 * sr:], sr, subtype="PCM_16")
+    meta = json.loads((run / "run.json").read_text())
+    meta["audio_sessions"][1]["first_segment"] = 2
+    (run / "run.json").write_text(json.dumps(meta))
+
+
+def test_a_segment_cut_inside_its_session_is_refused(tmp_path):
+    """Frames lost inside a session would place every later strike of it too early: one line."""
+    from hopperlab.errors import InputError
+
+    run = build_run(tmp_path)
+    _three_segments(run)
+    assert reduce_bench_run(run, write=False)["n_flows"] == 4  # split, the run reads as before
+    wav = run / "audio" / "audio_0000.wav"
+    wav.write_bytes(wav.read_bytes()[:-2 * 800])
+    with pytest.raises(InputError) as exc:
+        reduce_bench_run(run)
+    assert str(exc.value) == (f"{wav}: cut short (its header promises {3 * SR} frames, the file holds {3 * SR - 800}) "
+                              "before the end of its session's recording: every later strike would be placed "
+                              "0.050 s too early; restore it")
+    assert not (run / "discharges.csv").exists()
+
+
+def test_a_segment_with_no_frames_keeps_its_place(tmp_path):
+    """A recorder killed as it opened a segment leaves a header without frames (or nothing at all):
+    it holds no audio, and the run is read as without it, said in the report. probe refused it, so
+    the run could not be analysed at all."""
+    import soundfile as sf
+
+    run = build_run(tmp_path)
+    _three_segments(run)
+    audio = run / "audio"
+    (audio / "audio_0002.wav").rename(audio / "audio_0003.wav")
+    with sf.SoundFile(str(audio / "audio_0002.wav"), "w", samplerate=SR, channels=1, subtype="PCM_16", format="WAV"):
+        pass  # the header only
+    import json
+
+    meta = json.loads((run / "run.json").read_text())
+    meta["audio_sessions"][1]["first_segment"] = 3  # the killed opening was session 0's last act
+    (run / "run.json").write_text(json.dumps(meta))
+    summary = reduce_bench_run(run)
+    assert "audio_0002.wav holds no frames (a recorder stopped as it opened it)" in summary["audio_notes"]
+    assert read_discharges(run)["duration_s"].tolist() == pytest.approx([0.5, 0.8, 1.0, 0.6], abs=0.02)
+    (audio / "audio_0002.wav").write_bytes(b"")
+    assert reduce_bench_run(run)["n_flows"] == 4
 
 
 @pytest.mark.parametrize("damage, said", [
@@ -251,3 +306,39 @@ def test_a_session_whose_audio_never_reached_the_disk_is_judged_as_after_the_rec
     assert d["duration_s"].tolist()[:3] == pytest.approx([0.5, 0.8, 1.0], abs=0.02)
     assert np.isnan(d["duration_s"].iloc[3]) and "after the recording of session 1 stopped" in d["note"].iloc[3]
     assert d["mass_g"].iloc[3] == pytest.approx(0.55) and summary["n_unjudged"] == 1
+
+
+def test_a_stale_header_at_a_resume_moves_the_next_session_onto_its_audio(tmp_path):
+    """A crash between a block's write and its header update leaves a header that counts fewer frames
+    than the file holds. The runner counted the frames with libsndfile when it resumed (the
+    header's count), the analysis reads them all: session 1 is placed from its own segment's start,
+    and the report says so."""
+    import json
+    import struct
+
+    run = build_run(tmp_path)
+    wav = run / "audio" / "audio_0000.wav"
+    data = bytearray(wav.read_bytes())
+    stale = 6 * SR - 1024  # one block short
+    assert data[36:40] == b"data"  # soundfile's 44-byte header: the data chunk's size at 40
+    data[40:44] = struct.pack("<I", 2 * stale)
+    data[4:8] = struct.pack("<I", 36 + 2 * stale)
+    wav.write_bytes(bytes(data))
+    meta = json.loads((run / "run.json").read_text())
+    meta["audio_sessions"][1]["first_frame"] = stale
+    (run / "run.json").write_text(json.dumps(meta))
+    # the clock of session 1 counted on from the stale count
+    rows = (run / "clock.csv").read_text().splitlines()
+    out = [rows[0]]
+    for line in rows[1:]:
+        cells = line.split(",")
+        header = rows[0].split(",")
+        if cells[header.index("session")] == "1":
+            cells[header.index("frame")] = str(int(cells[header.index("frame")]) - 1024)
+        out.append(",".join(cells))
+    (run / "clock.csv").write_text("\n".join(out) + "\n")
+    summary = reduce_bench_run(run)
+    assert summary["audio_notes"] == [f"session 1 placed from frame {6 * SR} of the audio, not {stale}: the segment "
+                                      "before it held frames after its header's count when the run resumed"]
+    d = read_discharges(run)
+    assert d["duration_s"].tolist() == pytest.approx([0.5, 0.8, 1.0, 0.6], abs=0.02)
