@@ -270,6 +270,25 @@ def listening_of(pids):
             for comm in holders[inode]}
 
 
+def listeners_until_exit(proc, pids):
+    """Sample ``listening_of(pids())`` every 20 ms until ``proc`` exits (killed if the test fails).
+
+    Returns ``(seen, samples, err)``: the union of what was seen, how many samples, and the
+    process's stderr (it must have run with ``stderr=PIPE``, text)."""
+    seen, samples = set(), 0
+    try:
+        while proc.poll() is None:
+            seen |= listening_of(pids())
+            samples += 1
+            time.sleep(0.02)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return seen, samples, err
+
+
 def loopback_env(shim, env=None):
     """``env`` (default: this process's) for a child that launches services, listening on the loopback only.
 

@@ -18,7 +18,7 @@ import pytest
 
 from hopperlab.rundir.discharges import load_run, read_discharges
 
-from helpers import SMALL_TOML, check_snapshots_carry_the_weight, descendants, listening_of, loopback_env
+from helpers import SMALL_TOML, check_snapshots_carry_the_weight, descendants, listeners_until_exit, loopback_env
 
 MPIEXEC = Path(sys.executable).with_name("mpiexec")  # MPICH's, from the mpich wheel of lammps[mpi]
 
@@ -111,17 +111,7 @@ def test_mpiexec_and_its_ranks_listen_on_the_loopback_only(tmp_path, loopback_bi
     proc = subprocess.Popen(hopperlab("sim", "run", config(tmp_path, 2), "--out", tmp_path / "run", "--no-progress"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=loopback_env(loopback_bind))
-    seen, samples = set(), 0
-    try:
-        while proc.poll() is None:
-            seen |= listening_of(descendants(proc.pid))
-            samples += 1
-            time.sleep(0.02)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    seen, samples, err = listeners_until_exit(proc, lambda: descendants(proc.pid))
     assert proc.returncode == 0, err[-3000:]
     commands = {command for command, _, _ in seen}
     assert "mpiexec" in commands and "python" in commands, (samples, seen)  # the probe is not blind

@@ -21,7 +21,7 @@ import pytest
 
 from hopperlab.rundir.discharges import load_run, read_discharges
 
-from helpers import descendants, listening_of, listening_sockets, wait_for
+from helpers import descendants, listeners_until_exit, listening_of, listening_sockets, wait_for
 from slurm_cluster import SlurmCluster, missing_slurm
 
 TWIN = Path(__file__).resolve().parent.parent / "data_samples" / "twin"
@@ -288,17 +288,7 @@ def test_the_daemons_and_an_srun_step_listen_on_the_loopback_only(tmp_path, slur
     cmd = ["srun", "--mpi=pmi2", "-n", "2", "-t", "5", "-J", "listen", sys.executable, "-m", "hopperlab", "sim",
            "run", str(config), "--no-progress", "--out", str(tmp_path / "run")]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=slurm.launcher_env)
-    seen, samples = set(), 0
-    try:
-        while proc.poll() is None:
-            seen |= listening_of(slurm.pids() | set(descendants(proc.pid)))
-            samples += 1
-            time.sleep(0.02)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    seen, samples, err = listeners_until_exit(proc, lambda: slurm.pids() | set(descendants(proc.pid)))
     assert proc.returncode == 0, err[-3000:]
     commands = {command for command, _, _ in seen}
     assert {"slurmctld", "slurmd", "srun", "python"} <= commands, (samples, seen)  # the probe is not blind
