@@ -115,12 +115,20 @@ class Microphone:
                 raise MicrophoneError(f"microphone: {self.out_dir} already holds {existing[0].name}...; "
                                       f"use resume=True to continue that recording")
             if existing:
-                import soundfile
+                # Frames counted as the analysis reads them (hopperlab.audio.reader): a segment a crash
+                # left with a stale header holds frames past its count, which libsndfile leaves out.
+                from hopperlab.audio.reader import holds_no_frames, probe
+                from hopperlab.errors import InputError
 
                 for p in existing:
-                    info = soundfile.info(str(p))
-                    if info.samplerate != self.samplerate or info.channels != self.channels:
-                        raise MicrophoneError(f"microphone: {p} is {info.samplerate} Hz x {info.channels}, "
+                    if holds_no_frames(p):  # killed as it opened this segment
+                        continue
+                    try:
+                        info = probe(p)
+                    except InputError as exc:
+                        raise MicrophoneError(f"microphone: cannot resume: {exc}") from None
+                    if info.sample_rate != self.samplerate or info.channels != self.channels:
+                        raise MicrophoneError(f"microphone: {p} is {info.sample_rate} Hz x {info.channels}, "
                                               f"cannot resume at {self.samplerate} Hz x {self.channels}")
                     self.start_frame += info.frames
                 self._segment_index = int(re.search(r"(\d+)\.wav$", existing[-1].name).group(1)) + 1

@@ -160,3 +160,36 @@ def test_writer_failure_stops_the_recording_loudly(tmp_path):
     with pytest.raises(MicrophoneError):
         mic.stop()
     assert soundfile.info(str(segment_paths(tmp_path)[0])).frames == mic.frames_written
+
+
+def test_resume_counts_the_frames_the_analysis_reads(tmp_path):
+    """A crash between a block's write and its header's update leaves a header that counts fewer
+    frames than the file holds, and one as it opened a segment leaves a header with none. Resuming
+    counted frames with libsndfile, which stops at the header's count: the next session's strikes
+    were then placed a block early on the audio the analysis reads. Now both count alike."""
+    import struct
+
+    from hopperlab.audio.reader import probe_all
+
+    t = np.arange(4000)
+    soundfile.write(str(tmp_path / "audio_0000.wav"), (0.5 * np.sin(t / 7.0)).astype(np.float32), SR,
+                    subtype="FLOAT")
+    data = bytearray((tmp_path / "audio_0000.wav").read_bytes())
+    chunk = data.index(b"data")
+    data[chunk + 4:chunk + 8] = struct.pack("<I", 4 * 3800)  # the header counts 3800 frames,
+    data[4:8] = struct.pack("<I", chunk + 8 + 4 * 3800 - 8)  # and its RIFF size agrees: stale, not cut
+    (tmp_path / "audio_0000.wav").write_bytes(bytes(data))
+    with soundfile.SoundFile(str(tmp_path / "audio_0001.wav"), "w", samplerate=SR, channels=1, subtype="FLOAT",
+                             format="WAV"):
+        pass  # killed as it opened the next segment
+    assert soundfile.info(str(tmp_path / "audio_0000.wav")).frames == 3800
+    assert probe_all([tmp_path / "audio_0000.wav"])[0].frames == 4000
+    mic = Microphone(VirtualMicrophone(lambda f0, n: tone(f0, n, 1), SR, 1, 200), SR, 1, 200, out_dir=tmp_path,
+                     segment_s=0.3, subtype="FLOAT", resume=True)
+    mic.start()
+    try:
+        assert mic.start_frame == 4000
+        _wait_frames(mic, 4400)
+    finally:
+        mic.stop()
+    assert segment_paths(tmp_path)[2].name == "audio_0002.wav"  # numbered after the empty one
