@@ -266,6 +266,9 @@ def _session_starts(infos, meta, run_dir):
             if first is not None:
                 starts[session] = (first, first)
             continue
+        if not isinstance(first, int) or isinstance(first, bool) or first < 0:
+            raise InputError(f"{run_dir / 'run.json'}: audio_sessions: session {session}'s first_frame must be a "
+                             f"frame number >= 0, got {first!r}")
         k = s["first_segment"]
         # k == len(infos): a session killed before its first frame reached the disk starts where the audio ends
         at = int(ends[k]) if k <= len(infos) else None
