@@ -114,10 +114,15 @@ def lmp_executable():
     return exe, env
 
 
+def _lammps_text(exc):
+    """A LAMMPS exception's whole text (the Python module's ``message``, else ``str``), unquoted."""
+    return str(getattr(exc, "message", exc)).strip().strip("'\"")
+
+
 def lammps_message(exc):
     """The first line of a LAMMPS exception's text, without its ``ERROR:`` (or ``ERROR on proc N:``)
     prefix and LAMMPS's source location: what a one-line error quotes."""
-    text = str(getattr(exc, "message", exc)).strip().strip("'\"")
+    text = _lammps_text(exc)
     first = re.sub(r"^ERROR( on proc \d+)?:\s*", "", text.splitlines()[0] if text else "")
     return first.split(" (src/", 1)[0].strip()
 
@@ -132,7 +137,7 @@ def lammps_input_error(exc, cfg, where="config"):
     """
     from hopperlab.errors import InputError
 
-    if not str(getattr(exc, "message", exc)).strip().strip("'\"").startswith("ERROR"):
+    if not _lammps_text(exc).startswith("ERROR"):
         return None
     first = lammps_message(exc)
     if "Lost atoms" in first:
