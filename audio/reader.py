@@ -17,8 +17,8 @@ import numpy as np
 
 from hopperlab.errors import InputError
 
-__all__ = ["SegmentInfo", "probe", "probe_all", "holds_no_frames", "stream_dtype", "full_scale", "to_mono", "segment_blocks",
-           "read_window", "check_channel", "check_sample_rate"]
+__all__ = ["SegmentInfo", "probe", "probe_all", "holds_no_frames", "stream_dtype", "full_scale", "to_mono",
+           "segment_blocks", "read_window", "check_channel", "check_sample_rate"]
 
 # WAVE format tags understood by the raw reader.
 _PCM, _FLOAT, _EXTENSIBLE = 1, 3, 0xFFFE
