@@ -91,6 +91,9 @@ def main(argv=None):
         print(f"hopperlab: warning: 'hopperlab {args.command}' is deprecated and goes in the next release; "
               f"use '{args.replaced_by}'", file=sys.stderr)
     try:
+        from hopperlab.progress import default_interval_s
+
+        default_interval_s()  # a bad $HOPPERLAB_PROGRESS_S is refused before any output is begun
         return int(args.func(args) or 0)
     except HopperlabError as exc:
         if args.debug:

@@ -8,23 +8,46 @@ of hopperlab asks :func:`progress` for its progress object:
 - otherwise it prints one line such as
   ``hopperlab: virtual bench 3/7 runs (43%), elapsed 1:02, ETA 1:23``
   (the unit named once, plural unless the count is one)
-  at least every ``interval_s`` seconds (a heartbeat thread prints it even when no step
-  finished meanwhile, so a single long step still shows life), and a last line when it ends
-  if it printed any (work shorter than ``interval_s`` stays silent: logs and piped output of
-  quick commands are not cluttered).
+  at least every ``interval_s`` seconds (10, or ``$HOPPERLAB_PROGRESS_S``; a heartbeat thread
+  prints it even when no step finished meanwhile, so a single long step still shows life), and
+  a last line when it ends if it printed any (work shorter than ``interval_s`` stays silent:
+  logs and piped output of quick commands are not cluttered).
 
 Both objects take the tqdm calls the loops make: ``update(n)``, ``set_postfix(**kw)``,
 ``close()``, ``n``, and work as context managers; :func:`track` wraps an iterable.
 tqdm is imported only when a bar is drawn, so ``import hopperlab`` stays light.
 """
 
+import math
+import os
 import sys
 import threading
 import time
 
-__all__ = ["progress", "track", "PlainProgress", "format_duration", "INTERVAL_S"]
+__all__ = ["progress", "track", "PlainProgress", "format_duration", "INTERVAL_S", "INTERVAL_ENV",
+           "default_interval_s"]
 
 INTERVAL_S = 10.0  # longest silence of a plain progress line, seconds
+#: The environment variable that sets another longest silence, seconds (a week-long cluster job's
+#: log may want 300; a test of a seconds-long command 0.5).
+INTERVAL_ENV = "HOPPERLAB_PROGRESS_S"
+
+
+def default_interval_s():
+    """The longest silence of plain progress lines: ``$HOPPERLAB_PROGRESS_S`` if set, else
+    :data:`INTERVAL_S` [s]. A value that is not a positive number is one line, exit 2."""
+    text = os.environ.get(INTERVAL_ENV, "").strip()
+    if not text:
+        return INTERVAL_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        from hopperlab.errors import InputError
+
+        raise InputError(f"{INTERVAL_ENV}={text!r}: not a positive number of seconds")
+    return value
 
 
 def format_duration(seconds):
@@ -89,8 +112,9 @@ class PlainProgress:
         Write large counts as 1.2k, 3.4M.
     file : text stream
         Where the lines go (default ``sys.stderr``).
-    interval_s : float
-        A line at least this often, seconds (``update`` prints at most this often too).
+    interval_s : float, optional
+        A line at least this often, seconds (``update`` prints at most this often too; default
+        :func:`default_interval_s`).
     heartbeat : bool
         Print from a background thread when no update came for ``interval_s``.
     clock : callable
@@ -98,14 +122,14 @@ class PlainProgress:
     """
 
     def __init__(self, total=None, *, desc="", unit="it", initial=0, unit_scale=False, file=None,
-                 interval_s=INTERVAL_S, heartbeat=True, clock=time.monotonic):
+                 interval_s=None, heartbeat=True, clock=time.monotonic):
         self.total = total
         self.desc = desc
         self.unit = unit
         self.n = self.initial = initial
         self.unit_scale = unit_scale
         self.file = file if file is not None else sys.stderr
-        self.interval_s = float(interval_s)
+        self.interval_s = float(interval_s) if interval_s is not None else default_interval_s()
         self.clock = clock
         self.postfix = ""
         self.t0 = self._last = clock()
@@ -204,7 +228,7 @@ def _is_tty(stream):
 
 
 def progress(total=None, *, desc="", unit="it", initial=0, enabled=True, unit_scale=False, leave=True,
-             file=None, interval_s=INTERVAL_S, heartbeat=True, **tqdm_kwargs):
+             file=None, interval_s=None, heartbeat=True, **tqdm_kwargs):
     """The progress object of one long loop: a tqdm bar on a terminal, else a :class:`PlainProgress`.
 
     Parameters
@@ -217,8 +241,8 @@ def progress(total=None, *, desc="", unit="it", initial=0, enabled=True, unit_sc
         Keep the finished bar on the terminal (plain lines always stay).
     file : text stream
         Default ``sys.stderr`` (looked up at call time, so a redirected stderr is honoured).
-    interval_s : float
-        Longest silence of the plain lines, seconds.
+    interval_s : float, optional
+        Longest silence of the plain lines, seconds (default :func:`default_interval_s`).
     heartbeat : bool
         Plain lines also while no step finishes (a background thread); False: only on updates.
     **tqdm_kwargs

@@ -16,9 +16,13 @@ diameters d, outlet plane z = 0, hopper axis r = 0:
 * :func:`wall_layers` -- P(t/d) of t = d/2 + r_wall, r_wall the distance of a grain centre from the
   cone's inner surface, over grains in the conical part; the supplement finds peaks at t = d and
   t = 1.86 d.
+
+A run's clogs are reduced once (:func:`reduce_run`) into the files of :mod:`hopperlab.rundir.structure`;
+replicas are pooled from their reductions (:func:`pool_structures`: the same numbers as reading all
+their snapshots at once), so a sweep point, a study kept in git or a shipped scan needs no raw snapshot.
+:func:`analyze_clog_structure` is the whole step (``hopperlab sim analyze``).
 """
 
-import json
 import math
 from pathlib import Path
 
@@ -27,11 +31,17 @@ import pandas as pd
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, wall_radius
 from hopperlab.errors import InputError
-from hopperlab.fileio import atomic_write_json
 from hopperlab.rundir.snapshots import list_snapshots, read_snapshot
+from hopperlab.rundir.structure import (CLOG_COLUMNS, SECTION_KEYS, has_structure, read_structure,
+                                        write_structure_files)
 
-__all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "cross_section", "analyze_clog_structure",
-           "plot_density_rz", "plot_wall_layers", "plot_cross_section"]
+__all__ = ["density_rz", "clog_location", "wall_layers", "layer_peaks", "cross_section", "reduce_run",
+           "pool_structures", "write_structure", "run_structure", "structure_sources",
+           "analyze_clog_structure", "plot_density_rz", "plot_wall_layers", "plot_cross_section"]
+
+#: The wall-layer profile of a reduced structure: bins of t/d and its range (wall_layers's defaults).
+_WALL_BIN_D, _WALL_T_MAX_D = 0.02, 3.0
+
 
 def _half_angle(geometry):
     """The cone's half-angle [rad] (a snapshot records it; the paper's hopper otherwise)."""
@@ -126,7 +136,7 @@ def clog_location(snapshot):
     return result
 
 
-def wall_layers(snapshots, bin_d=0.02, t_max_d=3.0):
+def wall_layers(snapshots, bin_d=_WALL_BIN_D, t_max_d=_WALL_T_MAX_D):
     """P(t/d) over grains in the conical part, t = d/2 + distance of the centre to the cone wall.
 
     Returns
@@ -136,7 +146,11 @@ def wall_layers(snapshots, bin_d=0.02, t_max_d=3.0):
     density : ndarray
         Probability density (integrates to 1 over the grains with t < t_max_d).
     """
-    edges = np.arange(0.0, t_max_d + bin_d / 2, bin_d)
+    return _wall_profile(_wall_distances(snapshots, t_max_d), bin_d, t_max_d)
+
+
+def _wall_distances(snapshots, t_max_d):
+    """t/d of every grain in the conical part of every snapshot, those with 0 <= t < t_max_d."""
     values = []
     for snap in snapshots:
         geo = snap["geometry"]
@@ -148,7 +162,11 @@ def wall_layers(snapshots, bin_d=0.02, t_max_d=3.0):
         r_wall = (_cone_radius(z[in_cone], geo) - r) * math.cos(_half_angle(geo))
         values.append(snap["radius"][in_cone] + r_wall)  # furthest edge from the wall: d/2 + r_wall
     t = np.concatenate(values) if values else np.zeros(0)
-    t = t[(t >= 0) & (t < t_max_d)]
+    return t[(t >= 0) & (t < t_max_d)]
+
+
+def _wall_profile(t, bin_d, t_max_d):
+    edges = np.arange(0.0, t_max_d + bin_d / 2, bin_d)
     density, _ = np.histogram(t, bins=edges, density=len(t) > 0)
     return 0.5 * (edges[1:] + edges[:-1]), density.astype(float)
 
@@ -268,70 +286,138 @@ def plot_wall_layers(centres, density, peaks, out_png):
     plt.close(fig)
 
 
-def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
-    """Run the analyses over every snapshot of a run; write figures, ``clogs.csv`` and JSON.
+def reduce_run(run_dir, bin_d=0.25, z_max_d=None, skip=()):
+    """The reduced clog structure of one run, from its snapshots (the start-up clog left out).
 
     Parameters
     ----------
-    run_dir : path-like or sequence of path-like
-        A twin run, or the replicas of one configuration (one sweep point): their clogs are
-        pooled, and ``clogs.csv`` gets a ``replica`` column (position in ``run_dir``).
-    out_dir : path-like, optional
-        Default ``<first run>/analysis``.
+    run_dir : path-like
+        A twin run with ``snapshots/clog_*.npz``.
+    bin_d : float
+        Bin size of the φ(r, z) map [d].
+    z_max_d : float, optional
+        Top of the map [d]; default from the geometry (the cone's junction + 2 d, at most 4 a + 4 d).
+    skip : collection of int
+        Clog indices to leave out as well (those a kept reduction already holds, :func:`run_structure`).
 
     Returns
     -------
     dict
-        ``clogs`` (DataFrame, one row per clog), ``summary`` (JSON-ready dict, also written to
-        ``clog_structure.json``: ``params``, ``n_clogs``, ``h_clog_d`` mean/median,
-        ``share_above``, ``obstacle_load``, ``share_arch_on_obstacle``, ``wall_layer_peaks_t_d``,
-        ``example_clog_index``, ``figures``).
+        ``run``, ``geometry``, ``excluded`` (indices left out), ``clogs`` (DataFrame, one row per
+        clog, :func:`clog_location`), ``n_clogs``, ``r_edges``, ``z_edges``, ``phi`` (mean over the
+        clogs), ``wall_t_d``, ``wall_p``, ``wall_n`` (the wall-layer profile and the grain count it
+        was made of), ``sections`` (every clog's :func:`cross_section`, concatenated; ``row`` is the
+        clog's row in ``clogs``), ``bin_d``, ``z_max_d``. What :func:`pool_structures` combines and
+        :func:`write_structure` writes; a run with only its start-up clog has ``n_clogs`` = 0.
     """
-    runs = [Path(run_dir)] if isinstance(run_dir, (str, Path)) else [Path(p) for p in run_dir]
-    if not runs:
-        raise InputError("no run to analyse")
-    snaps, replica, excluded = [], [], {}
-    for i, run in enumerate(runs):
-        files = list_snapshots(run)
-        if not files:
-            raise InputError(f"{run}: no clog snapshots (expected snapshots/clog_*.npz)")
-        excluded[str(run)] = sorted(_excluded_indices(run))
-        kept = [s for s in (read_snapshot(f) for f in files) if s["index"] not in excluded[str(run)]]
-        snaps += kept
-        replica += [i] * len(kept)
-    if not snaps:
-        raise InputError(f"{', '.join(map(str, runs))}: only the start-up clog has a snapshot; nothing to analyse")
-    if any(s["geometry"] != snaps[0]["geometry"] for s in snaps):
-        raise InputError(f"{', '.join(map(str, runs))}: the runs differ in geometry; pool only replicas of one point")
-    run_dir = runs[0]
-    out_dir = Path(out_dir) if out_dir is not None else run_dir / "analysis"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    geo = snaps[0]["geometry"]
-    r_max = geo["cylinder_radius_d"]
+    run = Path(run_dir)
+    files = list_snapshots(run)
+    if not files:
+        raise InputError(f"{run}: no clog snapshots (expected snapshots/clog_*.npz)")
+    excluded = sorted(_excluded_indices(run))
+    every = [read_snapshot(f) for f in files]
+    geo = every[0]["geometry"]
+    if any(s["geometry"] != geo for s in every):
+        raise InputError(f"{run}: its snapshots differ in geometry")
+    snaps = [s for s in every if s["index"] not in excluded and s["index"] not in skip]
     if z_max_d is None:
+        r_max = geo["cylinder_radius_d"]
         z_max_d = min(math.sqrt(3.0) * (r_max - geo["outlet_d"] / 2) + 2.0, 4.0 * geo["outlet_d"] + 4.0)
-    r_edges, z_edges, phi = density_rz(snaps, r_max, z_max_d, bin_d)
-    clogs = pd.DataFrame([clog_location(s) for s in snaps])
-    if len(runs) > 1:
-        clogs.insert(0, "replica", replica)
-    centres, density = wall_layers(snaps)
-    peaks = layer_peaks(centres, density)
+    r_edges, z_edges, phi = density_rz(snaps, geo["cylinder_radius_d"], z_max_d, bin_d)
+    clogs = pd.DataFrame([clog_location(s) for s in snaps], columns=CLOG_COLUMNS)
+    t = _wall_distances(snaps, _WALL_T_MAX_D)
+    centres, density = _wall_profile(t, _WALL_BIN_D, _WALL_T_MAX_D)
+    sections = [cross_section(s) for s in snaps]
+    return {"run": str(run), "geometry": geo, "excluded": excluded, "clogs": clogs, "n_clogs": len(snaps),
+            "r_edges": r_edges, "z_edges": z_edges, "phi": phi, "wall_t_d": centres, "wall_p": density,
+            "wall_n": len(t), "sections": _stack_sections(sections), "bin_d": bin_d,
+            "z_max_d": z_max_d}
+
+
+def _stack_sections(sections, offset=0):
+    """Per-clog cross-sections as one table of grains: ``row`` (the clog's row) + :data:`SECTION_KEYS`."""
+    out = {"row": np.concatenate([np.full(len(s["x_d"]), offset + i, int) for i, s in enumerate(sections)]
+                                 or [np.zeros(0, int)])}
+    for k in SECTION_KEYS:
+        dtype = bool if k == "on_obstacle" else float
+        out[k] = np.concatenate([np.asarray(s[k], dtype) for s in sections] or [np.zeros(0, dtype)])
+    return out
+
+
+def pool_structures(structures, replicas=True):
+    """One structure of several runs of one configuration (the replicas of a sweep point).
+
+    φ(r, z) is the clog-weighted mean and the wall-layer profile the grain-weighted one, so the
+    pool equals :func:`reduce_run` over all the runs' snapshots at once; ``clogs`` gets a
+    ``replica`` column (position in ``structures``), unless ``replicas`` is False (the parts of
+    one run's clogs, :func:`run_structure`). The inputs must share geometry and bins.
+    """
+    if not structures:
+        raise InputError("no run to analyse")
+    first = structures[0]
+    runs = ", ".join(st["run"] for st in structures)
+    for st in structures[1:]:
+        if st["geometry"] != first["geometry"]:
+            raise InputError(f"{runs}: the runs differ in geometry; pool only replicas of one point")
+        if not (np.array_equal(st["r_edges"], first["r_edges"]) and np.array_equal(st["z_edges"], first["z_edges"])):
+            raise InputError(f"{st['run']}: its reduced structure has other bins than {first['run']}'s; "
+                             "analyse its snapshots again")
+    missing = [st["run"] for st in structures if st["sections"] is None]
+    if missing and len(structures) > 1:
+        raise InputError(f"{missing[0]}: its reduced structure has no per-clog sections; analyse its snapshots again")
+    n = np.array([st["n_clogs"] for st in structures], float)
+    if n.sum() == 0:
+        raise InputError(f"{runs}: only the start-up clog has a snapshot; nothing to analyse")
+    if len(structures) == 1:
+        return dict(first)
+    w = np.array([st["wall_n"] for st in structures], float)
+    clogs = [st["clogs"].drop(columns="replica", errors="ignore").assign(replica=i) if replicas else st["clogs"]
+             for i, st in enumerate(structures)]
+    offsets = np.cumsum([0] + [len(c) for c in clogs[:-1]])
+    sections = {k: np.concatenate([st["sections"][k] + (o if k == "row" else 0) for st, o in zip(structures, offsets)])
+                for k in ("row",) + SECTION_KEYS}
+    clogs = pd.concat(clogs, ignore_index=True)
+    if replicas:
+        clogs = clogs[["replica"] + [c for c in clogs.columns if c != "replica"]]
+    pooled = {"run": first["run"], "geometry": first["geometry"], "excluded": first["excluded"]}
+    if replicas:
+        pooled.update(runs=[st["run"] for st in structures],
+                      excluded_by_run={st["run"]: st["excluded"] for st in structures})
+    return {**pooled, "clogs": clogs, "n_clogs": int(n.sum()),
+            "r_edges": first["r_edges"], "z_edges": first["z_edges"],
+            "phi": sum(st["phi"] * k for st, k in zip(structures, n)) / n.sum(),
+            "wall_t_d": first["wall_t_d"], "wall_n": int(w.sum()),
+            "wall_p": (sum(st["wall_p"] * k for st, k in zip(structures, w)) / w.sum() if w.sum() > 0
+                       else np.zeros_like(first["wall_p"])),
+            "sections": sections, "bin_d": first["bin_d"], "z_max_d": first["z_max_d"]}
+
+
+def write_structure(structure, out_dir, figures=True):
+    """Write a (pooled) structure to ``out_dir`` (:mod:`hopperlab.rundir.structure`: ``density_rz.npz``,
+    ``clogs.csv``, ``clog_structure.json``) with its summary; with ``figures`` the three PNGs.
+    Returns the summary (the JSON's content)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    st, clogs, geo = structure, structure["clogs"], structure["geometry"]
     example = _median_clog(clogs)
-    section = cross_section(snaps[example])
-    figs = {"density_rz": str(out_dir / "density_rz.png"), "wall_layers": str(out_dir / "wall_layers.png"),
-            "example_clog": str(out_dir / "example_clog.png")}
-    plot_density_rz(r_edges, z_edges, phi, geo, figs["density_rz"], title=f"clogged state, {len(snaps)} clogs")
-    plot_wall_layers(centres, density, peaks, figs["wall_layers"])
-    plot_cross_section(section, geo, figs["example_clog"], z_max_d=z_max_d,
-                       title=f"clog {int(clogs['index'].iloc[example])}, |y| < d/2")
-    clogs.to_csv(out_dir / "clogs.csv", index=False)
+    rows = st["sections"]["row"] == example
+    section = {k: st["sections"][k][rows] for k in SECTION_KEYS}
+    names = {"density_rz": "density_rz.png", "wall_layers": "wall_layers.png", "example_clog": "example_clog.png"}
+    figs = {k: str(out_dir / v) for k, v in names.items()} if figures else {}
+    peaks = layer_peaks(st["wall_t_d"], st["wall_p"])
+    if figures:
+        plot_density_rz(st["r_edges"], st["z_edges"], st["phi"], geo, figs["density_rz"],
+                        title=f"clogged state, {st['n_clogs']} clogs")
+        plot_wall_layers(st["wall_t_d"], st["wall_p"], peaks, figs["wall_layers"])
+        plot_cross_section(section, geo, figs["example_clog"], z_max_d=st["z_max_d"],
+                           title=f"clog {int(clogs['index'].iloc[example])}, |y| < d/2")
     h = clogs["h_clog_d"].to_numpy(float)
     with_obstacle = clogs["relative"] != "none"
     summary = {
-        "params": {"run": str(run_dir), "bin_d": bin_d, "z_max_d": z_max_d,
-                   "excluded_indices": excluded[str(run_dir)],
-                   **({"runs": [str(r) for r in runs], "excluded_by_run": excluded} if len(runs) > 1 else {})},
-        "n_clogs": len(snaps),
+        "params": {"run": st["run"], "bin_d": st["bin_d"], "z_max_d": st["z_max_d"],
+                   "excluded_indices": st["excluded"],
+                   **({"runs": st["runs"], "excluded_by_run": st["excluded_by_run"]} if "runs" in st else {})},
+        "n_clogs": st["n_clogs"],
         "h_clog_d": {"mean": _finite(np.nanmean(h)) if np.isfinite(h).any() else None,
                      "median": _finite(np.nanmedian(h)) if np.isfinite(h).any() else None},
         "share_above": (float((clogs["relative"] == "above").sum() / with_obstacle.sum())
@@ -343,11 +429,84 @@ def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None):
         "example_clog_index": int(clogs["index"].iloc[example]),
         "figures": figs,
     }
-    atomic_write_json(out_dir / "clog_structure.json", summary)
-    np.savez_compressed(out_dir / "density_rz.npz", r_edges=r_edges, z_edges=z_edges, phi=phi,
-                        geometry=np.array(json.dumps(geo)), n_clogs=len(snaps), wall_t_d=centres,
-                        wall_p=density, **{f"example_{k}": v for k, v in section.items()})
-    return {"clogs": clogs, "summary": summary, "phi": phi, "r_edges": r_edges, "z_edges": z_edges}
+    write_structure_files(out_dir, st, section, summary)
+    return summary
+
+
+def run_structure(run_dir, bin_d=0.25, z_max_d=None):
+    """One run's structure, from its snapshots and, for clogs whose snapshots are gone, from the
+    reduction kept in its ``analysis/``.
+
+    A study kept in git (``bench/studies/keep.py``) keeps each replica's reduction, not its raw
+    snapshots; restored on another machine, an unfinished replica goes on writing snapshots of its
+    new clogs only. Its structure is then the kept reduction's clogs plus the new snapshots'.
+    Without a kept reduction, or when the snapshots hold every clog it lists, it is
+    :func:`reduce_run`'s; without snapshots, the kept reduction's.
+    """
+    run = Path(run_dir)
+    have_kept = has_structure(run)
+    files = list_snapshots(run)
+    if not have_kept:
+        return reduce_run(run, bin_d, z_max_d)
+    kept = read_structure(run)
+    if not files:
+        return kept
+    on_disk = {int(f.stem.split("_")[1]) for f in files}
+    covered = {int(i) for i in kept["clogs"]["index"]}
+    if kept["sections"] is None or covered <= on_disk:
+        return reduce_run(run, bin_d, z_max_d)
+    new = reduce_run(run, kept["bin_d"], kept["z_max_d"], skip=covered)
+    return pool_structures([kept, new], replicas=False) if new["n_clogs"] else kept
+
+
+def structure_sources(run_dir):
+    """The runs whose clogs make up ``run_dir``: a merged sweep point (``run.json`` lists
+    ``merged_from`` and it has no snapshots of its own) stands for its replicas, found beside it
+    (``points/<point>/<replica>``, so a moved sweep directory still works); any other run for itself."""
+    from hopperlab.rundir.meta import read_run_json
+
+    run = Path(run_dir)
+    if (run / "snapshots").is_dir() or not (run / "run.json").exists():
+        return [run]
+    merged_from = read_run_json(run).get("merged_from")
+    return [run.parent / Path(p).name for p in merged_from] if merged_from else [run]
+
+
+def analyze_clog_structure(run_dir, out_dir=None, bin_d=0.25, z_max_d=None, figures=True):
+    """Reduce the clogs of a run, or of several runs pooled, and write the result.
+
+    Parameters
+    ----------
+    run_dir : path-like or sequence of path-like
+        A twin run, a merged sweep point (its replicas, :func:`structure_sources`), or the
+        replicas of one configuration. Each is read from its snapshots and what its ``analysis/``
+        keeps of clogs without one (:func:`run_structure`), then they are pooled
+        (:func:`pool_structures`).
+    out_dir : path-like, optional
+        Default ``<first run>/analysis``.
+    figures : bool
+        Write the PNGs too.
+
+    Returns
+    -------
+    dict
+        ``clogs`` (DataFrame, one row per clog; with a ``replica`` column when pooled),
+        ``summary`` (JSON-ready dict, also written to ``clog_structure.json``: ``params``,
+        ``n_clogs``, ``h_clog_d`` mean/median, ``share_above``, ``obstacle_load``,
+        ``share_arch_on_obstacle``, ``wall_layer_peaks_t_d``, ``example_clog_index``, ``figures``),
+        ``phi``, ``r_edges``, ``z_edges``.
+    """
+    given = [Path(run_dir)] if isinstance(run_dir, (str, Path)) else [Path(p) for p in run_dir]
+    if not given:
+        raise InputError("no run to analyse")
+    runs = [src for run in given for src in structure_sources(run)]
+    pooled = pool_structures([run_structure(run, bin_d, z_max_d) for run in runs])
+    if len(given) == 1 and len(runs) > 1:
+        pooled["run"] = str(given[0])
+    out_dir = Path(out_dir) if out_dir is not None else given[0] / "analysis"
+    summary = write_structure(pooled, out_dir, figures=figures)
+    return {"clogs": pooled["clogs"], "summary": summary, "phi": pooled["phi"], "r_edges": pooled["r_edges"],
+            "z_edges": pooled["z_edges"]}
 
 
 def _median_clog(clogs):

@@ -16,7 +16,6 @@ read back here, without the raw snapshots:
 Lengths in grain diameters d.
 """
 
-import json
 import math
 from pathlib import Path
 
@@ -27,47 +26,15 @@ from scipy import stats
 from hopperlab.analysis.geometry import gap
 from hopperlab.analysis.stats import exponential_mean, level_percent, share, usable_discharges, weibull_shape
 from hopperlab.errors import InputError
+from hopperlab.rundir.structure import read_structure
 
-__all__ = ["read_structure", "structure_table", "fig5c_points", "plot_fig5c", "plot_obstacle_load",
+__all__ = ["structure_table", "fig5c_points", "plot_fig5c", "plot_obstacle_load",
            "plot_mass_distributions", "structure_section", "STRUCTURE_COLUMNS"]
 
 #: Columns of :func:`structure_table`.
 STRUCTURE_COLUMNS = ["run", "obstacle_height_d", "s_d", "n_clogs", "obstacle_load", "obstacle_load_low",
                      "obstacle_load_high", "arch_on_obstacle", "arch_on_obstacle_low", "arch_on_obstacle_high",
                      "above", "above_low", "above_high", "mean_h_clog_d"]
-
-
-def read_structure(run_dir):
-    """The reduced clog structure of one run (``<run_dir>/analysis/``, as written by
-    :func:`~hopperlab.analysis.clog_structure.analyze_clog_structure`).
-
-    Returns
-    -------
-    dict
-        ``run``, ``geometry``, ``summary`` (clog_structure.json), ``clogs`` (DataFrame),
-        ``r_edges``, ``z_edges``, ``phi``, ``example`` (the cross-section arrays).
-
-    Raises
-    ------
-    InputError
-        The run has no reduced structure, or it is unreadable.
-    """
-    an = Path(run_dir) / "analysis"
-    need = [an / "clog_structure.json", an / "clogs.csv", an / "density_rz.npz"]
-    missing = [p.name for p in need if not p.exists()]
-    if missing:
-        raise InputError(f"{run_dir}: no reduced clog structure ({', '.join(missing)} missing in analysis/; "
-                         "run `hopperlab sim analyze` on it)")
-    try:
-        summary = json.loads(need[0].read_text(encoding="utf-8"))
-        clogs = pd.read_csv(need[1])
-        with np.load(need[2], allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError, json.JSONDecodeError) as exc:
-        raise InputError(f"{an}: unreadable reduced structure ({exc})") from None
-    return {"run": str(run_dir), "geometry": json.loads(str(arrays["geometry"])), "summary": summary, "clogs": clogs,
-            "r_edges": arrays["r_edges"], "z_edges": arrays["z_edges"], "phi": arrays["phi"],
-            "example": {k[len("example_"):]: v for k, v in arrays.items() if k.startswith("example_")}}
 
 
 def _mean_ci(values, confidence):

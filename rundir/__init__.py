@@ -35,6 +35,8 @@ file                      written by                   read by                  
 ``log.txt``               acquisition.rig              the operator                                —
 **twin**
 ``snapshots/clog_*.npz``  sim.hopper                   analysis.clog_structure                     ``snapshots``
+``analysis/`` (clog       analysis.clog_structure      analysis.clog_structure, .scan_structure,   ``structure``
+structure: 3 files)                                    sim.sweep, bench/studies/keep.py
 ``checkpoint/``           sim.hopper                   sim.hopper on ``--resume``                  sim.hopper
 ``log.lammps``            LAMMPS                       the operator                                —
 ``replica.json``          sim.sweep (a sweep's runs)   sim.sweep                                   sim.sweep

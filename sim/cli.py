@@ -42,7 +42,8 @@ def register(subparsers):
                          "their script) and exit without running or submitting anything")
     sw.set_defaults(func=cmd_sweep)
     an = sub.add_parser("analyze", help="clog structure from snapshots: rho(r,z), clog location, wall layers")
-    an.add_argument("run", metavar="RUN", help="run directory written by 'sim run'")
+    an.add_argument("run", metavar="RUN", help="run directory written by 'sim run', or a sweep point's merged run "
+                    "(SWEEP/points/<point>/merged: its replicas pooled)")
     an.add_argument("--out", metavar="DIR", help="where to write figures and clog_structure.json (default RUN/analysis)")
     an.add_argument("--format", choices=("json", "csv"), default="json", help="stdout format (default json)")
     add_force_option(an)

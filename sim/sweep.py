@@ -17,7 +17,9 @@ Layout of ``--out DIR``::
     index.csv               per replica: point, axes, state, discharges so far, CPU seconds, worker
                             (host:pid) and the Slurm job it ran in
     points/<point>/r<k>/    replica run directories
-    points/<point>/merged/  the point's replicas merged into one run for the analysis
+    points/<point>/merged/  the point's replicas merged into one run for the analysis; with snapshots
+                            on, ``merged/analysis/`` holds the point's pooled clog structure
+                            (φ(r, z), clogs.csv, :mod:`hopperlab.analysis.clog_structure`)
     stop.<host>.<pid>.request  only while an interrupted command stops its replicas (STOP_FILE)
 
 Sweep file::
@@ -1116,7 +1118,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                     _write_index(out, tasks, results)
                     stop_file.unlink(missing_ok=True)
         if stopped_by is not None:
-            merge_points(out, tasks)
+            merge_points(out, tasks, structures=False)  # a stopped sweep stops now; the pooling can wait
             raise stopped_by
     merge_points(out, tasks)
     return [dict(t, **{k: v for k, v in results[(t["point"], t["replica"])].items() if k != "point"})
@@ -1206,8 +1208,10 @@ def _cpu(run_dir):
     return None if info is None else info["cpu_s"]
 
 
-def merge_points(out, tasks):
-    """Merge each point whose replicas are all complete into ``points/<point>/merged``."""
+def merge_points(out, tasks, structures=True):
+    """Merge each point whose replicas are all complete into ``points/<point>/merged``; with
+    ``structures``, pool the clog structure of each merged point whose replicas took snapshots
+    into ``merged/analysis`` (again only when its clog count changed: a raised target)."""
     from hopperlab.analysis.merge import merge_runs
 
     out = Path(out)
@@ -1216,6 +1220,28 @@ def merge_points(out, tasks):
         group = list(group)
         dirs = [replica_dir(out, t) for t in group]
         if all(replica_state(d, t["target"])[0] == "complete" for d, t in zip(dirs, group)):
-            merge_runs(dirs, out / "points" / point / "merged")
+            run = merge_runs(dirs, out / "points" / point / "merged")
             merged.append(point)
+            if structures and all(t["config"]["protocol"]["snapshots"] for t in group):
+                _pool_structure(run, point)
     return merged
+
+
+def _pool_structure(run, point):
+    """The pooled clog structure of a merged point, unless its ``analysis/`` already holds as many
+    clogs as the merged table has (a snapshot per counted clog); a point with no clog is said."""
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
+    from hopperlab.rundir.structure import has_structure, read_structure
+
+    table = run.discharges
+    clogs = int((table["clogged"].astype(bool) & ~table["excluded"].astype(bool)).sum())
+    if has_structure(run.path):
+        try:
+            if read_structure(run.path)["n_clogs"] == clogs:
+                return
+        except InputError:
+            pass  # unreadable: written again below
+    try:
+        analyze_clog_structure(run.path)
+    except InputError as exc:
+        print(f"hopperlab: warning: point {point}: no clog structure ({exc})", file=sys.stderr)

@@ -96,3 +96,92 @@ def test_obstacle_load_is_its_share_of_the_weight():
     cut = cross_section(s, half_width_d=0.5)  # grains 2 (y = 0), 4 (y = 0); not 1, 3, 5
     assert cut["x_d"].tolist() == [1.4, -2.0] and cut["z_d"].tolist() == [3.5, 1.4]
     assert cut["on_obstacle"].tolist() == [True, False] and cut["radius_d"].tolist() == [0.5, 0.5]
+
+
+def _replica(root, arch_z, on_obstacle, drop=()):
+    """A twin-like run with clogs 1-4 (helpers.build_twin_point), without the snapshots in ``drop``."""
+    from helpers import build_twin_point
+
+    run = build_twin_point(root, 3.2, on_obstacle=on_obstacle, load=0.25, arch_z=arch_z,
+                           masses=[3.0, 5.0, 7.0, 9.0], analyze=False)
+    for i in drop:
+        snapshot_path(run, i).unlink()
+    return run
+
+
+def _assert_same_structure(got, want):
+    import pandas as pd
+
+    pd.testing.assert_frame_equal(got["clogs"].reset_index(drop=True), want["clogs"].reset_index(drop=True),
+                                  check_dtype=False)
+    assert got["n_clogs"] == want["n_clogs"]
+    assert np.allclose(got["phi"], want["phi"], rtol=1e-12, atol=1e-15)
+    assert np.allclose(got["wall_p"], want["wall_p"], rtol=1e-12) and got["wall_n"] == want["wall_n"]
+    for k, v in want["sections"].items():
+        assert np.array_equal(got["sections"][k], v), k
+
+
+def test_pooled_reductions_equal_the_pool_of_every_snapshot(tmp_path):
+    """Two replicas of one point, 4 clogs and 3 (arches at z = 1 d and 2 d): pooling their kept
+    reductions, the raw snapshots gone, gives what pooling every snapshot gives, and the pooled
+    mean arch height is the clog-weighted mean of the two."""
+    import shutil
+
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
+    from hopperlab.rundir.structure import read_structure
+
+    a = _replica(tmp_path / "a", arch_z=1.0, on_obstacle=4)
+    b = _replica(tmp_path / "b", arch_z=2.0, on_obstacle=1, drop=[4])
+    whole = analyze_clog_structure([a, b], out_dir=tmp_path / "whole" / "analysis", figures=False)
+    own = [analyze_clog_structure(run, figures=False)["summary"] for run in (a, b)]  # each replica's analysis/
+    for run in (a, b):
+        shutil.rmtree(run / "snapshots")
+    kept = analyze_clog_structure([a, b], out_dir=tmp_path / "kept" / "analysis", figures=False)
+    assert kept["summary"]["n_clogs"] == 7 and list(kept["clogs"]["replica"]) == [0] * 4 + [1] * 3
+    assert own[0]["h_clog_d"]["mean"] == pytest.approx(1.05)  # the three arch grains' mean height
+    assert kept["summary"]["h_clog_d"]["mean"] == pytest.approx(
+        (4 * own[0]["h_clog_d"]["mean"] + 3 * own[1]["h_clog_d"]["mean"]) / 7)
+    assert kept["summary"]["share_arch_on_obstacle"] == pytest.approx(5 / 7)
+    assert {k: v for k, v in kept["summary"].items() if k != "params"} == {
+        k: v for k, v in whole["summary"].items() if k != "params"}
+    _assert_same_structure(read_structure(tmp_path / "kept"), read_structure(tmp_path / "whole"))
+
+
+def test_a_replica_restored_without_its_snapshots_keeps_their_clogs(tmp_path):
+    """A replica's structure kept when it had clogs 1-2; on a fresh machine its old snapshots are
+    gone and it writes those of clogs 3-4: its structure is every clog's, as if no snapshot was lost."""
+    import shutil
+
+    from hopperlab.analysis.clog_structure import analyze_clog_structure, reduce_run, run_structure
+
+    run = _replica(tmp_path, arch_z=1.5, on_obstacle=3)
+    full = reduce_run(run)
+    later = tmp_path / "later"
+    later.mkdir()
+    for i in (3, 4):
+        shutil.move(snapshot_path(run, i), later)
+    analyze_clog_structure(run, figures=False)  # the keep: clogs 1 and 2
+    shutil.rmtree(run / "snapshots")
+    (run / "snapshots").mkdir()
+    for f in later.iterdir():
+        shutil.move(f, run / "snapshots")
+    got = run_structure(run)
+    assert list(got["clogs"]["index"]) == [1, 2, 3, 4] and "replica" not in got["clogs"]
+    _assert_same_structure(got, full)
+    shutil.rmtree(run / "snapshots")
+    assert list(run_structure(run)["clogs"]["index"]) == [1, 2]  # no snapshot left: the kept clogs
+
+
+def test_reductions_of_other_bins_are_not_pooled(tmp_path):
+    import shutil
+
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
+
+    a = _replica(tmp_path / "a", arch_z=1.0, on_obstacle=1)
+    b = _replica(tmp_path / "b", arch_z=1.0, on_obstacle=1)
+    analyze_clog_structure(a, figures=False)
+    analyze_clog_structure(b, figures=False, bin_d=0.5)
+    for run in (a, b):
+        shutil.rmtree(run / "snapshots")
+    with pytest.raises(InputError, match="other bins"):
+        analyze_clog_structure([a, b], out_dir=tmp_path / "pooled", figures=False)

@@ -4,7 +4,8 @@ import pytest
 
 from hopperlab.analysis.geometry import gap
 from hopperlab.rundir.discharges import load_run
-from hopperlab.analysis.scan_structure import fig5c_points, read_structure, structure_section, structure_table
+from hopperlab.analysis.scan_structure import fig5c_points, structure_section, structure_table
+from hopperlab.rundir.structure import read_structure
 from hopperlab.analysis.stats import share
 from hopperlab.errors import InputError
 

@@ -90,6 +90,35 @@ def test_heartbeat_thread_prints_while_nothing_finishes():
     assert all(re.fullmatch(r"hopperlab: twin 0/2 discharges \(0%\), elapsed \d:\d\d, ETA \?", ln) for ln in lines)
 
 
+def test_the_environment_sets_the_longest_silence(monkeypatch):
+    """$HOPPERLAB_PROGRESS_S: lines every 0.2 s of a 0.5 s job that the default 10 s keeps silent;
+    a value that is not a positive number of seconds is refused, naming it."""
+    import pytest
+    from hypothesis import given, strategies as st
+
+    from hopperlab.errors import InputError
+    from hopperlab.progress import INTERVAL_S, default_interval_s
+
+    monkeypatch.delenv("HOPPERLAB_PROGRESS_S", raising=False)
+    assert default_interval_s() == INTERVAL_S == 10.0
+    monkeypatch.setenv("HOPPERLAB_PROGRESS_S", "0.2")
+    out = io.StringIO()
+    bar = PlainProgress(2, desc="twin", unit="discharge", file=out)
+    assert bar.interval_s == 0.2
+    time.sleep(0.5)
+    bar.close()
+    assert len(_lines(out)) >= 2
+
+    @given(st.one_of(st.sampled_from(["0", "-1", "nan", "inf", "ten", "1e400", "-0"]),
+                     st.floats(max_value=0).map(repr)))
+    def refused(text):
+        monkeypatch.setenv("HOPPERLAB_PROGRESS_S", text)
+        with pytest.raises(InputError, match="HOPPERLAB_PROGRESS_S=.*not a positive number of seconds"):
+            default_interval_s()
+
+    refused()
+
+
 def test_progress_picks_plain_lines_off_a_terminal_and_a_bar_on_one():
     out = io.StringIO()
     assert isinstance(progress(5, desc="a", file=out), PlainProgress)
@@ -124,3 +153,11 @@ def test_track_iterates_everything_and_reports_the_total():
         seen.append(item)
     assert seen == ["a", "b", "c"]
     assert _lines(out)[-1].startswith("hopperlab: hclog 3/3 imgs (100%)")
+
+
+def test_a_command_refuses_a_bad_interval_before_writing(tmp_path, monkeypatch, cli):
+    monkeypatch.setenv("HOPPERLAB_PROGRESS_S", "soon")
+    done = cli("demo", "--out", tmp_path / "run")
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [
+        "hopperlab: error: HOPPERLAB_PROGRESS_S='soon': not a positive number of seconds"]
+    assert not (tmp_path / "run").exists()

@@ -372,3 +372,52 @@ def test_every_shipped_run_reads_under_its_format(run):
     loaded = load_run(run)
     assert loaded.meta["kind"] in ("bench", "virtual-bench", "sim") and len(loaded.discharges) > 0
     assert loaded.discharges["index"].is_unique
+
+
+@pytest.fixture(scope="module")
+def reduced_point(tmp_path_factory, twin_point):
+    """twin_point's reduced structure (analysis/), the files' bytes as written."""
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
+
+    run = tmp_path_factory.mktemp("reduced") / "run"
+    analyze_clog_structure(twin_point, out_dir=run / "analysis", figures=False)
+    return run
+
+
+@settings(max_examples=120, **HYPO)
+@given(name=st.sampled_from(["clog_structure.json", "clogs.csv", "density_rz.npz"]), cut=st.floats(0, 1, exclude_max=True),
+       edit=st.sampled_from(["cut", "drop_row", "garble"]), row=st.integers(0, 10**6), seed=st.integers(0, 2**16))
+def test_a_damaged_reduced_structure_is_one_line_naming_it(tmp_path, reduced_point, name, cut, edit, row, seed):
+    """Any of its three files cut short, a clog row lost, or a byte changed: the reader refuses it in
+    one line naming the analysis directory or the file, or reads exactly what was written."""
+    import shutil
+
+    from hopperlab.rundir.structure import read_structure
+
+    run = tmp_path / f"run{seed}"
+    shutil.rmtree(run, ignore_errors=True)
+    shutil.copytree(reduced_point, run)
+    whole = read_structure(reduced_point)
+    path = run / "analysis" / name
+    data = path.read_bytes()
+    if edit == "cut":
+        data = data[:int(cut * len(data))]
+    elif edit == "drop_row" and name == "clogs.csv":
+        lines = data.decode().splitlines(keepends=True)
+        del lines[1 + row % (len(lines) - 1)]
+        data = "".join(lines).encode()
+    else:
+        i = row % len(data)
+        data = data[:i] + bytes([(data[i] + 1 + seed % 255) % 256]) + data[i + 1:]
+    path.write_bytes(data)
+    try:
+        got = read_structure(run)
+    except InputError as exc:
+        assert len(str(exc).splitlines()) == 1 and str(run / "analysis") in str(exc)
+        return
+    # read: then it is what was written (a garbled byte inside compressed data the zip's CRC
+    # missed would be a wrong map; one in the JSON's text a wrong summary)
+    assert got["n_clogs"] == whole["n_clogs"] and len(got["clogs"]) == len(whole["clogs"])
+    assert np.array_equal(got["phi"], whole["phi"]) and np.array_equal(got["sections"]["row"], whole["sections"]["row"])
+    if name != "clog_structure.json":
+        pd.testing.assert_frame_equal(got["clogs"], whole["clogs"])

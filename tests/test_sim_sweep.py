@@ -1,5 +1,6 @@
 """Sweeps really run the twin (tiny hoppers) through real executors."""
 
+import json
 import os
 import re
 import signal
@@ -153,7 +154,6 @@ def test_shipped_scan_record_is_refused_now(data_samples):
     """The shipped scan's sweep file is kept as the record of what ran; its spheres at h >= 4.6 d
     reach the cone's junction with the R = 5 d cylinder, which the twin now refuses, naming the
     radius that would do; the shipped index holds every replica of the record complete."""
-    import json
 
     record = data_samples / "twin" / "scan" / "sweep.toml"
     with pytest.raises(ConfigError, match="junction with the cylinder at z = 6.06 d: raise geometry.cylinder_radius_d"):
@@ -181,7 +181,8 @@ def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
 
 
 @pytest.mark.slow
-def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
+def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli, monkeypatch):
+    monkeypatch.setenv("HOPPERLAB_PROGRESS_S", "1")  # lines however fast the machine runs it
     path = write_sweep(tmp_path, TWO_POINTS)
     out = tmp_path / "out"
     assert plan_sweep(load_sweep(path), out)["todo_replicas"] == 4
@@ -200,6 +201,11 @@ def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
         parts = [read_discharges(out / "points" / point / f"r{k}") for k in (0, 1)]
         assert len(merged.discharges) == sum(len(p) for p in parts)
         assert merged.discharges["grains"].sum() == sum(p["grains"].sum() for p in parts)
+        assert _pooled_clogs(out, point) == _counted_clogs(merged.discharges) > 0  # snapshots on: pooled
+    point = table["point"].iloc[0]
+    again = cli("sim", "analyze", out / "points" / point / "merged", "--out", tmp_path / "again")
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["n_clogs"] == _pooled_clogs(out, point)
     assert plan_sweep(load_sweep(path), out)["todo_discharges"] == 0
     before = _snapshot(out)
     again = run_sweep(load_sweep(path), out, executor="local", workers=2, progress=False)
@@ -216,10 +222,22 @@ def test_local_sweep_completes_merges_and_rerun_does_nothing(tmp_path, cli):
         grown = read_discharges(out / "points" / p / f"r{k}")
         assert len(grown) > len(t) and grown.iloc[:len(t)].equals(t)
         assert list(grown["index"]) == list(range(len(grown)))
+    for point in table["point"].unique():  # the pooled structure follows the grown tables
+        assert _pooled_clogs(out, point) == _counted_clogs(load_run(out / "points" / point / "merged").discharges)
     # Anything else changed is another sweep.
     path.write_text(path.read_text().replace("[2.5, 2.7]", "[2.5, 2.8]"))
     with pytest.raises(Exception, match="holds a different sweep"):
         run_sweep(load_sweep(path), out, executor="local", workers=2, progress=False)
+
+
+def _pooled_clogs(out, point):
+    from hopperlab.rundir.structure import read_structure
+
+    return read_structure(out / "points" / point / "merged")["n_clogs"]
+
+
+def _counted_clogs(table):
+    return int((table["clogged"] & ~table["excluded"]).sum())
 
 
 def sweep_killing_a_worker(tmp_path):

@@ -126,6 +126,45 @@ def test_keep_records_each_invocations_machine_speed(tmp_path, monkeypatch):
         [r for r in rows if (out / r["dir"] / "discharges.csv").exists()]) - 1
 
 
+def test_keep_holds_every_clogs_structure_across_machines(tmp_path, monkeypatch):
+    """A study taking snapshots (the h_pk scan): keep.py stores each replica's reduced clog
+    structure, not its raw snapshots; restored on a fresh machine, a replica that goes on writes
+    snapshots of its new clogs only, and the next keep still holds every clog, the same structure
+    as all the snapshots give."""
+    import shutil
+
+    from hopperlab.analysis.clog_structure import reduce_run
+    from hopperlab.rundir.structure import read_structure
+
+    from helpers import build_twin_point, load_script
+
+    keep = load_script(STUDIES / "keep.py")
+    monkeypatch.setattr(keep, "RESULTS", tmp_path / "results")
+    out = tmp_path / "study"
+    rep = build_twin_point(out / "points" / "p", 3.2, on_obstacle=3, load=0.2, arch_z=1.5,
+                           masses=[2.0, 4.0, 6.0, 8.0], analyze=False)
+    (out / "index.csv").write_text("point,replica,dir,state\np,0,points/p/h3.2,running\n")
+    (out / "sweep.json").write_text("{}\n")
+    whole = reduce_run(rep)
+    later = tmp_path / "later"
+    later.mkdir()
+    for f in sorted((rep / "snapshots").iterdir())[2:]:  # this session got as far as clog 2
+        shutil.move(f, later)
+    keep.keep(out, "scan", "hopperlab sim sweep scan.toml --out S", 60.0)
+    kept = tmp_path / "results" / "scan" / "points" / "p" / "h3.2"
+    assert list(read_structure(kept)["clogs"]["index"]) == [1, 2] and not (kept / "snapshots").exists()
+    fresh = tmp_path / "fresh"
+    keep.restore("scan", fresh)
+    (fresh / "points" / "p" / "h3.2" / "snapshots").mkdir()
+    for f in later.iterdir():  # the next session, on another machine, writes clogs 3 and 4
+        shutil.move(f, fresh / "points" / "p" / "h3.2" / "snapshots")
+    keep.keep(fresh, "scan", "hopperlab sim sweep scan.toml --out S", 60.0)
+    got = read_structure(kept)
+    assert list(got["clogs"]["index"]) == [1, 2, 3, 4]
+    assert np.allclose(got["phi"], whole["phi"], rtol=1e-12) and np.allclose(got["wall_p"], whole["wall_p"])
+    assert np.array_equal(got["sections"]["x_d"], whole["sections"]["x_d"])
+
+
 def test_the_size_gates_plan_in_cluster_md_is_the_kept_studys():
     """docs/cluster.md shows what is left of the size gate, priced by the kept paper_size study's own
     bookings; the block must be what ``--dry-run`` prints on the kept study now, but for the

@@ -7,10 +7,13 @@
 ``run.json`` and ``discharges.csv`` (what ``convergence.py`` reads), ``checkpoints.tar.gz`` with the
 unfinished replicas' checkpoints (LAMMPS restart + loop state, ~0.5 MB per 1500 grains: with them
 the same sweep command continues where this session stopped, on any machine), and
+the reduced clog structure of each replica that takes snapshots (``analysis/``: φ(r, z), clogs.csv,
+every clog's cross-section; the raw snapshots stay behind, and a restored replica's structure is
+its kept one plus its new snapshots'), and
 ``provenance.json`` with one record per invocation (command, commit, wall and CPU time, date, the
 atom-steps kept so far, and the invocation's own atom-steps per CPU-second: the speed of the
 machine it ran on, which differs between sessions' machines by up to 2.3×, docs/decisions/0025).
-LAMMPS logs and snapshots stay behind, and so does a replica stopped inside its first discharge
+LAMMPS logs and raw snapshots stay behind, and so does a replica stopped inside its first discharge
 (its CPU time is recorded as ``cpu_s_set_aside``; it starts afresh). ``cpu_s_total`` is the
 clog/release loops'; the beds' builds are ``cpu_s_builds``, over the replicas that booked them
 (``replicas_build_unbooked`` began before session 18, when the build was not booked).
@@ -79,6 +82,7 @@ def keep(out, name, command, wall_s):
         for f in ("run.json", "discharges.csv", "replica.json"):
             if (rep / f).exists():
                 shutil.copy(rep / f, dest / r["dir"] / f)
+        _keep_structure(rep, dest / r["dir"])
         if r["state"] != "complete" and (rep / "checkpoint" / "state.json").exists():
             unfinished.append(rep / "checkpoint")
     with tarfile.open(dest / "checkpoints.tar.gz", "w:gz") as tar:
@@ -97,6 +101,23 @@ def keep(out, name, command, wall_s):
                   "invocations": invocations}
     (dest / "provenance.json").write_text(json.dumps(provenance, indent=2) + "\n")
     print(json.dumps({k: v for k, v in provenance.items() if k != "invocations"}))
+
+
+def _keep_structure(rep, dest):
+    """The replica's reduced clog structure (φ(r, z), its clogs, their cross-sections) in
+    ``dest/analysis``, in place of its raw snapshots (~0.3 MB a clog at 1500 grains): made from the
+    snapshots on this machine and what an earlier keep held of clogs whose snapshots are gone
+    (:func:`hopperlab.analysis.clog_structure.run_structure`), so a study restored on another
+    machine loses no clog's structure. Nothing when the replica took no snapshot or has no clog yet."""
+    from hopperlab.analysis.clog_structure import run_structure, write_structure
+    from hopperlab.rundir.snapshots import list_snapshots
+    from hopperlab.rundir.structure import has_structure
+
+    if not (list_snapshots(rep) or has_structure(rep)):
+        return
+    structure = run_structure(rep)
+    if structure["n_clogs"]:
+        write_structure(structure, dest / "analysis", figures=False)
 
 
 def restore(name, out):

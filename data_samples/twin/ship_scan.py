@@ -2,7 +2,9 @@
 ``scan/sweep.toml``, kept there as its record).
 
 Only what the analysis reads is shipped: each point's merged ``run.json`` + ``discharges.csv``
-(the replicas' checkpoints, snapshots and LAMMPS logs stay behind), the sweep's ``index.csv``
+and, when the sweep took snapshots, its pooled clog structure (``analysis/``: φ(r, z), clogs.csv,
+the clogs' cross-sections; no PNG: the report draws its own) -- the replicas' checkpoints, raw
+snapshots and LAMMPS logs stay behind -- the sweep's ``index.csv``
 and a ``provenance.json`` with the command, the CPU time and the code version.
 
     hopperlab sim sweep data_samples/twin/sweep.toml --out twin_sweep --workers 2
@@ -15,7 +17,9 @@ import json
 import shutil
 from pathlib import Path
 
+from hopperlab.analysis.clog_structure import analyze_clog_structure
 from hopperlab.rundir.meta import read_run_json, write_run_json
+from hopperlab.rundir.structure import has_structure
 
 HERE = Path(__file__).resolve().parent
 
@@ -39,6 +43,9 @@ def main(argv=None):
         meta["merged_from"] = [f"points/{point}/{Path(p).name}" for p in meta.get("merged_from", [])]
         write_run_json(dest / point, meta)
         shutil.copy(merged / "discharges.csv", dest / point / "discharges.csv")
+        if has_structure(merged):  # the sweep took snapshots
+            structure = analyze_clog_structure(merged, out_dir=dest / point / "analysis", figures=False)["summary"]
+            print(f"{point}: clog structure of {structure['n_clogs']} clogs")
     shutil.copy(args.sweep_out / "index.csv", dest / "index.csv")
     cpu = sum(float(r["cpu_s"] or 0) for r in rows)
     provenance = {"command": "hopperlab sim sweep data_samples/twin/sweep.toml --out twin_sweep --workers 2",
