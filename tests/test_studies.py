@@ -252,3 +252,43 @@ def test_the_gate_arms_at_n1500_are_the_scans_reference_and_its_point_at_3_2_d()
                                                                   ("hpk_scan.toml", ("reference", at_3_2[0])))
              for t in expand_sweep(load_sweep(STUDIES / name)) if t["point"].split("_", 1)[1] in points]
     assert len(seeds) == 16 and len(set(seeds)) == 16
+
+
+@pytest.mark.slow
+def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypatch):
+    """A real tiny sweep with snapshots, kept by keep.py and shipped by ship_scan.py: every point's
+    merged table and pooled clog structure, the sweep file as its record, and the kept provenance,
+    which must agree with the sweep; an existing destination is replaced only when asked."""
+    import json
+
+    from hopperlab.rundir.discharges import load_run
+    from hopperlab.rundir.structure import read_structure
+    from hopperlab.sim.sweep import run_sweep
+
+    from helpers import load_script, write_tiny_sweep
+
+    keep = load_script(STUDIES / "keep.py")
+    ship = load_script(STUDIES.parents[1] / "data_samples" / "twin" / "ship_scan.py")
+    monkeypatch.setattr(keep, "RESULTS", tmp_path / "results")
+    path = write_tiny_sweep(tmp_path, 'replicas = 1\ndischarges_per_point = 2\n[axes]\n"geometry.outlet_d" = [2.5, 2.7]\n')
+    out = tmp_path / "out"
+    run_sweep(load_sweep(path), out, executor="local", workers=2, progress=False)
+    keep.keep(out, "tiny", f"hopperlab sim sweep {path} --out {out} --workers 2", 12.0)
+    kept = tmp_path / "results" / "tiny"
+    dest = tmp_path / "scan"
+    shipped = ship.ship(out, kept, dest)
+    prov = json.loads((kept / "provenance.json").read_text())
+    assert shipped["invocations"] == prov["invocations"] and shipped["points"] == 2
+    assert json.loads((dest / "provenance.json").read_text()) == shipped
+    assert (dest / "sweep.toml").read_text() == path.read_text()
+    for point in ("p000_outlet2.5", "p001_outlet2.7"):
+        table = load_run(dest / point).discharges
+        clogs = int((table["clogged"] & ~table["excluded"]).sum())
+        assert clogs > 0 and read_structure(dest / point)["n_clogs"] == clogs
+        assert not list((dest / point / "analysis").glob("*.png"))
+    with pytest.raises(SystemExit, match="exists: --force replaces it"):
+        ship.ship(out, kept, dest)
+    prov["discharges"] += 1  # a provenance that is not this sweep's
+    (kept / "provenance.json").write_text(json.dumps(prov))
+    with pytest.raises(SystemExit, match="keep.py the sweep as it is now"):
+        ship.ship(out, kept, dest, force=True)
