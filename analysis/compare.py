@@ -328,6 +328,7 @@ def _structure_sections(scan, peaks, runs_by_path, out, confidence):
     """Fig. 5(c) and the obstacle's load (:func:`~hopperlab.analysis.scan_structure.structure_section`)
     for every twin group whose points all carry a reduced clog structure (``hopperlab sim analyze``)."""
     from hopperlab.analysis.scan_structure import structure_section
+    from hopperlab.rundir.structure import has_structure
 
     if not len(peaks) or "obstacle_height_d" not in scan:
         return []
@@ -336,7 +337,7 @@ def _structure_sections(scan, peaks, runs_by_path, out, confidence):
     for i, (group, rows) in enumerate(scan[scan["kind_family"] == "simulation"].groupby("group", sort=False)):
         paths = list(rows["run"])
         peak = mass[mass["group"] == group]
-        if peak.empty or not all((Path(p) / "analysis" / "clog_structure.json").exists() for p in paths):
+        if peak.empty or not all(has_structure(p) for p in paths):
             continue
         reference = runs_by_path[rows["reference"].iloc[0]]
         where = out / ("structure" if i == 0 else f"structure_{i}")
