@@ -165,22 +165,22 @@ def test_keep_holds_every_clogs_structure_across_machines(tmp_path, monkeypatch)
     assert np.array_equal(got["sections"]["x_d"], whole["sections"]["x_d"])
 
 
-def test_the_size_gates_plan_in_cluster_md_is_the_kept_studys():
-    """docs/cluster.md shows what is left of the size gate, priced by the kept paper_size study's own
-    bookings; the block must be what ``--dry-run`` prints on the kept study now, but for the
-    machine's own lines (``bench/studies/refresh_docs.py`` re-captures it after every keep)."""
+def test_the_scans_plan_in_cluster_md_is_the_kept_studys():
+    """docs/cluster.md shows what is left of the h_pk scan, its points that ran priced by the kept
+    study's own bookings; the block must be what ``--dry-run`` prints on the kept study now, but for
+    the machine's own lines (``bench/studies/refresh_docs.py`` re-captures it after every keep)."""
     from hopperlab.sim.sweep import plan_sweep
 
     from helpers import load_script
 
     refresh = load_script(STUDIES / "refresh_docs.py")
-    plan = plan_sweep(load_sweep(STUDIES / "paper_size.toml"), RESULTS / "paper_size")
-    assert set(plan["costs"]) <= {"p000_paper4000_ref", "p001_paper4000_sphere"}
-    assert all(c["measured_over"] > 0 for c in plan["costs"].values())  # priced by bookings, not a guess
-    lines = refresh.gate_plan_lines()
-    assert lines[0].startswith("sweep bench/studies/paper_size.toml: 2 points")
+    plan = plan_sweep(load_sweep(STUDIES / "hpk_scan.toml"), RESULTS / "hpk_scan")
+    ran = {p for p, c in plan["costs"].items() if c.get("measured_over")}
+    assert "p000_reference" in ran  # the scan's first replicas ran at the reference: priced by their bookings
+    lines = refresh.scan_plan_lines()
+    assert lines[0].startswith("sweep bench/studies/hpk_scan.toml: 13 points x 4 replicas")
     doc = refresh.CLUSTER.read_text(encoding="utf-8")
-    assert refresh.block_after(doc, refresh.GATE_ANCHOR) == "\n".join(lines) + "\n", \
+    assert refresh.block_after(doc, refresh.SCAN_ANCHOR) == "\n".join(lines) + "\n", \
         "stale: run bench/studies/refresh_docs.py"
 
 

@@ -173,7 +173,7 @@ def test_0009_holds_the_kept_studies_table_and_the_entry_pages_only_its_verdicts
     convergence.py prints from the kept tables by the command 0009 gives (``refresh_docs.py`` re-captures
     it). README.md and docs/twin.md state only the verdicts, which must be the table's: the paper contacts
     show the obstacle's effect, the soft ones lose it, and no size pair of the paper contacts differs
-    (yet: a "differ" moves the scan to N = 4000, decision 0024)."""
+    (the gate ended so at its targets, and the scan runs at N = 1500, decision 0024)."""
     refresh = load_script(SCRIPT.parent / "refresh_docs.py")
     text = refresh.DECISION.read_text(encoding="utf-8")
     block = refresh.block_after(text, refresh.RESULTS_HEADING)
@@ -187,8 +187,8 @@ def test_0009_holds_the_kept_studies_table_and_the_entry_pages_only_its_verdicts
     assert len(size) == 3 and "differ" not in size
     readme = (refresh.REPO / "README.md").read_text(encoding="utf-8")
     twin = (refresh.REPO / "docs" / "twin.md").read_text(encoding="utf-8")
-    assert "excludes 1 under the 95 % interval repeated" in readme and "It has shown no\n  difference so far" in readme
-    assert "excludes 1 under the repeated 95 % interval" in twin and "shows no\ndifference yet" in twin
+    assert "excludes 1 under the 95 % interval repeated" in readme and "ended at its targets\n  showing no difference, undecided" in readme
+    assert "excludes 1 under the repeated 95 % interval" in twin and "ended at\nits targets showing no difference, undecided" in twin
 
 
 def test_a_stale_block_is_replaced_and_nothing_else():

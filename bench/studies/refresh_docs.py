@@ -6,9 +6,10 @@
 - docs/decisions/0009's "Results so far" text block: what ``convergence.py`` prints from the kept
   tables, by the command 0009 gives right above it (its ``--plot`` is drawn too). This is the one
   home of the studies' running numbers; the README and docs/twin.md state only its verdicts.
-- docs/cluster.md's plan of the size gate: the lines ``hopperlab sim sweep
-  bench/studies/paper_size.toml --out bench/studies/results/paper_size --dry-run`` prints, but for
-  the machine-dependent ones (wall time on this machine's cores, the executor).
+- docs/cluster.md's plan of the h_pk scan: the lines ``hopperlab sim sweep
+  bench/studies/hpk_scan.toml --out bench/studies/results/hpk_scan --dry-run`` prints, but for
+  the machine-dependent ones (wall time on this machine's cores, the executor). Until session 19 it
+  showed the size gate's (paper_size), which is done.
 
 The narrative around them (what the numbers say, the session's bullet, what is left) stays a
 person's to write. ``tests/test_studies*.py`` fail while either block is stale.
@@ -27,9 +28,9 @@ REPO = STUDIES.parents[1]
 DECISION = REPO / "docs" / "decisions" / "0009-fast-preset-study.md"
 CLUSTER = REPO / "docs" / "cluster.md"
 RESULTS_HEADING = "## Results so far"
-GATE_ANCHOR = "The size gate of the preset study"
-GATE_SWEEP = "bench/studies/paper_size.toml"
-GATE_OUT = "bench/studies/results/paper_size"
+SCAN_ANCHOR = "The h_pk scan of issue 12"
+SCAN_SWEEP = "bench/studies/hpk_scan.toml"
+SCAN_OUT = "bench/studies/results/hpk_scan"
 
 
 def _block_span(text, anchor):
@@ -75,12 +76,12 @@ def study_table(decision_text, plot=True):
     return out.getvalue()
 
 
-def gate_plan_lines():
-    """The size gate's ``--dry-run`` lines as docs/cluster.md shows them (paths as typed from the repo)."""
+def scan_plan_lines():
+    """The h_pk scan's ``--dry-run`` lines as docs/cluster.md shows them (paths as typed from the repo)."""
     from hopperlab.sim.sweep import format_plan, load_sweep, plan_sweep
 
-    plan = plan_sweep(load_sweep(REPO / GATE_SWEEP), REPO / GATE_OUT)
-    shown = format_plan(plan).replace(str(REPO / GATE_SWEEP), GATE_SWEEP)
+    plan = plan_sweep(load_sweep(REPO / SCAN_SWEEP), REPO / SCAN_OUT)
+    shown = format_plan(plan).replace(str(REPO / SCAN_SWEEP), SCAN_SWEEP)
     return [line for line in shown.splitlines() if not line.startswith(("wall time", "executor"))]
 
 
@@ -89,7 +90,7 @@ def refreshed(plot=True):
     decision = DECISION.read_text(encoding="utf-8")
     cluster = CLUSTER.read_text(encoding="utf-8")
     return {DECISION: (decision, replace_block(decision, RESULTS_HEADING, study_table(decision, plot))),
-            CLUSTER: (cluster, replace_block(cluster, GATE_ANCHOR, "\n".join(gate_plan_lines()) + "\n"))}
+            CLUSTER: (cluster, replace_block(cluster, SCAN_ANCHOR, "\n".join(scan_plan_lines()) + "\n"))}
 
 
 def main(argv=None):
