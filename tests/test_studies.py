@@ -292,3 +292,23 @@ def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypa
     (kept / "provenance.json").write_text(json.dumps(prov))
     with pytest.raises(SystemExit, match="keep.py the sweep as it is now"):
         ship.ship(out, kept, dest, force=True)
+
+
+def test_0024_shows_the_kept_scan_so_far():
+    """docs/decisions/0024's "The scan so far" is what scan_so_far.py prints from the kept h_pk scan now
+    (``refresh_docs.py`` re-captures it after every keep), and its counts are the kept tables'."""
+    import csv
+
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.analysis.stats import usable_discharges
+
+    from helpers import load_script
+
+    refresh = load_script(STUDIES / "refresh_docs.py")
+    block = refresh.block_after(refresh.PLAN.read_text(encoding="utf-8"), refresh.SO_FAR_HEADING)
+    assert block == refresh.scan_so_far(), "stale: run bench/studies/refresh_docs.py"
+    kept = RESULTS / "hpk_scan"
+    index = list(csv.DictReader((kept / "index.csv").read_text().splitlines()))
+    written = sum(len(usable_discharges(read_discharges(kept / r["dir"]))) for r in index
+                  if (kept / r["dir"] / "discharges.csv").exists())
+    assert f"stage: {written} of {sum(int(r['target']) for r in index)} discharges" in block

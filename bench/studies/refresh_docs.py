@@ -1,4 +1,4 @@
-"""Re-capture the two blocks of the docs that show the kept studies, after ``keep.py``.
+"""Re-capture the three blocks of the docs that show the kept studies, after ``keep.py``.
 
     python bench/studies/refresh_docs.py           # rewrite the blocks that are stale
     python bench/studies/refresh_docs.py --check   # say which are stale (exit 1), write nothing
@@ -11,8 +11,11 @@
   the machine-dependent ones (wall time on this machine's cores, the executor). Until session 19 it
   showed the size gate's (paper_size), which is done.
 
+- docs/decisions/0024's "The scan so far" text block: what ``scan_so_far.py`` prints from the kept
+  h_pk scan (``bench/studies/results/hpk_scan``).
+
 The narrative around them (what the numbers say, the session's bullet, what is left) stays a
-person's to write. ``tests/test_studies*.py`` fail while either block is stale.
+person's to write. ``tests/test_studies*.py`` fail while a block is stale.
 """
 
 import argparse
@@ -29,6 +32,8 @@ DECISION = REPO / "docs" / "decisions" / "0009-fast-preset-study.md"
 CLUSTER = REPO / "docs" / "cluster.md"
 RESULTS_HEADING = "## Results so far"
 SCAN_ANCHOR = "The h_pk scan of issue 12"
+PLAN = REPO / "docs" / "decisions" / "0024-hpk-scan-plan.md"
+SO_FAR_HEADING = "## The scan so far"
 SCAN_SWEEP = "bench/studies/hpk_scan.toml"
 SCAN_OUT = "bench/studies/results/hpk_scan"
 
@@ -85,12 +90,27 @@ def scan_plan_lines():
     return [line for line in shown.splitlines() if not line.startswith(("wall time", "executor"))]
 
 
+def scan_so_far():
+    """What ``scan_so_far.py`` prints for the kept h_pk scan now."""
+    sys.path.insert(0, str(STUDIES))
+    try:
+        import scan_so_far
+    finally:
+        sys.path.remove(str(STUDIES))
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        scan_so_far.main([str(REPO / SCAN_OUT)])
+    return out.getvalue()
+
+
 def refreshed(plot=True):
-    """{path: (old text, new text)} of the two documents (0009's forest plot redrawn if ``plot``)."""
+    """{path: (old text, new text)} of the three documents (0009's forest plot redrawn if ``plot``)."""
     decision = DECISION.read_text(encoding="utf-8")
     cluster = CLUSTER.read_text(encoding="utf-8")
+    plan = PLAN.read_text(encoding="utf-8")
     return {DECISION: (decision, replace_block(decision, RESULTS_HEADING, study_table(decision, plot))),
-            CLUSTER: (cluster, replace_block(cluster, SCAN_ANCHOR, "\n".join(scan_plan_lines()) + "\n"))}
+            CLUSTER: (cluster, replace_block(cluster, SCAN_ANCHOR, "\n".join(scan_plan_lines()) + "\n")),
+            PLAN: (plan, replace_block(plan, SO_FAR_HEADING, scan_so_far()))}
 
 
 def main(argv=None):
