@@ -455,6 +455,10 @@ def run_structure(run_dir, bin_d=0.25, z_max_d=None):
     covered = {int(i) for i in kept["clogs"]["index"]}
     if kept["sections"] is None or covered <= on_disk:
         return reduce_run(run, bin_d, z_max_d)
+    lost = sorted((covered - on_disk) & _excluded_indices(run))
+    if lost:  # an average cannot be taken apart again: that clog can leave only with its snapshot back
+        raise InputError(f"{run}: clog {lost[0]} is excluded in discharges.csv, but only the reduction kept in "
+                         "analysis/ holds it (its snapshot is gone); restore the snapshot to leave it out")
     new = reduce_run(run, kept["bin_d"], kept["z_max_d"], skip=covered)
     return pool_structures([kept, new], replicas=False) if new["n_clogs"] else kept
 

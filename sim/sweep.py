@@ -1120,7 +1120,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
         if stopped_by is not None:
             merge_points(out, tasks, structures=False)  # a stopped sweep stops now; the pooling can wait
             raise stopped_by
-    merge_points(out, tasks)
+    merge_points(out, tasks, progress=progress)
     return [dict(t, **{k: v for k, v in results[(t["point"], t["replica"])].items() if k != "point"})
             for t in tasks]
 
@@ -1208,14 +1208,16 @@ def _cpu(run_dir):
     return None if info is None else info["cpu_s"]
 
 
-def merge_points(out, tasks, structures=True):
+def merge_points(out, tasks, structures=True, progress=False):
     """Merge each point whose replicas are all complete into ``points/<point>/merged``; with
     ``structures``, pool the clog structure of each merged point whose replicas took snapshots
-    into ``merged/analysis`` (again only when its clog count changed: a raised target)."""
+    into ``merged/analysis`` (again only when its clog count changed: a raised target), with a
+    progress line per point if ``progress`` (a few seconds a point at 1500 grains)."""
     from hopperlab.analysis.merge import merge_runs
+    from hopperlab.progress import progress as progress_bar
 
     out = Path(out)
-    merged = []
+    merged, to_pool = [], []
     for point, group in itertools.groupby(tasks, key=lambda t: t["point"]):
         group = list(group)
         dirs = [replica_dir(out, t) for t in group]
@@ -1223,7 +1225,11 @@ def merge_points(out, tasks, structures=True):
             run = merge_runs(dirs, out / "points" / point / "merged")
             merged.append(point)
             if structures and all(t["config"]["protocol"]["snapshots"] for t in group):
-                _pool_structure(run, point)
+                to_pool.append((run, point))
+    with progress_bar(len(to_pool), desc="clog structures", unit="point", enabled=progress and bool(to_pool)) as bar:
+        for run, point in to_pool:
+            _pool_structure(run, point)
+            bar.update()
     return merged
 
 

@@ -185,3 +185,28 @@ def test_reductions_of_other_bins_are_not_pooled(tmp_path):
         shutil.rmtree(run / "snapshots")
     with pytest.raises(InputError, match="other bins"):
         analyze_clog_structure([a, b], out_dir=tmp_path / "pooled", figures=False)
+
+
+def test_a_kept_clog_excluded_later_needs_its_snapshot_back(tmp_path):
+    """Clog 2 is only in the kept reduction (its snapshot gone) and then marked excluded: an average
+    cannot be taken apart, so the run is refused, naming the clog, rather than read with it."""
+    import shutil
+
+    from hopperlab.analysis.clog_structure import analyze_clog_structure, run_structure
+    from hopperlab.rundir.discharges import read_discharges, write_discharges
+
+    run = _replica(tmp_path, arch_z=1.5, on_obstacle=2)
+    later = tmp_path / "later"
+    later.mkdir()
+    for i in (3, 4):
+        shutil.move(snapshot_path(run, i), later)
+    analyze_clog_structure(run, figures=False)
+    for i in (1, 2):
+        snapshot_path(run, i).unlink()
+    for f in later.iterdir():
+        shutil.move(f, run / "snapshots")
+    table = read_discharges(run)
+    table.loc[table["index"] == 2, "excluded"] = True
+    write_discharges(run, table)
+    with pytest.raises(InputError, match="clog 2 is excluded in discharges.csv, but only the reduction"):
+        run_structure(run)
