@@ -16,7 +16,8 @@ machine's. Then each one-factor pair: the ratio of ⟨m⟩ with its 95 % interva
 than exponential, :func:`hopperlab.analysis.stats.effective_clogs`), its repeated 95 % interval [low, high] (below), and the smallest difference
 the data exclude, read from the repeated interval: every ratio outside it is excluded, so any
 difference of more than max(high, 1/low) − 1 either way.
-Replicas still running count with what they have written (their censored tail excluded).
+Replicas still running count with what they have written (their cut last discharge as a censored one:
+a lower bound on its m, which the resume replaces with the whole discharge).
 
 The table is looked at after every session while the arms grow, so a pair's nominal interval,
 read at the look where it first excludes 1, overstates the evidence. Every pair therefore also
