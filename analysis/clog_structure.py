@@ -334,9 +334,9 @@ def reduce_run(run_dir, bin_d=0.25, z_max_d=None, skip=()):
             "z_max_d": z_max_d}
 
 
-def _stack_sections(sections, offset=0):
+def _stack_sections(sections):
     """Per-clog cross-sections as one table of grains: ``row`` (the clog's row) + :data:`SECTION_KEYS`."""
-    out = {"row": np.concatenate([np.full(len(s["x_d"]), offset + i, int) for i, s in enumerate(sections)]
+    out = {"row": np.concatenate([np.full(len(s["x_d"]), i, int) for i, s in enumerate(sections)]
                                  or [np.zeros(0, int)])}
     for k in SECTION_KEYS:
         dtype = bool if k == "on_obstacle" else float

@@ -64,21 +64,26 @@ def convergence_args(decision_text):
     return [a if a.startswith("--") else str(REPO / a) for a in shlex.split(command)]
 
 
-def study_table(decision_text, plot=True):
-    """What ``convergence.py`` prints for 0009's command now (its plot drawn only if ``plot``)."""
+def _printed(script, args):
+    """What the sibling script ``script`` (a module name in bench/studies) prints for ``args``."""
     sys.path.insert(0, str(STUDIES))
     try:
-        import convergence
+        module = __import__(script)
     finally:
         sys.path.remove(str(STUDIES))
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        module.main(args)
+    return out.getvalue()
+
+
+def study_table(decision_text, plot=True):
+    """What ``convergence.py`` prints for 0009's command now (its plot drawn only if ``plot``)."""
     args = convergence_args(decision_text)
     if not plot and "--plot" in args:
         i = args.index("--plot")
         del args[i:i + 2]
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        convergence.main(args)
-    return out.getvalue()
+    return _printed("convergence", args)
 
 
 def scan_plan_lines():
@@ -92,15 +97,7 @@ def scan_plan_lines():
 
 def scan_so_far():
     """What ``scan_so_far.py`` prints for the kept h_pk scan now."""
-    sys.path.insert(0, str(STUDIES))
-    try:
-        import scan_so_far
-    finally:
-        sys.path.remove(str(STUDIES))
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        scan_so_far.main([str(REPO / SCAN_OUT)])
-    return out.getvalue()
+    return _printed("scan_so_far", [str(REPO / SCAN_OUT)])
 
 
 def refreshed(plot=True):
