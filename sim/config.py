@@ -71,7 +71,7 @@ from hopperlab.errors import ConfigError
 from hopperlab.fileio import load_toml
 
 __all__ = ["DEFAULTS", "PRESETS", "PRESET_KEYS", "CUSTOM", "G_M_S2", "load_twin_config", "validate_config",
-           "check_geometry_maxima", "default_release_height", "reduced_units"]
+           "check_geometry_maxima", "default_release_height", "reduced_units", "REPLICA_KEYS", "sampled_config"]
 
 G_M_S2 = 9.80665
 
@@ -123,6 +123,12 @@ DEFAULTS = {
         "snapshots": True,
     },
 }
+
+#: The ``[protocol]`` keys in which replicas of one configuration may differ and still draw from one
+#: distribution of discharges: the seed, how many discharges and how long a run may take, how often
+#: it checkpoints, and whether it writes snapshots (which leave the trajectory alone). Every other key
+#: changes what a discharge samples, so runs that differ in it are never one sample.
+REPLICA_KEYS = ("seed", "discharges", "max_sim_time_s", "max_wall_time_s", "checkpoint_every", "snapshots")
 
 _CHOICES = {("contacts", "preset"): (*PRESETS, CUSTOM)}
 _STRINGS = set()
@@ -334,6 +340,15 @@ def _resolve_preset(contacts, where):
             contacts[key] = preset[key]
     if overridden:
         contacts["preset"] = CUSTOM
+
+
+def sampled_config(cfg):
+    """``cfg`` (a validated config, as run.json echoes it) without its :data:`REPLICA_KEYS`: what two
+    runs must share for their discharges to be pooled as one sample."""
+    out = {section: dict(values) for section, values in cfg.items()}
+    for key in REPLICA_KEYS:
+        out.get("protocol", {}).pop(key, None)
+    return out
 
 
 def default_release_height(geometry):

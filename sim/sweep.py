@@ -73,7 +73,7 @@ import numpy as np
 from hopperlab.errors import ConfigError, InputError, StopOnSigterm
 from hopperlab.fileio import atomic_write, atomic_write_json, check_dir_writable, load_toml, read_json_object
 
-__all__ = ["select_points", "load_sweep", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
+__all__ = ["select_points", "load_sweep", "point_replicas", "read_pool", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
            "run_sweep", "merge_points", "plan_sweep", "format_plan", "pooled_rate", "measured_costs", "makespan", "EXECUTORS", "DEFAULT_EXECUTOR", "executor_options"]
 
 EXECUTORS = ("local", "dask", "mpi")
@@ -277,6 +277,46 @@ def scan_release_height(sweep):
 
 def replica_dir(out, task):
     return Path(out) / "points" / task["point"] / f"r{task['replica']}"
+
+
+def point_replicas(point_dir):
+    """The replica directories (``r0``, ``r1``, ...) of a sweep's point directory that hold a
+    discharge table, in replica order."""
+    reps = [p for p in Path(point_dir).glob("r[0-9]*") if p.name[1:].isdigit() and (p / "discharges.csv").is_file()]
+    return sorted(reps, key=lambda p: int(p.name[1:]))
+
+
+def read_pool(path):
+    """A pool file: for points of a sweep, kept points run elsewhere whose discharges their tables pool.
+
+    The file is TOML, one ``point = "directory"`` line a point (its name in the sweep file; the
+    directory, relative to the file, a sweep point's directory holding replicas ``r0``, ``r1``, ...).
+    Only the analysis pools them (``data_samples/twin/ship_scan.py``, ``bench/studies/scan_so_far.py``),
+    through :func:`hopperlab.analysis.merge.merge_runs`, which refuses replicas that are not one sample;
+    the sweep itself runs only its own replicas.
+
+    Returns
+    -------
+    dict
+        ``{point name: [replica directories]}``.
+
+    Raises
+    ------
+    InputError
+        A missing or malformed file, a value that is not a directory's name, a directory without a
+        replica's discharge table.
+    """
+    path = Path(path)
+    raw = load_toml(path, noun="pool file")
+    pools = {}
+    for point, where in raw.items():
+        if not isinstance(where, str) or not where:
+            raise InputError(f"{path}: {point} must name a directory (a string), got {where!r}")
+        reps = point_replicas((path.parent / where).resolve())
+        if not reps:
+            raise InputError(f"{path}: {point} = {where!r}: no replica with a discharges.csv in {(path.parent / where).resolve()}")
+        pools[point] = reps
+    return pools
 
 
 def replica_state(run_dir, target=None):

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from hopperlab.analysis.geometry import gap
 from hopperlab.sim.sweep import expand_sweep, load_sweep
@@ -30,13 +31,19 @@ def test_the_hpk_scan_resolves_the_gap_window_of_issue_12():
     assert window[0] == pytest.approx(1.6, abs=0.01) and window[-1] == pytest.approx(2.8, abs=0.01)
     assert np.allclose(np.diff(window), 0.15, atol=1e-9)  # every 0.15 d in s (0.3 d in h)
     assert s.min() < 1.5 and s.max() > 3.35  # a plugged point below, and the tail (to s = 3.4 d: the junction)
-    # stage 1's counts (issue 12): >= 150 at the reference, >= 60 at every height, each height its own
-    # entry so that stage 2 raises the points near the peak to 120 within the same sweep
+    # stage 1's counts (issue 12): >= 150 at the reference, its own target with the discharges its pool
+    # holds (decision 0033), >= 60 at every height, each height its own entry so that stage 2 raises
+    # the points near the peak to 120 within the same sweep
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.sim.run import counted_discharges
+    from hopperlab.sim.sweep import read_pool
+
     total = {}
     for t in tasks:
         total[t["point"]] = total.get(t["point"], 0) + t["target"]
     ref = next(p for p, c in points.items() if c["geometry"]["obstacle"] == "none")
-    assert total.pop(ref) >= 150 and min(total.values()) >= 60
+    pooled = sum(counted_discharges(read_discharges(r)) for r in read_pool(STUDIES / "pools" / "hpk_scan.toml")["reference"])
+    assert pooled == 120 and total.pop(ref) + pooled >= 150 and min(total.values()) >= 60
     assert len(load_sweep(STUDIES / "hpk_scan.toml")["points"]) == len(points)
     for c in spheres:  # the sphere's top stays a grain below the cone's junction with the cylinder
         top = c["geometry"]["obstacle_height_d"] + c["geometry"]["obstacle_diameter_d"] / 2
@@ -230,35 +237,74 @@ def test_the_paper_outlet_study_is_paper_ref_at_other_outlets():
     assert dict(conv.OUTLET_FITS)["paper contacts"] == ("paper_outlet2_5", "paper_outlet2_75", "paper_ref")
 
 
-def test_the_gate_arms_at_n1500_are_the_scans_reference_and_its_point_at_3_2_d():
-    """Decision 0031 (option 2) rests on this: fast_preset.toml's paper_ref and paper_sphere have the
-    configuration of hpk_scan.toml's reference and its h = 3.2 d point in everything but the seed,
-    the discharge count and the snapshots (which leave the trajectory alone: test_sim_run.py)."""
-    def by_point(name):
-        return {t["point"].split("_", 1)[1]: t["config"] for t in expand_sweep(load_sweep(STUDIES / name))}
+def test_the_scans_pool_is_its_own_configuration_at_its_reference_and_at_3_2_d():
+    """Decision 0033 (0031's option 2) rests on this: the arms pools/hpk_scan.toml adds to the h_pk
+    scan (the preset study's paper_ref and paper_sphere) ran, by their run.json, the configuration of
+    the scan's points they join in everything but the replica keys (seed, discharges, limits,
+    snapshots, which leave the trajectory alone: test_sim_run.py), every seed of both once, and they
+    pass the merge's check beside the scan's kept replicas."""
+    from hopperlab.analysis.merge import check_one_sample
+    from hopperlab.rundir.discharges import load_run
+    from hopperlab.rundir.meta import read_run_json
+    from hopperlab.sim.config import sampled_config
+    from hopperlab.sim.sweep import point_replicas, read_pool
 
-    study, scan = by_point("fast_preset.toml"), by_point("hpk_scan.toml")
-    at_3_2 = [k for k, c in scan.items() if c["geometry"].get("obstacle_height_d") == 3.2]
-    assert len(at_3_2) == 1
-    for arm, point in (("paper_ref", "reference"), ("paper_sphere", at_3_2[0])):
-        a, b = study[arm], scan[point]
-        assert a["geometry"] == b["geometry"] and a["contacts"] == b["contacts"] and a["grains"] == b["grains"]
-        skip = ("seed", "discharges", "snapshots")
-        assert {k: v for k, v in a["protocol"].items() if k not in skip} == \
-            {k: v for k, v in b["protocol"].items() if k not in skip}
-        assert b["protocol"]["snapshots"]
-    # pooled, no discharge may be counted twice: every replica of the four has its own seed
-    seeds = [t["config"]["protocol"]["seed"] for name, points in (("fast_preset.toml", ("paper_ref", "paper_sphere")),
-                                                                  ("hpk_scan.toml", ("reference", at_3_2[0])))
-             for t in expand_sweep(load_sweep(STUDIES / name)) if t["point"].split("_", 1)[1] in points]
-    assert len(seeds) == 16 and len(set(seeds)) == 16
+    pool = read_pool(STUDIES / "pools" / "hpk_scan.toml")
+    tasks = expand_sweep(load_sweep(STUDIES / "hpk_scan.toml"))
+    assert set(pool) == {"reference", "height3.2"}
+    for name, reps in pool.items():
+        mine = [t for t in tasks if t["point"].split("_", 1)[1] == name]
+        configs = [read_run_json(r)["config"] for r in reps]
+        assert len(mine) == 4 and len(reps) == 4
+        assert all(sampled_config(c) == sampled_config(mine[0]["config"]) for c in configs)
+        assert mine[0]["config"]["geometry"]["obstacle_height_d"] == (None if name == "reference" else 3.2)
+        seeds = [t["config"]["protocol"]["seed"] for t in mine] + [c["protocol"]["seed"] for c in configs]
+        assert len(set(seeds)) == 8
+        kept = point_replicas(RESULTS / "hpk_scan" / "points" / mine[0]["point"])
+        check_one_sample([load_run(r) for r in kept + reps])
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.one_of(st.text(max_size=80), st.sampled_from([
+    'reference = "../results/fast_preset/points/p002_paper_ref"\n',  # the real one, relative to the file
+    'reference = 3\n', 'reference = ""\n', 'reference = "no/such/point"\n', '[reference]\nx = 1\n',
+    'reference = "../results/fast_preset"\n'])))
+def test_a_pool_file_is_read_or_refused_in_one_line(tmp_path_factory, text):
+    """Any text as a pool file: its points' replicas, or one InputError line (never another error,
+    never a point without a replica)."""
+    from hopperlab.errors import InputError
+    from hopperlab.sim.sweep import read_pool
+
+    folder = tmp_path_factory.mktemp("pool")
+    path = folder / "pool.toml"
+    text = text.replace("../results", str(RESULTS))
+    path.write_text(text)
+    try:
+        pool = read_pool(path)
+    except InputError as exc:
+        assert "\n" not in str(exc) and str(path) in str(exc)
+        return
+    assert all(reps and all((r / "discharges.csv").is_file() for r in reps) for reps in pool.values())
+
+
+def test_scan_so_far_refuses_a_bad_pool_in_one_line(capsys, tmp_path):
+    from helpers import load_script
+
+    so_far = load_script(STUDIES / "scan_so_far.py")
+    assert so_far.main([str(RESULTS / "hpk_scan"), "--pool", str(tmp_path / "none.toml")]) == 2
+    err = capsys.readouterr()
+    assert err.out == "" and err.err.count("\n") == 1 and "none.toml" in err.err
+    (tmp_path / "pool.toml").write_text(f'height9 = "{RESULTS}/fast_preset/points/p002_paper_ref"\n')
+    assert so_far.main([str(RESULTS / "hpk_scan"), "--pool", str(tmp_path / "pool.toml")]) == 2
+    assert "the pool names 'height9', not a point of" in capsys.readouterr().err
 
 
 @pytest.mark.slow
 def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypatch):
     """A real tiny sweep with snapshots, kept by keep.py and shipped by ship_scan.py: every point's
     merged table and pooled clog structure, the sweep file as its record, and the kept provenance,
-    which must agree with the sweep; an existing destination is replaced only when asked."""
+    which must agree with the sweep; an existing destination is replaced only when asked. With a
+    pool file, a point's table also holds a kept arm of its configuration run by another sweep."""
     import json
 
     from hopperlab.rundir.discharges import load_run
@@ -288,6 +334,48 @@ def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypa
         assert not list((dest / point / "analysis").glob("*.png"))
     with pytest.raises(SystemExit, match="exists: --force replaces it"):
         ship.ship(out, kept, dest)
+
+    # Pooled (decision 0033): a kept arm of p000's configuration, run by another sweep with another
+    # seed and no snapshots, joins p000's table; the structure stays the sweep's own clogs'.
+    from hopperlab.sim.sweep import read_pool
+
+    (tmp_path / "gate").mkdir()
+    gate_path = write_tiny_sweep(tmp_path / "gate", 'seed = 99\nreplicas = 1\ndischarges_per_point = 2\n'
+                                 '[config.protocol]\nsnapshots = false\n[axes]\n"geometry.outlet_d" = [2.5]\n')
+    gate_out = tmp_path / "gate_out"
+    run_sweep(load_sweep(gate_path), gate_out, executor="local", workers=1, progress=False)
+    keep.keep(gate_out, "gate", f"hopperlab sim sweep {gate_path} --out {gate_out}", 5.0)
+    gate_point = tmp_path / "results" / "gate" / "points" / "p000_outlet2.5"
+    (tmp_path / "pool.toml").write_text('"outlet2.5" = "results/gate/points/p000_outlet2.5"\n')
+    pooled = ship.ship(out, kept, dest, force=True, pool=read_pool(tmp_path / "pool.toml"))
+    own, extra = load_run(out / "points" / "p000_outlet2.5" / "merged").discharges, load_run(gate_point / "r0").discharges
+    table = load_run(dest / "p000_outlet2.5").discharges
+    assert len(table) == len(own) + len(extra) and list(table["grains"]) == list(own["grains"]) + list(extra["grains"])
+    record = pooled["pooled"]["p000_outlet2.5"]
+    gate_prov = json.loads((tmp_path / "results" / "gate" / "provenance.json").read_text())
+    assert record["discharges"] == gate_prov["discharges"] and record["replicas"] == 1
+    assert record["cpu_hours"] == pytest.approx(gate_prov["cpu_hours"], abs=1e-3)
+    assert record["commits"] == [inv["commit"] for inv in gate_prov["invocations"]]
+    assert load_run(dest / "p000_outlet2.5").meta["merged_from"] == ["points/p000_outlet2.5/r0", str(gate_point / "r0")]
+    own_clogs = int((own["clogged"] & ~own["excluded"]).sum())
+    assert read_structure(dest / "p000_outlet2.5")["n_clogs"] == own_clogs
+    assert len(load_run(dest / "p001_outlet2.7").discharges) == len(load_run(out / "points" / "p001_outlet2.7" / "merged").discharges)
+    # scan_so_far reads the same pool: the pooled discharges beside the sweep's own
+    so_far = load_script(STUDIES / "scan_so_far.py")
+    rows = {r["arm"]: r for r in so_far.scan_rows(kept, read_pool(tmp_path / "pool.toml"))}
+    usable = int((~extra["excluded"]).sum())
+    assert rows["outlet2.5"]["pooled"] == usable and rows["outlet2.7"]["pooled"] == 0
+    assert rows["outlet2.5"]["clogs"] == own_clogs + int((extra["clogged"] & ~extra["excluded"]).sum())
+    # refused before the shipped scan is touched: a pool of another geometry, a point the sweep lacks
+    before = (dest / "provenance.json").read_text()
+    (tmp_path / "pool.toml").write_text('"outlet2.7" = "results/gate/points/p000_outlet2.5"\n')
+    with pytest.raises(SystemExit, match="p001_outlet2.7 cannot pool .*geometry differs"):
+        ship.ship(out, kept, dest, force=True, pool=read_pool(tmp_path / "pool.toml"))
+    (tmp_path / "pool.toml").write_text('"outlet9" = "results/gate/points/p000_outlet2.5"\n')
+    with pytest.raises(SystemExit, match="the pool names 'outlet9', not a point"):
+        ship.ship(out, kept, dest, force=True, pool=read_pool(tmp_path / "pool.toml"))
+    assert (dest / "provenance.json").read_text() == before
+
     prov["discharges"] += 1  # a provenance that is not this sweep's
     (kept / "provenance.json").write_text(json.dumps(prov))
     with pytest.raises(SystemExit, match="keep.py the sweep as it is now"):

@@ -57,7 +57,7 @@ from hopperlab.analysis.stats import effective_clogs, exponential_mean, usable_d
 from hopperlab.rundir.discharges import read_discharges
 from hopperlab.rundir.meta import read_run_json
 from hopperlab.sim.run import booked_cost
-from hopperlab.sim.sweep import pooled_rate as sweep_pooled_rate
+from hopperlab.sim.sweep import point_replicas, pooled_rate as sweep_pooled_rate
 
 PAIRS = [("stiffness, reference", "soft_ref", "paper_ref"), ("stiffness, sphere h = 3.2 d", "soft_sphere", "paper_sphere"),
          ("size, reference", "soft_ref", "soft4000_ref"), ("size, sphere h = 3.2 d", "soft_sphere", "soft4000_sphere"),
@@ -119,7 +119,7 @@ def ratio_with_intervals(log_ratio, se):
     return r, lo, hi, rlo, rhi
 
 
-def _targets(out):
+def targets(out):
     """{point directory: its discharge target summed over the replicas} from a sweep's index.csv."""
     index = Path(out) / "index.csv"
     if not index.exists():
@@ -128,40 +128,43 @@ def _targets(out):
     return table.groupby("point")["target"].sum().to_dict()
 
 
+def arm_row(arm, replicas, target=None):
+    """One arm's row from its replica directories (every usable discharge of them pooled), None
+    when none of them has a discharge table yet."""
+    tables, cpu, atom_steps, tau_s, n_grains, outlet = [], 0.0, 0.0, None, None, None
+    for rep in replicas:
+        tables.append(usable_discharges(read_discharges(rep)))
+        meta = read_run_json(rep)
+        rep_steps, rep_cpu = booked_cost(meta.get("performance", {}))
+        cpu += rep_cpu
+        atom_steps += rep_steps
+        tau_s = meta["units"]["tau_s"]
+        n_grains = meta["config"]["grains"]["count"]
+        outlet = meta["geometry"]["outlet_d"]
+    if not tables:
+        return None
+    t = pd.concat(tables, ignore_index=True)
+    clogged = t["clogged"].to_numpy(bool)
+    m = exponential_mean(t["grains"].to_numpy(float), clogged)
+    d_eff = effective_clogs(t["grains"].to_numpy(float), clogged)
+    tau = exponential_mean(t["duration_s"].to_numpy(float) / tau_s, clogged)
+    per = atom_steps / len(t) if len(t) and atom_steps else np.nan  # atom-steps per usable discharge
+    return {"arm": arm, "N": n_grains, "a": outlet, "clogs": int(clogged.sum()), "d_eff": d_eff,
+            "discharges": len(t), "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
+            "tau": tau.value, "cpu_h": cpu / 3600, "atom_steps": atom_steps, "cpu_s": cpu,
+            "atom_steps_per_discharge": per, "target": target,
+            "atom_steps_to_go": max(0, target - len(t)) * per if target else np.nan}
+
+
 def arm_table(*outs):
     rows = {}
     for out in outs:
-        targets = _targets(out)
+        goal = targets(out)
         for point_dir in sorted((Path(out) / "points").glob("p*")):
             arm = point_dir.name.split("_", 1)[1]
-            tables, cpu, atom_steps, tau_s, n_grains, outlet = [], 0.0, 0.0, None, None, None
-            for rep in sorted(point_dir.glob("r[0-9]*")):
-                if not (rep / "discharges.csv").exists():
-                    continue
-                t = usable_discharges(read_discharges(rep))
-                tables.append(t)
-                meta = read_run_json(rep)
-                rep_steps, rep_cpu = booked_cost(meta.get("performance", {}))
-                cpu += rep_cpu
-                atom_steps += rep_steps
-                tau_s = meta["units"]["tau_s"]
-                n_grains = meta["config"]["grains"]["count"]
-                outlet = meta["geometry"]["outlet_d"]
-            if not tables:
-                continue
-            t = pd.concat(tables, ignore_index=True)
-            clogged = t["clogged"].to_numpy(bool)
-            m = exponential_mean(t["grains"].to_numpy(float), clogged)
-            d_eff = effective_clogs(t["grains"].to_numpy(float), clogged)
-            tau = exponential_mean(t["duration_s"].to_numpy(float) / tau_s, clogged)
-            d = int(clogged.sum())
-            target = targets.get(point_dir.name)
-            per = atom_steps / len(t) if len(t) and atom_steps else np.nan  # atom-steps per usable discharge
-            rows[arm] = {"arm": arm, "N": n_grains, "a": outlet, "clogs": d, "d_eff": d_eff, "discharges": len(t),
-                         "m": m.value, "m_low": m.ci_low, "m_high": m.ci_high,
-                         "tau": tau.value, "cpu_h": cpu / 3600, "atom_steps": atom_steps, "cpu_s": cpu,
-                         "atom_steps_per_discharge": per, "target": target,
-                         "atom_steps_to_go": max(0, target - len(t)) * per if target else np.nan}
+            row = arm_row(arm, point_replicas(point_dir), goal.get(point_dir.name))
+            if row is not None:
+                rows[arm] = row
     rate = pooled_rate(rows)
     for r in rows.values():
         # What the arm's next discharge buys (decision 0025): it lowers var ln<m> = 1/d by about

@@ -12,7 +12,7 @@
   showed the size gate's (paper_size), which is done.
 
 - docs/decisions/0024's "The scan so far" text block: what ``scan_so_far.py`` prints from the kept
-  h_pk scan (``bench/studies/results/hpk_scan``).
+  h_pk scan (``bench/studies/results/hpk_scan``) with the arms its pool file adds (decision 0033).
 
 The narrative around them (what the numbers say, the session's bullet, what is left) stays a
 person's to write. ``tests/test_studies*.py`` fail while a block is stale.
@@ -36,6 +36,7 @@ PLAN = REPO / "docs" / "decisions" / "0024-hpk-scan-plan.md"
 SO_FAR_HEADING = "## The scan so far"
 SCAN_SWEEP = "bench/studies/hpk_scan.toml"
 SCAN_OUT = "bench/studies/results/hpk_scan"
+SCAN_POOL = "bench/studies/pools/hpk_scan.toml"
 
 
 def _block_span(text, anchor):
@@ -73,7 +74,9 @@ def _printed(script, args):
         sys.path.remove(str(STUDIES))
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        module.main(args)
+        failed = module.main(args)
+    if failed:  # its one line is on stderr already; an empty block must not replace the doc's
+        raise SystemExit(f"refresh_docs: {script}.py exited {failed}; no block rewritten")
     return out.getvalue()
 
 
@@ -96,8 +99,8 @@ def scan_plan_lines():
 
 
 def scan_so_far():
-    """What ``scan_so_far.py`` prints for the kept h_pk scan now."""
-    return _printed("scan_so_far", [str(REPO / SCAN_OUT)])
+    """What ``scan_so_far.py`` prints for the kept h_pk scan now, with its pool."""
+    return _printed("scan_so_far", [str(REPO / SCAN_OUT), "--pool", str(REPO / SCAN_POOL)])
 
 
 def refreshed(plot=True):

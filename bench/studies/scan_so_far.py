@@ -1,16 +1,18 @@
 """Where the h_pk scan stands (docs/decisions/0024's "The scan so far"): a look at a running sweep.
 
-    python bench/studies/scan_so_far.py SCAN_OUT
+    python bench/studies/scan_so_far.py SCAN_OUT [--pool bench/studies/pools/hpk_scan.toml]
 
 One row per point of ``hpk_scan.toml`` that has discharges: h and the sphere–wall gap s [d], the
-discharges written (a running replica's last, cut discharge counts as censored) against the target,
+discharges the scan wrote (a running replica's last, cut discharge counts as censored) against its
+target, those a pool file adds from arms of the same configuration run elsewhere (decision 0033),
 the clogs, ⟨m⟩ in grains with its 95 % interval (censored-exponential MLE) and m/m∞ with its
-nominal 95 % interval (var ln ratio = 1/d_eff + 1/d_eff,∞, as in ``convergence.py``), then the
-CPU-hours spent and the stage's discharges. These are progress, not the scan's result: h_pk, its
-error and whether a peak is resolved come from ``hopperlab compare`` on the finished stage
-(decision 0026), which is not read at every look.
+nominal 95 % interval (var ln ratio = 1/d_eff + 1/d_eff,∞, as in ``convergence.py``), all over the
+pooled discharges; then the scan's own CPU-hours and discharges. These are progress, not the scan's
+result: h_pk, its error and whether a peak is resolved come from ``hopperlab compare`` on the
+finished stage (decision 0026), which is not read at every look.
 """
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -18,49 +20,76 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from convergence import Z95, _targets, arm_table  # noqa: E402  (a sibling script, not a package)
+from convergence import Z95, arm_row, targets  # noqa: E402  (a sibling script, not a package)
 
 from hopperlab.analysis.geometry import gap  # noqa: E402
+from hopperlab.analysis.merge import check_one_sample  # noqa: E402
 from hopperlab.analysis.scan import log_ratio_interval  # noqa: E402
+from hopperlab.errors import InputError  # noqa: E402
+from hopperlab.rundir.discharges import load_run  # noqa: E402
+from hopperlab.sim.sweep import point_replicas, read_pool  # noqa: E402
 
 REFERENCE = "reference"
 
 
-def scan_rows(out):
-    """Per point with discharges: its arm row (``convergence.arm_table``) plus ``h``, ``s`` and m/m∞."""
-    from hopperlab.rundir.meta import read_run_json
-
-    arms = arm_table(out)
-    ref = arms.get(REFERENCE)
+def scan_rows(out, pool=None):
+    """Per point with discharges (its own or pooled): ``convergence.arm_row`` over both, with the
+    scan's own ``discharges`` and ``cpu_h``, the ``pooled`` discharges, ``h``, ``s`` and m/m∞.
+    ``pool``: :func:`hopperlab.sim.sweep.read_pool`'s ``{point: replica dirs}``."""
+    pool = pool or {}
+    goal = targets(out)
+    points = {d.split("_", 1)[1]: Path(out) / "points" / d for d in sorted(goal)}  # index.csv's, run or not
+    unknown = sorted(set(pool) - set(points))
+    if unknown:
+        raise InputError(f"the pool names {unknown[0]!r}, not a point of {out}")
     rows = []
-    for name, arm in arms.items():
-        point = next((Path(out) / "points").glob(f"p*_{name}"))
-        geo = read_run_json(next(r for r in sorted(point.glob("r[0-9]*")) if (r / "run.json").exists()))["geometry"]
+    for name, point_dir in points.items():
+        own, extra = point_replicas(point_dir), pool.get(name, [])
+        if not own and not extra:
+            continue
+        runs = [load_run(r) for r in own + extra]
+        check_one_sample(runs)
+        row = arm_row(name, own + extra, goal.get(point_dir.name))
+        mine = arm_row(name, own) if own else {"discharges": 0, "cpu_h": 0.0}
+        geo = runs[0].geometry
         h = geo.get("obstacle_height_d")
-        row = dict(arm, h=h, s=float(gap("sphere", h, geo["outlet_d"], geo["obstacle_diameter_d"])) if h else None,
+        row.update(discharges=mine["discharges"], cpu_h=mine["cpu_h"], pooled=row["discharges"] - mine["discharges"],
+                   h=h, s=float(gap("sphere", h, geo["outlet_d"], geo["obstacle_diameter_d"])) if h else None,
                    norm=None, norm_low=None, norm_high=None)
-        if h and ref and ref["d_eff"] > 0 and arm["d_eff"] > 0:
-            se = float(np.sqrt(1 / arm["d_eff"] + 1 / ref["d_eff"]))
-            row["norm"], row["norm_low"], row["norm_high"] = log_ratio_interval(
-                np.log(arm["m"] / ref["m"]), se, Z95)
         rows.append(row)
+    ref = next((r for r in rows if r["arm"] == REFERENCE), None)
+    for row in rows:
+        if row["h"] and ref and ref["d_eff"] > 0 and row["d_eff"] > 0:
+            se = float(np.sqrt(1 / row["d_eff"] + 1 / ref["d_eff"]))
+            row["norm"], row["norm_low"], row["norm_high"] = log_ratio_interval(
+                np.log(row["m"] / ref["m"]), se, Z95)
     return sorted(rows, key=lambda r: (r["h"] is not None, r["h"] or 0))
 
 
 def main(argv):
-    (out,) = argv
-    rows = scan_rows(out)
-    print("point,h [d],s [d],discharges,target,clogs,<m> [grains],95% CI,m/m_inf,95% CI")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", help="the scan's sweep directory (--out), or where keep.py kept it")
+    ap.add_argument("--pool", help="a pool file (bench/studies/pools/hpk_scan.toml)")
+    args = ap.parse_args(argv)
+    try:
+        rows = scan_rows(args.out, read_pool(args.pool) if args.pool else None)
+    except InputError as exc:
+        print(f"scan_so_far: {exc}", file=sys.stderr)
+        return 2
+    print("point,h [d],s [d],discharges,target,pooled,clogs,<m> [grains],95% CI,m/m_inf,95% CI")
     for r in rows:
         h = "-" if r["h"] is None else f"{r['h']:g}"
         s = "-" if r["s"] is None else f"{r['s']:.2f}"
         m = "-,-" if r["m"] is None else f"{r['m']:.0f},{r['m_low']:.0f}-{r['m_high']:.0f}"
         norm = "-,-" if r["norm"] is None else f"{r['norm']:.2f},{r['norm_low']:.2f}-{r['norm_high']:.2f}"
-        print(f"{r['arm']},{h},{s},{r['discharges']},{r['target']},{r['clogs']},{m},{norm}")
-    targets = _targets(out)
+        print(f"{r['arm']},{h},{s},{r['discharges']},{r['target']},{r['pooled'] or '-'},{r['clogs']},{m},{norm}")
+    goal = targets(args.out)
     done, cpu = sum(r["discharges"] for r in rows), sum(r["cpu_h"] for r in rows)
-    print(f"\nstage: {done} of {sum(targets.values())} discharges, {cpu:.2f} CPU-hours; "
-          f"points without a discharge yet: {len(targets) - len(rows)}")
+    own = sum(1 for r in rows if r["discharges"])
+    print(f"\nstage: {done} of {sum(goal.values())} discharges, {cpu:.2f} CPU-hours; "
+          f"points without a discharge of the scan's own yet: {len(goal) - own}"
+          + (f"; pooled from elsewhere: {sum(r['pooled'] for r in rows)} discharges at {sum(1 for r in rows if r['pooled'])} points"
+             if args.pool else ""))
     return 0
 
 

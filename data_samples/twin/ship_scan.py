@@ -7,10 +7,15 @@ snapshots and LAMMPS logs stay behind. With them go the sweep's ``index.csv``, i
 (``sweep.toml``, the record of what ran) and ``provenance.json``: the study's record as
 ``bench/studies/keep.py`` kept it (every invocation's command, commit, wall and CPU time), which
 must agree with the sweep shipped (replicas, discharges, CPU-hours) -- keep the sweep first.
+With ``--pool FILE`` (:func:`hopperlab.sim.sweep.read_pool`) a point's table also pools the replicas
+of a kept study's point of the same configuration (decision 0033; ``merge_runs`` refuses any that
+are not one sample); ``provenance.json`` then says, per pooled point, where they came from, their
+discharges, CPU-hours and the commits of that study. The clog structure stays the sweep's own.
 
     hopperlab sim sweep bench/studies/hpk_scan.toml --out STUDY --workers 2     # over sessions
     python bench/studies/keep.py STUDY hpk_scan --command "hopperlab sim sweep ..." --wall-s S
-    python data_samples/twin/ship_scan.py STUDY bench/studies/results/hpk_scan --force
+    python data_samples/twin/ship_scan.py STUDY bench/studies/results/hpk_scan \
+        --pool bench/studies/pools/hpk_scan.toml --force
 """
 
 import argparse
@@ -22,10 +27,13 @@ import sys
 from pathlib import Path
 
 from hopperlab.analysis.clog_structure import analyze_clog_structure
-from hopperlab.rundir.discharges import read_discharges
+from hopperlab.analysis.merge import check_one_sample, merge_runs
+from hopperlab.errors import InputError
+from hopperlab.rundir.discharges import load_run, read_discharges
 from hopperlab.rundir.meta import read_run_json, write_run_json
 from hopperlab.rundir.structure import has_structure
 from hopperlab.sim.run import counted_discharges
+from hopperlab.sim.sweep import point_replicas, read_pool
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -39,9 +47,31 @@ def sweep_file_of(provenance):
     return files.pop()
 
 
-def ship(sweep_out, kept, dest, force=False):
-    """Copy the complete sweep ``sweep_out`` into ``dest`` with the provenance kept in ``kept``."""
+def _from_repo(path):
+    path = Path(path).resolve()
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
+def pooled_record(replicas):
+    """What provenance.json says of a point's pooled replicas: their kept point, how many, their
+    discharges and CPU-hours, and the commits their study ran (its keep.py provenance)."""
+    study = replicas[0].parents[2]
+    try:
+        invocations = json.loads((study / "provenance.json").read_text())["invocations"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise SystemExit(f"{study}: no keep.py provenance.json; pool only kept studies") from None
+    commits = list(dict.fromkeys(inv["commit"] for inv in invocations))
+    return {"from": _from_repo(replicas[0].parent), "replicas": len(replicas),
+            "discharges": sum(counted_discharges(read_discharges(r)) for r in replicas),
+            "cpu_hours": round(sum(read_run_json(r)["performance"]["cpu_seconds"] for r in replicas) / 3600, 3),
+            "commits": commits}
+
+
+def ship(sweep_out, kept, dest, force=False, pool=None):
+    """Copy the complete sweep ``sweep_out`` into ``dest`` with the provenance kept in ``kept``;
+    ``pool``: :func:`hopperlab.sim.sweep.read_pool`'s ``{point name: replica dirs}`` to pool."""
     sweep_out, kept, dest = Path(sweep_out), Path(kept), Path(dest)
+    pool = pool or {}
     rows = list(csv.DictReader((sweep_out / "index.csv").read_text().splitlines()))
     if not rows or any(r["state"] != "complete" for r in rows):
         raise SystemExit(f"{sweep_out}: the sweep is not complete")
@@ -54,24 +84,37 @@ def ship(sweep_out, kept, dest, force=False):
                          f"{provenance['discharges']} discharges, {provenance['cpu_hours']} CPU-hours; {sweep_out} "
                          f"holds {len(rows)}, {discharges}, {cpu_h:.3f}: keep.py the sweep as it is now, then ship it")
     sweep_file = sweep_file_of(provenance)
+    points = sorted({r["point"] for r in rows})
+    by_name = {p.split("_", 1)[1]: p for p in points}
+    unknown = sorted(set(pool) - set(by_name))
+    if unknown:
+        raise SystemExit(f"the pool names {unknown[0]!r}, not a point of {sweep_out}")
+    for name, extra in pool.items():  # before anything is replaced
+        try:
+            check_one_sample([load_run(r) for r in point_replicas(sweep_out / "points" / by_name[name]) + extra])
+        except InputError as exc:
+            raise SystemExit(f"{by_name[name]} cannot pool {extra[0].parent}: {exc}") from None
+    pooled = {by_name[name]: pooled_record(reps) for name, reps in pool.items()}
     if dest.exists():
         if not force:
             raise SystemExit(f"{dest} exists: --force replaces it")
         shutil.rmtree(dest)
-    points = sorted({r["point"] for r in rows})
     for point in points:
-        merged = sweep_out / "points" / point / "merged"
-        (dest / point).mkdir(parents=True)
-        meta = read_run_json(merged)
-        meta["merged_from"] = [f"points/{point}/{Path(p).name}" for p in meta.get("merged_from", [])]
+        own = point_replicas(sweep_out / "points" / point)
+        extra = pool.get(point.split("_", 1)[1], [])
+        run = merge_runs(own + extra, dest / point)
+        meta = dict(run.meta)
+        meta["merged_from"] = [f"points/{point}/{r.name}" for r in own] + [_from_repo(r) for r in extra]
         write_run_json(dest / point, meta)
-        shutil.copy(merged / "discharges.csv", dest / point / "discharges.csv")
-        if has_structure(merged):  # the sweep took snapshots
+        merged = sweep_out / "points" / point / "merged"
+        if has_structure(merged):  # the sweep took snapshots: its own clogs' structure
             summary = analyze_clog_structure(merged, out_dir=dest / point / "analysis", figures=False)["summary"]
             print(f"{point}: clog structure of {summary['n_clogs']} clogs", file=sys.stderr)
     shutil.copy(sweep_out / "index.csv", dest / "index.csv")
     shutil.copy(REPO / sweep_file, dest / "sweep.toml")
     shipped = {**provenance, "sweep_file": sweep_file, "points": len(points)}
+    if pooled:
+        shipped["pooled"] = pooled
     (dest / "provenance.json").write_text(json.dumps(shipped, indent=2) + "\n")
     return shipped
 
@@ -82,8 +125,13 @@ def main(argv=None):
     ap.add_argument("kept", type=Path, help="bench/studies/results/<name>: where keep.py kept it")
     ap.add_argument("--dest", type=Path, default=HERE / "scan", help="default data_samples/twin/scan")
     ap.add_argument("--force", action="store_true", help="replace an existing --dest")
+    ap.add_argument("--pool", type=Path, help="a pool file (bench/studies/pools/hpk_scan.toml): kept arms to pool")
     args = ap.parse_args(argv)
-    shipped = ship(args.sweep_out, args.kept, args.dest, force=args.force)
+    try:
+        pool = read_pool(args.pool) if args.pool else None
+    except InputError as exc:
+        raise SystemExit(str(exc)) from None
+    shipped = ship(args.sweep_out, args.kept, args.dest, force=args.force, pool=pool)
     print(json.dumps({k: v for k, v in shipped.items() if k != "invocations"}))
 
 
