@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from hopperlab.analysis.scan import peak_table, scan_table
+from hopperlab.analysis.scan import PAPER_S_PK_D, describe_counts, peak_table, scan_table
 from hopperlab.analysis.stats import level_percent, summarize_discharges
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe
@@ -112,23 +112,40 @@ def _mismatch_warnings(scan):
     return lines
 
 
-def _peak_notes(peaks):
+def _peak_notes(peaks, confidence):
+    """One line per scan and quantity: h_pk and s_pk (beside the paper's s_pk) with their bootstrap
+    errors, m_pk/m∞ or τ_pk/τ∞ with its interval at ``confidence``, and the second maximum; a peak
+    or second maximum not resolved is said to be so at the scan's counts."""
     notes = []
     for p in peaks.to_dict("records"):
         name = f"{p['group']}, {'<m>/m∞' if p['quantity'] == 'mass' else '<τ>/τ∞'}"
+        n = describe_counts(p)
+
+        def err(key):
+            v = p.get(key)
+            return "" if v is None or v != v else f" ± {v:.2f}"
+
+        s_pk = p.get("s_pk_d")
+        paper = PAPER_S_PK_D.get(p.get("kind_family"))
+        s_text = "" if s_pk is None or s_pk != s_pk else (
+            f", s_pk = {s_pk:.2f}{err('s_pk_se') if p['resolved'] else ''} d"
+            + ("" if paper is None else f" (the paper's {p['kind_family']}: {paper[0]:g}"
+               f"{'' if paper[1] is None else f' ± {paper[1]:g}'} d)"))
+        lo, hi = p.get("peak_norm_low"), p.get("peak_norm_high")
+        interval = "" if lo is None or lo != lo else f" ({level_percent(confidence)} % interval {lo:.2f}–{hi:.2f})"
         if p["resolved"]:
-            se = "" if p["h_pk_se"] is None or p["h_pk_se"] != p["h_pk_se"] else f" ± {p['h_pk_se']:.2f}"
-            head = f"{name}: peak at h_pk = {p['h_pk_d']:.2f}{se} d, value {p['peak_norm']:.2f} ({p['resolution']})"
+            head = (f"{name}: peak at h_pk = {p['h_pk_d']:.2f}{err('h_pk_se')} d{s_text}, value "
+                    f"{p['peak_norm']:.2f}{interval} ({p['resolution']}; {n})")
         else:
-            head = f"{name}: plateau / not resolved at these counts ({p['resolution']}); highest point " \
-                   f"{p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d"
+            head = (f"{name}: plateau / not resolved at {n} ({p['resolution']}); highest point "
+                    f"{p['peak_norm']:.2f}{interval} near h = {p['h_pk_d']:.2f} d{s_text}")
         if p["second_h_d"] is None or p["second_h_d"] != p["second_h_d"]:
             tail = "no secondary maximum"
         else:
             tail = (f"secondary maximum at h = {p['second_h_d']:.2f} d (value {p['second_norm']:.2f}, "
                     f"z = {p['second_z']:.2f}, one-sided p = {p['second_p']:.3g}, the most significant of "
                     f"{int(p['second_candidates'])} local maxima): "
-                    + ("resolved" if p["second_resolved"] else "not resolved"))
+                    + ("resolved" if p["second_resolved"] else f"not resolved at {n}"))
         notes.append(f"{head}; {tail}.")
     return notes
 
@@ -151,7 +168,7 @@ def _weibull_display(scan, by, confidence):
 
 
 _PEAK_COLUMNS = ["group", "quantity", "h_pk_d", "h_pk_se", "h_pk_low", "h_pk_high", "peak_norm", "peak_norm_se",
-                 "s_pk_d", "s_pk_se", "resolved", "h_pk_width_d", "second_h_d", "second_norm", "second_z", "second_p",
+                 "peak_norm_low", "peak_norm_high", "s_pk_d", "s_pk_se", "n_min", "n_max", "resolved", "h_pk_width_d", "second_h_d", "second_norm", "second_z", "second_p",
                  "second_candidates", "second_resolved", "reference"]
 
 
@@ -279,7 +296,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
                             f"exponential (Weibull shape k = 1 outside its {pct} % profile-likelihood interval). Insets: "
                             "distributions of m/m∞ and τ/τ∞ over the whole scan.",
                             figures=[(png, "<τ>/τ∞ and <m>/m∞ against h.", "scan.csv")],
-                            notes=_peak_notes(peaks) if len(peaks) else [],
+                            notes=_peak_notes(peaks, confidence) if len(peaks) else [],
                             tables=([("Peaks (peaks.csv)", shown)] if len(peaks) else [])
                             + [("Weibull shape per point (scan.csv)", _weibull_display(scan, by, confidence))]))
     png = out / "flow_rate.png"

@@ -34,7 +34,7 @@ only: z = (ln θ̂_i − ln θ̂_j)/√(1/d_i + 1/d_j). The peak is *resolved* w
 it, one of its ``NEAR_POINTS`` nearest points is significantly lower (z above the two-sided
 critical value of ``confidence``), and the bootstrap's 16–84 % range of h_pk is at most
 ``MAX_PEAK_WIDTH_D`` wide (:func:`peak_resolution`). Otherwise the scan reads "plateau / not
-resolved at these counts". Both parts are needed: a plateau between a plugged point and a far
+resolved at n = … discharges a point" (:func:`describe_counts`). Both parts are needed: a plateau between a plugged point and a far
 tail drops significantly on both sides without having a peak, and the seeded scans of
 ``bench/studies/hpk_power.py`` read it as resolved in 55–82 % of scans under the looser rule
 this replaced (any point lower, a range within half the scan; docs/decisions/0026).
@@ -57,8 +57,8 @@ from hopperlab.analysis.stats import effective_clogs, exponential_mean, flow_rat
 from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
-__all__ = ["CONTACT_KEYS", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "MAX_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
-           "locate_peak", "peak_resolution", "secondary_maximum", "scan_peak", "peak_table", "describe_peak",
+__all__ = ["CONTACT_KEYS", "PAPER_S_PK_D", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "MAX_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
+           "locate_peak", "peak_resolution", "secondary_maximum", "peak_interval", "scan_peak", "peak_table", "describe_counts", "describe_peak",
            "h_model_table", "describe_differences"]
 
 #: Contact values of the twin's ``config.contacts`` a reference must share with its runs.
@@ -74,6 +74,10 @@ MIN_BOOTSTRAP = 2
 #: here; more only costs time (about 0.5 ms a resample on the shipped scan: 50 s at this bound).
 MAX_BOOTSTRAP = 100_000
 QUANTITIES = {"mass": "mass_g", "duration": "duration_s"}
+#: The paper's s_pk = s(h_pk) [d] and its uncertainty (None: not given), by family of runs: its
+#: simulation (a sphere, a = 3 d) and its experiment (rods; DESIGN §6). The report sets a scan's
+#: s_pk beside it.
+PAPER_S_PK_D = {"simulation": (1.9, 0.15), "experiment": (2.4, None)}
 
 
 def _family(kind):
@@ -503,6 +507,52 @@ def _boot_mean(arrays, rng):
     return float(vals[idx].sum()) / d if d else None
 
 
+def peak_interval(hs, ys, clogs, y_pk, boot_y, ref_clogs, confidence=0.95):
+    """The interval at ``confidence`` on a scan's peak height (m_pk/m∞ or τ_pk/τ∞): the hull of the
+    basic bootstrap interval and the nominal interval of the highest point.
+
+    The peak height is a maximum of noisy points, so it is biased upward, most where the points
+    near it are alike (a plateau). The bootstrap's percentiles carry that bias twice: at 95 % they
+    covered the truth in 39–56 % of seeded plateau scans (67–86 % of a shallow peak's). The basic
+    bootstrap, (2ŷ − q_hi, 2ŷ − q_lo), subtracts the bias the bootstrap sees, but covered a sharp
+    peak in only 88–92 %. The highest point's own interval (var ln = 1/d + 1/d∞) ignores that the
+    point was chosen and covered a plateau in 88–96 %. Their hull covered in 95–100 % of every one of
+    the 18 designs and curves tried (``bench/studies/hpk_power.py``, docs/decisions/0034).
+
+    Parameters
+    ----------
+    hs, ys, clogs : array_like
+        The scan's positions, normalised means and effective clogs.
+    y_pk : float
+        The peak height read (:func:`locate_peak`).
+    boot_y : array_like
+        The bootstrap's peak heights.
+    ref_clogs : float
+        The reference's effective clogs.
+
+    Returns
+    -------
+    (float, float) or (None, None)
+        None when neither part can be formed.
+    """
+    z = sps.norm.ppf(0.5 + confidence / 2.0)
+    ys, clogs = np.asarray(ys, float), np.asarray(clogs, float)
+    parts = []
+    boot_y = np.asarray(boot_y, float)
+    if boot_y.size > 1:
+        q_lo, q_hi = np.percentile(boot_y, [50 * (1 - confidence), 50 * (1 + confidence)])
+        parts.append((2 * y_pk - q_hi, 2 * y_pk - q_lo))
+    ok = np.isfinite(ys) & (ys > 0)
+    if ok.any():
+        i = int(np.flatnonzero(ok)[np.argmax(ys[ok])])
+        if clogs[i] > 0 and ref_clogs > 0:
+            _, lo, hi = log_ratio_interval(math.log(ys[i]), math.sqrt(1 / clogs[i] + 1 / ref_clogs), z)
+            parts.append((lo, hi))
+    if not parts:
+        return None, None
+    return float(max(0.0, min(p[0] for p in parts))), float(max(p[1] for p in parts))
+
+
 def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=0.95):
     """The peak of one scan: h_pk, its bootstrap over discharges, resolution and second maximum.
 
@@ -520,8 +570,8 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
     Returns
     -------
     dict or None
-        The :func:`peak_table` columns ``h_pk_d`` ... ``second_resolved`` and ``boot_h`` (the
-        bootstrap peak positions); None when no point has a mean.
+        The :func:`peak_table` columns ``h_pk_d`` ... ``second_resolved``, ``boot_h`` and
+        ``boot_y`` (the bootstrap peaks' positions and heights); None when no point has a mean.
     """
     h_pk, y_pk = locate_peak(hs, ys)
     if h_pk is None:
@@ -537,6 +587,7 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
             boot_h.append(hb)
             boot_y.append(vb)
     boot_h = np.array(boot_h)
+    low, high = peak_interval(hs, ys, clogs, y_pk, boot_y, effective_clogs(*ref_arrays), confidence)
     res = peak_resolution(hs, ys, clogs, boot_h, confidence)
     second = secondary_maximum(hs, ys, clogs, confidence)
     return {"h_pk_d": h_pk, "peak_norm": y_pk,
@@ -544,10 +595,20 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
             "h_pk_low": float(np.percentile(boot_h, 16)) if boot_h.size else None,
             "h_pk_high": float(np.percentile(boot_h, 84)) if boot_h.size else None,
             "peak_norm_se": float(np.std(boot_y, ddof=1)) if len(boot_y) > 1 else None,
+            "peak_norm_low": low, "peak_norm_high": high,
             "resolved": res["resolved"], "resolution": res["reason"], "h_pk_width_d": res["width"],
             "second_h_d": second["x"], "second_norm": second["y"], "second_z": second["z"],
             "second_p": second["p"], "second_candidates": second["k"], "second_resolved": second["resolved"],
-            "boot_h": boot_h}
+            "boot_h": boot_h, "boot_y": np.array(boot_y)}
+
+
+def describe_counts(p):
+    """``n = 60 discharges a point`` (``n = 60–180`` when they differ) from a :func:`peak_table`
+    row's ``n_min`` and ``n_max``: the counts a verdict on the peak was reached at."""
+    lo, hi = p.get("n_min"), p.get("n_max")
+    if lo is None or lo != lo:
+        return "these counts"
+    return f"n = {int(lo)}{'' if hi == lo else f'–{int(hi)}'} discharges a point"
 
 
 def describe_peak(p):
@@ -566,7 +627,7 @@ def describe_peak(p):
         s = "" if s_pk is None or s_pk != s_pk else f", s_pk = {s_pk:.2f}{se('s_pk_se')} d"
         text = f"h_pk = {p['h_pk_d']:.2f}{se('h_pk_se')} d{s}, peak = {p['peak_norm']:.2f}{se('peak_norm_se')}"
     else:
-        text = f"plateau / not resolved at these counts (highest {p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d)"
+        text = f"plateau / not resolved at {describe_counts(p)} (highest {p['peak_norm']:.2f} near h = {p['h_pk_d']:.2f} d)"
     if p.get("second_resolved"):
         text += f"; secondary maximum at h = {p['second_h_d']:.2f} d (z = {p['second_z']:.1f})"
     return text
@@ -580,8 +641,10 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
     pandas.DataFrame
         One row per (group, quantity): group keys, ``group``, ``reference``, ``quantity``
         ("mass"|"duration"), ``h_pk_d``, ``h_pk_se``, ``h_pk_low``, ``h_pk_high`` (16–84 %),
-        ``peak_norm`` (m_pk/m∞ or τ_pk/τ∞), ``peak_norm_se``, ``s_pk_d`` and its ``s_pk_se``,
-        ``n_points``; ``resolved``, ``resolution`` (why, from :func:`peak_resolution`),
+        ``peak_norm`` (m_pk/m∞ or τ_pk/τ∞), ``peak_norm_se``, its interval at ``confidence``
+        ``peak_norm_low``, ``peak_norm_high`` (:func:`peak_interval`), ``s_pk_d`` and its ``s_pk_se``,
+        ``n_points`` and the fewest and most usable discharges a point has, ``n_min``, ``n_max``;
+        ``resolved``, ``resolution`` (why, from :func:`peak_resolution`),
         ``h_pk_width_d`` (of the 16–84 % range); ``second_h_d``, ``second_norm``, ``second_z``, ``second_p``,
         ``second_candidates``, ``second_resolved`` (from :func:`secondary_maximum`).
     """
@@ -614,8 +677,10 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
             if peak is None:
                 continue
             h_pk, boot_h = peak["h_pk_d"], peak.pop("boot_h")
+            peak.pop("boot_y")
+            counts = [len(usable_discharges(r.discharges)) for r in members]
             row = {**keys, "group": label, "reference": str(ref.path), "quantity": q, **peak,
-                   "n_points": len(members)}
+                   "n_points": len(members), "n_min": min(counts), "n_max": max(counts)}
             if by == "obstacle_height_d" and keys["obstacle"] in ("rod", "sphere"):
                 s = lambda h: float(gap(keys["obstacle"], h, keys["outlet_d"], keys["obstacle_diameter_d"]))  # noqa: E731
                 row["s_pk_d"] = s(h_pk)

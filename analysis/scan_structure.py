@@ -112,7 +112,7 @@ def plot_fig5c(structures, labels, out_png):
                              vmin=0, vmax=0.7)
         draw_hopper(ax, geo, z_edges[-1], plt)
         ax.set_aspect("equal")
-        ax.set_title(f"{label}\n{st['summary'].get('n_clogs')} clogs", fontsize=9)
+        ax.set_title(f"{label}\n{st['n_clogs']} clogs", fontsize=9)
         ax.set_xlabel("r / d")
         ax.set_ylabel("z / d")
         ex = st["example"]

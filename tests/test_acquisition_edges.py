@@ -209,13 +209,15 @@ def test_a_balance_garbled_for_good_stops_the_run_saved_with_one_line(tmp_path, 
 
 def test_a_balance_failing_for_a_share_of_the_session_stops_it(tmp_path):
     """Issue 15.4: with the in-a-row rule off, the share rule stops a balance silent from strike 2 at
-    the tenth reading (8 of 10 failed > 0.2)."""
+    the tenth reading (8 of 10 failed > 0.2). On a machine loaded past its cores the two healthy
+    readings may time out too (the virtual balance answers within 0.1 s of a time-compressed
+    strike period): then 9 or 10 of 10, and the rule still stops at the tenth."""
     from hopperlab.acquisition.virtual_bench import run_virtual_bench
     from hopperlab.errors import DeviceError
 
     config = _dead_balance("silence", 15, {"max_failed_in_row": 0})
-    with pytest.raises(DeviceError, match=r"8 of this session's 10 readings failed \(\[balance\] max_failed_share = "
-                                          r"0.2\).*continue it with --resume"):
+    with pytest.raises(DeviceError, match=r"(8|9|10) of this session's 10 readings failed \(\[balance\] "
+                                          r"max_failed_share = 0.2\).*continue it with --resume"):
         run_virtual_bench(config, tmp_path / "run")
     assert len(read_rows(tmp_path / "run" / "balance.csv")) == 10
 

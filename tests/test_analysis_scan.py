@@ -12,7 +12,7 @@ from hopperlab.analysis.compare import compare_runs
 from hopperlab.analysis.geometry import gap_sphere, h_model, h_model_tangent
 from hopperlab.rundir.discharges import load_run, write_discharges
 from hopperlab.rundir.meta import new_run_meta, write_run_json
-from hopperlab.analysis.scan import (h_model_table, match_reference, peak_resolution, peak_table, scan_table,
+from hopperlab.analysis.scan import (h_model_table, locate_peak, match_reference, peak_resolution, peak_table, scan_table,
                                      secondary_maximum)
 from hopperlab.errors import InputError
 
@@ -151,8 +151,9 @@ def test_flat_scan_says_not_resolved(tmp_path):
     runs = [load_run(sim_run(tmp_path / f"h{h:g}", rng.exponential(2.0, 40), h=h)) for h in (2, 3, 4, 5, 6, 7)]
     peaks = peak_table(runs, [ref], n_boot=100)
     assert len(peaks) == 2 and not peaks["resolved"].any()
+    assert (peaks["n_min"] == 40).all() and (peaks["n_max"] == 40).all()
     out = compare_runs([r.path for r in runs], [ref.path], "obstacle_height_d", tmp_path / "rep", n_boot=50)
-    assert "plateau / not resolved at these counts" in (tmp_path / "rep" / "report.html").read_text()
+    assert "plateau / not resolved at n = 40 discharges a point" in (tmp_path / "rep" / "report.html").read_text()
     assert not out["peaks"]["resolved"].any()
 
 
@@ -165,6 +166,19 @@ def test_two_maxima_second_one_reported_with_its_significance(tmp_path):
     z = min(math.log(2.2 / 1.5), math.log(2.2 / 1.2)) / math.sqrt(2 / 400)
     assert p["resolved"] and p["second_h_d"] == 5.0 and p["second_norm"] == pytest.approx(2.2)
     assert p["second_z"] == pytest.approx(z) and p["second_resolved"]
+    # the peak height's interval: every resample equals the data (constant discharges), so the basic
+    # bootstrap is the point y_pk itself and the hull is the highest point's own interval, widened to y_pk
+    y_pk = locate_peak(range(1, 7), values)[1]
+    half = 1.959964 * math.sqrt(2 / 400)
+    assert p["peak_norm"] == pytest.approx(y_pk) and y_pk > 3.0
+    assert p["peak_norm_low"] == pytest.approx(3.0 * math.exp(-half), rel=1e-6)
+    assert p["peak_norm_high"] == pytest.approx(max(y_pk, 3.0 * math.exp(half)), rel=1e-6)
+    assert (p["n_min"], p["n_max"]) == (400, 400)
+    compare_runs([r.path for r in runs], [ref.path], "obstacle_height_d", tmp_path / "rep", n_boot=20)
+    text = (tmp_path / "rep" / "report.html").read_text()
+    assert (f"(the paper&#x27;s simulation: 1.9 ± 0.15 d), value {y_pk:.2f} (95 % interval "
+            f"{p['peak_norm_low']:.2f}–{p['peak_norm_high']:.2f})") in text  # HTML-escaped apostrophe
+    assert "n = 400 discharges a point" in text
     s = secondary_maximum(range(1, 7), values, [4] * 6)  # the same shape from 4 clogs a point: not resolved
     assert s["x"] == 5.0 and not s["resolved"] and s["p"] == pytest.approx(0.5 * math.erfc(s["z"] / math.sqrt(2)))
     assert secondary_maximum([1, 2, 3, 4], [1, 2, 3, 4], [100] * 4)["x"] is None  # monotonic: none
@@ -301,6 +315,8 @@ def test_describe_peak_gives_an_error_bar_only_to_a_resolved_peak():
     assert describe_peak(row) == "h_pk = 3.10 ± 0.20 d, s_pk = 1.90 ± 0.10 d, peak = 1.40 ± 0.12"
     flat = dict(row, resolved=False)
     assert describe_peak(flat) == "plateau / not resolved at these counts (highest 1.40 near h = 3.10 d)"
+    assert describe_peak(dict(flat, n_min=60, n_max=180)).startswith("plateau / not resolved at n = 60–180 discharges a")
+    assert describe_peak(dict(flat, n_min=60, n_max=60)).startswith("plateau / not resolved at n = 60 discharges a point")
     second = dict(row, second_resolved=True, second_h_d=4.6, second_z=2.71)
     assert describe_peak(second).endswith("; secondary maximum at h = 4.60 d (z = 2.7)")
     assert describe_peak(dict(row, h_pk_se=float("nan"), s_pk_d=None)) == "h_pk = 3.10 d, peak = 1.40 ± 0.12"

@@ -41,3 +41,14 @@ def test_stage_two_raises_only_the_points_near_the_first_maximum(power):
         near = np.abs(power.HEIGHTS - r["first_h"]) <= 0.6 + 1e-9
         assert list(r["counts"]) == [120 if n else 60 for n in near] and 4 <= near.sum() <= 5
         assert r["cost_G"] == pytest.approx((r["counts"] * per).sum() + 152 * (power.G0 + power.G1))
+
+
+def test_the_peak_heights_interval_holds_where_the_percentiles_do_not(power):
+    """On a plateau the highest of alike points is biased upward: the bootstrap's percentile interval
+    misses the true height (it carries the bias twice), while the report's interval
+    (analysis.scan.peak_interval, the hull of the basic bootstrap and the highest point's own) holds."""
+    rows = power.simulate(power.TRUTHS["plateau"], power.DESIGNS["60 a height"], scans=60, n_boot=60,
+                          rng=np.random.default_rng(6))
+    assert np.mean([r["y_percentile"] for r in rows]) < 0.75
+    assert np.mean([r["y_hull"] for r in rows]) >= 0.85
+    assert all(r["y_hull"] for r in rows if r["y_basic"] or r["y_point"])  # the hull holds both

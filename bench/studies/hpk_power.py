@@ -17,7 +17,14 @@ bootstrap over discharges (the reference's too), whether the peak is *resolved*
 - the median error of h_pk, and how often it is within 0.3 d (the issue's "locating h_pk to
   ±0.3 d");
 - how often the 16–84 % range covers the true h_pk (68 % if it is honest), and its median width;
-- how often a second maximum is called resolved.
+- how often a second maximum is called resolved;
+- how often four 95 % intervals on the peak's height m_pk/m∞ cover the true one (the parabola
+  vertex of the truth, which is what the read estimates): the bootstrap's percentiles, the "basic"
+  bootstrap (2ŷ − q97.5, 2ŷ − q2.5, which subtracts the bootstrap's estimate of the bias a maximum
+  of noisy points has), the nominal interval of the highest point alone, and the hull of the last
+  two (decision 0034 chose the report's from these).
+
+A design may pool discharges run elsewhere (decision 0033): they enter the read, not the cost.
 
 Stage 2 of a two-stage design raises the points within ±0.6 d of *that scan's* stage-1 maximum, as
 decision 0024 plans it; its read uses all discharges. The truths are assumptions, not
@@ -30,9 +37,10 @@ import argparse
 import sys
 
 import numpy as np
+from scipy.stats import norm
 
 from hopperlab.analysis.geometry import gap
-from hopperlab.analysis.scan import scan_peak
+from hopperlab.analysis.scan import locate_peak, log_ratio_interval, scan_peak
 from hopperlab.analysis.stats import effective_clogs
 
 #: Sphere heights of bench/studies/hpk_scan.toml [d] (its plugged point h = 2 d first).
@@ -47,14 +55,17 @@ TRUTHS = {
 M_INF = 415.0
 #: Atom-steps of a discharge at N = 1500: G0 + G1·m/m∞ [G] (decision 0025's 0.93 G and 1.49 G).
 G0, G1 = 0.49, 0.44
-#: Designs: (discharges a height, at the reference, stage-2 discharges near the stage-1 maximum or 0).
+#: Designs: (discharges a height, at the reference, stage-2 discharges near the stage-1 maximum or 0[,
+#: discharges pooled from elsewhere: {"reference" or a height [d]: count}]).
 DESIGNS = {
     "stage 1 + 2 (0024)": (60, 152, 120),
     "60 a height": (60, 152, 0),
     "120 a height": (120, 152, 0),
     "40 a height": (40, 100, 0),
     "30 a height": (30, 80, 0),
+    "stage 1 + 2 pooled (0033)": (60, 68, 120, {"reference": 120, 3.2: 120}),
 }
+Z95 = float(norm.ppf(0.975))
 #: Stage 2 raises the points this close to stage 1's maximum in h [d] (decision 0024).
 STAGE2_WINDOW_D = 0.6
 
@@ -73,31 +84,51 @@ def read(hs, points, ref, rng, n_boot):
 
 
 def simulate(truth, design, scans, n_boot, rng):
-    """``scans`` drawn scans of ``truth`` under ``design``: one dict per scan (peak, cost, counts)."""
+    """``scans`` drawn scans of ``truth`` under ``design``: one dict per scan (peak, cost, counts,
+    and whether each interval on m_pk/m∞ covers the truth's)."""
     f = np.asarray(truth, float)
-    per, n_ref, stage2 = design
+    per, n_ref, stage2, *rest = design
+    pooled = rest[0] if rest else {}
+    extra = np.array([pooled.get(float(h), 0) for h in HEIGHTS])
     true_h = HEIGHTS[int(np.argmax(f))]
+    true_y = locate_peak(HEIGHTS, f)[1]
     out = []
     for _ in range(scans):
         counts = np.full(len(HEIGHTS), per)
-        points = [draw(rng, M_INF * fi, per) for fi in f]
-        ref = draw(rng, M_INF, n_ref)
+        points = [draw(rng, M_INF * fi, per + e) for fi, e in zip(f, extra)]
+        ref = draw(rng, M_INF, n_ref + pooled.get("reference", 0))
         first_h = None
         if stage2:
             first_h = read(HEIGHTS, points, ref, rng, 2)["h_pk_d"]  # only its maximum is used
             near = np.abs(HEIGHTS - first_h) <= STAGE2_WINDOW_D + 1e-9
-            for i in np.flatnonzero(near & (counts < stage2)):
-                more = draw(rng, M_INF * f[i], stage2 - counts[i])
+            for i in np.flatnonzero(near & (counts + extra < stage2)):
+                more = draw(rng, M_INF * f[i], stage2 - counts[i] - extra[i])
                 points[i] = (np.concatenate([points[i][0], more[0]]), np.concatenate([points[i][1], more[1]]))
-                counts[i] = stage2
+                counts[i] = stage2 - extra[i]
         peak = read(HEIGHTS, points, ref, rng, n_boot)
         cost = float((counts * (G0 + G1 * f)).sum() + n_ref * (G0 + G1))
         covered = peak["h_pk_low"] is not None and peak["h_pk_low"] <= true_h <= peak["h_pk_high"]
         width = peak["h_pk_width_d"] if peak["h_pk_width_d"] is not None else np.inf
         out.append({"h_pk": peak["h_pk_d"], "error": abs(peak["h_pk_d"] - true_h), "resolved": peak["resolved"],
                     "covered": covered, "second": peak["second_resolved"], "cost_G": cost, "width": width,
-                    "counts": counts, "first_h": first_h})
+                    "counts": counts, "first_h": first_h,
+                    **{f"y_{k}": lo <= true_y <= hi for k, (lo, hi) in peak_intervals(peak, points, ref).items()}})
     return out
+
+
+def peak_intervals(peak, points, ref):
+    """Four 95 % intervals on m_pk/m∞ of one read scan: ``percentile`` and ``basic`` from its
+    bootstrap heights, ``point`` the nominal one of its highest point (var ln = 1/d + 1/d∞), and
+    ``hull``, the smallest interval holding both: the report's (``peak_interval``, read by ``scan_peak``)."""
+    y, boot = peak["peak_norm"], peak["boot_y"]
+    q_lo, q_hi = np.percentile(boot, [2.5, 97.5])
+    base = ref[0].mean()
+    ys = np.array([v.mean() / base for v, _ in points])
+    i = int(np.argmax(ys))
+    se = np.sqrt(1 / effective_clogs(*points[i]) + 1 / effective_clogs(*ref))
+    _, p_lo, p_hi = log_ratio_interval(np.log(ys[i]), se, Z95)
+    return {"percentile": (q_lo, q_hi), "basic": (2 * y - q_hi, 2 * y - q_lo), "point": (p_lo, p_hi),
+            "hull": (peak["peak_norm_low"], peak["peak_norm_high"])}
 
 
 def summarise(rows):
@@ -107,7 +138,8 @@ def summarise(rows):
             "median_error_d": float(np.median(err)), "within_0.3": float(np.mean(err <= 0.3 + 1e-9)),
             "coverage_68": float(np.mean([r["covered"] for r in rows])),
             "second": float(np.mean([r["second"] for r in rows])),
-            "median_width_d": float(np.median([r["width"] for r in rows]))}
+            "median_width_d": float(np.median([r["width"] for r in rows])),
+            **{k: float(np.mean([r[f"y_{k}"] for r in rows])) for k in ("percentile", "basic", "point", "hull")}}
 
 
 def plot(results, path):
@@ -141,7 +173,7 @@ def plot(results, path):
                 ax1.plot(r[d]["cost_G"] / 1000, r[d]["within_0.3"], "*", ms=13, color=colour, mfc="white")
     for d in one_stage:
         ax1.annotate(DESIGNS[d][0], (results["peak"][d]["cost_G"] / 1000, 1.0), ha="center", va="bottom", fontsize=7)
-    ax1.set_title("one stage: o (discharges a height above); two stages (0024): *", fontsize=9)
+    ax1.set_title("one stage: o (discharges a height above); two stages: * (0024; pooled, 0033, the cheaper)", fontsize=9)
     ax1.set_xlabel("cost of the scan [T atom-steps]")
     ax1.set_ylabel("share of seeded scans")
     ax1.set_ylim(-0.02, 1.08)
@@ -161,15 +193,19 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     results = {}
     print("truth,design,G atom-steps,P(resolved),median |h_pk error| [d],P(within 0.3 d),"
-          "16-84 % coverage,median 16-84 % width [d],P(second maximum resolved)")
-    for truth, f in TRUTHS.items():
-        results[truth] = {}
-        for name, design in DESIGNS.items():
-            r = summarise(simulate(f, design, args.scans, args.boot, rng))
-            results[truth][name] = r
-            print(f"{truth},{name},{r['cost_G']:.0f},{r['resolved']:.2f},{r['median_error_d']:.2f},{r['within_0.3']:.2f},"
-                  f"{r['coverage_68']:.2f},{r['median_width_d']:.2f},{r['second']:.2f}", flush=True)
-            print(f"hpk_power: {truth}, {name} done", file=sys.stderr, flush=True)
+          "16-84 % coverage,median 16-84 % width [d],P(second maximum resolved),"
+          "m_pk 95 % coverage: percentile,basic,point,hull")
+    # the pooled designs after every other cell: the cells before them draw what they drew before
+    # those were added (one generator for all, decision 0026's table)
+    cells = [(truth, name) for late in (False, True) for truth in TRUTHS for name, d in DESIGNS.items()
+             if (len(d) > 3) == late]
+    for truth, name in cells:
+        f, design = TRUTHS[truth], DESIGNS[name]
+        r = results.setdefault(truth, {})[name] = summarise(simulate(f, design, args.scans, args.boot, rng))
+        print(f"{truth},{name},{r['cost_G']:.0f},{r['resolved']:.2f},{r['median_error_d']:.2f},{r['within_0.3']:.2f},"
+              f"{r['coverage_68']:.2f},{r['median_width_d']:.2f},{r['second']:.2f},"
+              f"{r['percentile']:.2f},{r['basic']:.2f},{r['point']:.2f},{r['hull']:.2f}", flush=True)
+        print(f"hpk_power: {truth}, {name} done", file=sys.stderr, flush=True)
     if args.plot:
         plot(results, args.plot)
     return results
