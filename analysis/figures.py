@@ -96,6 +96,8 @@ def plot_scan(scan, peaks, runs_by_path, by, out_png, title=None):
             ax.set_xlabel("h / d")
             ax.set_ylabel(f"⟨{sym}⟩ / {sym}$_\\infty$")
             ax.set_title(label, fontsize=9)
+            if by == "obstacle_height_d":
+                _gap_axis(ax, df.iloc[0])
             ref_path = df["reference"].iloc[0]
             ref = runs_by_path.get(ref_path)
             members = [runs_by_path[p] for p in df["run"] if p in runs_by_path]
@@ -117,6 +119,20 @@ def plot_scan(scan, peaks, runs_by_path, by, out_png, title=None):
     if title:
         fig.suptitle(title)
     _save(fig, out_png)
+
+
+def _gap_axis(ax, row):
+    """The obstacle–wall gap s [d] on the top axis of a panel drawn against h (the paper's second
+    reading of Fig. 2); nothing for a point without a rod or sphere."""
+    from hopperlab.analysis.geometry import gap, height_from_gap
+
+    obstacle, a, D = row.get("obstacle"), row.get("outlet_d"), row.get("obstacle_diameter_d")
+    if obstacle not in ("rod", "sphere") or a is None or D is None or a != a or D != D:
+        return
+    top = ax.secondary_xaxis("top", functions=(lambda h: np.asarray(gap(obstacle, h, a, D), float),
+                                               lambda s: np.asarray(height_from_gap(obstacle, s, a, D), float)))
+    top.set_xlabel("s / d (gap to the wall)", fontsize=8)
+    top.tick_params(labelsize=7)
 
 
 def plot_flow_rate(scan, by, out_png):

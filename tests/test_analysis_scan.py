@@ -320,3 +320,28 @@ def test_describe_peak_gives_an_error_bar_only_to_a_resolved_peak():
     second = dict(row, second_resolved=True, second_h_d=4.6, second_z=2.71)
     assert describe_peak(second).endswith("; secondary maximum at h = 4.60 d (z = 2.7)")
     assert describe_peak(dict(row, h_pk_se=float("nan"), s_pk_d=None)) == "h_pk = 3.10 d, peak = 1.40 ± 0.12"
+
+
+def test_the_scan_figure_reads_the_gap_on_its_top_axis():
+    """Fig. 2 against h carries s = s(h) on its top axis (analytic: s = (2h + √3 a − 2D)/4 for a
+    sphere, |2h − √3 (D − a)|/4 for a rod), and none without an obstacle."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hopperlab.analysis.figures import _gap_axis
+
+    for obstacle, a, D, s_at in (("sphere", 3.0, 2.0, lambda h: (2 * h + math.sqrt(3) * 3.0 - 4.0) / 4),
+                                 ("rod", 3.2, 0.5, lambda h: abs(2 * h - math.sqrt(3) * (0.5 - 3.2)) / 4)):
+        fig, ax = plt.subplots()
+        ax.set_xlim(2.0, 5.0)
+        _gap_axis(ax, {"obstacle": obstacle, "outlet_d": a, "obstacle_diameter_d": D})
+        fig.canvas.draw()
+        (top,) = [c for c in ax.get_children() if type(c).__name__ == "SecondaryAxis"]
+        assert top.get_xlim() == pytest.approx((s_at(2.0), s_at(5.0)))
+        plt.close(fig)
+    fig, ax = plt.subplots()
+    _gap_axis(ax, {"obstacle": "none", "outlet_d": 3.0, "obstacle_diameter_d": None})
+    assert not [c for c in ax.get_children() if type(c).__name__ == "SecondaryAxis"]
+    plt.close(fig)

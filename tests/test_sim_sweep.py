@@ -164,6 +164,32 @@ def test_shipped_scan_record_is_refused_now(data_samples):
     assert (shipped["state"] == "complete").all()
 
 
+def test_the_shipped_scan_agrees_with_its_provenance(data_samples):
+    """Issue 12's check of the shipped twin scan: its tables hold what its provenance.json records:
+    the replicas and points of its index, their CPU-hours, every point's counted discharges (its
+    replicas' in index.csv, plus what a pool added: ship_scan.py --pool, decision 0033), and the
+    commit(s) it ran."""
+    import re
+
+    from hopperlab.rundir.discharges import load_run
+    from hopperlab.sim.run import counted_discharges
+
+    scan = data_samples / "twin" / "scan"
+    index = pd.read_csv(scan / "index.csv")
+    prov = json.loads((scan / "provenance.json").read_text())
+    assert len(index) == prov["replicas"] and index["point"].nunique() == prov["points"]
+    assert index["cpu_s"].sum() / 3600 == pytest.approx(prov["cpu_hours"], abs=1e-3)
+    pooled = prov.get("pooled", {})
+    for point, rows in index.groupby("point"):
+        table = load_run(scan / point).discharges
+        assert counted_discharges(table) == rows["discharges"].sum() + pooled.get(point, {}).get("discharges", 0)
+    if "discharges" in prov:  # a study kept by bench/studies/keep.py across sessions
+        assert prov["discharges"] == index["discharges"].sum()
+    commits = [prov["commit"]] if "commit" in prov else [inv["commit"] for inv in prov["invocations"]]
+    commits += [c for record in pooled.values() for c in record["commits"]]
+    assert commits and all(re.fullmatch(r"[0-9a-f]{40}", c) for c in commits)
+
+
 def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
     """The shipped scan (a = 3 d, sphere D = 2 d, 40 discharges a point): the sphere plugs the
     outlet while its gap to the wall s < 1.9 d (the paper's s_pk) and no longer does beyond."""
