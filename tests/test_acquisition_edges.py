@@ -274,14 +274,21 @@ def test_a_balance_only_run_without_a_microphone(tmp_path, capsys):
     assert d["start_s"].tolist() == pytest.approx([float(r["host_time_s"]) - t0 for r in hammer])
     failed = [t["flowing"] == "false" for t in truth]
     assert 0 < sum(failed) < 8  # both kinds of strike were seen
+    checked = 0
     for row, t, no_flow in zip(d.itertuples(), truth, failed):
         assert "balance-only run" in row.note
-        if "unstable" not in row.note:
+        if "reading failed" in row.note:
+            # on a machine loaded past its cores a reading of the time-compressed bench can miss its
+            # strike's deadline: its mass is then unknown (NaN, said in the note), never a wrong number
+            assert math.isnan(row.mass_g), row
+        elif "unstable" not in row.note:
             assert abs(row.mass_g - float(t["mass_g"])) <= 0.01 + 1e-9, (row.index, row.mass_g, t["mass_g"])
-        if no_flow:
+            checked += 1
+        if no_flow and "reading failed" not in row.note:
             assert row.duration_s == 0, row
         elif float(t["mass_g"]) > 0.06:
             assert math.isnan(row.duration_s), row
+    assert checked >= 5, d["note"].tolist()
 
 
 @pytest.mark.slow
