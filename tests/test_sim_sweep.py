@@ -190,6 +190,17 @@ def test_the_shipped_scan_agrees_with_its_provenance(data_samples):
     assert commits and all(re.fullmatch(r"[0-9a-f]{40}", c) for c in commits)
 
 
+def test_what_the_twin_ships_stays_small(data_samples):
+    """Issue 12: data_samples/twin/ stays under 20 MB, its scan holding per point the tables and the
+    reduced structure only (no raw snapshot, checkpoint or LAMMPS log)."""
+    twin = data_samples / "twin"
+    files = [p for p in twin.rglob("*") if p.is_file()]
+    assert sum(p.stat().st_size for p in files) < 20e6
+    raw = [p for p in files if p.parent.name in ("snapshots", "checkpoint") or p.name == "log.lammps"
+           or p.suffix == ".restart"]
+    assert not raw, raw[:3]
+
+
 def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
     """The shipped scan (a = 3 d, sphere D = 2 d, 40 discharges a point): the sphere plugs the
     outlet while its gap to the wall s < 1.9 d (the paper's s_pk) and no longer does beyond."""
