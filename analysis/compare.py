@@ -9,7 +9,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe
 from hopperlab.rundir.discharges import load_run
 
-__all__ = ["summarize_runs", "format_summary_table", "compare_runs", "summary_json"]
+__all__ = ["summarize_runs", "format_summary_table", "compare_runs", "summary_json", "peak_notes"]
 
 
 def summarize_runs(paths, confidence=0.95):
@@ -112,7 +112,7 @@ def _mismatch_warnings(scan):
     return lines
 
 
-def _peak_notes(peaks, confidence):
+def peak_notes(peaks, confidence=0.95):
     """One line per scan and quantity: h_pk and s_pk (beside the paper's s_pk) with their bootstrap
     errors, m_pk/m∞ or τ_pk/τ∞ with its interval at ``confidence``, and the second maximum; a peak
     or second maximum not resolved is said to be so at the scan's counts."""
@@ -128,7 +128,7 @@ def _peak_notes(peaks, confidence):
         s_pk = p.get("s_pk_d")
         paper = PAPER_S_PK_D.get(p.get("kind_family"))
         s_text = "" if s_pk is None or s_pk != s_pk else (
-            f", s_pk = {s_pk:.2f}{err('s_pk_se') if p['resolved'] else ''} d"
+            (f", s_pk = {s_pk:.2f}{err('s_pk_se')} d" if p["resolved"] else f", s = {s_pk:.2f} d")
             + ("" if paper is None else f" (the paper's {p['kind_family']}: {paper[0]:g}"
                f"{'' if paper[1] is None else f' ± {paper[1]:g}'} d)"))
         lo, hi = p.get("peak_norm_low"), p.get("peak_norm_high")
@@ -296,7 +296,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
                             f"exponential (Weibull shape k = 1 outside its {pct} % profile-likelihood interval). Insets: "
                             "distributions of m/m∞ and τ/τ∞ over the whole scan.",
                             figures=[(png, "<τ>/τ∞ and <m>/m∞ against h.", "scan.csv")],
-                            notes=_peak_notes(peaks, confidence) if len(peaks) else [],
+                            notes=peak_notes(peaks, confidence) if len(peaks) else [],
                             tables=([("Peaks (peaks.csv)", shown)] if len(peaks) else [])
                             + [("Weibull shape per point (scan.csv)", _weibull_display(scan, by, confidence))]))
     png = out / "flow_rate.png"

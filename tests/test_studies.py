@@ -382,6 +382,34 @@ def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypa
         ship.ship(out, kept, dest, force=True)
 
 
+def test_twin_md_quotes_the_shipped_scan_as_the_report_computes_it(tmp_path):
+    """Issue 12: the numbers docs/twin.md shows of the shipped twin scan are what scan_numbers.py prints
+    from its tables (refresh_docs.py re-captures them), its counts are the tables', and every peak
+    line is the one the report of `hopperlab compare` on that scan writes."""
+    import html
+
+    from hopperlab.analysis.compare import compare_runs
+    from hopperlab.analysis.stats import usable_discharges
+    from hopperlab.rundir.discharges import load_run
+
+    from helpers import load_script
+
+    refresh = load_script(STUDIES / "refresh_docs.py")
+    block = refresh.block_after(refresh.TWIN.read_text(encoding="utf-8"), refresh.SHIPPED_ANCHOR)
+    assert block == refresh.shipped_scan_numbers(), "stale: run bench/studies/refresh_docs.py"
+    scan = STUDIES.parents[1] / "data_samples" / "twin" / "scan"
+    runs = [p for p in sorted(scan.iterdir()) if (p / "run.json").is_file()]
+    rows, peaks = block.split("\n\n")
+    counts = [int(line.split(",")[2]) for line in rows.splitlines()[1:]]
+    points = [p for p in runs if load_run(p).geometry["obstacle"] != "none"]
+    assert counts == [len(usable_discharges(load_run(p).discharges)) for p in points]
+    refs = [p for p in runs if p not in points]
+    compare_runs(runs, refs, "obstacle_height_d", tmp_path / "report")
+    report = (tmp_path / "report" / "report.html").read_text(encoding="utf-8")
+    lines = peaks.strip().splitlines()
+    assert lines and all(html.escape(line) in report for line in lines)
+
+
 def test_0024_shows_the_kept_scan_so_far():
     """docs/decisions/0024's "The scan so far" is what scan_so_far.py prints from the kept h_pk scan now
     (``refresh_docs.py`` re-captures it after every keep), and its counts are the kept tables'."""

@@ -1,4 +1,4 @@
-"""Re-capture the three blocks of the docs that show the kept studies, after ``keep.py``.
+"""Re-capture the four blocks of the docs that show the kept studies and the shipped scan, after ``keep.py``.
 
     python bench/studies/refresh_docs.py           # rewrite the blocks that are stale
     python bench/studies/refresh_docs.py --check   # say which are stale (exit 1), write nothing
@@ -13,6 +13,9 @@
 
 - docs/decisions/0024's "The scan so far" text block: what ``scan_so_far.py`` prints from the kept
   h_pk scan (``bench/studies/results/hpk_scan``) with the arms its pool file adds (decision 0033).
+- docs/twin.md's block of the shipped scan's numbers: what ``data_samples/twin/scan_numbers.py``
+  prints (the report's own functions on ``data_samples/twin/scan``), so what the docs quote of the
+  shipped scan is its tables'.
 
 The narrative around them (what the numbers say, the session's bullet, what is left) stays a
 person's to write. ``tests/test_studies*.py`` fail while a block is stale.
@@ -37,6 +40,8 @@ SO_FAR_HEADING = "## The scan so far"
 SCAN_SWEEP = "bench/studies/hpk_scan.toml"
 SCAN_OUT = "bench/studies/results/hpk_scan"
 SCAN_POOL = "bench/studies/pools/hpk_scan.toml"
+TWIN = REPO / "docs" / "twin.md"
+SHIPPED_ANCHOR = "The shipped scan's numbers as the report computes them"
 
 
 def _block_span(text, anchor):
@@ -103,14 +108,26 @@ def scan_so_far():
     return _printed("scan_so_far", [str(REPO / SCAN_OUT), "--pool", str(REPO / SCAN_POOL)])
 
 
+def shipped_scan_numbers():
+    """What ``data_samples/twin/scan_numbers.py`` prints for the shipped scan now."""
+    sys.path.insert(0, str(REPO / "data_samples" / "twin"))
+    try:
+        import scan_numbers
+    finally:
+        sys.path.remove(str(REPO / "data_samples" / "twin"))
+    return "\n".join(scan_numbers.scan_numbers(REPO / "data_samples" / "twin" / "scan")) + "\n"
+
+
 def refreshed(plot=True):
-    """{path: (old text, new text)} of the three documents (0009's forest plot redrawn if ``plot``)."""
+    """{path: (old text, new text)} of the four documents (0009's forest plot redrawn if ``plot``)."""
     decision = DECISION.read_text(encoding="utf-8")
     cluster = CLUSTER.read_text(encoding="utf-8")
     plan = PLAN.read_text(encoding="utf-8")
+    twin = TWIN.read_text(encoding="utf-8")
     return {DECISION: (decision, replace_block(decision, RESULTS_HEADING, study_table(decision, plot))),
             CLUSTER: (cluster, replace_block(cluster, SCAN_ANCHOR, "\n".join(scan_plan_lines()) + "\n")),
-            PLAN: (plan, replace_block(plan, SO_FAR_HEADING, scan_so_far()))}
+            PLAN: (plan, replace_block(plan, SO_FAR_HEADING, scan_so_far())),
+            TWIN: (twin, replace_block(twin, SHIPPED_ANCHOR, shipped_scan_numbers()))}
 
 
 def main(argv=None):
