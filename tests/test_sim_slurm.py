@@ -189,7 +189,8 @@ def test_scancel_of_a_job_holding_a_replica(tmp_path, slurm):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, stderr[-3000:]
-    assert f"Slurm job {job} ended (CANCELLED) with 1 replica(s) unfinished" in stderr  # the sweep noticed
+    # the sweep noticed; squeue may show the cancelled job still COMPLETING (its processes being killed)
+    assert re.search(rf"Slurm job {job} ended \((CANCELLED|COMPLETING)\) with 1 replica\(s\) unfinished", stderr), stderr
     assert "submitted 1 replacement Slurm job(s) (1 of at most 2)" in stderr
     assert slurm.job_info(job)["JobState"] == "CANCELLED"
     table = pd.read_csv(out / "index.csv")
