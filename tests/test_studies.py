@@ -410,6 +410,19 @@ def test_twin_md_quotes_the_shipped_scan_as_the_report_computes_it(tmp_path):
     assert lines and all(html.escape(line) in report for line in lines)
 
 
+def test_scan_numbers_refuses_what_is_not_a_shipped_scan_in_one_line(tmp_path, capsys):
+    from helpers import load_script
+
+    numbers = load_script(STUDIES.parents[1] / "data_samples" / "twin" / "scan_numbers.py")
+    (tmp_path / "p000").mkdir()
+    (tmp_path / "p000" / "run.json").write_text("{not json")
+    (tmp_path / "p000" / "discharges.csv").write_text("index\n")
+    for where, said in ((tmp_path / "none", "no such scan directory"), (tmp_path, "p000")):
+        assert numbers.main([str(where)]) == 2
+        err = capsys.readouterr()
+        assert err.out == "" and err.err.count("\n") == 1 and said in err.err
+
+
 def test_0024_shows_the_kept_scan_so_far():
     """docs/decisions/0024's "The scan so far" is what scan_so_far.py prints from the kept h_pk scan now
     (``refresh_docs.py`` re-captures it after every keep), and its counts are the kept tables'."""

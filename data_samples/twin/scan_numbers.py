@@ -23,6 +23,8 @@ HERE = Path(__file__).resolve().parent
 
 def scan_numbers(scan):
     """The lines :mod:`scan_numbers` prints for the shipped scan directory ``scan``."""
+    if not Path(scan).is_dir():
+        raise InputError(f"{scan}: no such scan directory")
     runs = [load_run(p) for p in sorted(Path(scan).iterdir()) if (p / "run.json").is_file()]
     refs = [r for r in runs if r.geometry["obstacle"] == "none"]
     points = [r for r in runs if r not in refs]
