@@ -59,7 +59,7 @@ def scan_rows(out, pool=None):
         rows.append(row)
     ref = next((r for r in rows if r["arm"] == REFERENCE), None)
     for row in rows:
-        if row["h"] and ref and ref["d_eff"] > 0 and row["d_eff"] > 0:
+        if row["h"] and ref and (ref["d_eff"] or 0) > 0 and (row["d_eff"] or 0) > 0:  # none before a usable discharge
             se = float(np.sqrt(1 / row["d_eff"] + 1 / ref["d_eff"]))
             row["norm"], row["norm_low"], row["norm_high"] = log_ratio_interval(
                 np.log(row["m"] / ref["m"]), se, Z95)
