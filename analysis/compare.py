@@ -3,7 +3,7 @@
 import json
 from pathlib import Path
 
-from hopperlab.analysis.scan import PAPER_S_PK_D, describe_counts, peak_table, scan_table
+from hopperlab.analysis.scan import PAPER_S_PK_D, describe_counts, peak_table, plus_minus, scan_table
 from hopperlab.analysis.stats import level_percent, summarize_discharges
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe
@@ -121,20 +121,16 @@ def peak_notes(peaks, confidence=0.95):
         name = f"{p['group']}, {'<m>/m∞' if p['quantity'] == 'mass' else '<τ>/τ∞'}"
         n = describe_counts(p)
 
-        def err(key):
-            v = p.get(key)
-            return "" if v is None or v != v else f" ± {v:.2f}"
-
         s_pk = p.get("s_pk_d")
         paper = PAPER_S_PK_D.get(p.get("kind_family"))
         s_text = "" if s_pk is None or s_pk != s_pk else (
-            (f", s_pk = {s_pk:.2f}{err('s_pk_se')} d" if p["resolved"] else f", s = {s_pk:.2f} d")
+            (f", s_pk = {s_pk:.2f}{plus_minus(p.get('s_pk_se'))} d" if p["resolved"] else f", s = {s_pk:.2f} d")
             + ("" if paper is None else f" (the paper's {p['kind_family']}: {paper[0]:g}"
                f"{'' if paper[1] is None else f' ± {paper[1]:g}'} d)"))
         lo, hi = p.get("peak_norm_low"), p.get("peak_norm_high")
         interval = "" if lo is None or lo != lo else f" ({level_percent(confidence)} % interval {lo:.2f}–{hi:.2f})"
         if p["resolved"]:
-            head = (f"{name}: peak at h_pk = {p['h_pk_d']:.2f}{err('h_pk_se')} d{s_text}, value "
+            head = (f"{name}: peak at h_pk = {p['h_pk_d']:.2f}{plus_minus(p.get('h_pk_se'))} d{s_text}, value "
                     f"{p['peak_norm']:.2f}{interval} ({p['resolution']}; {n})")
         else:
             head = (f"{name}: plateau / not resolved at {n} ({p['resolution']}); highest point "

@@ -58,7 +58,8 @@ from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
 __all__ = ["CONTACT_KEYS", "PAPER_S_PK_D", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "MAX_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
-           "locate_peak", "peak_resolution", "secondary_maximum", "peak_interval", "scan_peak", "peak_table", "describe_counts", "describe_peak",
+           "locate_peak", "peak_resolution", "secondary_maximum", "peak_interval", "basic_interval",
+           "highest_point_interval", "scan_peak", "peak_table", "plus_minus", "describe_counts", "describe_peak",
            "h_model_table", "describe_differences"]
 
 #: Contact values of the twin's ``config.contacts`` a reference must share with its runs.
@@ -535,22 +536,36 @@ def peak_interval(hs, ys, clogs, y_pk, boot_y, ref_clogs, confidence=0.95):
     (float, float) or (None, None)
         None when neither part can be formed.
     """
-    z = sps.norm.ppf(0.5 + confidence / 2.0)
-    ys, clogs = np.asarray(ys, float), np.asarray(clogs, float)
-    parts = []
-    boot_y = np.asarray(boot_y, float)
-    if boot_y.size > 1:
-        q_lo, q_hi = np.percentile(boot_y, [50 * (1 - confidence), 50 * (1 + confidence)])
-        parts.append((2 * y_pk - q_hi, 2 * y_pk - q_lo))
-    ok = np.isfinite(ys) & (ys > 0)
-    if ok.any():
-        i = int(np.flatnonzero(ok)[np.argmax(ys[ok])])
-        if clogs[i] > 0 and ref_clogs > 0:
-            _, lo, hi = log_ratio_interval(math.log(ys[i]), math.sqrt(1 / clogs[i] + 1 / ref_clogs), z)
-            parts.append((lo, hi))
+    parts = [p for p in (basic_interval(y_pk, boot_y, confidence),
+                         highest_point_interval(ys, clogs, ref_clogs, confidence)) if p is not None]
     if not parts:
         return None, None
     return float(max(0.0, min(p[0] for p in parts))), float(max(p[1] for p in parts))
+
+
+def basic_interval(y_pk, boot_y, confidence=0.95):
+    """The basic bootstrap interval (2ŷ − q_hi, 2ŷ − q_lo) on a peak height ``y_pk`` from its
+    resamples ``boot_y``; None with fewer than two (one part of :func:`peak_interval`)."""
+    boot_y = np.asarray(boot_y, float)
+    if boot_y.size < 2:
+        return None
+    q_lo, q_hi = np.percentile(boot_y, [50 * (1 - confidence), 50 * (1 + confidence)])
+    return 2 * y_pk - q_hi, 2 * y_pk - q_lo
+
+
+def highest_point_interval(ys, clogs, ref_clogs, confidence=0.95):
+    """The nominal interval (var ln = 1/d + 1/d∞) of a scan's highest point; None when it or the
+    reference has no effective clog (one part of :func:`peak_interval`)."""
+    ys, clogs = np.asarray(ys, float), np.asarray(clogs, float)
+    ok = np.isfinite(ys) & (ys > 0)
+    if not ok.any():
+        return None
+    i = int(np.flatnonzero(ok)[np.argmax(ys[ok])])
+    if not (clogs[i] > 0 and ref_clogs > 0):
+        return None
+    z = sps.norm.ppf(0.5 + confidence / 2.0)
+    _, lo, hi = log_ratio_interval(math.log(ys[i]), math.sqrt(1 / clogs[i] + 1 / ref_clogs), z)
+    return lo, hi
 
 
 def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=0.95):
@@ -602,6 +617,11 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
             "boot_h": boot_h, "boot_y": np.array(boot_y)}
 
 
+def plus_minus(error):
+    """`` ± 0.12`` for an error, ``""`` for none (None or NaN): how a peak line writes an error."""
+    return "" if error is None or error != error else f" ± {error:.2f}"
+
+
 def describe_counts(p):
     """``n = 60 discharges a point`` (``n = 60–180`` when they differ) from a :func:`peak_table`
     row's ``n_min`` and ``n_max``: the counts a verdict on the peak was reached at."""
@@ -619,8 +639,7 @@ def describe_peak(p):
     reason it is not resolved.
     """
     def se(key):
-        v = p.get(key)
-        return "" if v is None or v != v else f" ± {v:.2f}"
+        return plus_minus(p.get(key))
 
     if p["resolved"]:
         s_pk = p.get("s_pk_d")

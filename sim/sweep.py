@@ -312,9 +312,10 @@ def read_pool(path):
     for point, where in raw.items():
         if not isinstance(where, str) or not where:
             raise InputError(f"{path}: {point} must name a directory (a string), got {where!r}")
-        reps = point_replicas((path.parent / where).resolve())
+        folder = (path.parent / where).resolve()
+        reps = point_replicas(folder)
         if not reps:
-            raise InputError(f"{path}: {point} = {where!r}: no replica with a discharges.csv in {(path.parent / where).resolve()}")
+            raise InputError(f"{path}: {point} = {where!r}: no replica with a discharges.csv in {folder}")
         pools[point] = reps
     return pools
 

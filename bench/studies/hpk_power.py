@@ -37,10 +37,9 @@ import argparse
 import sys
 
 import numpy as np
-from scipy.stats import norm
 
 from hopperlab.analysis.geometry import gap
-from hopperlab.analysis.scan import locate_peak, log_ratio_interval, scan_peak
+from hopperlab.analysis.scan import basic_interval, highest_point_interval, locate_peak, scan_peak
 from hopperlab.analysis.stats import effective_clogs
 
 #: Sphere heights of bench/studies/hpk_scan.toml [d] (its plugged point h = 2 d first).
@@ -65,7 +64,6 @@ DESIGNS = {
     "30 a height": (30, 80, 0),
     "stage 1 + 2 pooled (0033)": (60, 68, 120, {"reference": 120, 3.2: 120}),
 }
-Z95 = float(norm.ppf(0.975))
 #: Stage 2 raises the points this close to stage 1's maximum in h [d] (decision 0024).
 STAGE2_WINDOW_D = 0.6
 
@@ -117,17 +115,15 @@ def simulate(truth, design, scans, n_boot, rng):
 
 
 def peak_intervals(peak, points, ref):
-    """Four 95 % intervals on m_pk/m∞ of one read scan: ``percentile`` and ``basic`` from its
-    bootstrap heights, ``point`` the nominal one of its highest point (var ln = 1/d + 1/d∞), and
-    ``hull``, the smallest interval holding both: the report's (``peak_interval``, read by ``scan_peak``)."""
+    """Four 95 % intervals on m_pk/m∞ of one read scan: ``percentile`` from its bootstrap heights,
+    ``basic`` and ``point`` (the two parts of the report's interval: ``analysis.scan.basic_interval``
+    and ``highest_point_interval``), and ``hull``, the report's (``peak_interval``, read by ``scan_peak``)."""
     y, boot = peak["peak_norm"], peak["boot_y"]
-    q_lo, q_hi = np.percentile(boot, [2.5, 97.5])
     base = ref[0].mean()
     ys = np.array([v.mean() / base for v, _ in points])
-    i = int(np.argmax(ys))
-    se = np.sqrt(1 / effective_clogs(*points[i]) + 1 / effective_clogs(*ref))
-    _, p_lo, p_hi = log_ratio_interval(np.log(ys[i]), se, Z95)
-    return {"percentile": (q_lo, q_hi), "basic": (2 * y - q_hi, 2 * y - q_lo), "point": (p_lo, p_hi),
+    clogs = [effective_clogs(*p) for p in points]
+    return {"percentile": tuple(np.percentile(boot, [2.5, 97.5])), "basic": basic_interval(y, boot),
+            "point": highest_point_interval(ys, clogs, effective_clogs(*ref)),
             "hull": (peak["peak_norm_low"], peak["peak_norm_high"])}
 
 

@@ -70,13 +70,13 @@ def convergence_args(decision_text):
     return [a if a.startswith("--") else str(REPO / a) for a in shlex.split(command)]
 
 
-def _printed(script, args):
-    """What the sibling script ``script`` (a module name in bench/studies) prints for ``args``."""
-    sys.path.insert(0, str(STUDIES))
+def _printed(script, args, where=STUDIES):
+    """What the script ``script`` (a module name in ``where``, default bench/studies) prints for ``args``."""
+    sys.path.insert(0, str(where))
     try:
         module = __import__(script)
     finally:
-        sys.path.remove(str(STUDIES))
+        sys.path.remove(str(where))
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         failed = module.main(args)
@@ -110,12 +110,8 @@ def scan_so_far():
 
 def shipped_scan_numbers():
     """What ``data_samples/twin/scan_numbers.py`` prints for the shipped scan now."""
-    sys.path.insert(0, str(REPO / "data_samples" / "twin"))
-    try:
-        import scan_numbers
-    finally:
-        sys.path.remove(str(REPO / "data_samples" / "twin"))
-    return "\n".join(scan_numbers.scan_numbers(REPO / "data_samples" / "twin" / "scan")) + "\n"
+    twin = REPO / "data_samples" / "twin"
+    return _printed("scan_numbers", [str(twin / "scan")], where=twin)
 
 
 def refreshed(plot=True):
