@@ -50,9 +50,10 @@ Sections (all keys are optional unless marked; defaults in brackets):
     simulating), the hopper model (see :class:`~hopperlab.acquisition.virtual_hopper.HopperModel`:
     ``p_break``, ``tau_inf_s``, ``peak_gain``, ``s_pk_d``, ``s_width_d``, ``h_plug_d``,
     ``flow_rate_g_per_s``, ``settle_s``, ``fall_s``, ``column_mass_g``), the audio
-    (``samplerate`` [8000], ``blocksize`` [256], ``ring_decay_s`` [0.008],
-    ``clock_offset_s`` [0]) and ``[[simulate.faults]]`` tables
-    (``device``, ``kind``, ``at_strike``, ``count``/``duration_s``), see :data:`FAULT_KINDS`.
+    (``samplerate``, ``blocksize`` [256], ``ring_decay_s``, ``clock_offset_s`` [0]; the model's and
+    the sound's defaults are :data:`~hopperlab.acquisition.virtual_hopper.MODEL_DEFAULTS`) and
+    ``[[simulate.faults]]`` tables (``device``, ``kind``, ``at_strike``, ``count``/``duration_s``),
+    see :data:`FAULT_KINDS`.
 """
 
 import math
@@ -62,6 +63,7 @@ from pathlib import Path
 from hopperlab.analysis.geometry import Geometry, Grain, deprecated_layout
 from hopperlab.errors import ConfigError
 from hopperlab.acquisition.hammer import PULSE_MAX_MS
+from hopperlab.acquisition.virtual_hopper import MODEL_DEFAULTS
 from hopperlab.audio.envelope import MIN_SAMPLE_RATE_HZ
 from hopperlab import fileio
 from hopperlab.rundir.meta import NO_MICROPHONE, VIRTUAL_MICROPHONE  # run.json records the device: its format's values
@@ -377,21 +379,21 @@ def parse_config(raw, source="bench.toml"):
         "first_strike_delay_s": s.number("first_strike_delay_s", 0.3, minimum=0),
         "read_lead_s": s.number("read_lead_s", 0.12, minimum=0),
         "stable_timeout_s": s.number("stable_timeout_s", 0.1, positive=True),
-        "p_break": s.number("p_break", 0.85, minimum=0),
-        "tau_inf_s": s.number("tau_inf_s", 0.1, positive=True),
-        "peak_gain": s.number("peak_gain", 2.5, minimum=0),
-        "s_pk_d": s.number("s_pk_d", 2.4, positive=True),
-        "s_width_d": s.number("s_width_d", 0.6, positive=True),
-        "h_plug_d": s.number("h_plug_d", 0.7, positive=True),
+        "p_break": s.number("p_break", MODEL_DEFAULTS["p_break"], minimum=0),
+        "tau_inf_s": s.number("tau_inf_s", MODEL_DEFAULTS["tau_inf_s"], positive=True),
+        "peak_gain": s.number("peak_gain", MODEL_DEFAULTS["peak_gain"], minimum=0),
+        "s_pk_d": s.number("s_pk_d", MODEL_DEFAULTS["s_pk_d"], positive=True),
+        "s_width_d": s.number("s_width_d", MODEL_DEFAULTS["s_width_d"], positive=True),
+        "h_plug_d": s.number("h_plug_d", MODEL_DEFAULTS["h_plug_d"], positive=True),
         "flow_rate_g_per_s": s.number("flow_rate_g_per_s", None, positive=True),
-        "settle_s": s.number("settle_s", 0.04, minimum=0),
-        "fall_s": s.number("fall_s", 0.02, minimum=0),
+        "settle_s": s.number("settle_s", MODEL_DEFAULTS["settle_s"], minimum=0),
+        "fall_s": s.number("fall_s", MODEL_DEFAULTS["fall_s"], minimum=0),
         "column_mass_g": s.number("column_mass_g", None, positive=True),
-        "samplerate": s.number("samplerate", 8000, integer=True, positive=True),
+        "samplerate": s.number("samplerate", MODEL_DEFAULTS["samplerate"], integer=True, positive=True),
         "blocksize": s.number("blocksize", 256, integer=True, positive=True),
         "hammer_min_gap_ms": s.number("hammer_min_gap_ms", 100, integer=True, minimum=0),
         "clock_offset_s": s.number("clock_offset_s", 0.0),
-        "ring_decay_s": s.number("ring_decay_s", 0.008, positive=True),
+        "ring_decay_s": s.number("ring_decay_s", MODEL_DEFAULTS["ring_decay_s"], positive=True),
         "operator_delay_s": s.number("operator_delay_s", 0.1, minimum=0),
     }
     if simulate["p_break"] > 1:

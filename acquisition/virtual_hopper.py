@@ -6,7 +6,7 @@ fire, weigh and record; the physics lives here):
 - :meth:`HopperModel.on_fire` (virtual hammer): a strike on a clogged hopper breaks the
   clog with probability ``p_break``; the flow then lasts an exponential time whose mean
   :func:`mean_duration_s` peaks where the obstacle's gap to the wall is near the geometric
-  optimum (s_pk ≈ 2.4 d for a rod, DESIGN §6) and collapses when the obstacle plugs the
+  optimum (the paper's experimental s_pk for a rod, DESIGN §6) and collapses when the obstacle plugs the
   outlet. A strike on a flowing hopper leaves it flowing (the remaining time is drawn again:
   the exponential is memoryless), which cuts the previous discharge: it is right-censored.
 - :meth:`HopperModel.balance_source` (virtual balance): grains land ``fall_s`` after they
@@ -26,7 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hopperlab.analysis.geometry import PAPER_S_PK_D, gap
+
 __all__ = [
+    "MODEL_DEFAULTS",
     "HopperModel",
     "StrikeTruth",
     "beverloo_rate_g_per_s",
@@ -34,6 +37,15 @@ __all__ = [
 ]
 
 _G = 9.81
+
+#: The hopper model's parameters and their defaults, the one home of what a ``[simulate]`` table
+#: leaves out (:mod:`hopperlab.acquisition.config`) and of :class:`HopperModel`'s and
+#: :func:`mean_duration_s`'s keywords. Times in seconds, gaps and heights in grain diameters, the
+#: sound's rate in Hz; the peak sits at the paper's experimental s_pk.
+MODEL_DEFAULTS = {"p_break": 0.85, "tau_inf_s": 0.1, "peak_gain": 2.5, "s_pk_d": PAPER_S_PK_D["experiment"][0],
+                  "s_width_d": 0.6, "h_plug_d": 0.7, "settle_s": 0.04, "fall_s": 0.02, "ring_decay_s": 0.008,
+                  "samplerate": 8000}
+_M = MODEL_DEFAULTS
 
 
 def beverloo_rate_g_per_s(outlet_d, grain_diameter_mm, density_kg_m3, *, C=0.58, k=1.5, packing=0.6):
@@ -59,7 +71,8 @@ def beverloo_rate_g_per_s(outlet_d, grain_diameter_mm, density_kg_m3, *, C=0.58,
     return C * packing * density_kg_m3 * math.sqrt(_G) * width_m ** 2.5 * 1e3
 
 
-def mean_duration_s(geometry, tau_inf_s, *, peak_gain=2.5, s_pk_d=2.4, s_width_d=0.6, h_plug_d=0.7):
+def mean_duration_s(geometry, tau_inf_s, *, peak_gain=_M["peak_gain"], s_pk_d=_M["s_pk_d"], s_width_d=_M["s_width_d"],
+                    h_plug_d=_M["h_plug_d"]):
     """Mean discharge duration ⟨τ⟩ of the model for an obstacle position [s].
 
     ⟨τ⟩ = τ∞ · (1 − exp(−h/h_plug)) · (1 + (gain − 1) exp(−(s − s_pk)²/2w²)), with s the
@@ -80,8 +93,6 @@ def mean_duration_s(geometry, tau_inf_s, *, peak_gain=2.5, s_pk_d=2.4, s_width_d
     h_plug_d : float
         Height scale below which the obstacle plugs the outlet [d].
     """
-    from hopperlab.analysis.geometry import gap
-
     obstacle = geometry.get("obstacle", "none")
     if obstacle == "none":
         return float(tau_inf_s)
@@ -146,10 +157,11 @@ class HopperModel:
         (the lab's ring, ~30 ms, is short against its flows of seconds).
     """
 
-    def __init__(self, geometry, grain, *, seed=0, p_break=0.85, tau_inf_s=0.1, peak_gain=2.5, s_pk_d=2.4,
-                 s_width_d=0.6, h_plug_d=0.7, flow_rate_g_per_s=None, settle_s=0.04, fall_s=0.02,
-                 resolution_g=0.01, column_mass_g=None, samplerate=8000, channels=1, clock=time.monotonic,
-                 clock_offset_s=0.0, pan_mass_g=0.0, ring_decay_s=0.008):
+    def __init__(self, geometry, grain, *, seed=0, p_break=_M["p_break"], tau_inf_s=_M["tau_inf_s"],
+                 peak_gain=_M["peak_gain"], s_pk_d=_M["s_pk_d"], s_width_d=_M["s_width_d"], h_plug_d=_M["h_plug_d"],
+                 flow_rate_g_per_s=None, settle_s=_M["settle_s"], fall_s=_M["fall_s"], resolution_g=0.01,
+                 column_mass_g=None, samplerate=_M["samplerate"], channels=1, clock=time.monotonic, clock_offset_s=0.0,
+                 pan_mass_g=0.0, ring_decay_s=_M["ring_decay_s"]):
         self.geometry = dict(geometry)
         self.grain = dict(grain)
         self.p_break = float(p_break)

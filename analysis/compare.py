@@ -3,7 +3,8 @@
 import json
 from pathlib import Path
 
-from hopperlab.analysis.scan import PAPER_S_PK_D, describe_counts, peak_table, plus_minus, scan_table
+from hopperlab.analysis.geometry import PAPER_S_PK_D
+from hopperlab.analysis.scan import describe_counts, peak_table, plus_minus, scan_table
 from hopperlab.analysis.stats import level_percent, summarize_discharges
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe

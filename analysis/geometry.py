@@ -34,6 +34,7 @@ from hopperlab.errors import ConfigError
 __all__ = [
     "CONE_HALF_ANGLE_DEG",
     "MAX_LENGTH_D",
+    "PAPER_S_PK_D",
     "BED_PACKING",
     "wall_radius",
     "hopper_volume_d3",
@@ -64,6 +65,11 @@ CONE_HALF_ANGLE_DEG = 30.0
 #: Volume fraction of a poured bed of equal spheres (between random loose, 0.55, and random close
 #: packing, 0.64): what converts a volume of the hopper into a number of grains.
 BED_PACKING = 0.6
+#: The paper's s_pk = s(h_pk) [d], the obstacle–wall gap of the largest enhancement, and its
+#: uncertainty (None: not given), by family of runs: its simulation (a sphere, a = 3 d) and its
+#: experiment (rods; DESIGN §6). The report sets a scan's s_pk beside it; the virtual hopper puts its
+#: peak at the experiment's.
+PAPER_S_PK_D = {"simulation": (1.9, 0.15), "experiment": (2.4, None)}
 #: The obstacles a hopper can hold (the bench and rig move a rod; the twin also has a sphere).
 OBSTACLES = ("none", "rod", "sphere")
 #: The keys of a ``[geometry]`` table, in ``run.json`` order.

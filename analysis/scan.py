@@ -57,7 +57,7 @@ from hopperlab.analysis.stats import effective_clogs, exponential_mean, flow_rat
 from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
-__all__ = ["CONTACT_KEYS", "PAPER_S_PK_D", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "MAX_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
+__all__ = ["CONTACT_KEYS", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "MAX_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
            "locate_peak", "peak_resolution", "secondary_maximum", "peak_interval", "basic_interval",
            "highest_point_interval", "scan_peak", "peak_table", "plus_minus", "describe_counts", "describe_peak",
            "h_model_table", "describe_differences"]
@@ -75,10 +75,6 @@ MIN_BOOTSTRAP = 2
 #: here; more only costs time (about 0.5 ms a resample on the shipped scan: 50 s at this bound).
 MAX_BOOTSTRAP = 100_000
 QUANTITIES = {"mass": "mass_g", "duration": "duration_s"}
-#: The paper's s_pk = s(h_pk) [d] and its uncertainty (None: not given), by family of runs: its
-#: simulation (a sphere, a = 3 d) and its experiment (rods; DESIGN §6). The report sets a scan's
-#: s_pk beside it.
-PAPER_S_PK_D = {"simulation": (1.9, 0.15), "experiment": (2.4, None)}
 
 
 def _family(kind):

@@ -24,8 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-SCENES = {"virtual bench": {"sample_rate": 8000, "ring_decay_s": 0.008},
-          "lab-like": {"sample_rate": 44100, "ring_decay_s": 0.03}}
+from hopperlab.acquisition.virtual_hopper import MODEL_DEFAULTS
+from hopperlab.audio.synth import Scene
+
+SCENES = {"virtual bench": {"sample_rate": MODEL_DEFAULTS["samplerate"], "ring_decay_s": MODEL_DEFAULTS["ring_decay_s"]},
+          "lab-like": {"sample_rate": 44100, "ring_decay_s": Scene.ring_decay_s}}
 PHASES = (0, 3, 5, 11)  # sub-frame offsets of the judged strike [samples]
 TOL_S = 0.05
 
@@ -35,7 +38,6 @@ def heard(scene, duration_s, seed, phase, workdir):
     import soundfile as sf
 
     from hopperlab.audio import detect_avalanches
-    from hopperlab.audio.synth import Scene
 
     sr = scene["sample_rate"]
     strikes = [1.0, 3.0, 5.0 + phase / sr, 7.0]

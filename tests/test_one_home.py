@@ -27,6 +27,9 @@ COPIES = {
     "grain defaults": (r"(density_kg_m3|diameter_mm)\"?\s*[:=,]\s*(2500|2\.5)\b", "analysis/geometry.py"),
     "bin width": (r"bin.width.d.{0,40}\b0\.5\b", "imaging/distribution.py"),
     "executor default": (r"(default|kind)\s*=\s*\"local\"|get\(\"kind\",\s*\"local\"\)", "sim/sweep.py"),
+    "virtual hopper defaults": (r"\b(p_break|tau_inf_s|peak_gain|s_pk_d|s_width_d|h_plug_d|settle_s|fall_s|ring_decay_s)"
+                                r"(\"\s*[:,]|\s*=|``\s*\[)\s*[0-9]", "acquisition/virtual_hopper.py"),
+    "paper's s_pk": (r"s_pk\w*\W{1,8}(1\.9|2\.4)\b|\(1\.9,\s*0\.15\)", "analysis/geometry.py"),
 }
 
 
@@ -69,6 +72,23 @@ def test_every_config_takes_the_one_definitions_defaults():
     assert sweep.executor_options({"executor": {"kind": "dask", "workers": 3}}, workers=2) == \
         {"executor": "dask", "workers": 2, "scheduler": None}
     assert BIN_WIDTH_D == 0.5 and set(OBSTACLES) == {"none", "rod", "sphere"}
+
+
+def test_the_virtual_hopper_has_one_set_of_defaults():
+    """What ``[simulate]`` leaves out, the model's keywords and the paper's s_pk are one definition."""
+    import inspect
+
+    from hopperlab.acquisition.virtual_hopper import MODEL_DEFAULTS, HopperModel, mean_duration_s
+    from hopperlab.analysis.geometry import PAPER_S_PK_D
+
+    bench = parse_config({"run": {"strikes": 1}, "balance": {"protocol": "and"}, "geometry": {"outlet_d": 3.2, "obstacle": "none"}})
+    assert {k: bench.simulate[k] for k in MODEL_DEFAULTS} == MODEL_DEFAULTS
+    for function in (HopperModel.__init__, mean_duration_s):
+        keywords = {k: p.default for k, p in inspect.signature(function).parameters.items()
+                    if k in MODEL_DEFAULTS and p.default is not p.empty}
+        assert keywords and keywords == {k: MODEL_DEFAULTS[k] for k in keywords}
+    assert MODEL_DEFAULTS["s_pk_d"] == PAPER_S_PK_D["experiment"][0] == 2.4
+    assert PAPER_S_PK_D["simulation"] == (1.9, 0.15)
 
 
 def test_the_three_obstacle_height_checks_are_one():
