@@ -442,6 +442,8 @@ class _BenchSession(Session):
                 problems.append("port lost")
                 self.log(f"hammer: {exc}")
                 if not exc.reconnected:
+                    if exc.host_sent is not None:  # the FIRE went out: the strike may have rung, keep it
+                        self._write_interrupted(strike, exc.host_sent, attempt, problems, cause="port lost")
                     self._close("hammer")
                     raise DeviceError(f"hammer: port gone and not back ({exc}); the run is saved, "
                                       "continue it with --resume") from None
@@ -459,16 +461,17 @@ class _BenchSession(Session):
         raise DeviceError(f"hammer: strike {strike} failed after {r['attempts']} attempts "
                           f"({', '.join(problems)}); the run is saved, continue it with --resume")
 
-    def _write_interrupted(self, strike, sent, attempt, problems):
-        """The row of a strike whose :meth:`fire` was interrupted: acknowledged (OK FIRE read, the
-        pulse went out) or not (it may or may not have; ``bench analyze`` decides from the audio)."""
+    def _write_interrupted(self, strike, sent, attempt, problems, cause="interrupted"):
+        """The row of a strike whose :meth:`fire` was cut short (``cause``: Ctrl-C or SIGTERM, or the
+        port lost for good): acknowledged (OK FIRE read, the pulse went out) or not (it may or may
+        not have; ``bench analyze`` decides from the audio)."""
         flight = getattr(self.hammer, "in_flight", None)
         if flight is not None:
             seq, on_us, host_on = flight
-            why = "interrupted after OK FIRE, before DONE: the pulse went out"
+            why = f"{cause} after OK FIRE, before DONE: the pulse went out"
         else:
             seq, on_us, host_on = None, None, sent
-            why = "interrupted after FIRE was sent, before its reply: the pulse may not have gone out"
+            why = f"{cause} after FIRE was sent, before its reply: the pulse may not have gone out"
         self._write_strike(strike, seq, host_on, None, on_us, None, "interrupted", attempt, problems + [why])
 
     def _write_strike(self, strike, seq, host_on, host_off, on_us, off_us, status, attempts, problems):

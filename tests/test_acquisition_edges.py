@@ -160,6 +160,41 @@ def test_a_start_that_recorded_nothing_does_not_occupy_the_directory(tmp_path, c
     assert "already holds a run; use --resume" in capsys.readouterr().err
 
 
+def test_a_port_lost_for_good_during_a_fire_keeps_the_strike(tmp_path, monkeypatch, capsys):
+    """The hammer's port vanishes for good while strike 1's FIRE waits for its reply (the board has
+    fired): the run stops saved, and strike 1 is in hammer.csv as ``interrupted`` (the audio decides
+    whether it rang), not left to a ``--resume`` that may never come. A resume then continues after it."""
+    import threading
+
+    from hopperlab.acquisition.virtual_bench import VirtualBench
+    from hopperlab.cli import main
+
+    fire = VirtualBench._on_fire
+
+    def fire_then_vanish(self, seq, pulse_ms, host_time):
+        fire(self, seq, pulse_ms, host_time)
+        if self._fires == 2:  # strike 1: gone before its DONE (20 ms), never back
+            threading.Timer(0.002, self.hammer_dev.unplug).start()
+
+    monkeypatch.setattr(VirtualBench, "_on_fire", fire_then_vanish)
+    run = tmp_path / "run"
+    config = _config(tmp_path, name="lost.toml", extra="[retry]\nreopen_timeout_s = 0.5\n")
+    assert main(["bench", "acquire", "--config", str(config), "--simulate", "--out", str(run), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "port gone and not back" in err[0] and "--resume" in err[0], err
+    assert read_run_json(run)["status"] == "stopped"
+    hammer = read_rows(run / "hammer.csv")
+    assert [(int(r["strike"]), r["status"]) for r in hammer] == [(0, "ok"), (1, "interrupted")]
+    assert "port lost after" in hammer[1]["note"] and float(hammer[1]["host_time_s"]) > float(hammer[0]["host_time_s"])
+    if "after OK FIRE, before DONE" in hammer[1]["note"]:  # the acknowledgement was read before the port went
+        assert hammer[1]["seq"] == "2" and hammer[1]["board_on_us"] != ""
+
+    monkeypatch.setattr(VirtualBench, "_on_fire", fire)
+    assert main(["bench", "acquire", "--config", str(config), "--simulate", "--out", str(run), "--resume", "-q"]) == 0
+    assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == [0, 1, 2]
+    assert "recorded as interrupted" not in (run / "log.txt").read_text()
+
+
 def _dead_balance(kind, strikes, balance, period=0.45):
     from hopperlab.acquisition.config import parse_config
 
