@@ -225,10 +225,14 @@ def test_a_balance_garbled_for_good_stops_the_run_saved_with_one_line(tmp_path, 
     meta = read_run_json(run)
     assert meta["status"] == "stopped" and "3 readings in a row failed" in meta["stop_reason"]
     balance = read_rows(run / "balance.csv")
-    assert [r["status"] == "failed" for r in balance] == [False, False, True, True, True]
+    failed = [r["status"] == "failed" for r in balance]
+    # The time-compressed bench's first reading may miss its strike's 0.12 s lead on a loaded machine
+    # (seen once in CI, session 21): the run then stops at the same place, one more reading failed.
+    assert failed[1:] == [False, True, True, True]
     assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == [0, 1, 2, 3]  # stopped before strike 4
     log = (run / "log.txt").read_text()
-    assert "summary: 4 strike(s) this session; balance readings failed: 3 of 5 this session, 3 of 5 in the run" in log
+    n = sum(failed)
+    assert f"summary: 4 strike(s) this session; balance readings failed: {n} of 5 this session, {n} of 5 in the run" in log
     garbage = [line for line in log.splitlines() if ": garbage '" in line and "balance: balance " in line]
     # written once, once more at 10 repeats, and its total at the end (it came back ~10 times a reading)
     assert len(garbage) <= 4 and garbage[-1].endswith(" times in all)"), garbage
@@ -239,7 +243,7 @@ def test_a_balance_garbled_for_good_stops_the_run_saved_with_one_line(tmp_path, 
     meta = read_run_json(run)
     assert meta["status"] == "complete" and meta["sessions"] == 2
     assert [int(r["strike"]) for r in read_rows(run / "hammer.csv")] == list(range(8))
-    assert "balance readings failed: 0 of 6 this session, 3 of 11 in the run" in (run / "log.txt").read_text()
+    assert f"balance readings failed: 0 of 6 this session, {n} of 11 in the run" in (run / "log.txt").read_text()
 
 
 def test_a_balance_failing_for_a_share_of_the_session_stops_it(tmp_path):
