@@ -178,8 +178,6 @@ def plot_mass_distributions(samples, out_png):
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     checks = {}
-    top = max((float(np.max(v)) for v, _ in samples.values() if len(v)), default=1.0)
-    edges = np.linspace(0, top, 16)
     for (label, (v, clogged)), colour in zip(samples.items(), ("k", "tab:red", "tab:blue", "tab:green")):
         mean = exponential_mean(v, clogged)
         k = weibull_shape(v, clogged)
@@ -187,6 +185,11 @@ def plot_mass_distributions(samples, out_png):
                          "exponential": None if k.value is None else bool(k.ci_low <= 1.0 <= k.ci_high)}
         if len(v) < 2 or not mean.value:
             continue
+        # each sample its own bins (about √n, 4-15) over its own range, and its exponential drawn
+        # over that range only: a small sample on shared bins reads flat, a steep line past its
+        # data squashes the others
+        top = float(np.max(v))
+        edges = np.linspace(0, top, int(np.clip(round(math.sqrt(len(v))), 4, 15)) + 1)
         hist, _ = np.histogram(v, bins=edges, density=True)
         centres = 0.5 * (edges[1:] + edges[:-1])
         kk = "n/a" if k.value is None else f"{k.value:.2f} [{k.ci_low:.2f}, {k.ci_high:.2f}]"

@@ -284,7 +284,9 @@ def share(k, n, confidence=0.95):
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return Estimate(float(p), float(max(0.0, centre - half)), float(min(1.0, centre + half)))
+    # The interval holds p exactly (0 at k = 0, 1 at k = n); without the clip round-off leaves it
+    # 1e-17 outside, and an error bar drawn from it is negative.
+    return Estimate(float(p), float(min(p, max(0.0, centre - half))), float(max(p, min(1.0, centre + half))))
 
 
 def usable_discharges(table):

@@ -1,6 +1,8 @@
 """Where a scan's clogs form (issue 12's report section) on hand-built scan points with known answers."""
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopperlab.analysis.geometry import gap
 from hopperlab.rundir.discharges import load_run
@@ -43,6 +45,17 @@ def test_wilson_interval_known_values():
     assert share(3, 0).value is None
     with pytest.raises(ValueError):
         share(5, 4)
+
+
+@settings(max_examples=300, deadline=None)
+@given(n=st.integers(1, 5000), data=st.data(), confidence=st.sampled_from([0.68, 0.9, 0.95, 0.99]))
+def test_the_wilson_interval_holds_its_share(n, data, confidence):
+    """Low <= k/n <= high within [0, 1] for every k and n: 0 of n starts at 0 and n of n ends at 1
+    exactly (the report draws error bars from the differences; round-off once made them negative)."""
+    k = data.draw(st.integers(0, n))
+    s = share(k, n, confidence)
+    assert 0.0 <= s.ci_low <= s.value == k / n <= s.ci_high <= 1.0
+    assert (s.ci_low == 0.0) == (k == 0) and (s.ci_high == 1.0) == (k == n)
 
 
 def test_fig5c_points_around_the_peak():
