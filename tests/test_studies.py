@@ -441,3 +441,45 @@ def test_0024_shows_the_kept_scan_so_far():
     written = sum(len(usable_discharges(read_discharges(kept / r["dir"]))) for r in index
                   if (kept / r["dir"] / "discharges.csv").exists())
     assert f"stage: {written} of {sum(int(r['target']) for r in index)} discharges" in block
+
+
+def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):
+    """--report writes the report `hopperlab compare` writes from the kept h_pk scan as it stands:
+    every point with discharges, each table the scan's own plus its pool as scan_rows counts them,
+    the same m/m∞, and the clog structure of the scan's own replicas' kept reductions; the sweep is
+    not written, an existing directory is replaced only with --force."""
+    import pandas as pd
+
+    from hopperlab.rundir.structure import read_structure
+    from hopperlab.sim.sweep import point_replicas, read_pool
+
+    from helpers import load_script
+
+    so_far = load_script(STUDIES / "scan_so_far.py")
+    kept, pool = RESULTS / "hpk_scan", STUDIES / "pools" / "hpk_scan.toml"
+    before = sorted((p, p.stat().st_mtime_ns) for p in kept.rglob("*"))
+    assert so_far.main([str(kept), "--pool", str(pool), "--report", str(tmp_path / "pv")]) == 0
+    assert "report of the scan as it stands" in capsys.readouterr().out
+    assert sorted((p, p.stat().st_mtime_ns) for p in kept.rglob("*")) == before
+    rows = {r["arm"]: r for r in so_far.scan_rows(kept, read_pool(pool))}
+    report = tmp_path / "pv" / "report"
+    summary = pd.read_csv(report / "summary.csv").set_index("run")
+    scan = pd.read_csv(report / "scan.csv").set_index("run")
+    assert len(summary) == len(rows) and "reference" in rows
+    for name, row in rows.items():
+        point = next(p for p in summary.index if p.endswith(f"_{name}"))
+        assert summary.loc[point, "n"] == row["discharges"] + row["pooled"]
+        assert summary.loc[point, "n_clogged"] == row["clogs"]
+        if row["norm"] is not None:
+            assert scan.loc[point, "m_norm"] == pytest.approx(row["norm"], rel=1e-6)
+    structure = pd.read_csv(report / "structure" / "structure.csv").set_index("run")
+    for point in structure.index:
+        own = point_replicas(kept / "points" / Path(point).name)
+        assert structure.loc[point, "n_clogs"] == sum(read_structure(r)["n_clogs"] for r in own)
+    assert {"fig2_scan.png", "report.html"} <= {p.name for p in report.iterdir()}
+    assert {"fig5c.png", "obstacle_load.png", "mass_distributions.png"} <= {p.name for p in (report / "structure").iterdir()}
+
+    assert so_far.main([str(kept), "--report", str(tmp_path / "pv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "exists: --force replaces it" in err
+    assert so_far.main([str(kept), "--report", str(tmp_path / "pv"), "--force"]) == 0

@@ -10,9 +10,17 @@ nominal 95 % interval (var ln ratio = 1/d_eff + 1/d_eff,∞, as in ``convergence
 pooled discharges; then the scan's own CPU-hours and discharges. These are progress, not the scan's
 result: h_pk, its error and whether a peak is resolved come from ``hopperlab compare`` on the
 finished stage (decision 0026), which is not read at every look.
+
+With ``--report DIR`` it also writes the whole report ``hopperlab compare`` would write from the
+scan as it stands (``DIR/points/``: each point's replicas and pool merged as ``ship_scan.py``
+merges them, with the clog structure of the scan's own replicas, kept or on disk; ``DIR/report/``).
+A look at the figures and the peak line before the stage is done, and a dry run of the analysis on
+the real scan's data: previewing stage 1 found a report that raised on its obstacle-load figure.
+Nothing of the sweep is written; ``DIR`` is replaced only with ``--force``.
 """
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 
@@ -66,13 +74,45 @@ def scan_rows(out, pool=None):
     return sorted(rows, key=lambda r: (r["h"] is not None, r["h"] or 0))
 
 
+def preview_report(out, dest, pool=None, force=False):
+    """Merge the scan's points as they stand into ``dest/points`` and write ``dest/report`` (see the
+    module docstring); returns the report directory. Raises InputError on a bad pool or ``dest``."""
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
+    from hopperlab.analysis.compare import compare_runs
+    from hopperlab.analysis.merge import merge_runs
+    from hopperlab.rundir.structure import has_structure
+
+    dest, pool = Path(dest), pool or {}
+    scan_rows(out, pool)  # the same refusals as the table: an unknown point, pools of another sample
+    if dest.exists():
+        if not force:
+            raise InputError(f"{dest} exists: --force replaces it")
+        shutil.rmtree(dest)
+    merged = []
+    for point in sorted(targets(out)):
+        point_dir = Path(out) / "points" / point
+        own, extra = point_replicas(point_dir), pool.get(point.split("_", 1)[1], [])
+        if not own and not extra:
+            continue
+        run = merge_runs(own + extra, dest / "points" / point)
+        if own and all(has_structure(r) or (r / "snapshots").is_dir() for r in own):
+            analyze_clog_structure(own, out_dir=run.path / "analysis", figures=False)
+        merged.append(run.path)
+    compare_runs(merged, [], "obstacle_height_d", dest / "report")
+    return dest / "report"
+
+
 def main(argv):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", help="the scan's sweep directory (--out), or where keep.py kept it")
     ap.add_argument("--pool", help="a pool file (bench/studies/pools/hpk_scan.toml)")
+    ap.add_argument("--report", type=Path, help="also write the report of the scan as it stands into this directory")
+    ap.add_argument("--force", action="store_true", help="replace an existing --report directory")
     args = ap.parse_args(argv)
     try:
-        rows = scan_rows(args.out, read_pool(args.pool) if args.pool else None)
+        pool = read_pool(args.pool) if args.pool else None
+        rows = scan_rows(args.out, pool)
+        report = preview_report(args.out, args.report, pool, args.force) if args.report else None
     except InputError as exc:
         print(f"scan_so_far: {exc}", file=sys.stderr)
         return 2
@@ -90,6 +130,8 @@ def main(argv):
           f"points without a discharge of the scan's own yet: {len(goal) - own}"
           + (f"; pooled from elsewhere: {sum(r['pooled'] for r in rows)} discharges at {sum(1 for r in rows if r['pooled'])} points"
              if args.pool else ""))
+    if report:
+        print(f"report of the scan as it stands: {report / 'report.html'}")
     return 0
 
 
