@@ -103,7 +103,7 @@ def plot_fig5c(structures, labels, out_png):
 
     plt = _pyplot()
     n = len(structures)
-    fig, axes = plt.subplots(2, n, figsize=(3.6 * n, 7.5), squeeze=False)
+    fig, axes = plt.subplots(2, n, figsize=(3.6 * n, 7.5), squeeze=False, layout="constrained")
     for col, (st, label) in enumerate(zip(structures, labels)):
         geo, r_edges, z_edges, phi = st["geometry"], st["r_edges"], st["z_edges"], st["phi"]
         ax = axes[0, col]
@@ -114,7 +114,8 @@ def plot_fig5c(structures, labels, out_png):
         ax.set_aspect("equal")
         ax.set_title(f"{label}\n{st['n_clogs']} clogs", fontsize=9)
         ax.set_xlabel("r / d")
-        ax.set_ylabel("z / d")
+        if col == 0:
+            ax.set_ylabel("z / d")
         ex = st["example"]
         ax2 = axes[1, col]
         for x, z, rad, obst in zip(ex.get("x_d", []), ex.get("z_d", []), ex.get("radius_d", []),
