@@ -198,7 +198,8 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     ``scan.json``, ``fig2_scan.png``, ``flow_rate.png``; when a family's peaks form a series over
     D or μ, ``fig3_enhancement.png`` and ``fig4_peaks.png``; with simulated spheres
     ``h_model.png``/``h_model.csv``; with Beverloo data ``beverloo.png``/``beverloo.csv``; then
-    ``report.html`` with every figure embedded.
+    ``report.html`` with every figure embedded. ``report.html`` is written last and a previous one
+    removed first, so a directory holding it holds a whole report of this call.
 
     Parameters
     ----------
@@ -255,6 +256,9 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
                             for r in refs + runs])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # report.html is written last: a report stopped half-way (Ctrl-C, a failing figure) into a
+    # --force'd directory must not leave the previous run's page beside the new tables
+    (out / "report.html").unlink(missing_ok=True)
     params = {"by": by, "runs": [str(p) for p in run_paths], "references": [str(r.path) for r in refs],
               "explicit_references": [str(p) for p in reference_paths], "n_boot": n_boot, "seed": seed,
               "confidence": confidence, "wall_layer_t_d": wall_layer_t_d, "max_peak_width_d": MAX_PEAK_WIDTH_D, "near_points": NEAR_POINTS,

@@ -89,6 +89,33 @@ def test_compare_recovers_known_peak(cli, data_samples, tmp_path):
     assert covered >= len(scan_df) - 2
 
 
+def test_a_compare_stopped_half_way_leaves_no_old_report_beside_its_new_tables(hopperlab, data_samples, tmp_path,
+                                                                               monkeypatch):
+    """Into a --force'd directory, a compare interrupted at its figures writes no report.html: the
+    previous run's page is gone before the new tables are written, and a whole run writes it again."""
+    from hopperlab.analysis import figures
+
+    scan = data_samples / "scan"
+    runs = [scan / "reference", scan / "rod0.5_h2", scan / "rod0.5_h2.5", scan / "rod0.5_h3"]
+    out = tmp_path / "report"
+    assert hopperlab("compare", *runs, "--by", "obstacle_height_d", "--out", out, "--bootstrap", 100)[0] == 0
+    assert (out / "report.html").is_file()
+
+    def stop(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    plot_scan = figures.plot_scan
+    monkeypatch.setattr(figures, "plot_scan", stop)
+    code, _, err = hopperlab("compare", *runs[:3], "--by", "obstacle_height_d", "--out", out, "--bootstrap", 100,
+                             "--force")
+    assert code == 130 and err.strip() == "hopperlab: interrupted"
+    assert not (out / "report.html").exists()
+    assert len(pd.read_csv(out / "scan.csv")) == 2  # the new tables are there, the page is not
+    monkeypatch.setattr(figures, "plot_scan", plot_scan)
+    assert hopperlab("compare", *runs, "--by", "obstacle_height_d", "--out", out, "--bootstrap", 100, "--force")[0] == 0
+    assert (out / "report.html").is_file()
+
+
 def test_compare_rejects_reference_with_obstacle(cli, data_samples, tmp_path):
     scan = data_samples / "scan"
     r = cli("compare", scan / "rod0.5_h1", "--reference", scan / "rod0.5_h2", "--out", tmp_path)
