@@ -134,19 +134,25 @@ def plot_fig5c(structures, labels, out_png):
     plt.close(fig)
 
 
-def plot_obstacle_load(table, h_pk_d, out_png):
-    """The obstacle's share of the weight and the share of arches on it, against h (with their CIs)."""
+def plot_obstacle_load(table, h_pk_d, out_png, resolved=True):
+    """The obstacle's share of the weight and the share of arches on it, against h (with their CIs);
+    h_pk as a red line when the peak is ``resolved``, else the highest point's h in grey, so named."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     h = table["obstacle_height_d"].to_numpy(float)
-    for col, fmt, label in (("obstacle_load", "o-", "weight carried by the obstacle"),
-                            ("arch_on_obstacle", "s--", "clogs with an arch grain on the obstacle"),
-                            ("above", "^:", "arch above the sphere's equator")):
+    step = float(np.min(np.diff(np.unique(h)))) if len(np.unique(h)) > 1 else 1.0
+    for k, (col, fmt, label) in enumerate((("obstacle_load", "o-", "weight carried by the obstacle"),
+                                           ("arch_on_obstacle", "s--", "clogs with an arch grain on the obstacle"),
+                                           ("above", "^:", "arch above the sphere's equator"))):
         v = table[col].to_numpy(float)
         err = np.array([v - table[f"{col}_low"].to_numpy(float), table[f"{col}_high"].to_numpy(float) - v])
-        ax.errorbar(h, v, yerr=np.nan_to_num(err), fmt=fmt, ms=4, capsize=2, label=label)
+        # side by side by a tenth of the spacing: two shares of 0 of n would hide each other's bar
+        ax.errorbar(h + (k - 1) * 0.1 * step, v, yerr=np.nan_to_num(err), fmt=fmt, ms=4, capsize=2, label=label)
     if h_pk_d is not None and math.isfinite(h_pk_d):
-        ax.axvline(h_pk_d, color="r", lw=1, ls="--", label=f"$h_{{pk}}$ = {h_pk_d:.2f} d")
+        if resolved:
+            ax.axvline(h_pk_d, color="r", lw=1, ls="--", label=f"$h_{{pk}}$ = {h_pk_d:.2f} d")
+        else:  # Fig. 2 draws no h_pk for an unresolved peak; neither may this figure
+            ax.axvline(h_pk_d, color="0.5", lw=1, ls=":", label=f"highest point, h = {h_pk_d:.2f} d (peak not resolved)")
     ax.set_ylim(-0.02, 1.05)
     ax.set_xlabel("h / d")
     ax.set_ylabel("share")
@@ -247,7 +253,7 @@ def structure_section(runs, reference, h_pk_d, out_dir, *, resolved=True, confid
         plot_fig5c([by_run[row["run"]] for row in chosen], labels, out / "fig5c.png")
         figures.append((out / "fig5c.png", "Fig. 5(c): packing fraction of the clogged states (top, averaged over "
                         "the point's clogs) and one clog's grains in the plane y = 0 (bottom).", "structure.csv"))
-    plot_obstacle_load(table, h_pk_d, out / "obstacle_load.png")
+    plot_obstacle_load(table, h_pk_d, out / "obstacle_load.png", resolved)
     figures.append((out / "obstacle_load.png", "Share of the grains' weight carried by the obstacle, share of "
                     "clogs whose arch touches it and share with the arch above its equator, against h "
                     f"({level_percent(confidence)} % intervals).", "structure.csv"))
@@ -255,7 +261,8 @@ def structure_section(runs, reference, h_pk_d, out_dir, *, resolved=True, confid
     notes = []
     if m_inf:
         far = int(np.argmax(np.abs(table["obstacle_height_d"].to_numpy(float) - h_pk_d))) if picks else None
-        pick_rows = {"at h_pk": picks[len(picks) // 2] if picks else None, "far from h_pk": far}
+        at, away = ("at h_pk", "far from h_pk") if resolved else ("at the highest point", "far from it")
+        pick_rows = {at: picks[len(picks) // 2] if picks else None, away: far}
         samples = {"reference": _normalised_masses(reference.discharges, m_inf)}
         run_by_path = {str(r.path): r for r in runs}
         for name, i in pick_rows.items():

@@ -79,6 +79,12 @@ def test_structure_section_figures_and_numbers(scan, tmp_path):
     assert "P(m/m∞) reference: n = 4" in notes
     assert "h = 2.60 d" in notes and "carries 50 % of the weight; the arch touches it in 100 %" in notes
     assert "h = 4.00 d" in notes and "carries 10 % of the weight; the arch touches it in 0 %" in notes
+    assert "P(m/m∞) at h_pk (h = 3.20 d)" in notes and "P(m/m∞) far from h_pk (h = 4.00 d)" in notes
+    # an unresolved peak is not called h_pk in the distributions either (its figures name the highest point)
+    section, _ = structure_section(runs, load_run(ref), 3.2, tmp_path / "unresolved", resolved=False)
+    notes = "\n".join(section.notes)
+    assert "h_pk" not in notes and "P(m/m∞) at the highest point (h = 3.20 d)" in notes
+    assert "P(m/m∞) far from it (h = 4.00 d)" in notes and "not resolved" in section.text
 
 
 def test_a_point_without_reduced_structure_is_a_clear_error(tmp_path):
