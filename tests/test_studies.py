@@ -481,5 +481,9 @@ def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):
 
     assert so_far.main([str(kept), "--report", str(tmp_path / "pv")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "exists: --force replaces it" in err
+    assert err.count("\n") == 1 and "holds files already; use --force" in err
     assert so_far.main([str(kept), "--report", str(tmp_path / "pv"), "--force"]) == 0
+    for inside in (kept, kept / "points", kept.parent):  # --force never replaces the scan it reads
+        assert so_far.main([str(kept), "--report", str(inside), "--force"]) == 2
+        assert "is an input of this command (or holds one)" in capsys.readouterr().err
+    assert sorted((p, p.stat().st_mtime_ns) for p in kept.rglob("*")) == before

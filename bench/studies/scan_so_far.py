@@ -16,7 +16,8 @@ scan as it stands (``DIR/points/``: each point's replicas and pool merged as ``s
 merges them, with the clog structure of the scan's own replicas, kept or on disk; ``DIR/report/``).
 A look at the figures and the peak line before the stage is done, and a dry run of the analysis on
 the real scan's data: previewing stage 1 found a report that raised on its obstacle-load figure.
-Nothing of the sweep is written; ``DIR`` is replaced only with ``--force``.
+Nothing of the sweep is written; ``DIR``'s ``points/`` and ``report/`` are replaced only with
+``--force``, and never when ``DIR`` is the sweep or holds it.
 """
 
 import argparse
@@ -80,18 +81,20 @@ def preview_report(out, dest, pool=None, force=False):
     from hopperlab.analysis.clog_structure import analyze_clog_structure
     from hopperlab.analysis.compare import compare_runs
     from hopperlab.analysis.merge import merge_runs
+    from hopperlab.fileio import check_output_dir
     from hopperlab.rundir.structure import has_structure
 
     dest, pool = Path(dest), pool or {}
     scan_rows(out, pool)  # the same refusals as the table: an unknown point, pools of another sample
-    if dest.exists():
-        if not force:
-            raise InputError(f"{dest} exists: --force replaces it")
-        shutil.rmtree(dest)
+    points = {point: (point_replicas(Path(out) / "points" / point), pool.get(point.split("_", 1)[1], []))
+              for point in sorted(targets(out))}
+    # neither the sweep nor a pooled replica may be, or lie inside, what --force replaces
+    check_output_dir(dest, inputs=[Path(out), *(r for own, extra in points.values() for r in own + extra)],
+                     force=force)
+    for name in ("points", "report"):  # what this writes; the rest of dest stays
+        shutil.rmtree(dest / name, ignore_errors=True)
     merged = []
-    for point in sorted(targets(out)):
-        point_dir = Path(out) / "points" / point
-        own, extra = point_replicas(point_dir), pool.get(point.split("_", 1)[1], [])
+    for point, (own, extra) in points.items():
         if not own and not extra:
             continue
         run = merge_runs(own + extra, dest / "points" / point)
