@@ -334,6 +334,10 @@ def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypa
         assert not list((dest / point / "analysis").glob("*.png"))
     with pytest.raises(SystemExit, match="exists: --force replaces it"):
         ship.ship(out, kept, dest)
+    for inputs in (out, kept, tmp_path):  # --force never replaces what it ships from
+        with pytest.raises(SystemExit, match="is an input of this command"):
+            ship.ship(out, kept, inputs, force=True)
+    assert (out / "index.csv").is_file() and (kept / "provenance.json").is_file()
 
     # Pooled (decision 0033): a kept arm of p000's configuration, run by another sweep with another
     # seed and no snapshots, joins p000's table; the structure stays the sweep's own clogs'.

@@ -29,6 +29,7 @@ from pathlib import Path
 from hopperlab.analysis.clog_structure import analyze_clog_structure
 from hopperlab.analysis.merge import check_one_sample, merge_runs
 from hopperlab.errors import InputError
+from hopperlab.fileio import check_output_dir
 from hopperlab.rundir.discharges import load_run, read_discharges
 from hopperlab.rundir.meta import read_run_json, write_run_json
 from hopperlab.rundir.structure import has_structure
@@ -95,6 +96,10 @@ def ship(sweep_out, kept, dest, force=False, pool=None):
         except InputError as exc:
             raise SystemExit(f"{by_name[name]} cannot pool {extra[0].parent}: {exc}") from None
     pooled = {by_name[name]: pooled_record(reps) for name, reps in pool.items()}
+    try:  # --force replaces dest whole: never the sweep, its kept record or a pooled replica
+        check_output_dir(dest, inputs=[sweep_out, kept, *(r for reps in pool.values() for r in reps)], force=True)
+    except InputError as exc:
+        raise SystemExit(str(exc)) from None
     if dest.exists():
         if not force:
             raise SystemExit(f"{dest} exists: --force replaces it")
