@@ -162,6 +162,8 @@ def test_keep_holds_every_clogs_structure_across_machines(tmp_path, monkeypatch)
     assert list(read_structure(kept)["clogs"]["index"]) == [1, 2] and not (kept / "snapshots").exists()
     fresh = tmp_path / "fresh"
     keep.restore("scan", fresh)
+    with pytest.raises(SystemExit, match="holds files already; restore into a new directory"):
+        keep.restore("scan", fresh)  # never over a sweep that may have run on since
     (fresh / "points" / "p" / "h3.2" / "snapshots").mkdir()
     for f in later.iterdir():  # the next session, on another machine, writes clogs 3 and 4
         shutil.move(f, fresh / "points" / "p" / "h3.2" / "snapshots")

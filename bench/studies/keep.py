@@ -121,8 +121,15 @@ def _keep_structure(rep, dest):
 
 
 def restore(name, out):
-    """Rebuild STUDY_OUT from what :func:`keep` stored, so the same sweep command continues it."""
+    """Rebuild STUDY_OUT from what :func:`keep` stored, so the same sweep command continues it.
+
+    STUDY_OUT must be new or empty: restored over a sweep that ran on since, the kept state would
+    roll its replicas' tables and checkpoints back beside snapshots of later clogs.
+    """
     src, out = RESULTS / name, Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise SystemExit(f"{out}: holds files already; restore into a new directory (over a sweep it would roll "
+                         "that sweep back to the kept state)")
     shutil.copytree(src, out, dirs_exist_ok=True, ignore=shutil.ignore_patterns("checkpoints.tar.gz", "provenance.json"))
     with tarfile.open(src / "checkpoints.tar.gz") as tar:
         tar.extractall(out, filter="data")
