@@ -132,6 +132,14 @@ def test_keep_records_each_invocations_machine_speed(tmp_path, monkeypatch):
     assert second_inv["cpu_s_builds"] == 4.5 and second_inv["replicas_build_unbooked"] == len(
         [r for r in rows if (out / r["dir"] / "discharges.csv").exists()]) - 1
 
+    # another study's sweep kept under this NAME is refused before the kept one is touched
+    kept = (tmp_path / "results" / "demo_study" / "provenance.json").read_text()
+    sweep = json.loads((out / "sweep.json").read_text())
+    (out / "sweep.json").write_text(json.dumps({**sweep, "file": "bench/studies/other.toml"}))
+    with pytest.raises(SystemExit, match="ran bench/studies/other.toml, not .* keep it under another NAME"):
+        keep.keep(out, "demo_study", "hopperlab sim sweep other.toml --out S", 60.0)
+    assert (tmp_path / "results" / "demo_study" / "provenance.json").read_text() == kept
+
 
 def test_keep_holds_every_clogs_structure_across_machines(tmp_path, monkeypatch):
     """A study taking snapshots (the h_pk scan): keep.py stores each replica's reduced clog

@@ -1,7 +1,7 @@
 """Keep a study sweep's state in git between sessions: its tables, provenance and checkpoints.
 
     python bench/studies/keep.py STUDY_OUT NAME --command "hopperlab sim sweep ..." --wall-s S
-    python bench/studies/keep.py --restore NAME STUDY_OUT      # next session, on a fresh machine
+    python bench/studies/keep.py --restore NAME STUDY_OUT      # next session, on a fresh machine (a new directory)
 
 ``bench/studies/results/NAME/`` gets the sweep's ``index.csv`` and ``sweep.json``, every replica's
 ``run.json`` and ``discharges.csv`` (what ``convergence.py`` reads), ``checkpoints.tar.gz`` with the
@@ -37,6 +37,10 @@ def keep(out, name, command, wall_s):
     from hopperlab.sim.run import booked_cost
 
     rows = list(csv.DictReader((out / "index.csv").read_text().splitlines()))
+    if (dest / "sweep.json").exists():  # a keep replaces NAME whole: only by the same study, run on
+        was, now = (json.loads((d / "sweep.json").read_text()).get("file") for d in (dest, out))
+        if was != now:
+            raise SystemExit(f"{out} ran {now}, not {was} as the kept {name} did: keep it under another NAME")
     # what the previous keep holds of each replica: this invocation's share is the difference
     before = {r["dir"]: booked_cost(read_run_json(dest / r["dir"]).get("performance", {}))
               for r in rows if (dest / r["dir"] / "run.json").exists()}
