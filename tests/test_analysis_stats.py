@@ -153,7 +153,10 @@ def test_summary_excludes_rows_and_failed_releases():
     assert s["flow_rate_g_per_s"]["value"] == pytest.approx(10.0)
     assert s["p_clog_per_grain"]["value"] == pytest.approx(3 / 603)
 
-_masses = st.lists(st.tuples(st.floats(-1.0, 50.0), st.booleans(), st.floats(0.01, 10.0)), min_size=1, max_size=12)
+# No subnormal masses: a table's grams are never 1e-320; a sum that small would put the interval's
+# low end (2 Σm / χ²) below the smallest float, 0, which is rounding, not a wrong interval.
+_masses = st.lists(st.tuples(st.floats(-1.0, 50.0, allow_subnormal=False), st.booleans(), st.floats(0.01, 10.0)),
+                   min_size=1, max_size=12)
 
 
 def test_masses_that_sum_to_nothing_have_no_mean_nor_flow_rate():
@@ -179,7 +182,8 @@ def test_any_masses_give_a_positive_mean_inside_its_interval_or_none(rows):
     est = exponential_mean(m, clogged)
     if clogged.any() and m.sum() > 0:
         assert est.value == pytest.approx(m.sum() / clogged.sum())
-        assert 0 < est.ci_low <= est.value <= est.ci_high
+        assert 0 <= est.ci_low <= est.value <= est.ci_high
+        assert est.ci_low > 0 or m.sum() < 1e-300  # 0 only where a cancelling sum leaves nearly nothing
     else:
         assert est.value is None and est.ci_low is None and est.ci_high is None
     q = flow_rate(m, tau)
