@@ -14,14 +14,16 @@ from hopperlab.rundir.meta import read_run_json
 
 
 def config(strikes, faults=(), protocol="mt-sics", refill=None):
-    # a rod far above the outlet: flows of ~0.1 s, settled long before each pre-strike read; the read
-    # starts 0.25 s before its strike, room for a retry after a lost reply (it gives up at the strike)
+    # a rod far above the outlet: flows of ~0.1 s, settled by each pre-strike read 0.2 s after the
+    # strike before; the read starts 0.45 s before its strike: room for a retry after a lost reply
+    # (0.1 s silence, 0.05 s back-off, a stable read within 0.1 s) on a loaded machine too (0.25 s
+    # once left too little in CI); it gives up at the strike
     return parse_config({
         "run": {"strikes": strikes},
         "refill": refill or {},
         "balance": {"protocol": protocol},
         "geometry": {"outlet_d": 3.2, "obstacle": "rod", "obstacle_diameter_d": 0.5, "obstacle_height_d": 10.0},
-        "simulate": {"seed": 11, "strike_period_s": 0.45, "read_lead_s": 0.25, "faults": list(faults)},
+        "simulate": {"seed": 11, "strike_period_s": 0.65, "read_lead_s": 0.45, "faults": list(faults)},
     }, "faults.toml")
 
 

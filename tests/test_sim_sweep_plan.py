@@ -227,7 +227,8 @@ def test_any_replica_record_is_read_whole_or_refused(tmp_path_factory, record):
     assert isinstance(info["discharges"], int) and not isinstance(info["discharges"], bool)
     assert info["discharges"] >= 0
     assert info["cpu_s"] is None or (isinstance(info["cpu_s"], (int, float)) and 0 <= info["cpu_s"] < math.inf)
-    assert info == {"cpu_s": None, **record}
+    # as JSON: a NaN under a key the record only carries (target) comes back as it went, and NaN != NaN
+    assert json.dumps(info, sort_keys=True) == json.dumps({"cpu_s": None, **record}, sort_keys=True)
 
 
 @settings(max_examples=40, deadline=None)
