@@ -140,7 +140,8 @@ def plot_obstacle_load(table, h_pk_d, out_png, resolved=True):
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     h = table["obstacle_height_d"].to_numpy(float)
-    step = float(np.min(np.diff(np.unique(h)))) if len(np.unique(h)) > 1 else 1.0
+    levels = np.unique(h)
+    step = float(np.min(np.diff(levels))) if len(levels) > 1 else 1.0
     for k, (col, fmt, label) in enumerate((("obstacle_load", "o-", "weight carried by the obstacle"),
                                            ("arch_on_obstacle", "s--", "clogs with an arch grain on the obstacle"),
                                            ("above", "^:", "arch above the sphere's equator"))):

@@ -320,6 +320,39 @@ def read_pool(path):
     return pools
 
 
+def merge_with_pool(point_dir, extra, dest, label=str):
+    """Merge a sweep point's replicas and a pool's replicas of the point (:func:`read_pool`) into the
+    run ``dest``, with the clog structure of the point's own replicas in ``dest/analysis``.
+
+    One way for both readers of a scan with a pool (``ship_scan.py``, ``scan_so_far.py --report``):
+    the table pools every discharge (``merge_runs`` refuses replicas that are not one sample), the
+    maps and the obstacle's load are the sweep's own, since the pooled arms took no snapshots.
+    ``run.json`` names what was merged in ``merged_from``: the own replicas as
+    ``points/<point>/r<k>``, the pooled ones as ``label(replica)``.
+
+    Returns
+    -------
+    (Run, dict or None)
+        The merged run and its clog-structure summary, None when the own replicas took no
+        snapshots (or there are none).
+    """
+    from hopperlab.analysis.clog_structure import analyze_clog_structure
+    from hopperlab.analysis.merge import merge_runs
+    from hopperlab.rundir.meta import write_run_json
+    from hopperlab.rundir.structure import has_structure
+
+    point_dir, dest = Path(point_dir), Path(dest)
+    own = point_replicas(point_dir)
+    run = merge_runs(own + list(extra), dest)
+    meta = dict(run.meta)
+    meta["merged_from"] = [f"points/{point_dir.name}/{r.name}" for r in own] + [label(r) for r in extra]
+    write_run_json(dest, meta)
+    summary = None
+    if own and all(has_structure(r) or (r / "snapshots").is_dir() for r in own):
+        summary = analyze_clog_structure(own, out_dir=dest / "analysis", figures=False)["summary"]
+    return run, summary
+
+
 def replica_state(run_dir, target=None):
     """``(state, discharges)`` of a replica directory: pending, partial or complete.
 

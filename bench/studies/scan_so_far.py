@@ -78,11 +78,9 @@ def scan_rows(out, pool=None):
 def preview_report(out, dest, pool=None, force=False):
     """Merge the scan's points as they stand into ``dest/points`` and write ``dest/report`` (see the
     module docstring); returns the report directory. Raises InputError on a bad pool or ``dest``."""
-    from hopperlab.analysis.clog_structure import analyze_clog_structure
     from hopperlab.analysis.compare import compare_runs
-    from hopperlab.analysis.merge import merge_runs
     from hopperlab.fileio import check_output_dir
-    from hopperlab.rundir.structure import has_structure
+    from hopperlab.sim.sweep import merge_with_pool
 
     dest, pool = Path(dest), pool or {}
     scan_rows(out, pool)  # the same refusals as the table: an unknown point, pools of another sample
@@ -95,12 +93,9 @@ def preview_report(out, dest, pool=None, force=False):
         shutil.rmtree(dest / name, ignore_errors=True)
     merged = []
     for point, (own, extra) in points.items():
-        if not own and not extra:
-            continue
-        run = merge_runs(own + extra, dest / "points" / point)
-        if own and all(has_structure(r) or (r / "snapshots").is_dir() for r in own):
-            analyze_clog_structure(own, out_dir=run.path / "analysis", figures=False)
-        merged.append(run.path)
+        if own or extra:
+            run, _ = merge_with_pool(Path(out) / "points" / point, extra, dest / "points" / point)
+            merged.append(run.path)
     compare_runs(merged, [], "obstacle_height_d", dest / "report")
     return dest / "report"
 

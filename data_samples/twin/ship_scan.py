@@ -26,15 +26,13 @@ import shutil
 import sys
 from pathlib import Path
 
-from hopperlab.analysis.clog_structure import analyze_clog_structure
-from hopperlab.analysis.merge import check_one_sample, merge_runs
+from hopperlab.analysis.merge import check_one_sample
 from hopperlab.errors import InputError
 from hopperlab.fileio import check_output_dir
 from hopperlab.rundir.discharges import load_run, read_discharges
-from hopperlab.rundir.meta import read_run_json, write_run_json
-from hopperlab.rundir.structure import has_structure
+from hopperlab.rundir.meta import read_run_json
 from hopperlab.sim.run import counted_discharges
-from hopperlab.sim.sweep import point_replicas, read_pool
+from hopperlab.sim.sweep import merge_with_pool, point_replicas, read_pool
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
@@ -105,15 +103,9 @@ def ship(sweep_out, kept, dest, force=False, pool=None):
             raise SystemExit(f"{dest} exists: --force replaces it")
         shutil.rmtree(dest)
     for point in points:
-        own = point_replicas(sweep_out / "points" / point)
-        extra = pool.get(point.split("_", 1)[1], [])
-        run = merge_runs(own + extra, dest / point)
-        meta = dict(run.meta)
-        meta["merged_from"] = [f"points/{point}/{r.name}" for r in own] + [_from_repo(r) for r in extra]
-        write_run_json(dest / point, meta)
-        merged = sweep_out / "points" / point / "merged"
-        if has_structure(merged):  # the sweep took snapshots: its own clogs' structure
-            summary = analyze_clog_structure(merged, out_dir=dest / point / "analysis", figures=False)["summary"]
+        _, summary = merge_with_pool(sweep_out / "points" / point, pool.get(point.split("_", 1)[1], []),
+                                     dest / point, label=_from_repo)
+        if summary is not None:  # the sweep took snapshots: its own clogs' structure
             print(f"{point}: clog structure of {summary['n_clogs']} clogs", file=sys.stderr)
     shutil.copy(sweep_out / "index.csv", dest / "index.csv")
     shutil.copy(REPO / sweep_file, dest / "sweep.toml")
