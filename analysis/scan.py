@@ -539,12 +539,20 @@ def peak_interval(hs, ys, clogs, y_pk, boot_y, ref_clogs, confidence=0.95):
     return float(max(0.0, min(p[0] for p in parts))), float(max(p[1] for p in parts))
 
 
-def basic_interval(y_pk, boot_y, confidence=0.95):
+def basic_interval(y_pk, boot_y, confidence=0.95, log=False):
     """The basic bootstrap interval (2ŷ − q_hi, 2ŷ − q_lo) on a peak height ``y_pk`` from its
-    resamples ``boot_y``; None with fewer than two (one part of :func:`peak_interval`)."""
+    resamples ``boot_y``; None with fewer than two (one part of :func:`peak_interval`).
+
+    With ``log`` it is formed on ln y, (ŷ²/q_hi, ŷ²/q_lo): the bias a ratio's maximum has is a
+    factor, and the interval stays positive (None unless ŷ and every resample are positive)."""
     boot_y = np.asarray(boot_y, float)
     if boot_y.size < 2:
         return None
+    if log:
+        if not (y_pk > 0 and (boot_y > 0).all()):
+            return None
+        lo, hi = basic_interval(math.log(y_pk), np.log(boot_y), confidence)
+        return math.exp(lo), math.exp(hi)
     q_lo, q_hi = np.percentile(boot_y, [50 * (1 - confidence), 50 * (1 + confidence)])
     return 2 * y_pk - q_hi, 2 * y_pk - q_lo
 

@@ -157,6 +157,22 @@ def test_flat_scan_says_not_resolved(tmp_path):
     assert not out["peaks"]["resolved"].any()
 
 
+def test_the_basic_interval_on_a_log_scale_stays_positive_where_the_linear_one_does_not():
+    """Resamples spread symmetrically in ln y about ŷ = 2 (ln q = ln ŷ ± 0.95 at 2.5/97.5 %): the
+    interval formed on ln y is (ŷ e^-0.95, ŷ e^0.95); formed on y it is (2ŷ − q_hi, 2ŷ − q_lo), whose
+    lower end is below 0. The study (decision 0034) measured the log one short of 95 %, so the report
+    keeps the linear one."""
+    from hopperlab.analysis.scan import basic_interval
+
+    boot = 2.0 * np.exp(np.linspace(-1.0, 1.0, 2001))  # its 2.5 % and 97.5 % points: ln ŷ ∓ 0.95
+    lo, hi = basic_interval(2.0, boot, log=True)
+    assert (lo, hi) == (pytest.approx(2.0 * math.exp(-0.95)), pytest.approx(2.0 * math.exp(0.95)))
+    lo, hi = basic_interval(2.0, boot)
+    assert lo == pytest.approx(4.0 - 2.0 * math.exp(0.95)) and lo < 0 and hi == pytest.approx(4.0 - 2.0 * math.exp(-0.95))
+    assert basic_interval(2.0, [1.0, 0.0, 3.0], log=True) is None  # a resample of height 0 has no log
+    assert basic_interval(2.0, [1.5]) is None and basic_interval(2.0, [1.5], log=True) is None
+
+
 def test_two_maxima_second_one_reported_with_its_significance(tmp_path):
     # ⟨m⟩/m∞ = 1, 3, 1.5, 1.5, 2.2, 1.2 at h = 1..6 with 400 clogs each
     ref = load_run(sim_run(tmp_path / "ref", [1.0] * 400))

@@ -18,11 +18,12 @@ bootstrap over discharges (the reference's too), whether the peak is *resolved*
   ±0.3 d");
 - how often the 16–84 % range covers the true h_pk (68 % if it is honest), and its median width;
 - how often a second maximum is called resolved;
-- how often four 95 % intervals on the peak's height m_pk/m∞ cover the true one (the parabola
+- how often six 95 % intervals on the peak's height m_pk/m∞ cover the true one (the parabola
   vertex of the truth, which is what the read estimates): the bootstrap's percentiles, the "basic"
   bootstrap (2ŷ − q97.5, 2ŷ − q2.5, which subtracts the bootstrap's estimate of the bias a maximum
-  of noisy points has), the nominal interval of the highest point alone, and the hull of the last
-  two (decision 0034 chose the report's from these).
+  of noisy points has), the nominal interval of the highest point alone, the hull of the last
+  two (decision 0034 chose the report's from these), the basic interval formed on ln y and its hull
+  with the highest point's (measured short on a plateau, 0034); and the two hulls' median widths.
 
 A design may pool discharges run elsewhere (decision 0033): they enter the read, not the cost.
 
@@ -64,6 +65,11 @@ DESIGNS = {
     "30 a height": (30, 80, 0),
     "stage 1 + 2 pooled (0033)": (60, 68, 120, {"reference": 120, 3.2: 120}),
 }
+#: Designs read after all others (their draws leave the table's other cells as they were): the
+#: scan as it stood after session 22 (r0 done, 15 a height, 48 of its own at the reference), pooled.
+LATE_DESIGNS = {"so far after session 22 (pooled)": (15, 48, 0, {"reference": 120, 3.2: 120})}
+#: The intervals on m_pk/m∞ compared (:func:`peak_intervals`), in the table's order.
+INTERVALS = ("percentile", "basic", "point", "hull", "log basic", "log hull")
 #: Stage 2 raises the points this close to stage 1's maximum in h [d] (decision 0024).
 STAGE2_WINDOW_D = 0.6
 
@@ -104,27 +110,33 @@ def simulate(truth, design, scans, n_boot, rng):
                 points[i] = (np.concatenate([points[i][0], more[0]]), np.concatenate([points[i][1], more[1]]))
                 counts[i] = stage2 - extra[i]
         peak = read(HEIGHTS, points, ref, rng, n_boot)
+        intervals = peak_intervals(peak, points, ref)
         cost = float((counts * (G0 + G1 * f)).sum() + n_ref * (G0 + G1))
         covered = peak["h_pk_low"] is not None and peak["h_pk_low"] <= true_h <= peak["h_pk_high"]
         width = peak["h_pk_width_d"] if peak["h_pk_width_d"] is not None else np.inf
         out.append({"h_pk": peak["h_pk_d"], "error": abs(peak["h_pk_d"] - true_h), "resolved": peak["resolved"],
                     "covered": covered, "second": peak["second_resolved"], "cost_G": cost, "width": width,
                     "counts": counts, "first_h": first_h,
-                    **{f"y_{k}": lo <= true_y <= hi for k, (lo, hi) in peak_intervals(peak, points, ref).items()}})
+                    **{f"y_{k}": lo <= true_y <= hi for k, (lo, hi) in intervals.items()},
+                    **{f"w_{k}": hi - lo for k, (lo, hi) in intervals.items()}})
     return out
 
 
 def peak_intervals(peak, points, ref):
-    """Four 95 % intervals on m_pk/m∞ of one read scan: ``percentile`` from its bootstrap heights,
+    """Six 95 % intervals on m_pk/m∞ of one read scan: ``percentile`` from its bootstrap heights,
     ``basic`` and ``point`` (the two parts of the report's interval: ``analysis.scan.basic_interval``
-    and ``highest_point_interval``), and ``hull``, the report's (``peak_interval``, read by ``scan_peak``)."""
+    and ``highest_point_interval``), ``hull``, the report's (``peak_interval``, read by ``scan_peak``),
+    and ``log basic`` (the basic interval formed on ln y) with ``log hull``, its hull with ``point``."""
     y, boot = peak["peak_norm"], peak["boot_y"]
     base = ref[0].mean()
     ys = np.array([v.mean() / base for v, _ in points])
     clogs = [effective_clogs(*p) for p in points]
+    point = highest_point_interval(ys, clogs, effective_clogs(*ref))
+    log_basic = basic_interval(y, boot, log=True)
+    log_hull = point if log_basic is None else (min(log_basic[0], point[0]), max(log_basic[1], point[1]))
     return {"percentile": tuple(np.percentile(boot, [2.5, 97.5])), "basic": basic_interval(y, boot),
-            "point": highest_point_interval(ys, clogs, effective_clogs(*ref)),
-            "hull": (peak["peak_norm_low"], peak["peak_norm_high"])}
+            "point": point, "hull": (peak["peak_norm_low"], peak["peak_norm_high"]),
+            "log basic": log_basic or (np.nan, np.nan), "log hull": log_hull}
 
 
 def summarise(rows):
@@ -135,7 +147,8 @@ def summarise(rows):
             "coverage_68": float(np.mean([r["covered"] for r in rows])),
             "second": float(np.mean([r["second"] for r in rows])),
             "median_width_d": float(np.median([r["width"] for r in rows])),
-            **{k: float(np.mean([r[f"y_{k}"] for r in rows])) for k in ("percentile", "basic", "point", "hull")}}
+            **{k: float(np.mean([r[f"y_{k}"] for r in rows])) for k in INTERVALS},
+            **{f"width {k}": float(np.median([r[f"w_{k}"] for r in rows])) for k in INTERVALS}}
 
 
 def plot(results, path):
@@ -190,17 +203,19 @@ def main(argv=None):
     results = {}
     print("truth,design,G atom-steps,P(resolved),median |h_pk error| [d],P(within 0.3 d),"
           "16-84 % coverage,median 16-84 % width [d],P(second maximum resolved),"
-          "m_pk 95 % coverage: percentile,basic,point,hull")
+          "m_pk 95 % coverage: " + ",".join(INTERVALS) + ",median width: hull,log hull")
     # the pooled designs after every other cell: the cells before them draw what they drew before
     # those were added (one generator for all, decision 0026's table)
     cells = [(truth, name) for late in (False, True) for truth in TRUTHS for name, d in DESIGNS.items()
              if (len(d) > 3) == late]
+    cells += [(truth, name) for name in LATE_DESIGNS for truth in TRUTHS]
     for truth, name in cells:
-        f, design = TRUTHS[truth], DESIGNS[name]
+        f, design = TRUTHS[truth], {**DESIGNS, **LATE_DESIGNS}[name]
         r = results.setdefault(truth, {})[name] = summarise(simulate(f, design, args.scans, args.boot, rng))
         print(f"{truth},{name},{r['cost_G']:.0f},{r['resolved']:.2f},{r['median_error_d']:.2f},{r['within_0.3']:.2f},"
-              f"{r['coverage_68']:.2f},{r['median_width_d']:.2f},{r['second']:.2f},"
-              f"{r['percentile']:.2f},{r['basic']:.2f},{r['point']:.2f},{r['hull']:.2f}", flush=True)
+              f"{r['coverage_68']:.2f},{r['median_width_d']:.2f},{r['second']:.2f}"
+              + "".join(f",{r[k]:.2f}" for k in INTERVALS)
+              + f",{r['width hull']:.2f},{r['width log hull']:.2f}", flush=True)
         print(f"hpk_power: {truth}, {name} done", file=sys.stderr, flush=True)
     if args.plot:
         plot(results, args.plot)
