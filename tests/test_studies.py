@@ -457,6 +457,21 @@ def test_0024_shows_the_kept_scan_so_far():
     assert f"stage: {written} of {sum(int(r['target']) for r in index)} discharges" in block
 
 
+def test_stage_two_raises_the_heights_near_the_peak_to_120_with_their_pool():
+    """Decision 0024's stage 2 from a peak at h = 3.34 d: every height within 0.6 d of it gets 120
+    discharges, counting what its pool adds (h = 3.2 d's 120 pooled leave its own 60); the reference and
+    the heights farther away keep theirs."""
+    from helpers import load_script
+
+    so_far = load_script(STUDIES / "scan_so_far.py")
+    rows = [{"arm": "reference", "h": None, "target": 40, "pooled": 120}]
+    rows += [{"arm": f"height{h:g}", "h": h, "target": 60, "pooled": 120 if h == 3.2 else 0}
+             for h in (2.0, 2.6, 2.9, 3.2, 3.5, 3.8, 4.1)]
+    assert so_far.stage2_targets(rows, 3.34) == {"height2.9": 120, "height3.2": 60, "height3.5": 120, "height3.8": 120}
+    assert so_far.stage2_targets(rows, 3.2) == {"height2.6": 120, "height2.9": 120, "height3.2": 60,
+                                                "height3.5": 120, "height3.8": 120}  # 0.6 d away counts
+
+
 def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):
     """--report writes the report `hopperlab compare` writes from the kept h_pk scan as it stands:
     every point with discharges, each table the scan's own plus its pool as scan_rows counts them,
@@ -473,7 +488,8 @@ def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):
     kept, pool = RESULTS / "hpk_scan", STUDIES / "pools" / "hpk_scan.toml"
     before = sorted((p, p.stat().st_mtime_ns) for p in kept.rglob("*"))
     assert so_far.main([str(kept), "--pool", str(pool), "--report", str(tmp_path / "pv")]) == 0
-    assert "report of the scan as it stands" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "report of the scan as it stands" in printed and "stage 2 from this report" in printed
     assert sorted((p, p.stat().st_mtime_ns) for p in kept.rglob("*")) == before
     rows = {r["arm"]: r for r in so_far.scan_rows(kept, read_pool(pool))}
     report = tmp_path / "pv" / "report"

@@ -55,15 +55,17 @@ TRUTHS = {
 M_INF = 415.0
 #: Atom-steps of a discharge at N = 1500: G0 + G1·m/m∞ [G] (decision 0025's 0.93 G and 1.49 G).
 G0, G1 = 0.49, 0.44
+#: Stage 2's count at the points near stage 1's maximum: the issue's >= 120 within +-0.6 d of the peak.
+STAGE2_DISCHARGES = 120
 #: Designs: (discharges a height, at the reference, stage-2 discharges near the stage-1 maximum or 0[,
 #: discharges pooled from elsewhere: {"reference" or a height [d]: count}]).
 DESIGNS = {
-    "stage 1 + 2 (0024)": (60, 152, 120),
+    "stage 1 + 2 (0024)": (60, 152, STAGE2_DISCHARGES),
     "60 a height": (60, 152, 0),
     "120 a height": (120, 152, 0),
     "40 a height": (40, 100, 0),
     "30 a height": (30, 80, 0),
-    "stage 1 + 2 pooled (0033)": (60, 68, 120, {"reference": 120, 3.2: 120}),
+    "stage 1 + 2 pooled (0033)": (60, 68, STAGE2_DISCHARGES, {"reference": 120, 3.2: 120}),
 }
 #: Designs read after all others (their draws leave the table's other cells as they were): the
 #: scan as it stood after session 22 (r0 done, 15 a height, 48 of its own at the reference), pooled.

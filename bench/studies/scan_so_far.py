@@ -17,7 +17,9 @@ merges them, with the clog structure of the scan's own replicas, kept or on disk
 A look at the figures and the peak line before the stage is done, and a dry run of the analysis on
 the real scan's data: previewing stage 1 found a report that raised on its obstacle-load figure.
 Nothing of the sweep is written; ``DIR``'s ``points/`` and ``report/`` are replaced only with
-``--force``, and never when ``DIR`` is the sweep or holds it.
+``--force``, and never when ``DIR`` is the sweep or holds it. Last it prints the targets stage 2
+(decision 0024) would set from that report's h_pk, or from its highest point when the peak is not
+resolved: ``discharges = 120`` at every height within ±0.6 d, counting the pooled discharges.
 """
 
 import argparse
@@ -30,6 +32,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from convergence import Z95, arm_row, targets  # noqa: E402  (a sibling script, not a package)
+from hpk_power import STAGE2_DISCHARGES, STAGE2_WINDOW_D  # noqa: E402
 
 from hopperlab.analysis.geometry import gap  # noqa: E402
 from hopperlab.analysis.merge import check_one_sample  # noqa: E402
@@ -75,9 +78,18 @@ def scan_rows(out, pool=None):
     return sorted(rows, key=lambda r: (r["h"] is not None, r["h"] or 0))
 
 
+def stage2_targets(rows, h_pk_d):
+    """What stage 2 (decision 0024) would set from a peak at ``h_pk_d`` [d]: ``{point: discharges}``,
+    the scan's own target of every height within ±STAGE2_WINDOW_D of it whose discharges would
+    then number STAGE2_DISCHARGES with its pooled ones (its target as it is when they already do).
+    ``rows``: :func:`scan_rows`'s, with the sweep's ``target`` of each point."""
+    return {r["arm"]: max(r["target"], STAGE2_DISCHARGES - (r["pooled"] or 0)) for r in rows
+            if r["h"] is not None and abs(r["h"] - h_pk_d) <= STAGE2_WINDOW_D + 1e-9}
+
+
 def preview_report(out, dest, pool=None, force=False):
     """Merge the scan's points as they stand into ``dest/points`` and write ``dest/report`` (see the
-    module docstring); returns the report directory. Raises InputError on a bad pool or ``dest``."""
+    module docstring); returns what ``compare_runs`` returns. Raises InputError on a bad pool or ``dest``."""
     from hopperlab.analysis.compare import compare_runs
     from hopperlab.fileio import check_output_dir
     from hopperlab.sim.sweep import merge_with_pool
@@ -96,8 +108,7 @@ def preview_report(out, dest, pool=None, force=False):
         if own or extra:
             run, _ = merge_with_pool(Path(out) / "points" / point, extra, dest / "points" / point)
             merged.append(run.path)
-    compare_runs(merged, [], "obstacle_height_d", dest / "report")
-    return dest / "report"
+    return compare_runs(merged, [], "obstacle_height_d", dest / "report")
 
 
 def main(argv):
@@ -129,7 +140,15 @@ def main(argv):
           + (f"; pooled from elsewhere: {sum(r['pooled'] for r in rows)} discharges at {sum(1 for r in rows if r['pooled'])} points"
              if args.pool else ""))
     if report:
-        print(f"report of the scan as it stands: {report / 'report.html'}")
+        print(f"report of the scan as it stands: {report['report']}")
+        mass = report["peaks"][report["peaks"]["quantity"] == "mass"]
+        if len(mass) == 1 and np.isfinite(mass["h_pk_d"].iloc[0]):
+            h_pk, resolved = float(mass["h_pk_d"].iloc[0]), bool(mass["resolved"].iloc[0])
+            raise_ = {p: n for p, n in stage2_targets(rows, h_pk).items()
+                      if n > next(r["target"] for r in rows if r["arm"] == p)}
+            print(f"stage 2 from this report (m/m_inf's {'h_pk' if resolved else 'highest point, not resolved,'} "
+                  f"at h = {h_pk:.2f} d; decision 0024): "
+                  + (", ".join(f"{p} discharges = {n}" for p, n in raise_.items()) or "no point to raise"))
     return 0
 
 
