@@ -517,3 +517,31 @@ def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):
         assert so_far.main([str(kept), "--report", str(inside), "--force"]) == 2
         assert "is an input of this command (or holds one)" in capsys.readouterr().err
     assert sorted((p, p.stat().st_mtime_ns) for p in kept.rglob("*")) == before
+
+
+def test_0035_quotes_the_kept_low_friction_price():
+    """docs/decisions/0035's numbers are the kept μ = 0.1 price's: each point's ⟨m⟩ with its interval
+    and clogs as scan_so_far computes them from the tables, its CPU-hours and atom-steps as keep.py
+    recorded them, and the μ = 0.5 reference it is compared with."""
+    import json
+    import re
+
+    from helpers import load_script
+
+    so_far = load_script(STUDIES / "scan_so_far.py")
+    text = (STUDIES.parents[1] / "docs" / "decisions" / "0035-what-the-low-friction-arms-cost.md").read_text()
+    kept = RESULTS / "low_friction_price"
+    rows = {r["arm"]: r for r in so_far.scan_rows(kept)}
+    for arm, label in (("reference", "| reference |"), ("height3.2", "| h = 3.2 d |")):
+        r = rows[arm]
+        line = next(l for l in text.splitlines() if l.startswith(label))
+        low, high = f"{r['m_low']:,.0f}".replace(",", " "), f"{r['m_high']:,.0f}".replace(",", " ")
+        assert line.endswith(f"| {r['clogs']} | {r['m']:.0f} ({low}–{high}) |"), line
+        assert r["clogs"] == 1
+    # the μ = 0.5 reference as it stood after session 22 (the kept scan grows; 0035 quotes that look)
+    m_05 = float(re.search(r"μ = 0.5 reference's\*\* \((\d+) grains, 364–500, after session 22\)", text)[1])
+    assert m_05 == 426 and f"about {rows['reference']['m'] / m_05:.0f}× the μ = 0.5 reference's" in text
+    prov = json.loads((kept / "provenance.json").read_text())
+    (inv,) = prov["invocations"]
+    assert f"{prov['cpu_hours']:.2f} CPU-hours, {inv['atom_steps_total'] / 1e9:.1f} G atom-steps" in text
+    assert f"at {inv['atom_steps_per_cpu_s'] / 1e6:.1f} M atom-steps per CPU-second" in text
