@@ -58,7 +58,7 @@ G0, G1 = 0.49, 0.44
 #: Stage 2's count at the points near stage 1's maximum: the issue's >= 120 within +-0.6 d of the peak.
 STAGE2_DISCHARGES = 120
 #: Designs: (discharges a height, at the reference, stage-2 discharges near the stage-1 maximum or 0[,
-#: discharges pooled from elsewhere: {"reference" or a height [d]: count}]).
+#: discharges pooled from elsewhere: {"reference" or a height [d]: count}[, a cap in grains: draw]]).
 DESIGNS = {
     "stage 1 + 2 (0024)": (60, 152, STAGE2_DISCHARGES),
     "60 a height": (60, 152, 0),
@@ -67,24 +67,40 @@ DESIGNS = {
     "30 a height": (30, 80, 0),
     "stage 1 + 2 pooled (0033)": (60, 68, STAGE2_DISCHARGES, {"reference": 120, 3.2: 120}),
 }
+#: A discharge cut at max_flow_tau = 400 tau holds about this many grains: the scan's 15 such, after
+#: session 22, held 1360-1711, 1461 on average (decision 0024); the reference flows as fast.
+CAP_GRAINS = 1450.0
 #: Designs read after all others (their draws leave the table's other cells as they were): the
 #: scan as it stood after session 22 (r0 done, 15 a height, 48 of its own at the reference), pooled.
-LATE_DESIGNS = {"so far after session 22 (pooled)": (15, 48, 0, {"reference": 120, 3.2: 120})}
+#: Then the pooled plan with its flows cut at CAP_GRAINS (censored), as the twin's are at 400 tau.
+LATE_DESIGNS = {"so far after session 22 (pooled)": (15, 48, 0, {"reference": 120, 3.2: 120}),
+                "stage 1 + 2 pooled (0033) censored at 400 tau": (60, 68, STAGE2_DISCHARGES, {"reference": 120, 3.2: 120}, CAP_GRAINS)}
 #: The intervals on m_pk/m∞ compared (:func:`peak_intervals`), in the table's order.
 INTERVALS = ("percentile", "basic", "point", "hull", "log basic", "log hull")
 #: Stage 2 raises the points this close to stage 1's maximum in h [d] (decision 0024).
 STAGE2_WINDOW_D = 0.6
 
 
-def draw(rng, mean, n):
-    """``n`` discharges of an exponential size of mean ``mean`` grains: (values, observed)."""
-    return rng.exponential(mean, n), np.ones(n, bool)
+def draw(rng, mean, n, cap=None):
+    """``n`` discharges of an exponential size of mean ``mean`` grains: (values, observed). With
+    ``cap`` [grains] a discharge that reaches it is cut there and censored, as the twin releases a
+    flow still running at ``max_flow_tau``."""
+    values = rng.exponential(mean, n)
+    if cap is None:
+        return values, np.ones(n, bool)
+    return np.minimum(values, cap), values < cap
+
+
+def sample_mean(arrays):
+    """The censored-exponential MLE Σx/d of (values, observed): the mean when nothing is censored."""
+    values, observed = arrays
+    return values.sum() / observed.sum()
 
 
 def read(hs, points, ref, rng, n_boot):
     """The analysis of one drawn scan (see :func:`hopperlab.analysis.scan.scan_peak`)."""
-    base = ref[0].mean()
-    ys = np.array([v.mean() / base for v, _ in points])
+    base = sample_mean(ref)
+    ys = np.array([sample_mean(p) / base for p in points])
     clogs = np.array([effective_clogs(v, obs) for v, obs in points], float)
     return scan_peak(hs, ys, clogs, ref, points, n_boot, rng)
 
@@ -95,20 +111,21 @@ def simulate(truth, design, scans, n_boot, rng):
     f = np.asarray(truth, float)
     per, n_ref, stage2, *rest = design
     pooled = rest[0] if rest else {}
+    cap = rest[1] if len(rest) > 1 else None
     extra = np.array([pooled.get(float(h), 0) for h in HEIGHTS])
     true_h = HEIGHTS[int(np.argmax(f))]
     true_y = locate_peak(HEIGHTS, f)[1]
     out = []
     for _ in range(scans):
         counts = np.full(len(HEIGHTS), per)
-        points = [draw(rng, M_INF * fi, per + e) for fi, e in zip(f, extra)]
-        ref = draw(rng, M_INF, n_ref + pooled.get("reference", 0))
+        points = [draw(rng, M_INF * fi, per + e, cap) for fi, e in zip(f, extra)]
+        ref = draw(rng, M_INF, n_ref + pooled.get("reference", 0), cap)
         first_h = None
         if stage2:
             first_h = read(HEIGHTS, points, ref, rng, 2)["h_pk_d"]  # only its maximum is used
             near = np.abs(HEIGHTS - first_h) <= STAGE2_WINDOW_D + 1e-9
             for i in np.flatnonzero(near & (counts + extra < stage2)):
-                more = draw(rng, M_INF * f[i], stage2 - counts[i] - extra[i])
+                more = draw(rng, M_INF * f[i], stage2 - counts[i] - extra[i], cap)
                 points[i] = (np.concatenate([points[i][0], more[0]]), np.concatenate([points[i][1], more[1]]))
                 counts[i] = stage2 - extra[i]
         peak = read(HEIGHTS, points, ref, rng, n_boot)
@@ -130,8 +147,8 @@ def peak_intervals(peak, points, ref):
     and ``highest_point_interval``), ``hull``, the report's (``peak_interval``, read by ``scan_peak``),
     and ``log basic`` (the basic interval formed on ln y) with ``log hull``, its hull with ``point``."""
     y, boot = peak["peak_norm"], peak["boot_y"]
-    base = ref[0].mean()
-    ys = np.array([v.mean() / base for v, _ in points])
+    base = sample_mean(ref)
+    ys = np.array([sample_mean(p) / base for p in points])
     clogs = [effective_clogs(*p) for p in points]
     point = highest_point_interval(ys, clogs, effective_clogs(*ref))
     log_basic = basic_interval(y, boot, log=True)
