@@ -330,15 +330,27 @@ def merge_with_pool(point_dir, extra, dest, label=str):
     ``run.json`` names what was merged in ``merged_from``: the own replicas as
     ``points/<point>/r<k>``, the pooled ones as ``label(replica)``.
 
+    The structure pools the replicas that have a snapshot or a kept reduction. A replica of a
+    running sweep that has not clogged yet has neither and adds nothing (it used to leave the whole
+    point without its maps); one with clogs but neither, beside replicas that have them, lost its
+    snapshots and is refused.
+
     Returns
     -------
     (Run, dict or None)
         The merged run and its clog-structure summary, None when the own replicas took no
-        snapshots (or there are none).
+        snapshots (or there are none), or have no clog but the start-up one.
+
+    Raises
+    ------
+    InputError
+        Replicas that are not one sample (``merge_runs``), a replica whose clogs lost their snapshots.
     """
     from hopperlab.analysis.clog_structure import analyze_clog_structure
     from hopperlab.analysis.merge import merge_runs
+    from hopperlab.rundir.discharges import load_run, read_discharges
     from hopperlab.rundir.meta import write_run_json
+    from hopperlab.rundir.snapshots import list_snapshots
     from hopperlab.rundir.structure import has_structure
 
     point_dir, dest = Path(point_dir), Path(dest)
@@ -347,10 +359,21 @@ def merge_with_pool(point_dir, extra, dest, label=str):
     meta = dict(run.meta)
     meta["merged_from"] = [f"points/{point_dir.name}/{r.name}" for r in own] + [label(r) for r in extra]
     write_run_json(dest, meta)
-    summary = None
-    if own and all(has_structure(r) or (r / "snapshots").is_dir() for r in own):
-        summary = analyze_clog_structure(own, out_dir=dest / "analysis", figures=False)["summary"]
-    return run, summary
+    run = load_run(dest)  # with the merged_from just written
+    reduced = [r for r in own if has_structure(r) or list_snapshots(r)]
+    clogs = {r: _counted_clogs(read_discharges(r)) for r in own}
+    lost = [r for r in own if r not in reduced and clogs[r]]
+    if reduced and lost:
+        raise InputError(f"{lost[0]}: {clogs[lost[0]]} clogs and no snapshot or kept reduction of them, "
+                         f"while {reduced[0].name} has its snapshots: its clog structure is lost")
+    if not reduced or not sum(clogs[r] for r in reduced):
+        return run, None
+    return run, analyze_clog_structure(reduced, out_dir=dest / "analysis", figures=False)["summary"]
+
+
+def _counted_clogs(table):
+    """The clogs of a discharge table that the statistics count (not the start-up one)."""
+    return int((table["clogged"].astype(bool) & ~table["excluded"].astype(bool)).sum())
 
 
 def replica_state(run_dir, target=None):
@@ -1313,8 +1336,7 @@ def _pool_structure(run, point):
     from hopperlab.analysis.clog_structure import analyze_clog_structure
     from hopperlab.rundir.structure import has_structure, read_structure
 
-    table = run.discharges
-    clogs = int((table["clogged"].astype(bool) & ~table["excluded"].astype(bool)).sum())
+    clogs = _counted_clogs(run.discharges)
     if has_structure(run.path):
         try:
             if read_structure(run.path)["n_clogs"] == clogs:

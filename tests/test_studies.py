@@ -545,3 +545,36 @@ def test_0035_quotes_the_kept_low_friction_price():
     (inv,) = prov["invocations"]
     assert f"{prov['cpu_hours']:.2f} CPU-hours, {inv['atom_steps_total'] / 1e9:.1f} G atom-steps" in text
     assert f"at {inv['atom_steps_per_cpu_s'] / 1e6:.1f} M atom-steps per CPU-second" in text
+
+
+def test_a_replica_that_has_not_clogged_yet_leaves_its_point_its_structure(tmp_path):
+    """A running sweep starts a point's next replica with an empty table and no snapshot: the point's
+    maps still pool the replicas that have clogs (it left the whole point without them); a replica
+    whose table has clogs but no snapshot or kept reduction lost them and is refused."""
+    import json
+    import shutil
+
+    from hopperlab.errors import InputError
+    from hopperlab.rundir.structure import read_structure
+    from hopperlab.sim.sweep import merge_with_pool
+
+    point = tmp_path / "points" / "p004_height3.2"
+    shutil.copytree(RESULTS / "hpk_scan" / "points" / "p004_height3.2" / "r0", point / "r0")
+    own = read_structure(point / "r0")["n_clogs"]
+    assert own > 0
+
+    def replica(name, seed, rows):
+        (point / name).mkdir()
+        meta = json.loads((point / "r0" / "run.json").read_text())
+        meta["config"]["protocol"]["seed"] = seed
+        (point / name / "run.json").write_text(json.dumps(meta))
+        lines = (point / "r0" / "discharges.csv").read_text().splitlines(keepends=True)
+        (point / name / "discharges.csv").write_text("".join(lines[:1 + rows]))
+
+    replica("r1", 991, 0)  # just started: the header only
+    run, summary = merge_with_pool(point, [], tmp_path / "merged")
+    assert summary["n_clogs"] == own and read_structure(tmp_path / "merged")["n_clogs"] == own
+    assert run.meta["merged_from"] == ["points/p004_height3.2/r0", "points/p004_height3.2/r1"]
+    replica("r2", 992, 4)  # clogs in its table, its snapshots gone
+    with pytest.raises(InputError, match="r2: [1-9]\\d* clogs and no snapshot or kept reduction"):
+        merge_with_pool(point, [], tmp_path / "merged2")

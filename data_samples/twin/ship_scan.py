@@ -103,8 +103,11 @@ def ship(sweep_out, kept, dest, force=False, pool=None):
             raise SystemExit(f"{dest} exists: --force replaces it")
         shutil.rmtree(dest)
     for point in points:
-        _, summary = merge_with_pool(sweep_out / "points" / point, pool.get(point.split("_", 1)[1], []),
-                                     dest / point, label=_from_repo)
+        try:
+            _, summary = merge_with_pool(sweep_out / "points" / point, pool.get(point.split("_", 1)[1], []),
+                                         dest / point, label=_from_repo)
+        except InputError as exc:  # checked above but for lost snapshots: dest stays incomplete, so say it
+            raise SystemExit(f"{exc}; {dest} is incomplete, ship again once this is mended") from None
         if summary is not None:  # the sweep took snapshots: its own clogs' structure
             print(f"{point}: clog structure of {summary['n_clogs']} clogs", file=sys.stderr)
     shutil.copy(sweep_out / "index.csv", dest / "index.csv")
