@@ -57,12 +57,14 @@ def test_the_peak_heights_interval_holds_where_the_percentiles_do_not(power):
 def test_flows_cut_at_a_cap_are_censored_and_the_mle_still_finds_the_mean(power):
     """A discharge drawn past the cap is cut there and censored, as the twin releases a flow still
     running at max_flow_tau: e^(-cap/mean) of them, and Σx/d recovers the mean (seeded, 20000 draws)."""
+    from hopperlab.analysis.stats import exponential_mean
+
     rng = np.random.default_rng(7)
     values, observed = power.draw(rng, 800.0, 20000, cap=power.CAP_GRAINS)
     assert values.max() == power.CAP_GRAINS and (values[~observed] == power.CAP_GRAINS).all()
     assert (values[observed] < power.CAP_GRAINS).all()
     assert np.mean(~observed) == pytest.approx(np.exp(-power.CAP_GRAINS / 800.0), abs=0.01)
-    assert power.sample_mean((values, observed)) == pytest.approx(800.0, rel=0.03)
+    assert exponential_mean(values, observed).value == pytest.approx(800.0, rel=0.03)  # what the reads use
     assert values.mean() < 0.9 * 800.0  # the plain mean of cut flows is biased low
     uncut = power.draw(np.random.default_rng(7), 800.0, 50)
-    assert uncut[1].all() and power.sample_mean(uncut) == pytest.approx(uncut[0].mean())
+    assert uncut[1].all() and exponential_mean(*uncut).value == pytest.approx(uncut[0].mean())

@@ -41,7 +41,7 @@ import numpy as np
 
 from hopperlab.analysis.geometry import gap
 from hopperlab.analysis.scan import basic_interval, highest_point_interval, locate_peak, scan_peak
-from hopperlab.analysis.stats import effective_clogs
+from hopperlab.analysis.stats import effective_clogs, exponential_mean
 
 #: Sphere heights of bench/studies/hpk_scan.toml [d] (its plugged point h = 2 d first).
 HEIGHTS = np.array([2.0, 2.6, 2.9, 3.2, 3.5, 3.8, 4.1, 4.4, 4.7, 5.0, 5.6, 6.2])
@@ -91,16 +91,10 @@ def draw(rng, mean, n, cap=None):
     return np.minimum(values, cap), values < cap
 
 
-def sample_mean(arrays):
-    """The censored-exponential MLE Σx/d of (values, observed): the mean when nothing is censored."""
-    values, observed = arrays
-    return values.sum() / observed.sum()
-
-
 def read(hs, points, ref, rng, n_boot):
     """The analysis of one drawn scan (see :func:`hopperlab.analysis.scan.scan_peak`)."""
-    base = sample_mean(ref)
-    ys = np.array([sample_mean(p) / base for p in points])
+    base = exponential_mean(*ref).value
+    ys = np.array([exponential_mean(*p).value / base for p in points])
     clogs = np.array([effective_clogs(v, obs) for v, obs in points], float)
     return scan_peak(hs, ys, clogs, ref, points, n_boot, rng)
 
@@ -147,8 +141,8 @@ def peak_intervals(peak, points, ref):
     and ``highest_point_interval``), ``hull``, the report's (``peak_interval``, read by ``scan_peak``),
     and ``log basic`` (the basic interval formed on ln y) with ``log hull``, its hull with ``point``."""
     y, boot = peak["peak_norm"], peak["boot_y"]
-    base = sample_mean(ref)
-    ys = np.array([sample_mean(p) / base for p in points])
+    base = exponential_mean(*ref).value
+    ys = np.array([exponential_mean(*p).value / base for p in points])
     clogs = [effective_clogs(*p) for p in points]
     point = highest_point_interval(ys, clogs, effective_clogs(*ref))
     log_basic = basic_interval(y, boot, log=True)

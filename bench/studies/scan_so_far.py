@@ -144,8 +144,8 @@ def main(argv):
         mass = report["peaks"][report["peaks"]["quantity"] == "mass"]
         if len(mass) == 1 and np.isfinite(mass["h_pk_d"].iloc[0]):
             h_pk, resolved = float(mass["h_pk_d"].iloc[0]), bool(mass["resolved"].iloc[0])
-            raise_ = {p: n for p, n in stage2_targets(rows, h_pk).items()
-                      if n > next(r["target"] for r in rows if r["arm"] == p)}
+            now = {r["arm"]: r["target"] for r in rows}
+            raise_ = {p: n for p, n in stage2_targets(rows, h_pk).items() if n > now[p]}
             print(f"stage 2 from this report (m/m_inf's {'h_pk' if resolved else 'highest point, not resolved,'} "
                   f"at h = {h_pk:.2f} d; decision 0024): "
                   + (", ".join(f"{p} discharges = {n}" for p, n in raise_.items()) or "no point to raise"))
