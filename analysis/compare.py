@@ -5,7 +5,7 @@ from pathlib import Path
 
 from hopperlab.analysis.geometry import PAPER_S_PK_D
 from hopperlab.analysis.scan import describe_counts, peak_table, plus_minus, scan_table
-from hopperlab.analysis.stats import level_percent, summarize_discharges
+from hopperlab.analysis.stats import interval_text, level_percent, summarize_discharges
 from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe
 from hopperlab.rundir.discharges import load_run
@@ -27,11 +27,7 @@ def summarize_runs(paths, confidence=0.95):
 
 
 def _fmt(est, digits=3):
-    if est["value"] is None:
-        return "n/a"
-    lo = "?" if est["ci_low"] is None else f"{est['ci_low']:.{digits}g}"
-    hi = "?" if est["ci_high"] is None else f"{est['ci_high']:.{digits}g}"
-    return f"{est['value']:.{digits}g} [{lo}, {hi}]"
+    return interval_text(est["value"], est["ci_low"], est["ci_high"], f".{digits}g")
 
 
 def format_summary_table(summaries, confidence=0.95):
@@ -152,11 +148,8 @@ def _weibull_display(scan, by, confidence):
 
 
     def k(row, q):
-        v, lo, hi = row[f"weibull_k_{q}"], row[f"weibull_k_{q}_low"], row[f"weibull_k_{q}_high"]
-        if v is None or v != v:
-            return "n/a"
-        f = lambda x: "?" if x is None or x != x else f"{x:.2f}"  # noqa: E731
-        return f"{v:.2f} [{f(lo)}, {f(hi)}]" + (" exponential rejected" if row[f"exponential_rejected_{q}"] else "")
+        text = interval_text(row[f"weibull_k_{q}"], row[f"weibull_k_{q}_low"], row[f"weibull_k_{q}_high"], ".2f")
+        return text + (" exponential rejected" if text != "n/a" and row[f"exponential_rejected_{q}"] else "")
 
     return pd.DataFrame([{"run": Path(r["run"]).name, "group": r["group"], by: r[by], "clogs": r["n_clogged"],
                           f"k of P(m) [{level_percent(confidence)}% CI]": k(r, "mass"),

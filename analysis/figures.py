@@ -11,7 +11,7 @@
 
 import numpy as np
 
-from hopperlab.analysis.stats import usable_discharges
+from hopperlab.analysis.stats import censored_histogram, usable_discharges
 
 __all__ = ["plot_scan", "plot_flow_rate", "plot_peaks", "plot_peak_enhancement", "plot_h_model"]
 
@@ -42,12 +42,17 @@ def _err(df, name):
 
 
 def _normalised_samples(runs, col, base):
-    vals = []
+    """The runs' values of ``col`` over ``base`` and their ``clogged`` flags (a cut flow is censored)."""
+    vals, clogged = [], []
     for run in runs:
         t = usable_discharges(run.discharges)
         v = t[col].to_numpy(float)
-        vals.append(v[np.isfinite(v)] / base)
-    return np.concatenate(vals) if vals else np.array([])
+        ok = np.isfinite(v)
+        vals.append(v[ok] / base)
+        clogged.append(t["clogged"].to_numpy(bool)[ok])
+    if not vals:
+        return np.array([]), np.array([], bool)
+    return np.concatenate(vals), np.concatenate(clogged)
 
 
 def plot_scan(scan, peaks, runs_by_path, by, out_png, title=None):
@@ -105,11 +110,14 @@ def plot_scan(scan, peaks, runs_by_path, by, out_png, title=None):
                 base = df["mean_mass_g" if q == "mass" else "mean_duration_s"].iloc[0] / df[name].iloc[0] \
                     if df[name].iloc[0] else None
                 if base:
-                    samples = _normalised_samples(members, column, base)
-                    samples = samples[samples > 0]
+                    samples, clogged = _normalised_samples(members, column, base)
+                    positive = samples > 0
+                    samples, clogged = samples[positive], clogged[positive]
                     if samples.size > 5:
                         ins = ax.inset_axes([0.64, 0.6, 0.33, 0.36])
-                        hist, edges = np.histogram(samples, bins=20, density=True)
+                        # a flow cut while still running is at risk, not a clog of its size
+                        edges = np.linspace(0.0, float(samples.max()), 21)
+                        hist = censored_histogram(samples, clogged, edges)
                         centers = 0.5 * (edges[1:] + edges[:-1])
                         ins.semilogy(centers[hist > 0], hist[hist > 0], "o", ms=2, color="k")
                         ins.set_xlabel(f"{sym}/{sym}$_\\infty$", fontsize=7)

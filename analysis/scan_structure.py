@@ -24,7 +24,8 @@ import pandas as pd
 from scipy import stats
 
 from hopperlab.analysis.geometry import gap
-from hopperlab.analysis.stats import exponential_mean, level_percent, share, usable_discharges, weibull_shape
+from hopperlab.analysis.stats import (censored_histogram, exponential_mean, interval_text, level_percent, share,
+                                     usable_discharges, weibull_shape)
 from hopperlab.errors import InputError
 from hopperlab.rundir.structure import read_structure
 
@@ -172,6 +173,9 @@ def _normalised_masses(table, m_inf):
 def plot_mass_distributions(samples, out_png):
     """P(m/m∞) of several points on a log scale, each with its exponential (the censored MLE).
 
+    The points are :func:`~hopperlab.analysis.stats.censored_histogram`'s: a flow still running
+    when it was cut counts as at risk, not as a clog of its size.
+
     Parameters
     ----------
     samples : dict
@@ -180,8 +184,8 @@ def plot_mass_distributions(samples, out_png):
     Returns
     -------
     dict
-        label -> {``n``, ``mean``, ``weibull_k`` [value, low, high], ``exponential``: whether k = 1
-        lies in the interval (None when too few clogs)}.
+        label -> {``n``, ``censored`` (flows still running when cut), ``mean``, ``weibull_k``
+        [value, low, high], ``exponential``: whether k = 1 lies in the interval (None when too few clogs)}.
     """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
@@ -189,8 +193,10 @@ def plot_mass_distributions(samples, out_png):
     for (label, (v, clogged)), colour in zip(samples.items(), ("k", "tab:red", "tab:blue", "tab:green")):
         mean = exponential_mean(v, clogged)
         k = weibull_shape(v, clogged)
-        checks[label] = {"n": int(len(v)), "mean": mean.value, "weibull_k": [k.value, k.ci_low, k.ci_high],
-                         "exponential": None if k.value is None else bool(k.ci_low <= 1.0 <= k.ci_high)}
+        # an open end of the profile interval (None) does not exclude k = 1 on that side
+        inside = k.value is not None and (k.ci_low is None or k.ci_low <= 1.0) and (k.ci_high is None or 1.0 <= k.ci_high)
+        checks[label] = {"n": int(len(v)), "censored": int(np.sum(~np.asarray(clogged, bool))), "mean": mean.value,
+                         "weibull_k": [k.value, k.ci_low, k.ci_high], "exponential": None if k.value is None else inside}
         if len(v) < 2 or not mean.value:
             continue
         # each sample its own bins (about √n, 4-15) over its own range, and its exponential drawn
@@ -198,18 +204,20 @@ def plot_mass_distributions(samples, out_png):
         # data squashes the others
         top = float(np.max(v))
         edges = np.linspace(0, top, int(np.clip(round(math.sqrt(len(v))), 4, 15)) + 1)
-        hist, _ = np.histogram(v, bins=edges, density=True)
+        hist = censored_histogram(v, clogged, edges)
         centres = 0.5 * (edges[1:] + edges[:-1])
-        kk = "n/a" if k.value is None else f"{k.value:.2f} [{k.ci_low:.2f}, {k.ci_high:.2f}]"
+        kk = interval_text(k.value, k.ci_low, k.ci_high, ".2f")
+        cut = int(np.sum(~np.asarray(clogged, bool)))
+        flowing = f" ({cut} still flowing when cut)" if cut else ""
         ax.semilogy(centres[hist > 0], hist[hist > 0], "o", color=colour, ms=4,
-                    label=f"{label}: n = {len(v)}, Weibull k = {kk}")
+                    label=f"{label}: n = {len(v)}{flowing},\nWeibull k = {kk}")
         xx = np.linspace(0, top, 100)
         ax.semilogy(xx, np.exp(-xx / mean.value) / mean.value, "-", color=colour, lw=1)
     ax.set_xlabel("m / m$_\\infty$")
     ax.set_ylabel("P(m / m$_\\infty$)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=120)
+    # below the axes: inside, the long labels covered the tail the figure is about
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
+    fig.savefig(out_png, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return checks
 
@@ -281,8 +289,9 @@ def structure_section(runs, reference, h_pk_d, out_dir, *, resolved=True, confid
             verdict = ("too few clogs to test" if c["exponential"] is None else
                        "exponential (k = 1 inside the 95 % interval)" if c["exponential"] else
                        "not exponential (k = 1 outside the 95 % interval)")
-            ks = "" if k[0] is None else f", k = {k[0]:.2f} [{k[1]:.2f}, {k[2]:.2f}]"
-            notes.append(f"P(m/m∞) {label}: n = {c['n']}{ks}: {verdict}.")
+            ks = "" if k[0] is None else f", k = {interval_text(*k, '.2f')}"
+            cut = f" ({c['censored']} still flowing when cut, counted as at risk)" if c["censored"] else ""
+            notes.append(f"P(m/m∞) {label}: n = {c['n']}{cut}{ks}: {verdict}.")
     for row in chosen:
         notes.append(f"h = {row['obstacle_height_d']:.2f} d (s = {row['s_d']:.2f} d), {row['n_clogs']} clogs: the "
                      f"obstacle carries {100 * row['obstacle_load']:.0f} % of the weight; the arch touches it in "

@@ -124,3 +124,19 @@ def test_compare_leaves_the_structure_out_without_reduced_points(scan, tmp_path)
     compare_runs(copies, [str(ref)], "obstacle_height_d", tmp_path / "rep", n_boot=20)
     assert not (tmp_path / "rep" / "structure").exists()
     assert "Where the twin" not in (tmp_path / "rep" / "report.html").read_text()
+
+
+def test_mass_distributions_count_cut_flows_as_at_risk(tmp_path):
+    """Exponential masses (mean 1) cut between 1.5 and 2.5 as a capped run cuts them: the check
+    reports the cut flows, the censored mean is the true one and k = 1 lies in its interval."""
+    import numpy as np
+
+    from hopperlab.analysis.scan_structure import plot_mass_distributions
+
+    rng = np.random.default_rng(5)
+    m, cap = rng.exponential(1.0, 400), rng.uniform(1.5, 2.5, 400)
+    checks = plot_mass_distributions({"at h_pk": (np.minimum(m, cap), m < cap)}, tmp_path / "p.png")
+    c = checks["at h_pk"]
+    assert c["n"] == 400 and c["censored"] == int(np.sum(m >= cap)) > 20
+    assert c["mean"] == pytest.approx(1.0, rel=0.12) and c["exponential"] is True
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

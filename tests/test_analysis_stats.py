@@ -7,10 +7,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hopperlab.analysis.stats import (
+    censored_histogram,
     clog_probability_per_grain,
     effective_clogs,
     exponential_mean,
     flow_rate,
+    interval_text,
     mass_duration_slope,
     summarize_discharges,
     weibull_shape,
@@ -116,6 +118,55 @@ def test_weibull_shape_recovers_exponential_and_weibull():
     k2 = weibull_shape(y, np.ones(600, bool))
     assert k2.ci_low < 2.0 < k2.ci_high
     assert k2.ci_low > 1.5
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(0.0, 1e4, allow_nan=False), min_size=1, max_size=60), st.integers(1, 15))
+def test_censored_histogram_without_cuts_is_the_plain_histogram(values, bins):
+    x = np.asarray(values)
+    edges = np.linspace(0.0, x.max() + 1.0, bins + 1)
+    plain, _ = np.histogram(x, edges, density=True)
+    assert np.allclose(censored_histogram(x, np.ones(x.size, bool), edges), plain, rtol=1e-9, atol=1e-12)
+
+
+def test_censored_histogram_recovers_the_exponential_past_the_cuts():
+    # P(m) = e^{-m}, each discharge cut where the run's cap falls, between 1.5 and 2.5 (as flows
+    # cut at 400 τ hold 1360–1711 grains): the exact bin means are (e^{-a} − e^{-b}) / (b − a).
+    rng = np.random.default_rng(11)
+    m, cap = rng.exponential(1.0, 40000), rng.uniform(1.5, 2.5, 40000)
+    x, clogged = np.minimum(m, cap), m < cap
+    edges = np.linspace(0.0, 2.5, 11)
+    truth = (np.exp(-edges[:-1]) - np.exp(-edges[1:])) / np.diff(edges)
+    hist = censored_histogram(x, clogged, edges)
+    assert hist[:-1] == pytest.approx(truth[:-1], rel=0.05)
+    # no discharge outlives 2.5 and flows were cut in [2.25, 2.5]: that bin is not estimable
+    assert np.isnan(hist[-1])
+    # counting the cut flows as clogs piles them up where the cuts fall: the tail bends upwards
+    naive, _ = np.histogram(x, edges, density=True)
+    assert np.all(naive[6:9] > 1.3 * truth[6:9]) and naive[:6] == pytest.approx(truth[:6], rel=0.05)
+
+
+def test_censored_histogram_by_hand_and_ties():
+    # S: 1 → 4/5 (the clog at 1, 5 at risk) → 3/5 (at 2, 4 at risk); the cuts at 3 take nothing,
+    # and [2.5, 5] is unknown: nothing outlives 5 and flows were cut inside it
+    hist = censored_histogram([1.0, 2.0, 3.0, 3.0, 4.0], [True, True, False, False, True], [0.0, 1.5, 2.5, 5.0])
+    assert hist[:2] == pytest.approx([0.2 / 1.5, 0.2]) and np.isnan(hist[2])
+    # the longest discharge a clog and no cut past 2.5: S falls to zero inside the last bin
+    hist = censored_histogram([1.0, 2.0, 3.0, 4.0], [True, False, True, True], [0.0, 2.5, 5.0])
+    assert hist == pytest.approx([0.25 / 2.5, 0.75 / 2.5])
+    # the longest discharge cut: every bin past it is unknown, not empty
+    hist = censored_histogram([1.0, 2.0], [True, False], [0.0, 1.5, 3.0, 4.0])
+    assert hist[0] == pytest.approx(0.5 / 1.5) and np.isnan(hist[1:]).all()
+    # a clog and a cut flow of the same size: the clog leaves first (4 at risk, then 2 clogs of 2 left)
+    assert censored_histogram([1.0, 1.0, 2.0, 2.0], [True, False, True, True], [0.0, 1.5, 3.0]) \
+        == pytest.approx([0.25 / 1.5, 0.75 / 1.5])
+    assert not censored_histogram([], [], [0.0, 1.0]).any()
+
+
+def test_interval_text_open_ends():
+    assert interval_text(1.154, 0.99, 1.331, ".2f") == "1.15 [0.99, 1.33]"
+    assert interval_text(2.0, None, float("nan"), ".2f") == "2.00 [?, ?]"
+    assert interval_text(None, 1.0, 2.0) == "n/a"
 
 
 def test_flow_rate_and_slope_known_rate():
