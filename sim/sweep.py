@@ -70,7 +70,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.errors import ConfigError, InputError, StopOnSigterm
+from hopperlab.errors import ConfigError, InputError, StopOnSigterm, Terminated
 from hopperlab.fileio import atomic_write, atomic_write_json, check_dir_writable, load_toml, read_json_object
 
 __all__ = ["select_points", "load_sweep", "point_replicas", "read_pool", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
@@ -771,6 +771,30 @@ def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@contextmanager
+def _stop_signals():
+    """While active (in the main thread): Ctrl-C and SIGTERM are appended to the yielded list, not raised.
+
+    Outside the main thread (a sweep run from a thread) nothing is installed and the list stays empty.
+    """
+    signalled, old = [], {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, lambda signum, frame: signalled.append(signum))
+    except ValueError:  # not the main thread
+        pass
+    try:
+        yield signalled
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)  # None: set outside Python
+
+
+def _stopped_by(signum):
+    """What a stopped sweep raises at its end: :class:`Terminated` for SIGTERM, ``KeyboardInterrupt`` for Ctrl-C."""
+    return Terminated("SIGTERM") if signum == signal.SIGTERM else KeyboardInterrupt()
+
+
 def _lost_worker(exc):
     """True for the errors by which an engine says a replica's worker died (not the replica's own)."""
     try:
@@ -1168,11 +1192,19 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                 postfix()
 
             try:
-                while pending:
-                    # Ctrl-C or SIGTERM (Terminated) anywhere in a round: ask the replicas to stop, then
-                    # go on collecting them. Leaving at once would leave the engine waiting for
-                    # replicas that run on for hours, unseen.
-                    try:
+                with _stop_signals() as signalled:
+                    while pending:
+                        # Ctrl-C or SIGTERM, recorded by a handler and read here once a round (an exception
+                        # raised wherever the main thread happened to be could be lost, or leave a replica
+                        # collected halfway): ask the replicas to stop, then go on collecting them. Leaving
+                        # at once would leave the engine waiting for replicas that run on for hours, unseen.
+                        if signalled and stopped_by is None:
+                            stopped_by = _stopped_by(signalled[0])
+                            pending = _stop_replicas(stop_file, pending, futures, results, out,
+                                                     cancel_queued=opts["executor"] == "local")
+                            say(f"hopperlab: stopping the sweep: waiting for {len(pending)} replica(s); a running "
+                                "one checkpoints at its next check (one still settling its bed stops there, with "
+                                "nothing to keep)")
                         # Never wait longer than a poll of the tables: a replica's discharges show as they end.
                         done = wait(pending, timeout=min(1.0, _POLL_TABLES_S), return_when=FIRST_COMPLETED).done
                         for fut in done:
@@ -1202,13 +1234,8 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
                                 results[(t["point"], t["replica"])] = _from_disk(out, t)
                             _write_index(out, tasks, results)
                             break
-                    except KeyboardInterrupt as exc:
-                        if stopped_by is None:
-                            stopped_by = exc
-                            pending = _stop_replicas(stop_file, pending, futures, results, out,
-                                                     cancel_queued=opts["executor"] == "local")
-                        say(f"hopperlab: stopping the sweep: waiting for {len(pending)} replica(s); a running one "
-                            "checkpoints at its next check (one still settling its bed stops there, with nothing to keep)")
+                    if signalled and stopped_by is None:  # during the last round: every replica had ended
+                        stopped_by = _stopped_by(signalled[0])
             finally:
                 bar.close()
                 if stopped_by is not None:

@@ -81,6 +81,12 @@ def _alive(pid):
     return st is not None and st[0] != "Z"  # a zombie has left; whoever adopted it reaps it
 
 
+def _what_it_left(out, err):
+    """A failed stop's evidence: the command's last words, its index and r0's table."""
+    tables = [p.read_text() for p in [out / "index.csv", *out.glob("points/*/r0/discharges.csv")] if p.exists()]
+    return "\n".join([err[-2000:], *tables])
+
+
 def _assert_stopped(out, r0, rows_before, index_written=True):
     """r0 stopped checkpointed with every row it had, r1 and r2 never started."""
     if index_written:
@@ -112,7 +118,7 @@ def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, h
     else:  # kill PID, a batch scheduler: the sweep's command only, so only its stop request reaches the worker
         os.kill(proc.pid, signal.SIGTERM)
     _, err = proc.communicate(timeout=180)
-    assert proc.returncode == (130 if how == "ctrl-c" else 143), err[-2000:]
+    assert proc.returncode == (130 if how == "ctrl-c" else 143), _what_it_left(out, err)
     assert "Traceback" not in err
     if executor == "dask":
         if held is not None:
@@ -210,3 +216,23 @@ def test_a_refused_replica_stops_the_others_checkpointed_and_is_said_in_one_line
     assert rows_before <= len(kept) < 200 and kept["note"].iloc[-1] == CUT_NOTE
     assert (r0 / "checkpoint" / "state.json").exists() and damaged.read_text() == "{"
     assert not list(out.glob("stop.*.request"))
+
+
+def test_a_signal_in_the_collecting_loop_is_recorded_not_raised():
+    """Inside the sweep's collecting loop Ctrl-C and SIGTERM become a flag the loop reads each round
+    (an exception raised at an arbitrary point of the main thread could be lost); the handlers
+    before it are back afterwards."""
+    from hopperlab.errors import Terminated
+    from hopperlab.sim.sweep import _stop_signals, _stopped_by
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with _stop_signals() as signalled:
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGTERM)
+        deadline = time.monotonic() + 5
+        while len(signalled) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert signalled == [signal.SIGINT, signal.SIGTERM]
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    assert type(_stopped_by(signal.SIGINT)) is KeyboardInterrupt
+    assert isinstance(_stopped_by(signal.SIGTERM), Terminated)
