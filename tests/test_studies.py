@@ -475,11 +475,13 @@ def test_stage_two_raises_the_heights_near_the_peak_to_120_with_their_pool():
 def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):
     """--report writes the report `hopperlab compare` writes from the kept h_pk scan as it stands:
     every point with discharges, each table the scan's own plus its pool as scan_rows counts them,
-    the same m/m∞, and the clog structure of the scan's own replicas' kept reductions; the sweep is
+    the same m/m∞, and the clog structure of the scan's own replicas' kept reductions (a replica
+    without one has not clogged yet); the sweep is
     not written, an existing directory is replaced only with --force."""
     import pandas as pd
 
-    from hopperlab.rundir.structure import read_structure
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.rundir.structure import has_structure, read_structure
     from hopperlab.sim.sweep import point_replicas, read_pool
 
     from helpers import load_script
@@ -505,7 +507,13 @@ def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):
     structure = pd.read_csv(report / "structure" / "structure.csv").set_index("run")
     for point in structure.index:
         own = point_replicas(kept / "points" / Path(point).name)
-        assert structure.loc[point, "n_clogs"] == sum(read_structure(r)["n_clogs"] for r in own)
+        # a replica kept between its start-up discharge and its first clog has no reduction yet,
+        # and then no clog the statistics count either
+        reduced = [r for r in own if has_structure(r)]
+        for r in set(own) - set(reduced):
+            table = read_discharges(r)
+            assert not (table["clogged"].astype(bool) & ~table["excluded"].astype(bool)).any(), r
+        assert structure.loc[point, "n_clogs"] == sum(read_structure(r)["n_clogs"] for r in reduced)
     assert {"fig2_scan.png", "report.html"} <= {p.name for p in report.iterdir()}
     assert {"fig5c.png", "obstacle_load.png", "mass_distributions.png"} <= {p.name for p in (report / "structure").iterdir()}
 
