@@ -64,6 +64,7 @@ import os
 import signal
 import socket
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -775,14 +776,15 @@ def _ignore_sigint():
 def _stop_signals():
     """While active (in the main thread): Ctrl-C and SIGTERM are appended to the yielded list, not raised.
 
-    Outside the main thread (a sweep run from a thread) nothing is installed and the list stays empty.
+    Outside the main thread (a sweep run from a thread) nothing is installed and the list stays empty;
+    a signal the process was started ignoring (``nohup``, a shell's background job) stays ignored,
+    as :class:`~hopperlab.errors.StopOnSigterm` and Python's own Ctrl-C handler leave it.
     """
     signalled, old = [], {}
-    try:
+    if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, lambda signum, frame: signalled.append(signum))
-    except ValueError:  # not the main thread
-        pass
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                old[sig] = signal.signal(sig, lambda signum, frame: signalled.append(signum))
     try:
         yield signalled
     finally:

@@ -236,3 +236,14 @@ def test_a_signal_in_the_collecting_loop_is_recorded_not_raised():
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
     assert type(_stopped_by(signal.SIGINT)) is KeyboardInterrupt
     assert isinstance(_stopped_by(signal.SIGTERM), Terminated)
+
+    # a Ctrl-C the process was started ignoring (nohup, a background job) stays ignored
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with _stop_signals() as signalled:
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.1)
+        assert signalled == [] and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
