@@ -64,8 +64,9 @@ def test_bench_ranks_prints_the_ratio_of_two_ranks_to_one():
                   done.stdout)
     assert m, done.stdout
     one, two, ratio = map(float, m.groups())
-    # each rate is printed to 3 significant digits (±0.5 %), the ratio to 2 decimals
-    assert one > 0 and two > 0 and ratio == pytest.approx(two / one, rel=0.01, abs=0.005)
+    # each rate is printed to 3 significant digits (±0.5 %, so two / one is off by up to ~1 %) and
+    # the ratio to 2 decimals (±0.005): the two errors add (pytest.approx takes the larger of rel and abs)
+    assert one > 0 and two > 0 and abs(ratio - two / one) <= 0.005 + 0.0101 * two / one
 
 
 def test_bench_walls_prints_each_deck_against_the_straightforward_one():
