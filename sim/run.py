@@ -24,9 +24,10 @@ a discharge or the run is taken on numbers all ranks share.
 
 import signal
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
-from hopperlab.errors import ConfigError, InputError
+from hopperlab.errors import ConfigError, InputError, handling_signals
 from hopperlab.fileio import check_dir_writable
 from hopperlab.rundir.discharges import SIM_EXTRA_COLUMNS, DischargeWriter, read_discharges, write_discharges
 from hopperlab.rundir.meta import new_run_meta, read_run_json, write_run_json
@@ -110,12 +111,9 @@ def _run_sim(cfg, out, *, resume, progress, stop):
         interrupted["flag"] = True
         interrupted["sigterm"] |= signum == signal.SIGTERM
 
-    old_handlers = {}
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old_handlers[sig] = signal.signal(sig, _on_signal)
-    except ValueError:  # not the main thread: no Ctrl-C or SIGTERM handling
-        old_handlers = {}
+    # Installed over an ignored Ctrl-C too: a sweep's workers ignore the terminal's between replicas.
+    signals = ExitStack()
+    signals.enter_context(handling_signals(_on_signal, (signal.SIGINT, signal.SIGTERM), keep_ignored=False))
     try:
         if resume:
             perf0 = ranks.on_root(_check_resumable, cfg, out)
@@ -130,7 +128,7 @@ def _run_sim(cfg, out, *, resume, progress, stop):
                     interrupted["flag"] or (stop is not None and stop(sim))
                     or (wall is not None and time.monotonic() - t_build >= wall))):
                 sim.close()
-                _restore_handlers(old_handlers)
+                signals.close()
                 interrupted["flag"] = ranks.any(interrupted["flag"])
                 return {"discharges": 0, "interrupted": interrupted["flag"], "terminated": interrupted["sigterm"],
                         "cut": False, "built": False, "performance": None}
@@ -141,7 +139,7 @@ def _run_sim(cfg, out, *, resume, progress, stop):
             perf0 = {"build_cpu_seconds": ranks.sum(time.process_time() - cpu_build),
                      "build_wall_seconds": time.monotonic() - t_build}
     except BaseException:
-        _restore_handlers(old_handlers)
+        signals.close()
         raise
     version = sim.lmp.version()
     target_rows = proto["discharges"] + 1
@@ -208,16 +206,11 @@ def _run_sim(cfg, out, *, resume, progress, stop):
         bar.close()
         if writer is not None:
             writer.close()
-        _restore_handlers(old_handlers)
+        signals.close()
         perf = save_meta()
         sim.close()
     return {"discharges": written, "interrupted": bool(interrupted["flag"]), "terminated": interrupted["sigterm"],
             "cut": cut, "built": True, "performance": perf}
-
-
-def _restore_handlers(old_handlers):
-    for sig, handler in old_handlers.items():
-        signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
 
 def counted_discharges(table):

@@ -64,14 +64,13 @@ import os
 import signal
 import socket
 import sys
-import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from hopperlab.errors import ConfigError, InputError, StopOnSigterm, Terminated
+from hopperlab.errors import ConfigError, InputError, StopOnSigterm, Terminated, handling_signals
 from hopperlab.fileio import atomic_write, atomic_write_json, check_dir_writable, load_toml, read_json_object
 
 __all__ = ["select_points", "load_sweep", "point_replicas", "read_pool", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
@@ -776,20 +775,12 @@ def _ignore_sigint():
 def _stop_signals():
     """While active (in the main thread): Ctrl-C and SIGTERM are appended to the yielded list, not raised.
 
-    Outside the main thread (a sweep run from a thread) nothing is installed and the list stays empty;
-    a signal the process was started ignoring (``nohup``, a shell's background job) stays ignored,
-    as :class:`~hopperlab.errors.StopOnSigterm` and Python's own Ctrl-C handler leave it.
+    Installed by :func:`~hopperlab.errors.handling_signals`: outside the main thread (a sweep run
+    from a thread) the list stays empty, and a signal the process was started ignoring stays ignored.
     """
-    signalled, old = [], {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            if signal.getsignal(sig) is not signal.SIG_IGN:
-                old[sig] = signal.signal(sig, lambda signum, frame: signalled.append(signum))
-    try:
+    signalled = []
+    with handling_signals(lambda signum, frame: signalled.append(signum), (signal.SIGINT, signal.SIGTERM)):
         yield signalled
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, signal.SIG_DFL if handler is None else handler)  # None: set outside Python
 
 
 def _stopped_by(signum):
