@@ -132,6 +132,24 @@ def test_keep_records_each_invocations_machine_speed(tmp_path, monkeypatch):
     assert second_inv["cpu_s_builds"] == 4.5 and second_inv["replicas_build_unbooked"] == len(
         [r for r in rows if (out / r["dir"] / "discharges.csv").exists()]) - 1
 
+    # run by a study worktree's code (--code): its commit is the invocation's, this repository's is kept_with
+    import subprocess
+
+    def head(d):
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=d, capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    worktree = tmp_path / "worktree"
+    subprocess.run(["git", "init", "-q", str(worktree)], check=True)
+    subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-q",
+                    "--allow-empty", "-m", "the code that ran"], cwd=worktree, check=True)
+    keep.keep(out, "demo_study", "hopperlab sim sweep x.toml --out S", 60.0, code=worktree)
+    third_inv = json.loads((tmp_path / "results" / "demo_study" / "provenance.json").read_text())["invocations"][-1]
+    assert third_inv["commit"] == head(worktree) != head(STUDIES) == third_inv["kept_with"]
+    assert second_inv["commit"] == head(STUDIES) and "kept_with" not in second_inv
+    with pytest.raises(SystemExit, match="not a git checkout with a commit"):
+        keep.keep(out, "demo_study", "hopperlab sim sweep x.toml --out S", 60.0, code=tmp_path)
+
     # another study's sweep kept under this NAME is refused before the kept one is touched
     kept = (tmp_path / "results" / "demo_study" / "provenance.json").read_text()
     sweep = json.loads((out / "sweep.json").read_text())

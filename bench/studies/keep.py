@@ -1,6 +1,6 @@
 """Keep a study sweep's state in git between sessions: its tables, provenance and checkpoints.
 
-    python bench/studies/keep.py STUDY_OUT NAME --command "hopperlab sim sweep ..." --wall-s S
+    python bench/studies/keep.py STUDY_OUT NAME --command "hopperlab sim sweep ..." --wall-s S [--code WORKTREE]
     python bench/studies/keep.py --restore NAME STUDY_OUT      # next session, on a fresh machine (a new directory)
 
 ``bench/studies/results/NAME/`` gets the sweep's ``index.csv`` and ``sweep.json``, every replica's
@@ -10,7 +10,8 @@ the same sweep command continues where this session stopped, on any machine), an
 the reduced clog structure of each replica that takes snapshots (``analysis/``: φ(r, z), clogs.csv,
 every clog's cross-section; the raw snapshots stay behind, and a restored replica's structure is
 its kept one plus its new snapshots'), and
-``provenance.json`` with one record per invocation (command, commit, wall and CPU time, date, the
+``provenance.json`` with one record per invocation (command, the commit of the code that ran it
+(``--code``: a study worktree; ``kept_with``: this repository's, when another), wall and CPU time, date, the
 atom-steps kept so far, and the invocation's own atom-steps per CPU-second: the speed of the
 machine it ran on, which differs between sessions' machines by up to 2.3×, docs/decisions/0025).
 LAMMPS logs and raw snapshots stay behind, and so does a replica stopped inside its first discharge
@@ -31,8 +32,16 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def keep(out, name, command, wall_s):
+def keep(out, name, command, wall_s, code=None):
+    """Keep the sweep in ``out`` as ``results/NAME``, adding one invocation to its provenance.
+
+    ``code``: the git checkout whose code ran this invocation (a study worktree held at the commit
+    the study started from), recorded as its ``commit``; by default this repository, whose HEAD is
+    recorded as ``kept_with`` whenever it is not the code that ran.
+    """
     out, dest = Path(out), RESULTS / name
+    here = _head(Path(__file__).parent)
+    commit = here if code is None else _head(code)
     from hopperlab.rundir.meta import read_run_json
     from hopperlab.sim.run import booked_cost
 
@@ -92,10 +101,8 @@ def keep(out, name, command, wall_s):
     with tarfile.open(dest / "checkpoints.tar.gz", "w:gz") as tar:
         for ck in unfinished:
             tar.add(ck, arcname=str(ck.relative_to(out)))
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=Path(__file__).parent).stdout.strip()
     invocations = old.get("invocations", []) + [{
-        "command": command, "commit": commit, "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
+        "command": command, "commit": commit, **({"kept_with": here} if here != commit else {}), "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
         "cpu_s_set_aside": round(set_aside, 1), "cpu_s_builds": round(builds_cpu, 1),
         "replicas_build_unbooked": builds_unbooked, "atom_steps_total": atom_steps,
         "atom_steps_per_cpu_s": round(new_steps / new_cpu) if new_cpu > 0 else None,
@@ -105,6 +112,14 @@ def keep(out, name, command, wall_s):
                   "invocations": invocations}
     (dest / "provenance.json").write_text(json.dumps(provenance, indent=2) + "\n")
     print(json.dumps({k: v for k, v in provenance.items() if k != "invocations"}))
+
+
+def _head(checkout):
+    """The commit a git checkout's HEAD is at (40 hex digits); SystemExit if it is not one."""
+    r = subprocess.run(["git", "rev-parse", "--verify", "HEAD"], capture_output=True, text=True, cwd=checkout)
+    if r.returncode != 0:
+        raise SystemExit(f"{checkout}: not a git checkout with a commit ({r.stderr.strip() or r.returncode})")
+    return r.stdout.strip()
 
 
 def _keep_structure(rep, dest):
@@ -147,11 +162,13 @@ def main(argv=None):
     ap.add_argument("--restore", action="store_true", help="rebuild STUDY_OUT from bench/studies/results/NAME")
     ap.add_argument("--command", default=None, help="the sweep command this invocation ran (provenance)")
     ap.add_argument("--wall-s", type=float, default=None, help="its wall time [s] (provenance)")
+    ap.add_argument("--code", type=Path, default=None,
+                    help="the git checkout whose code ran it, when not this one (a study worktree)")
     a = ap.parse_args(argv)
     if a.restore:
         restore(a.first, a.second)
     else:
-        keep(a.first, a.second, a.command, a.wall_s)
+        keep(a.first, a.second, a.command, a.wall_s, a.code)
 
 
 if __name__ == "__main__":
