@@ -604,3 +604,66 @@ def test_a_replica_that_has_not_clogged_yet_leaves_its_point_its_structure(tmp_p
     replica("r2", 992, 4)  # clogs in its table, its snapshots gone
     with pytest.raises(InputError, match="r2: [1-9]\\d* clogs and no snapshot or kept reduction"):
         merge_with_pool(point, [], tmp_path / "merged2")
+
+
+@pytest.mark.slow
+def test_chunks_sh_keeps_and_commits_each_chunk(tmp_path):
+    """bench/studies/chunks.sh on a clone of this repository: a real tiny sweep run as one chunk
+    (it ends complete, and so do the chunks), kept by keep.py with the code's commit and the session's
+    label, and committed alone; handed a running chunk's pid it waits for it and keeps it first,
+    and it starts no chunk with under 15 minutes left."""
+    import json
+    import os
+    import re
+    import shutil
+    import subprocess
+    import sys
+    import threading
+    import time
+
+    from helpers import write_tiny_sweep
+
+    repo = STUDIES.parents[1]
+    if subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True).returncode:
+        pytest.skip("the tests run outside a git checkout: chunks.sh commits")
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", "--shared", str(repo), str(clone)], check=True)
+    for script in ("chunks.sh", "keep.py"):  # the scripts as they are here (committed or not)
+        shutil.copy2(STUDIES / script, clone / "bench" / "studies" / script)
+    (clone / ".venv").symlink_to(Path(sys.executable).parents[1])  # the script runs the repository's venv
+    write_tiny_sweep(clone / "bench" / "studies", 'replicas = 1\ndischarges_per_point = 1\n[axes]\n"geometry.outlet_d" = [2.5]\n')
+    env = {**os.environ, "OUT": str(tmp_path / "out"), "STUDY": "sweep", "GIT_AUTHOR_NAME": "t",
+           "GIT_AUTHOR_EMAIL": "t@example.org", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@example.org"}
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=clone, capture_output=True, text=True, check=True).stdout.strip()
+
+    def chunks(*args):
+        return subprocess.run([str(clone / "bench" / "studies" / "chunks.sh"), *map(str, args)], cwd=tmp_path,
+                              env=env, capture_output=True, text=True, timeout=600)
+
+    code = git("rev-parse", "HEAD")
+    r = chunks(int(time.time()) + 3600, "test session")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert len(re.findall(r"chunk, --wall-time 2700$", r.stdout, flags=re.M)) == 1, r.stdout
+    assert re.search(r"sweep exit 0\n.*\n\d\d:\d\d stop: the sweep exited 0\n$", r.stdout, flags=re.S), r.stdout
+    assert git("log", "-1", "--format=%s").startswith("sweep kept after a chunk of test session (")
+    assert all(p.startswith(("bench/studies/results/", "docs/")) for p in git("show", "--name-only", "--format=").split())
+    prov = json.loads((clone / "bench" / "studies" / "results" / "sweep" / "provenance.json").read_text())
+    inv, = prov["invocations"]
+    assert prov["discharges"] == 1 and inv["commit"] == code and "kept_with" not in inv
+    assert inv["command"].startswith(f"hopperlab sim sweep bench/studies/sweep.toml --out {tmp_path / 'out'} "
+                                     "--workers 2 --wall-time 2700 ") and "test session: " in inv["command"]
+    assert git("status", "--porcelain", "bench/studies/results") == ""
+
+    # a chunk already running (here a process that ends in a second) is waited for, then kept
+    running = subprocess.Popen(["sleep", "1"])
+    reaper = threading.Thread(target=running.wait)  # reaped as it ends: a zombie would pass kill -0
+    reaper.start()
+    r = chunks(int(time.time()), "next session", running.pid, int(time.time()) - 60, 120)
+    reaper.join()
+    assert r.returncode == 0 and "chunk, --wall-time" not in r.stdout, r.stdout + r.stderr[-2000:]
+    prov = json.loads((clone / "bench" / "studies" / "results" / "sweep" / "provenance.json").read_text())
+    assert len(prov["invocations"]) == 2 and "--wall-time 120 " in prov["invocations"][1]["command"]
+    assert prov["invocations"][1]["wall_s"] >= 60
+    assert git("log", "-1", "--format=%s").startswith("sweep kept after a chunk of next session (")
