@@ -86,6 +86,9 @@ def test_each_kept_study_agrees_with_its_provenance(study):
     git = (repo / ".git").exists()
     for inv in prov["invocations"]:
         assert re.fullmatch(r"[0-9a-f]{40}", inv["commit"]) and inv["command"].startswith("hopperlab sim sweep ")
+        # run by a study worktree (its command names it): the commit is the code that ran, not the keeper's
+        if ran := re.search(r"(?:worktree|code) at ([0-9a-f]{7,40})\b", inv["command"]):
+            assert inv["commit"].startswith(ran.group(1)), f"{study}: {inv['commit']} did not run {inv['command']}"
         if git:  # a commit of this history (a clean clone has all of it)
             r = subprocess.run(["git", "cat-file", "-e", f"{inv['commit']}^{{commit}}"], cwd=repo, capture_output=True)
             assert r.returncode == 0, f"{study}: commit {inv['commit']} is not in this repository"
