@@ -479,18 +479,21 @@ def test_0024_shows_the_kept_scan_so_far():
 
 
 def test_stage_two_raises_the_heights_near_the_peak_to_120_with_their_pool():
-    """Decision 0024's stage 2 from a peak at h = 3.34 d: every height within 0.6 d of it gets 120
+    """Decision 0024's stage 2: every height within 0.6 d of the height nearest the peak gets 120
     discharges, counting what its pool adds (h = 3.2 d's 120 pooled leave its own 60); the reference and
-    the heights farther away keep theirs."""
+    the heights farther away keep theirs. Centred on the grid: a vertex a hair off h = 3.2 d (the scan's
+    3.204 after session 27) raises both of its neighbours 0.6 d away, not only one."""
     from helpers import load_script
 
     so_far = load_script(STUDIES / "scan_so_far.py")
     rows = [{"arm": "reference", "h": None, "target": 40, "pooled": 120}]
     rows += [{"arm": f"height{h:g}", "h": h, "target": 60, "pooled": 120 if h == 3.2 else 0}
              for h in (2.0, 2.6, 2.9, 3.2, 3.5, 3.8, 4.1)]
-    assert so_far.stage2_targets(rows, 3.34) == {"height2.9": 120, "height3.2": 60, "height3.5": 120, "height3.8": 120}
-    assert so_far.stage2_targets(rows, 3.2) == {"height2.6": 120, "height2.9": 120, "height3.2": 60,
-                                                "height3.5": 120, "height3.8": 120}  # 0.6 d away counts
+    around_3_2 = {"height2.6": 120, "height2.9": 120, "height3.2": 60, "height3.5": 120, "height3.8": 120}
+    for h_pk in (3.2, 3.204, 3.196, 3.34):  # nearest 3.2 d: 0.6 d on each side counts
+        assert so_far.stage2_targets(rows, h_pk) == around_3_2, h_pk
+    assert so_far.stage2_targets(rows, 3.36) == {"height2.9": 120, "height3.2": 60, "height3.5": 120,
+                                                 "height3.8": 120, "height4.1": 120}  # nearest 3.5 d
 
 
 def test_scan_so_far_previews_the_report_of_the_kept_scan(tmp_path, capsys):

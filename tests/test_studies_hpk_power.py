@@ -38,8 +38,12 @@ def test_stage_two_raises_only_the_points_near_the_first_maximum(power):
     per = power.G0 + power.G1 * f
     for r in rows:
         assert abs(r["first_h"] - 3.5) < 0.3
-        near = np.abs(power.HEIGHTS - r["first_h"]) <= 0.6 + 1e-9
-        assert list(r["counts"]) == [120 if n else 60 for n in near] and 4 <= near.sum() <= 5
+        # within 0.6 d of the grid's height nearest stage 1's vertex: 2.9-4.1 d, a superset of the vertex's own window
+        centre = power.HEIGHTS[np.argmin(np.abs(power.HEIGHTS - r["first_h"]))]
+        near = np.abs(power.HEIGHTS - centre) <= 0.6 + 1e-9
+        assert list(power.HEIGHTS[near]) == [2.9, 3.2, 3.5, 3.8, 4.1]
+        assert list(r["counts"]) == [120 if n else 60 for n in near]
+        assert (r["counts"][np.abs(power.HEIGHTS - r["first_h"]) <= 0.6] == 120).all()
         assert r["cost_G"] == pytest.approx((r["counts"] * per).sum() + 152 * (power.G0 + power.G1))
 
 

@@ -27,8 +27,9 @@ bootstrap over discharges (the reference's too), whether the peak is *resolved*
 
 A design may pool discharges run elsewhere (decision 0033): they enter the read, not the cost.
 
-Stage 2 of a two-stage design raises the points within ±0.6 d of *that scan's* stage-1 maximum, as
-decision 0024 plans it; its read uses all discharges. The truths are assumptions, not
+Stage 2 of a two-stage design raises the points within ±0.6 d of *that scan's* stage-1 maximum
+(of the height nearest its vertex, :func:`stage2_window`), as decision 0024 plans it; its read uses
+all discharges. The truths are assumptions, not
 measurements. ``peak`` is shaped like the paper's Fig. 2(c): a sharp peak of 2.3 at s = 1.9 d and a
 lower second one at s = 2.5 d. ``plateau`` has the onset and no peak; for it, "resolved" is a false
 alarm. ``broad`` is a shallow peak of 1.6 at s = 2.2 d.
@@ -81,6 +82,20 @@ INTERVALS = ("percentile", "basic", "point", "hull", "log basic", "log hull")
 STAGE2_WINDOW_D = 0.6
 
 
+def stage2_window(hs, h_pk_d):
+    """Which heights ``hs`` [d] stage 2 raises from a stage-1 peak at ``h_pk_d`` [d]: those within
+    ±STAGE2_WINDOW_D of the height of ``hs`` nearest to it (decision 0024).
+
+    Centred on the grid, not on the parabola's vertex, so that stage 2 moving the vertex by less
+    than half a spacing leaves every point within ±STAGE2_WINDOW_D of the final peak raised; on the
+    uniform part of the grid this is a superset of the vertex's own window (one point more when the
+    vertex lies between heights).
+    """
+    hs = np.asarray(hs, float)
+    centre = hs[np.argmin(np.abs(hs - h_pk_d))]
+    return np.abs(hs - centre) <= STAGE2_WINDOW_D + 1e-9
+
+
 def draw(rng, mean, n, cap=None):
     """``n`` discharges of an exponential size of mean ``mean`` grains: (values, observed). With
     ``cap`` [grains] a discharge that reaches it is cut there and censored, as the twin releases a
@@ -117,7 +132,7 @@ def simulate(truth, design, scans, n_boot, rng):
         first_h = None
         if stage2:
             first_h = read(HEIGHTS, points, ref, rng, 2)["h_pk_d"]  # only its maximum is used
-            near = np.abs(HEIGHTS - first_h) <= STAGE2_WINDOW_D + 1e-9
+            near = stage2_window(HEIGHTS, first_h)
             for i in np.flatnonzero(near & (counts + extra < stage2)):
                 more = draw(rng, M_INF * f[i], stage2 - counts[i] - extra[i], cap)
                 points[i] = (np.concatenate([points[i][0], more[0]]), np.concatenate([points[i][1], more[1]]))

@@ -32,7 +32,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from convergence import Z95, arm_row, targets  # noqa: E402  (a sibling script, not a package)
-from hpk_power import STAGE2_DISCHARGES, STAGE2_WINDOW_D  # noqa: E402
+from hpk_power import STAGE2_DISCHARGES, stage2_window  # noqa: E402
 
 from hopperlab.analysis.geometry import gap  # noqa: E402
 from hopperlab.analysis.merge import check_one_sample  # noqa: E402
@@ -80,11 +80,13 @@ def scan_rows(out, pool=None):
 
 def stage2_targets(rows, h_pk_d):
     """What stage 2 (decision 0024) would set from a peak at ``h_pk_d`` [d]: ``{point: discharges}``,
-    the scan's own target of every height within ±STAGE2_WINDOW_D of it whose discharges would
-    then number STAGE2_DISCHARGES with its pooled ones (its target as it is when they already do).
+    the scan's own target of every height ``hpk_power.stage2_window`` picks (within ±0.6 d of the
+    height nearest the peak) whose discharges would then number STAGE2_DISCHARGES with its pooled
+    ones (its target as it is when they already do).
     ``rows``: :func:`scan_rows`'s, with the sweep's ``target`` of each point."""
-    return {r["arm"]: max(r["target"], STAGE2_DISCHARGES - (r["pooled"] or 0)) for r in rows
-            if r["h"] is not None and abs(r["h"] - h_pk_d) <= STAGE2_WINDOW_D + 1e-9}
+    heights = [r for r in rows if r["h"] is not None]
+    near = stage2_window([r["h"] for r in heights], h_pk_d)
+    return {r["arm"]: max(r["target"], STAGE2_DISCHARGES - (r["pooled"] or 0)) for r, n in zip(heights, near) if n}
 
 
 def preview_report(out, dest, pool=None, force=False):
