@@ -1,5 +1,6 @@
 import importlib.util
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -63,6 +64,14 @@ def hopperlab(monkeypatch, capsys):
         return rc, out, err
 
     return run
+
+
+def pytest_configure(config):
+    """Ctrl-C as a terminal delivers it, however the suite was started: a shell's background job
+    (``make test &``, a CI runner without job control) starts with SIGINT ignored, which every
+    process the tests start would inherit, and then no Ctrl-C test could stop anything."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_collection_modifyitems(config, items):
