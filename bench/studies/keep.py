@@ -102,7 +102,8 @@ def keep(out, name, command, wall_s, code=None):
         for ck in unfinished:
             tar.add(ck, arcname=str(ck.relative_to(out)))
     invocations = old.get("invocations", []) + [{
-        "command": command, "commit": commit, **({"kept_with": here} if here != commit else {}), "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
+        "command": command, "commit": commit, **({"kept_with": here} if here != commit else {}),
+        "wall_s": wall_s, "cpu_s_total": round(cpu, 1),
         "cpu_s_set_aside": round(set_aside, 1), "cpu_s_builds": round(builds_cpu, 1),
         "replicas_build_unbooked": builds_unbooked, "atom_steps_total": atom_steps,
         "atom_steps_per_cpu_s": round(new_steps / new_cpu) if new_cpu > 0 else None,
