@@ -22,6 +22,7 @@ PY=$REPO/.venv/bin
 CMD="hopperlab sim sweep bench/studies/$STUDY.toml --out $OUT --workers $WORKERS"
 # the sweep imports the package from CODE (the repository is the package: a flat layout)
 PKG=$(mktemp -d) && ln -s "$CODE" "$PKG/hopperlab"
+trap 'rm -r "$PKG"' EXIT
 
 keep_chunk() {  # HH:MM-start HH:MM-end wall_s start_epoch end_epoch
   (cd "$REPO" &&
@@ -32,8 +33,7 @@ keep_chunk() {  # HH:MM-start HH:MM-end wall_s start_epoch end_epoch
    for _ in 1 2 3 4 5; do  # another commit may hold the index's lock for a moment
      git add -A $P && git commit -q --only $P -m "$STUDY kept after a chunk of $LABEL ($1-$2); docs' blocks refreshed" && break
      sleep 5
-   done) || echo "keep of $1-$2 failed"
-  echo "$(date -u +%H:%M) kept"
+   done && echo "$(date -u +%H:%M) kept") || echo "keep of $1-$2 failed"
 }
 
 if [ $# -ge 5 ]; then
@@ -54,4 +54,3 @@ while true; do
   # 1: replicas left to run, stopped at --wall-time; 0: the sweep is complete; else refused or stopped
   if [ $rc -ne 1 ]; then echo "$(date -u +%H:%M) stop: the sweep exited $rc"; break; fi
 done
-rm -r "$PKG"
