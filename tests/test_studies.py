@@ -617,7 +617,7 @@ def test_chunks_sh_keeps_and_commits_each_chunk(tmp_path):
     """bench/studies/chunks.sh on a clone of this repository: a real tiny sweep run as one chunk
     (it ends complete, and so do the chunks), kept by keep.py with the code's commit and the session's
     label, and committed alone; handed a running chunk's pid it waits for it and keeps it first,
-    and it starts no chunk with under 15 minutes left."""
+    it starts no chunk with under 15 minutes left, and a commit that fails is not called kept."""
     import json
     import os
     import re
@@ -673,3 +673,14 @@ def test_chunks_sh_keeps_and_commits_each_chunk(tmp_path):
     assert len(prov["invocations"]) == 2 and "--wall-time 120 " in prov["invocations"][1]["command"]
     assert prov["invocations"][1]["wall_s"] >= 60
     assert git("log", "-1", "--format=%s").startswith("sweep kept after a chunk of next session (")
+
+    # a commit that cannot land (here refused by a hook, five times) is reported as failed, not kept
+    head = git("rev-parse", "HEAD")
+    hook = clone / ".git" / "hooks" / "pre-commit"
+    hook.write_text("#!/bin/sh\nexit 1\n")
+    hook.chmod(0o755)
+    ended = subprocess.Popen(["true"])
+    ended.wait()
+    r = chunks(int(time.time()), "third session", ended.pid, int(time.time()) - 60, 120)
+    assert re.search(r"^keep of \d\d:\d\d-\d\d:\d\d failed$", r.stdout, flags=re.M), r.stdout + r.stderr[-2000:]
+    assert not re.search(r"^\d\d:\d\d kept$", r.stdout, flags=re.M) and git("rev-parse", "HEAD") == head

@@ -30,9 +30,9 @@ keep_chunk() {  # HH:MM-start HH:MM-end wall_s start_epoch end_epoch
      "$CMD --wall-time $3 (nice -n 19, code at $(git -C "$CODE" rev-parse --short HEAD); $LABEL: $1-$2, one of the session's chunks, each kept and committed)" &&
    { "$PY/python" bench/studies/refresh_docs.py || echo "refresh_docs failed"; } &&
    P="bench/studies/results docs/decisions/0024-hpk-scan-plan.md docs/cluster.md docs/decisions/0009-fast-preset-study.md docs/twin.md" &&
-   for _ in 1 2 3 4 5; do  # another commit may hold the index's lock for a moment
+   for try in 1 2 3 4 5; do  # another commit may hold the index's lock for a moment
      git add -A $P && git commit -q --only $P -m "$STUDY kept after a chunk of $LABEL ($1-$2); docs' blocks refreshed" && break
-     sleep 5
+     [ $try -lt 5 ] && sleep 3
    done && echo "$(date -u +%H:%M) kept") || echo "keep of $1-$2 failed"
 }
 
