@@ -214,7 +214,8 @@ def test_the_scans_plan_in_cluster_md_is_the_kept_studys():
     refresh = load_script(STUDIES / "refresh_docs.py")
     plan = plan_sweep(load_sweep(STUDIES / "hpk_scan.toml"), RESULTS / "hpk_scan")
     ran = {p for p, c in plan["costs"].items() if c.get("measured_over")}
-    assert "p000_reference" in ran  # the scan's first replicas ran at the reference: priced by their bookings
+    # every point has booked discharges (since session 20), so every point left is priced by its own
+    assert ran == set(plan["costs"]) and sum(c["todo"] for c in plan["costs"].values()) == plan["todo_discharges"]
     lines = refresh.scan_plan_lines()
     assert lines[0].startswith("sweep bench/studies/hpk_scan.toml: 13 points x 4 replicas")
     doc = refresh.CLUSTER.read_text(encoding="utf-8")
