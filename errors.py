@@ -11,7 +11,7 @@ import threading
 from contextlib import ExitStack, contextmanager
 
 __all__ = ["HopperlabError", "InputError", "ConfigError", "DeviceError", "Terminated", "StopOnSigterm",
-           "handling_signals"]
+           "handling_signals", "ignore_between_runs"]
 
 
 class HopperlabError(Exception):
@@ -37,21 +37,39 @@ class Terminated(KeyboardInterrupt):
     Ctrl-C (devices closed, files saved, run ``interrupted``), exit 143 (128 + SIGTERM)."""
 
 
+#: Signals this process ignores only between runs (:func:`ignore_between_runs`), not since its start.
+_IGNORED_BETWEEN_RUNS = set()
+
+
+def ignore_between_runs(signums):
+    """Ignore ``signums`` outside :func:`handling_signals` blocks, which still handle them.
+
+    What a sweep's local worker does with Ctrl-C: between replicas a terminal's Ctrl-C would abort
+    a bed's build with a ``KeyboardInterrupt`` the pool hands back as the replica's result, inside a
+    replica the run's own handler checkpoints. A signal the process was started ignoring (the
+    worker of a sweep started as a shell's background job) is not one of these: it stays ignored
+    inside the blocks too, as in the sweep's own process.
+    """
+    for sig in signums:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            _IGNORED_BETWEEN_RUNS.add(sig)
+        signal.signal(sig, signal.SIG_IGN)
+
+
 @contextmanager
-def handling_signals(handler, signums, *, keep_ignored=True):
+def handling_signals(handler, signums):
     """While active: ``handler(signum, frame)`` handles each of ``signums``; the handlers before are back after.
 
     The one place that installs signal handlers, so every long job treats them alike: nothing is
     installed outside the main thread (Python allows handlers there only: a job run from a thread
     keeps the process's), and a signal the process was started ignoring (a shell's background job
-    ignores Ctrl-C) stays ignored, as Python's own Ctrl-C handler leaves it, unless
-    ``keep_ignored=False`` (a twin run inside a sweep's worker, which ignores Ctrl-C only between
-    runs). Yields the signals it did install.
+    ignores Ctrl-C) stays ignored, as Python's own Ctrl-C handler leaves it; one ignored by
+    :func:`ignore_between_runs` is handled. Yields the signals it did install.
     """
     old = {}
     if threading.current_thread() is threading.main_thread():
         for sig in signums:
-            if not keep_ignored or signal.getsignal(sig) is not signal.SIG_IGN:
+            if signal.getsignal(sig) is not signal.SIG_IGN or sig in _IGNORED_BETWEEN_RUNS:
                 old[sig] = signal.signal(sig, handler)
     try:
         yield tuple(old)

@@ -111,9 +111,9 @@ def _run_sim(cfg, out, *, resume, progress, stop):
         interrupted["flag"] = True
         interrupted["sigterm"] |= signum == signal.SIGTERM
 
-    # Installed over an ignored Ctrl-C too: a sweep's workers ignore the terminal's between replicas.
+    # Installed over a sweep's worker's ignored Ctrl-C too (errors.ignore_between_runs).
     signals = ExitStack()
-    signals.enter_context(handling_signals(_on_signal, (signal.SIGINT, signal.SIGTERM), keep_ignored=False))
+    signals.enter_context(handling_signals(_on_signal, (signal.SIGINT, signal.SIGTERM)))
     try:
         if resume:
             perf0 = ranks.on_root(_check_resumable, cfg, out)

@@ -70,7 +70,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hopperlab.errors import ConfigError, InputError, StopOnSigterm, Terminated, handling_signals
+from hopperlab.errors import ConfigError, InputError, StopOnSigterm, Terminated, handling_signals, ignore_between_runs
 from hopperlab.fileio import atomic_write, atomic_write_json, check_dir_writable, load_toml, read_json_object
 
 __all__ = ["select_points", "load_sweep", "point_replicas", "read_pool", "expand_sweep", "scan_release_height", "replica_state", "run_replica", "open_executor",
@@ -708,7 +708,8 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
 
         # spawn: every worker gets a fresh interpreter (LAMMPS and MPI state are per process).
         # Workers ignore the terminal's Ctrl-C outside a replica's loop (where run_sim's own
-        # handler checkpoints); the sweep's stop request reaches them all the same.
+        # handler checkpoints), and inside it too when the command was started ignoring it (a
+        # background job); the sweep's stop request reaches them all the same.
         with ProcessPoolExecutor(max_workers=workers or os.cpu_count(), initializer=_ignore_sigint,
                                  mp_context=multiprocessing.get_context("spawn")) as ex:
             yield ex, None
@@ -768,7 +769,7 @@ def _open_engine(kind="local", workers=None, scheduler=None, slurm=None, replica
 
 
 def _ignore_sigint():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    ignore_between_runs((signal.SIGINT,))
 
 
 @contextmanager

@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from hopperlab.errors import StopOnSigterm, Terminated, handling_signals
+from hopperlab import errors
+from hopperlab.errors import StopOnSigterm, Terminated, handling_signals, ignore_between_runs
 
 
 def _deliver(sig, until, timeout=5.0):
@@ -19,10 +20,18 @@ def _deliver(sig, until, timeout=5.0):
 
 
 @pytest.fixture
-def sigint_ignored():
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+def sigint_restored(monkeypatch):
+    """SIGINT's handler and the record of signals ignored between runs put back after the test."""
+    monkeypatch.setattr(errors, "_IGNORED_BETWEEN_RUNS", set())
+    previous = signal.getsignal(signal.SIGINT)
     yield
     signal.signal(signal.SIGINT, previous)
+
+
+@pytest.fixture
+def sigint_ignored(sigint_restored):
+    """Ctrl-C ignored as in a process started so (a shell's background job)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def test_handlers_run_and_the_previous_ones_come_back():
@@ -36,17 +45,32 @@ def test_handlers_run_and_the_previous_ones_come_back():
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
-def test_an_ignored_signal_stays_ignored_unless_asked(sigint_ignored):
+def test_an_ignored_signal_stays_ignored(sigint_ignored):
     seen = []
     with handling_signals(lambda signum, frame: seen.append(signum), (signal.SIGINT,)) as installed:
         assert installed == () and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(0.1)
     assert seen == []
-    with handling_signals(lambda signum, frame: seen.append(signum), (signal.SIGINT,), keep_ignored=False) as installed:
+    ignore_between_runs((signal.SIGINT,))  # a sweep's worker started ignoring Ctrl-C keeps ignoring it
+    with handling_signals(lambda signum, frame: seen.append(signum), (signal.SIGINT,)) as installed:
+        assert installed == ()
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.1)
+    assert seen == [] and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+def test_a_signal_ignored_between_runs_is_handled_in_them(sigint_restored):
+    seen = []
+    ignore_between_runs((signal.SIGINT,))
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    with handling_signals(lambda signum, frame: seen.append(signum), (signal.SIGINT,)) as installed:
         assert installed == (signal.SIGINT,)
         _deliver(signal.SIGINT, lambda: seen)
     assert seen == [signal.SIGINT] and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    ignore_between_runs((signal.SIGINT,))  # the next replica's: still handled inside the block
+    with handling_signals(lambda signum, frame: seen.append(signum), (signal.SIGINT,)) as installed:
+        assert installed == (signal.SIGINT,)
 
 
 def test_nothing_is_installed_outside_the_main_thread():
@@ -54,7 +78,7 @@ def test_nothing_is_installed_outside_the_main_thread():
     got = {}
 
     def job():
-        with handling_signals(lambda signum, frame: None, (signal.SIGTERM,), keep_ignored=False) as installed:
+        with handling_signals(lambda signum, frame: None, (signal.SIGTERM,)) as installed:
             got["installed"] = installed
         with StopOnSigterm() as sigterm:  # a no-op there, not Python's ValueError
             got["stop"] = sigterm

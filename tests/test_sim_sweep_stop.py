@@ -30,11 +30,13 @@ discharges_per_point = 18
 """
 
 
-def _start(path, out, executor="local"):
-    # a session of its own, as a terminal's job: a signal to the group reaches the workers too
+def _start(path, out, executor="local", ignoring_ctrl_c=False):
+    # a session of its own, as a terminal's job: a signal to the group reaches the workers too;
+    # ignoring_ctrl_c: as a shell without job control starts `cmd &` (a script, nohup in one)
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignoring_ctrl_c else None
     return subprocess.Popen([sys.executable, "-m", "hopperlab", "sim", "sweep", str(path), "--out", str(out),
                              "--executor", executor, "--workers", "1", "--no-progress"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=ignore)
 
 
 def _hold_port(port):
@@ -128,6 +130,26 @@ def test_a_stopped_sweep_checkpoints_its_replica_and_starts_no_other(tmp_path, h
     assert last.startswith("hopperlab: sweep " + ("interrupted" if how == "ctrl-c" else "terminated (SIGTERM)"))
     assert "run the same command again" in last
     _assert_stopped(out, r0, rows_before)
+
+
+@pytest.mark.slow
+def test_a_sweep_started_ignoring_ctrl_c_ignores_it_in_its_workers_too(tmp_path):
+    """A background job's sweep ignores Ctrl-C: a SIGINT to its group leaves its replica running uncut.
+    Before, the worker (which ignores Ctrl-C between replicas only) checkpointed its replica and
+    the sweep, which had not heard it, started the next one, leaving r0 partial without a word.
+    SIGTERM still stops it."""
+    path = write_sweep(tmp_path, THREE_REPLICAS)
+    out = tmp_path / "out"
+    proc = _start(path, out, ignoring_ctrl_c=True)
+    r0 = _wait_for_rows(out, 3, proc)
+    os.killpg(proc.pid, signal.SIGINT)
+    rows_before = len(read_discharges(r0))
+    _wait_for_rows(out, rows_before + 1, proc)  # a discharge more: the replica went on
+    assert CUT_NOTE not in set(read_discharges(r0)["note"]) and not list(out.glob("points/*/r1"))
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=180)
+    assert proc.returncode == 143, _what_it_left(out, err)
+    _assert_stopped(out, r0, rows_before + 1)
 
 
 @pytest.mark.slow
