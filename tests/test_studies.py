@@ -474,9 +474,15 @@ def test_0024_shows_the_kept_scan_so_far():
     assert block == refresh.scan_so_far(), "stale: run bench/studies/refresh_docs.py"
     kept = RESULTS / "hpk_scan"
     index = list(csv.DictReader((kept / "index.csv").read_text().splitlines()))
-    written = sum(len(usable_discharges(read_discharges(kept / r["dir"]))) for r in index
-                  if (kept / r["dir"] / "discharges.csv").exists())
-    assert f"stage: {written} of {sum(int(r['target']) for r in index)} discharges" in block
+    per_point, goal = {}, {}
+    for r in index:
+        goal[r["point"]] = goal.get(r["point"], 0) + int(r["target"])
+        if (kept / r["dir"] / "discharges.csv").exists():
+            n = len(usable_discharges(read_discharges(kept / r["dir"])))
+            per_point[r["point"]] = per_point.get(r["point"], 0) + n
+    toward = sum(min(n, goal[p]) for p, n in per_point.items())
+    assert (f"stage: {sum(per_point.values())} of {sum(goal.values())} discharges ({toward} toward the points' "
+            "targets)") in block
 
 
 def test_stage_two_raises_the_heights_near_the_peak_to_120_with_their_pool():

@@ -7,7 +7,9 @@ discharges the scan wrote (a running replica's last, cut discharge counts as cen
 target, those a pool file adds from arms of the same configuration run elsewhere (decision 0033),
 the clogs, ⟨m⟩ in grains with its 95 % interval (censored-exponential MLE) and m/m∞ with its
 nominal 95 % interval (var ln ratio = 1/d_eff + 1/d_eff,∞, as in ``convergence.py``), all over the
-pooled discharges; then the scan's own CPU-hours and discharges. These are progress, not the scan's
+pooled discharges; then the scan's own CPU-hours and discharges, all written and those within each
+point's target (what the stage still needs is the targets' sum less these; ``sim sweep --dry-run``
+counts a running replica's cut discharge as still to run). These are progress, not the scan's
 result: h_pk, its error and whether a peak is resolved come from ``hopperlab compare`` on the
 finished stage (decision 0026), which is not read at every look.
 
@@ -136,8 +138,11 @@ def main(argv):
         print(f"{r['arm']},{h},{s},{r['discharges']},{r['target']},{r['pooled'] or '-'},{r['clogs']},{m},{norm}")
     goal = targets(args.out)
     done, cpu = sum(r["discharges"] for r in rows), sum(r["cpu_h"] for r in rows)
+    # a point's discharges beyond its target (the reference's r0 ran 38 under an earlier target)
+    # count in what was written, not toward the stage: "696 of 760" alone overstated its progress
+    toward = sum(min(r["discharges"], r["target"]) for r in rows if r["target"] is not None)
     own = sum(1 for r in rows if r["discharges"])
-    print(f"\nstage: {done} of {sum(goal.values())} discharges, {cpu:.2f} CPU-hours; "
+    print(f"\nstage: {done} of {sum(goal.values())} discharges ({toward} toward the points' targets), {cpu:.2f} CPU-hours; "
           f"points without a discharge of the scan's own yet: {len(goal) - own}"
           + (f"; pooled from elsewhere: {sum(r['pooled'] for r in rows)} discharges at {sum(1 for r in rows if r['pooled'])} points"
              if args.pool else ""))
