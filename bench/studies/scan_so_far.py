@@ -140,7 +140,7 @@ def main(argv):
     done, cpu = sum(r["discharges"] for r in rows), sum(r["cpu_h"] for r in rows)
     # a point's discharges beyond its target (the reference's r0 ran 38 under an earlier target)
     # count in what was written, not toward the stage: "696 of 760" alone overstated its progress
-    toward = sum(min(r["discharges"], r["target"]) for r in rows if r["target"] is not None)
+    toward = sum(min(r["discharges"], r["target"]) for r in rows)  # every point has its target (index.csv's)
     own = sum(1 for r in rows if r["discharges"])
     print(f"\nstage: {done} of {sum(goal.values())} discharges ({toward} toward the points' targets), {cpu:.2f} CPU-hours; "
           f"points without a discharge of the scan's own yet: {len(goal) - own}"
