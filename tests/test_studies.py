@@ -323,6 +323,10 @@ def test_scan_so_far_refuses_a_bad_pool_in_one_line(capsys, tmp_path):
     from helpers import load_script
 
     so_far = load_script(STUDIES / "scan_so_far.py")
+    for where in (tmp_path / "none", tmp_path):  # not a sweep: a line, not an empty table
+        assert so_far.main([str(where)]) == 2
+        err = capsys.readouterr()
+        assert err.out == "" and err.err.count("\n") == 1 and "not a sweep directory" in err.err
     assert so_far.main([str(RESULTS / "hpk_scan"), "--pool", str(tmp_path / "none.toml")]) == 2
     err = capsys.readouterr()
     assert err.out == "" and err.err.count("\n") == 1 and "none.toml" in err.err

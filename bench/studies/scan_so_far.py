@@ -51,6 +51,8 @@ def scan_rows(out, pool=None):
     scan's own ``discharges`` and ``cpu_h``, the ``pooled`` discharges, ``h``, ``s`` and m/m∞.
     ``pool``: :func:`hopperlab.sim.sweep.read_pool`'s ``{point: replica dirs}``."""
     pool = pool or {}
+    if not (Path(out) / "index.csv").is_file():  # else an empty table, read as "nothing run yet"
+        raise InputError(f"{out}: not a sweep directory (no index.csv)")
     goal = targets(out)
     points = {d.split("_", 1)[1]: Path(out) / "points" / d for d in sorted(goal)}  # index.csv's, run or not
     unknown = sorted(set(pool) - set(points))
