@@ -44,6 +44,13 @@ def test_the_hpk_scan_resolves_the_gap_window_of_issue_12():
     ref = next(p for p, c in points.items() if c["geometry"]["obstacle"] == "none")
     pooled = sum(counted_discharges(read_discharges(r)) for r in read_pool(STUDIES / "pools" / "hpk_scan.toml")["reference"])
     assert pooled == 120 and total.pop(ref) + pooled >= 150 and min(total.values()) >= 60
+    # stage 2 (session 32, decision 0024): stage 1 put h_pk at 3.19 d, so every height within 0.6 d of
+    # 3.2 d has >= 120 with its pool, the others keep 60
+    pool = {p: sum(counted_discharges(read_discharges(r)) for r in rs)
+            for p, rs in read_pool(STUDIES / "pools" / "hpk_scan.toml").items()}
+    by_height = {points[p]["geometry"]["obstacle_height_d"]: n + pool.get(p.split("_", 1)[1], 0) for p, n in total.items()}
+    assert {h for h, n in by_height.items() if n >= 120} == {2.6, 2.9, 3.2, 3.5, 3.8}
+    assert all(n == 60 for h, n in by_height.items() if abs(h - 3.2) > 0.6 + 1e-9)
     assert len(load_sweep(STUDIES / "hpk_scan.toml")["points"]) == len(points)
     for c in spheres:  # the sphere's top stays a grain below the cone's junction with the cylinder
         top = c["geometry"]["obstacle_height_d"] + c["geometry"]["obstacle_diameter_d"] / 2
