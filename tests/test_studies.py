@@ -342,6 +342,20 @@ def test_scan_so_far_refuses_a_bad_pool_in_one_line(capsys, tmp_path):
     assert "the pool names 'height9', not a point of" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("study", sorted(p.name for p in RESULTS.iterdir() if (p / "provenance.json").exists()))
+def test_ship_reads_the_sweep_file_every_kept_invocation_ran(study):
+    """ship_scan.py names the shipped sweep file from the kept provenance's commands, which chunks.sh
+    follows with a note in prose ("... one of the session's chunks"): its apostrophe is not a
+    shell quote (the h_pk scan's stage 1 could not be shipped before session 32)."""
+    import json
+
+    from helpers import load_script
+
+    ship = load_script(STUDIES.parents[1] / "data_samples" / "twin" / "ship_scan.py")
+    prov = json.loads((RESULTS / study / "provenance.json").read_text())
+    assert ship.sweep_file_of(prov) == f"bench/studies/{study}.toml"
+
+
 @pytest.mark.slow
 def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypatch):
     """A real tiny sweep with snapshots, kept by keep.py and shipped by ship_scan.py: every point's

@@ -39,8 +39,12 @@ REPO = HERE.parents[1]
 
 
 def sweep_file_of(provenance):
-    """The sweep file the study's invocations ran (one for all of them), as a path from the repository."""
-    files = {shlex.split(inv["command"])[3] for inv in provenance["invocations"]}
+    """The sweep file the study's invocations ran (one for all of them), as a path from the repository.
+
+    A recorded command is the shell command, then maybe a note in parentheses (``chunks.sh``'s
+    "(nice -n 19, code at ...; session N's chunk)"), which is prose, not shell: only the command is split.
+    """
+    files = {shlex.split(inv["command"].split(" (", 1)[0])[3] for inv in provenance["invocations"]}
     if len(files) != 1:
         raise SystemExit(f"the study's invocations ran {len(files)} sweep files ({', '.join(sorted(files))}); ship one")
     return files.pop()
