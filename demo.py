@@ -175,7 +175,9 @@ def run_demo(out_dir, *, heights=BENCH_HEIGHTS_D, strikes=60, workers=2, twin_di
     sections = [Section("Live twin run (clog structure from its snapshots)",
                         f"{live_summary.get('n_clogs')} clogs analysed; wall-layer peaks at t/d = "
                         f"{', '.join(f'{t:.2f}' for t in peaks_t) or 'n/a'} (paper: 1 and 1.86).", figures=live_figs)]
-    result = compare_runs(bench_runs + twin_runs, [bench_runs[0]] + twin_ref, "obstacle_height_d", out / "report",
+    # each reference once, as a reference (given as a run as well, compare warns it counted it once)
+    result = compare_runs(bench_runs[1:] + [p for p in twin_runs if p not in twin_ref], [bench_runs[0]] + twin_ref,
+                          "obstacle_height_d", out / "report",
                           arch_paths=[rig], wall_layer_t_d=t_d, extra_sections=sections,
                           title="hopperlab demo report")
     result.update(bench_runs=[str(p) for p in bench_runs], rig=str(rig), twin_live=str(out / "twin_live"))
