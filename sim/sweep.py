@@ -5,6 +5,11 @@ explicit ``[[points]]``) gets a discharge target split over independent replicas
 one point runs on many workers. Each replica is one ordinary run directory written by
 :func:`hopperlab.sim.run.run_sim`; because that run checkpoints and resumes, a replica is an
 idempotent task: running it again finishes what is partial and does nothing when it is done.
+A started sweep may later raise a point's target, or give a point more replicas (new seeds, the
+replicas it has untouched); anything else makes it another sweep, refused in its ``--out``. A
+complete replica resumes for a raised target only from its checkpoint: one kept without it
+(``bench/studies/keep.py`` keeps only the unfinished replicas') is refused, since it could only
+start again from nothing, and its point takes more replicas instead.
 
 Execution goes through the :class:`concurrent.futures.Executor` interface of existing engines
 (:func:`open_executor`): ``local`` (a process pool), ``dask`` (``dask.distributed``: an existing
@@ -36,6 +41,7 @@ Sweep file::
     [[points]]                      # extra points, e.g. the reference without obstacle
     name = "reference"              # optional: the point's directory is p<i>_<name>
     discharges = 150                # optional: this point's target instead of discharges_per_point
+    replicas = 4                    # optional: this point's replicas instead of the file's
     "geometry.obstacle" = "none"
     [[points]]                      # a list value makes a block: the product of its lists
     "geometry.obstacle_diameter_d" = 1.0
@@ -89,6 +95,8 @@ DONE_FILE = "replica.json"
 #: it runs, on any engine, checkpoints at its next check and returns. The directory is the one
 #: thing every worker of every engine shares.
 STOP_FILE = "stop.{host}.{pid}.request"
+#: The most replicas a point may have: a replica's seed is ``seed + 1000 * point + replica``.
+_MAX_REPLICAS = 999
 #: A replica is not started with less than this left before a sweep's deadline [s].
 _MIN_SLOT_S = 60.0
 
@@ -139,6 +147,9 @@ def load_sweep(path):
             raise ConfigError(f"{path}: missing key 'discharges_per_point'")
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ConfigError(f"{path}: {key} must be a positive integer, got {value!r}")
+        if key == "replicas" and value > _MAX_REPLICAS:
+            raise ConfigError(f"{path}: replicas must be at most {_MAX_REPLICAS} (seeds are seed + 1000 * point + "
+                              f"replica), got {value}")
         raw[key] = value
     cost = raw.get("cpu_hours_per_discharge")
     if cost is not None and (not isinstance(cost, (int, float)) or isinstance(cost, bool) or not cost > 0):
@@ -187,8 +198,7 @@ def expand_sweep(sweep):
 
     where = sweep.get("file", "sweep")
     base = _deep_merge(sweep["base"], sweep["config"])
-    combos, names_given, targets = _combinations(sweep, where)
-    replicas = sweep["replicas"]
+    combos, names_given, targets, own_replicas = _combinations(sweep, where)
     points = []
     seen = set()
     for i, params in enumerate(combos):
@@ -207,6 +217,7 @@ def expand_sweep(sweep):
     sweep["release_height_d"] = release
     tasks = []
     for i, point, params, cfg in points:
+        replicas = own_replicas.get(i, sweep["replicas"])
         per_replica = math.ceil(targets.get(i, sweep["discharges_per_point"]) / replicas)
         for r in range(replicas):
             cfg_r = copy.deepcopy(cfg)
@@ -220,12 +231,13 @@ def expand_sweep(sweep):
 
 def _combinations(sweep, where):
     """The points' parameters: the axes' cartesian product, then each ``[[points]]`` entry (a block
-    with list values gives the product of its lists); {index: name} for the named entries and
-    {index: discharges} for the entries with their own target."""
+    with list values gives the product of its lists); {index: name} for the named entries,
+    {index: discharges} for the entries with their own target and {index: replicas} for those
+    with their own replica count."""
     names = list(sweep["axes"])
     grids = [_axis_values(n, sweep["axes"][n], where) for n in names]
     combos = [dict(zip(names, values)) for values in itertools.product(*grids)] if names else []
-    names_given, targets = {}, {}
+    names_given, targets, own_replicas = {}, {}, {}
     for extra in sweep["points"]:
         if not isinstance(extra, dict):
             raise ConfigError(f"{where}: each [[points]] entry must be a table")
@@ -236,6 +248,11 @@ def _combinations(sweep, where):
         target = extra.pop("discharges", None)
         if target is not None and (not isinstance(target, int) or isinstance(target, bool) or target < 1):
             raise ConfigError(f"{where}: a point's discharges must be a whole number >= 1, got {target!r}")
+        n_rep = extra.pop("replicas", None)
+        if n_rep is not None and (not isinstance(n_rep, int) or isinstance(n_rep, bool)
+                                  or not 1 <= n_rep <= _MAX_REPLICAS):
+            raise ConfigError(f"{where}: a point's replicas must be a whole number from 1 to {_MAX_REPLICAS}, "
+                              f"got {n_rep!r}")
         lists = {k: v for k, v in extra.items() if isinstance(v, list)}
         for k, v in lists.items():
             if not v:
@@ -245,8 +262,10 @@ def _combinations(sweep, where):
                 names_given[len(combos)] = label
             if target is not None:
                 targets[len(combos)] = target
+            if n_rep is not None:
+                own_replicas[len(combos)] = n_rep
             combos.append({k: (dict(zip(lists, values))[k] if k in lists else v) for k, v in extra.items()})
-    return combos, names_given, targets
+    return combos, names_given, targets, own_replicas
 
 
 def scan_release_height(sweep):
@@ -262,7 +281,7 @@ def scan_release_height(sweep):
     where = sweep.get("file", "sweep")
     base = _deep_merge(sweep["base"], sweep["config"])
     fixed = base.get("protocol", {}).get("release_height_d")
-    combos, _, _ = _combinations(sweep, where)
+    combos = _combinations(sweep, where)[0]
     heights = []
     for params in combos:
         cfg = copy.deepcopy(base)
@@ -833,6 +852,7 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256),
     tasks = expand_sweep(sweep)
     if out is not None:
         _check_same_sweep(out, tasks)
+        _check_resumable(out, tasks)
     chosen = {(t["point"], t["replica"]) for t in select_points(tasks, points)}
     defaults = sweep.get("executor") or {}
     kind = executor or defaults.get("kind", "local")
@@ -871,7 +891,8 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256),
     slots = sorted({c for c in (info["slots"], *cores) if c})
     steps = [c["todo"] * c["atom_steps_per_discharge"] for c in costs.values() if c["atom_steps_per_discharge"]]
     return {"file": sweep.get("file"), "points": len({t["point"] for t in tasks}), "replicas": len(tasks),
-            "replicas_per_point": sweep["replicas"], "discharges_per_replica": _span(t["target"] for t in tasks),
+            "replicas_per_point": _span(_replicas_per_point(tasks).values()),
+            "discharges_per_replica": _span(t["target"] for t in tasks),
             "discharges": sum(t["target"] for t in tasks), "todo_replicas": len(todo),
             "todo_discharges": sum(todo.values()), "cpu_hours_per_discharge": file_cost, "costs": costs,
             "atom_steps_per_cpu_s": rate, "atom_steps": sum(steps) if measured and rate else None,
@@ -989,6 +1010,14 @@ def _job_script(args):
     return script if logs is None else script.replace(tmp, str(logs))
 
 
+def _replicas_per_point(tasks):
+    """``{point: its number of replicas}``."""
+    counts = {}
+    for t in tasks:
+        counts[t["point"]] = counts.get(t["point"], 0) + 1
+    return counts
+
+
 def _span(values):
     """One value when all are equal, else [smallest, largest]."""
     values = sorted(set(values))
@@ -1000,7 +1029,9 @@ def format_plan(plan):
     ex = plan["executor"]
     each = plan["discharges_per_replica"]
     each = f"{each[0]} to {each[1]}" if isinstance(each, list) else each
-    lines = [f"sweep {plan['file']}: {plan['points']} points x {plan['replicas_per_point']} replicas = "
+    per = plan["replicas_per_point"]
+    per = f"of {per[0]} to {per[1]} replicas" if isinstance(per, list) else f"x {per} replicas"
+    lines = [f"sweep {plan['file']}: {plan['points']} points {per} = "
              f"{plan['replicas']} replicas of {each} discharges "
              f"({plan['discharges']} discharges)",
              f"to run: {plan['todo_replicas']} replicas, {plan['todo_discharges']} discharges"]
@@ -1108,6 +1139,7 @@ def run_sweep(sweep, out, *, executor=None, workers=None, scheduler=None, progre
     plan = out / "sweep.json"
     plan_data = {"file": sweep.get("file"), "release_height_d": sweep["release_height_d"], "tasks": tasks}
     old = _check_same_sweep(out, tasks)
+    _check_resumable(out, tasks)
     if old is None or _canonical(old) != _canonical(tasks):  # new, or only the discharge targets changed
         atomic_write_json(plan, plan_data)
     results = {}
@@ -1293,7 +1325,8 @@ def _from_disk(out, task):
 
 def _check_same_sweep(out, tasks):
     """The tasks ``out/sweep.json`` holds (None when there is none); refuses a directory that holds
-    another sweep: one whose tasks differ in anything but their discharge targets."""
+    another sweep: one whose tasks differ in anything but their discharge targets and the replicas
+    added to its points (every replica it had is still there, unchanged but for its target)."""
     plan = Path(out) / "sweep.json"
     if not plan.exists():
         return None
@@ -1303,9 +1336,35 @@ def _check_same_sweep(out, tasks):
             raise ValueError
     except (OSError, UnicodeDecodeError, ValueError, AttributeError):
         raise InputError(f"{plan}: not a sweep plan (unreadable, or not the tasks of one); use another --out") from None
-    if _physics(old) != _physics(tasks):
+    before, now = _physics(old), _physics(tasks)
+    if any(now.get(key) != physics for key, physics in before.items()) or \
+            {point for point, _ in before} != {point for point, _ in now}:
         raise InputError(f"{out}: holds a different sweep (sweep.json differs); use another --out")
     return old
+
+
+def _check_resumable(out, tasks):
+    """Refuses a raised target at complete replicas that have no checkpoint to resume from.
+
+    Without one (``keep.py`` keeps only the unfinished replicas' checkpoints, so a sweep restored
+    on another machine has none for its complete ones) the replica could only start again from
+    nothing: its discharges set aside and run again (the same, for the same seed), twice the
+    cost of what the raise asks. More replicas at the point ask only for the new discharges.
+    """
+    stuck = []
+    for t in tasks:
+        run_dir = replica_dir(out, t)
+        info = read_done(run_dir)
+        if info is not None and info["discharges"] < t["target"] and \
+                not (run_dir / "checkpoint" / "state.json").exists():
+            stuck.append(t)
+    if stuck:
+        t = stuck[0]
+        raise InputError(
+            f"{out}: {len(stuck)} complete replica(s) ({t['point']}/r{t['replica']}"
+            f"{', ...' if len(stuck) > 1 else ''}) have no checkpoint to resume for their raised target "
+            f"({read_done(replica_dir(out, t))['discharges']} -> {t['target']}): they would run again from their "
+            "start; give their points more replicas instead ([[points]] replicas = N)")
 
 
 def _canonical(tasks):
@@ -1313,12 +1372,13 @@ def _canonical(tasks):
 
 
 def _physics(tasks):
-    """The tasks without their discharge targets (which may change between runs of one sweep)."""
+    """``{(point, replica): the task without its discharge target}`` (a target may change between
+    runs of one sweep), each as canonical JSON."""
     stripped = json.loads(json.dumps(tasks or []))
     for t in stripped:
         t.pop("target", None)
         t.get("config", {}).get("protocol", {}).pop("discharges", None)
-    return _canonical(stripped)
+    return {(t.get("point"), t.get("replica")): _canonical(t) for t in stripped}
 
 
 def _cpu(run_dir):

@@ -91,3 +91,62 @@ def test_raising_one_points_target_continues_the_same_sweep(tmp_path, capsys):
     assert counted_discharges(read_discharges(out / "points" / "p001_narrow" / "r0")) == 2
     assert (out / "points" / "p000_outlet2.6" / "r0" / "discharges.csv").read_bytes() == other
     assert _rows(out, "p002_block") == ("pending", 0, 1)
+
+
+def test_a_point_may_have_its_own_replicas(tmp_path):
+    """``replicas`` in a [[points]] entry: that point's target split over its own replicas, each with
+    its own seed (seed + 1000 * point + replica, as every replica's); the other points keep the file's."""
+    tasks = expand_sweep(load_sweep(write(tmp_path, narrow="discharges = 6\nreplicas = 3")))
+    narrow = [t for t in tasks if t["point"] == "p001_narrow"]
+    assert [t["replica"] for t in narrow] == [0, 1, 2] and {t["target"] for t in narrow} == {2}
+    assert [t["config"]["protocol"]["seed"] for t in narrow] == [1007, 1008, 1009]
+    assert all(sum(t["point"] == p for t in tasks) == 2 for p in ("p000_outlet2.6", "p002_block", "p003_block"))
+    assert len({t["config"]["protocol"]["seed"] for t in tasks}) == len(tasks)
+    plan = plan_sweep(load_sweep(write(tmp_path, narrow="discharges = 6\nreplicas = 3")), None)
+    assert plan["replicas"] == 9 and plan["replicas_per_point"] == [2, 3]
+    assert "4 points of 2 to 3 replicas = 9 replicas of 1 to 2 discharges (16 discharges)" in format_plan(plan)
+
+
+@pytest.mark.parametrize("value", ["0", "1000", "2.5", '"3"', "true"])
+def test_a_bad_point_replica_count_is_one_line(tmp_path, capsys, value):
+    path = write(tmp_path, narrow=f"replicas = {value}")
+    with pytest.raises(ConfigError, match="a point's replicas must be a whole number from 1 to 999"):
+        load_sweep(path)
+    assert main(["sim", "sweep", str(path), "--out", str(tmp_path / "out"), "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "a point's replicas must be a whole number from 1 to 999" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_point_without_checkpoints_grows_by_replicas_not_by_a_raised_target(tmp_path, capsys):
+    """A complete replica restored without its checkpoint (keep.py keeps only the unfinished ones')
+    cannot resume: a raised target is refused in one line before anything is touched (it would run
+    again from its start), and more replicas at the point continue the same sweep, the old replica
+    untouched. Fewer replicas than ran make another sweep, refused."""
+    lean = write(tmp_path, narrow="discharges = 1", replicas=1, default=1)
+    out = tmp_path / "out"
+    assert main(["sim", "sweep", str(lean), "--out", str(out), "--no-progress", "--points", "narrow"]) == 1
+    r0 = out / "points" / "p001_narrow" / "r0"
+    shutil.rmtree(r0 / "checkpoint")  # as restored from a keep
+    before = sorted((p.relative_to(out), p.read_bytes()) for p in out.rglob("*") if p.is_file())
+    raised = lean.read_text().replace('name = "narrow"\ndischarges = 1', 'name = "narrow"\ndischarges = 2')
+    lean.write_text(raised)
+    capsys.readouterr()
+    for extra in ([], ["--dry-run"]):
+        assert main(["sim", "sweep", str(lean), "--out", str(out), "--no-progress", "--points", "narrow", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "1 complete replica(s) (p001_narrow/r0) have no checkpoint" in err[0], err
+        assert "(1 -> 2)" in err[0] and "replicas = N" in err[0]
+    assert sorted((p.relative_to(out), p.read_bytes()) for p in out.rglob("*") if p.is_file()) == before
+    lean.write_text(raised.replace('name = "narrow"\ndischarges = 2', 'name = "narrow"\ndischarges = 2\nreplicas = 2'))
+    assert main(["sim", "sweep", str(lean), "--out", str(out), "--no-progress", "--points", "narrow"]) == 1
+    assert _rows(out, "p001_narrow") == ("complete", 1, 1)  # r0's row: untouched
+    assert dict(before)[Path("points/p001_narrow/r0/discharges.csv")] == (r0 / "discharges.csv").read_bytes()
+    r1 = out / "points" / "p001_narrow" / "r1"
+    assert counted_discharges(read_discharges(r1)) == 1 and not list(r0.parent.glob("*.abandoned*"))
+    from hopperlab.rundir.meta import read_run_json
+
+    assert read_run_json(r1)["config"]["protocol"]["seed"] == read_run_json(r0)["config"]["protocol"]["seed"] + 1 == 1008
+    lean.write_text(raised.replace('name = "narrow"\ndischarges = 2', 'name = "narrow"\ndischarges = 1'))
+    assert main(["sim", "sweep", str(lean), "--out", str(out), "--no-progress", "--points", "narrow", "--dry-run"]) == 2
+    assert "holds a different sweep" in capsys.readouterr().err

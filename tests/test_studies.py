@@ -224,7 +224,7 @@ def test_the_scans_plan_in_cluster_md_is_the_kept_studys():
     # every point has booked discharges (since session 20), so every point left is priced by its own
     assert ran == set(plan["costs"]) and sum(c["todo"] for c in plan["costs"].values()) == plan["todo_discharges"]
     lines = refresh.scan_plan_lines()
-    assert lines[0].startswith("sweep bench/studies/hpk_scan.toml: 13 points x 4 replicas")
+    assert lines[0].startswith("sweep bench/studies/hpk_scan.toml: 13 points of 4 to 8 replicas")  # stage 2: 8 near the peak
     doc = refresh.CLUSTER.read_text(encoding="utf-8")
     assert refresh.block_after(doc, refresh.SCAN_ANCHOR) == "\n".join(lines) + "\n", \
         "stale: run bench/studies/refresh_docs.py"
