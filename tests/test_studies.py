@@ -644,20 +644,14 @@ def test_a_replica_that_has_not_clogged_yet_leaves_its_point_its_structure(tmp_p
         merge_with_pool(point, [], tmp_path / "merged2")
 
 
-@pytest.mark.slow
-def test_chunks_sh_keeps_and_commits_each_chunk(tmp_path):
-    """bench/studies/chunks.sh on a clone of this repository: a real tiny sweep run as one chunk
-    (it ends complete, and so do the chunks), kept by keep.py with the code's commit and the session's
-    label, and committed alone; handed a running chunk's pid it waits for it and keeps it first,
-    it starts no chunk with under 15 minutes left, and a commit that fails is not called kept."""
-    import json
+def _chunks_clone(tmp_path, discharges):
+    """A clone of this repository with chunks.sh and keep.py as they are here (committed or not) and a
+    tiny sweep of one replica of ``discharges`` as its study ``sweep``: ``(clone, env, git)``, ``env``
+    chunks.sh's environment, ``git(*args)`` git's output in the clone."""
     import os
-    import re
     import shutil
     import subprocess
     import sys
-    import threading
-    import time
 
     from helpers import write_tiny_sweep
 
@@ -666,15 +660,33 @@ def test_chunks_sh_keeps_and_commits_each_chunk(tmp_path):
         pytest.skip("the tests run outside a git checkout: chunks.sh commits")
     clone = tmp_path / "clone"
     subprocess.run(["git", "clone", "-q", "--shared", str(repo), str(clone)], check=True)
-    for script in ("chunks.sh", "keep.py"):  # the scripts as they are here (committed or not)
+    for script in ("chunks.sh", "keep.py"):
         shutil.copy2(STUDIES / script, clone / "bench" / "studies" / script)
     (clone / ".venv").symlink_to(Path(sys.executable).parents[1])  # the script runs the repository's venv
-    write_tiny_sweep(clone / "bench" / "studies", 'replicas = 1\ndischarges_per_point = 1\n[axes]\n"geometry.outlet_d" = [2.5]\n')
+    write_tiny_sweep(clone / "bench" / "studies",
+                     f'replicas = 1\ndischarges_per_point = {discharges}\n[axes]\n"geometry.outlet_d" = [2.5]\n')
     env = {**os.environ, "OUT": str(tmp_path / "out"), "STUDY": "sweep", "GIT_AUTHOR_NAME": "t",
            "GIT_AUTHOR_EMAIL": "t@example.org", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@example.org"}
 
     def git(*args):
         return subprocess.run(["git", *args], cwd=clone, capture_output=True, text=True, check=True).stdout.strip()
+
+    return clone, env, git
+
+
+@pytest.mark.slow
+def test_chunks_sh_keeps_and_commits_each_chunk(tmp_path):
+    """bench/studies/chunks.sh on a clone of this repository: a real tiny sweep run as one chunk
+    (it ends complete, and so do the chunks), kept by keep.py with the code's commit and the session's
+    label, and committed alone; handed a running chunk's pid it waits for it and keeps it first,
+    it starts no chunk with under 15 minutes left, and a commit that fails is not called kept."""
+    import json
+    import re
+    import subprocess
+    import threading
+    import time
+
+    clone, env, git = _chunks_clone(tmp_path, 1)
 
     def chunks(*args):
         return subprocess.run([str(clone / "bench" / "studies" / "chunks.sh"), *map(str, args)], cwd=tmp_path,
@@ -716,3 +728,49 @@ def test_chunks_sh_keeps_and_commits_each_chunk(tmp_path):
     r = chunks(int(time.time()), "third session", ended.pid, int(time.time()) - 60, 120)
     assert re.search(r"^keep of \d\d:\d\d-\d\d:\d\d failed$", r.stdout, flags=re.M), r.stdout + r.stderr[-2000:]
     assert not re.search(r"^\d\d:\d\d kept$", r.stdout, flags=re.M) and git("rev-parse", "HEAD") == head
+
+
+@pytest.mark.slow
+def test_chunks_sh_stopped_by_a_signal_stops_its_sweep_and_keeps_the_chunk(tmp_path):
+    """kill PID on chunks.sh mid-chunk: it stops the running sweep as kill stops one (the replica
+    checkpoints, the sweep exits 143), keeps and commits what ran, and starts no further chunk;
+    the sweep never runs on without the package link the script removes as it ends (before, it
+    did, and died with a traceback at its merge)."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from hopperlab.rundir.discharges import read_discharges
+    from hopperlab.sim.run import counted_discharges
+
+    clone, env, git = _chunks_clone(tmp_path, 500)
+    proc = subprocess.Popen([str(clone / "bench" / "studies" / "chunks.sh"), str(int(time.time()) + 3600), "signalled"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    table = tmp_path / "out" / "points" / "p000_outlet2.5" / "r0" / "discharges.csv"
+    try:
+        t0 = time.monotonic()
+        while not (table.exists() and counted_discharges(read_discharges(table)) >= 1):
+            assert proc.poll() is None and time.monotonic() - t0 < 300, proc.communicate()
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=300)
+    finally:  # nothing of it runs on after a failure (its sweep is in its process group)
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.communicate()
+    assert proc.returncode == 0, out + err[-2000:]
+    assert "signalled: stopping the running chunk" in out and "sweep exit 143" in out, out
+    assert out.count("chunk, --wall-time") == 1 and out.rstrip().endswith("stop: the sweep exited 143"), out
+    assert "Traceback" not in err, err[-2000:]
+    kept = clone / "bench" / "studies" / "results" / "sweep"
+    prov = json.loads((kept / "provenance.json").read_text())
+    ran = counted_discharges(read_discharges(table))
+    assert len(prov["invocations"]) == 1 and 1 <= prov["discharges"] == ran < 500
+    assert (tmp_path / "out" / "points" / "p000_outlet2.5" / "r0" / "checkpoint" / "state.json").exists()
+    assert git("log", "-1", "--format=%s").startswith("sweep kept after a chunk of signalled (")
+    assert git("status", "--porcelain", "bench/studies/results") == ""

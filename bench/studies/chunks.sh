@@ -14,6 +14,9 @@
 # Environment: STUDY (the sweep file's name, hpk_scan), OUT (the sweep directory, /work/studies/$STUDY),
 # CODE (the git checkout whose code runs it: a worktree held at the study's commit; default this one),
 # WORKERS (2).
+# Stopped by a signal (kill PID, Ctrl-C, a closed terminal) it stops the running chunk's sweep as
+# `kill` stops a sweep (its replicas checkpoint), keeps that chunk and ends: the sweep needs the
+# package link this script removes when it ends.
 set -u
 DEADLINE=$1 LABEL=$2
 REPO=$(cd "$(dirname "$0")/../.." && pwd)
@@ -23,6 +26,13 @@ CMD="hopperlab sim sweep bench/studies/$STUDY.toml --out $OUT --workers $WORKERS
 # the sweep imports the package from CODE (the repository is the package: a flat layout)
 PKG=$(mktemp -d) && ln -s "$CODE" "$PKG/hopperlab"
 trap 'rm -r "$PKG"' EXIT
+STOP=0 SWEEP=
+on_signal() {
+  echo "$(date -u +%H:%M) signalled: stopping the running chunk, then keeping it"
+  STOP=1
+  [ -n "$SWEEP" ] && kill -TERM "$SWEEP" 2>/dev/null
+}
+trap on_signal TERM INT HUP
 
 keep_chunk() {  # HH:MM-start HH:MM-end wall_s start_epoch end_epoch
   (cd "$REPO" &&
@@ -41,14 +51,17 @@ if [ $# -ge 5 ]; then
   while kill -0 "$3" 2>/dev/null; do sleep 10; done
   keep_chunk "$(date -u -d @"$4" +%H:%M)" "$(date -u +%H:%M)" "$5" "$4" "$(date +%s)"
 fi
-while true; do
+while [ $STOP = 0 ]; do
   left=$((DEADLINE - $(date +%s)))
   if [ $left -lt 900 ]; then echo "$(date -u +%H:%M) stop: ${left}s left"; break; fi
   wall=$((left < 2700 ? left : 2700))
   start=$(date +%s) hs=$(date -u +%H:%M)
   echo "$hs chunk, --wall-time $wall"
-  (cd "$CODE" && PYTHONPATH=$PKG nice -n 19 $PY/$CMD --wall-time $wall)
-  rc=$?
+  (cd "$CODE" && PYTHONPATH=$PKG exec nice -n 19 $PY/$CMD --wall-time $wall) &  # exec: $! is the sweep's pid
+  SWEEP=$!
+  wait $SWEEP; rc=$?
+  while kill -0 $SWEEP 2>/dev/null; do wait $SWEEP; rc=$?; done  # a handled signal ends a wait early
+  SWEEP=
   echo "sweep exit $rc"
   keep_chunk "$hs" "$(date -u +%H:%M)" "$wall" "$start" "$(date +%s)"
   # 1: replicas left to run, stopped at --wall-time; 0: the sweep is complete; else refused or stopped
