@@ -469,6 +469,23 @@ def test_twin_md_quotes_the_shipped_scan_as_the_report_computes_it(tmp_path):
     report = (tmp_path / "report" / "report.html").read_text(encoding="utf-8")
     lines = peaks.strip().splitlines()
     assert lines and all(html.escape(line) in report for line in lines)
+    # the report's <m>/m∞ and <τ>/τ∞ are the tables' own: the censored exponential means Σx / clogs of
+    # each point's usable rows (not excluded, τ > 0) over the reference's, read here from the CSV alone
+    import pandas as pd
+
+    def means(run):
+        t = pd.read_csv(run / "discharges.csv")
+        t = t[~t["excluded"].astype(bool) & (t["duration_s"] != 0)]
+        clogs = t["clogged"].astype(bool).sum()
+        return t["mass_g"].sum() / clogs, t["duration_s"].sum() / clogs
+
+    (m_ref, tau_ref), = [means(r) for r in refs]
+    table = pd.read_csv(tmp_path / "report" / "scan.csv")
+    assert sorted(Path(r).name for r in table["run"]) == sorted(p.name for p in points)
+    for row in table.itertuples():
+        m, tau = means(Path(row.run))
+        assert row.m_norm == pytest.approx(m / m_ref, rel=1e-9) and row.tau_norm == pytest.approx(tau / tau_ref, rel=1e-9)
+        assert row.m_norm_low < row.m_norm < row.m_norm_high
 
 
 def test_scan_numbers_refuses_what_is_not_a_shipped_scan_in_one_line(tmp_path, capsys):
