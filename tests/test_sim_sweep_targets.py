@@ -3,10 +3,13 @@ discharges near the peak and at the reference), raised later without starting an
 (real LAMMPS, tiny configs)."""
 
 import csv
+import json
 import shutil
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from hopperlab.cli import main
 from hopperlab.errors import ConfigError
@@ -150,3 +153,47 @@ def test_a_point_without_checkpoints_grows_by_replicas_not_by_a_raised_target(tm
     lean.write_text(raised.replace('name = "narrow"\ndischarges = 2', 'name = "narrow"\ndischarges = 1'))
     assert main(["sim", "sweep", str(lean), "--out", str(out), "--no-progress", "--points", "narrow", "--dry-run"]) == 2
     assert "holds a different sweep" in capsys.readouterr().err
+
+
+TOML_VALUES = st.one_of(st.integers(-5, 1500), st.floats(allow_nan=False, allow_infinity=False), st.booleans(),
+                        st.text(max_size=4), st.lists(st.integers(0, 5), max_size=2))
+
+
+def _toml(value):
+    return json.dumps(value, ensure_ascii=False) if not isinstance(value, bool) else str(value).lower()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(value=TOML_VALUES)
+def test_any_point_replica_count_loads_as_that_many_or_is_refused_in_one_line(tmp_path, value):
+    path = write(tmp_path, narrow=f"replicas = {_toml(value)}")
+    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= 999:
+        tasks = expand_sweep(load_sweep(path))
+        assert [t["replica"] for t in tasks if t["point"] == "p001_narrow"] == list(range(value))
+        assert len({t["config"]["protocol"]["seed"] for t in tasks}) == len(tasks)
+    else:
+        with pytest.raises(ConfigError, match="a point's replicas must be a whole number from 1 to 999") as exc:
+            load_sweep(path)
+        assert "\n" not in str(exc.value)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(before=st.lists(st.integers(1, 4), min_size=2, max_size=2), after=st.lists(st.integers(1, 4), min_size=2, max_size=2))
+def test_a_started_sweep_takes_more_replicas_at_a_point_never_fewer(tmp_path, before, after):
+    """The same --out holds the sweep with any point's replicas raised (its old replicas unchanged);
+    one with a point's replicas lowered is another sweep, refused in one line."""
+    from hopperlab.errors import InputError
+
+    def sweep(counts):
+        return load_sweep(write(tmp_path, narrow=f"discharges = 6\nreplicas = {counts[0]}",
+                                replicas=counts[1]))
+
+    out = tmp_path / "out"
+    out.mkdir(exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps({"tasks": expand_sweep(sweep(before))}))
+    if all(a >= b for a, b in zip(after, before)):
+        assert plan_sweep(sweep(after), out)["todo_replicas"] == after[0] + 3 * after[1]  # narrow, then 3 points
+    else:
+        with pytest.raises(InputError, match="holds a different sweep") as exc:
+            plan_sweep(sweep(after), out)
+        assert "\n" not in str(exc.value)
