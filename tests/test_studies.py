@@ -488,6 +488,27 @@ def test_twin_md_quotes_the_shipped_scan_as_the_report_computes_it(tmp_path):
         assert row.m_norm_low < row.m_norm < row.m_norm_high
 
 
+def test_the_docs_figures_are_the_shipped_scans_as_the_report_draws_it(tmp_path):
+    """docs/figures shows the report's figures of the shipped scan (Fig. 2 at least): redrawn here,
+    each is the file's figure pixel for pixel but for rendering noise, and the comparison tells a
+    changed figure (one point moved) from the same one."""
+    import cv2
+
+    from helpers import load_script
+
+    refresh = load_script(STUDIES / "refresh_docs.py")
+    drawn = refresh.shipped_scan_figures(tmp_path)
+    assert "twin_scan_fig2.png" in drawn
+    for name, png in drawn.items():
+        assert refresh.same_figure(png, refresh.FIGURES / name), f"stale docs/figures/{name}: run refresh_docs.py"
+    img = cv2.imread(str(drawn["twin_scan_fig2.png"]))
+    h, w = img.shape[:2]
+    cv2.circle(img, (w // 3, h // 2), 12, (0, 0, 0), -1)  # a marker where there was none
+    cv2.imwrite(str(tmp_path / "moved.png"), img)
+    assert not refresh.same_figure(tmp_path / "moved.png", refresh.FIGURES / "twin_scan_fig2.png")
+    assert not refresh.same_figure(tmp_path / "missing.png", refresh.FIGURES / "twin_scan_fig2.png")
+
+
 def test_scan_numbers_refuses_what_is_not_a_shipped_scan_in_one_line(tmp_path, capsys):
     from helpers import load_script
 

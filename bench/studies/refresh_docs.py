@@ -1,4 +1,4 @@
-"""Re-capture the four blocks of the docs that show the kept studies and the shipped scan, after ``keep.py``.
+"""Re-capture the four blocks of the docs that show the kept studies and the shipped scan, after ``keep.py``, and its figures.
 
     python bench/studies/refresh_docs.py           # rewrite the blocks that are stale
     python bench/studies/refresh_docs.py --check   # say which are stale (exit 1), write nothing
@@ -16,6 +16,9 @@
 - docs/twin.md's block of the shipped scan's numbers: what ``data_samples/twin/scan_numbers.py``
   prints (the report's own functions on ``data_samples/twin/scan``), so what the docs quote of the
   shipped scan is its tables'.
+- docs/figures/twin_scan_*.png: the figures the report of ``hopperlab compare`` draws for the
+  shipped scan (Fig. 2 and, when it ships its clogs' structure, Fig. 5(c), the obstacle's load and
+  P(m/m∞)), redrawn and compared pixel by pixel; a file is rewritten only when it shows another figure.
 
 The narrative around them (what the numbers say, the session's bullet, what is left) stays a
 person's to write. ``tests/test_studies*.py`` fail while a block is stale.
@@ -42,6 +45,11 @@ SCAN_OUT = "bench/studies/results/hpk_scan"
 SCAN_POOL = "bench/studies/pools/hpk_scan.toml"
 TWIN = REPO / "docs" / "twin.md"
 SHIPPED_ANCHOR = "The shipped scan's numbers as the report computes them"
+FIGURES = REPO / "docs" / "figures"
+#: docs/figures/<name>: the figure of the shipped scan's report it copies (its path in the report).
+SCAN_FIGURES = {"twin_scan_fig2.png": "fig2_scan.png", "twin_scan_fig5c.png": "structure/fig5c.png",
+                "twin_scan_obstacle_load.png": "structure/obstacle_load.png",
+                "twin_scan_mass_distributions.png": "structure/mass_distributions.png"}
 
 
 def _block_span(text, anchor):
@@ -114,6 +122,55 @@ def shipped_scan_numbers():
     return _printed("scan_numbers", [str(twin / "scan")], where=twin)
 
 
+def shipped_scan_figures(workdir):
+    """``{name: PNG}`` of the :data:`SCAN_FIGURES` the report of the shipped scan draws (into ``workdir``)."""
+    from hopperlab.analysis.compare import compare_runs
+    from hopperlab.rundir.meta import read_run_json
+
+    scan = REPO / "data_samples" / "twin" / "scan"
+    runs = [p for p in sorted(scan.iterdir()) if (p / "run.json").is_file()]
+    refs = [p for p in runs if read_run_json(p)["geometry"]["obstacle"] == "none"]
+    report = Path(workdir) / "report"
+    with contextlib.redirect_stderr(io.StringIO()):  # its warnings are the report's, shown there
+        compare_runs([p for p in runs if p not in refs], refs, "obstacle_height_d", report)
+    return {name: report / rel for name, rel in SCAN_FIGURES.items() if (report / rel).is_file()}
+
+
+def same_figure(a, b):
+    """Whether PNGs ``a`` and ``b`` show one figure: the same size, and under 1 pixel in 10,000
+    differing by more than a quarter of the range (what antialiasing may change; a marker moved
+    changes hundreds); False if either is unreadable."""
+    import cv2
+    import numpy as np
+
+    x, y = cv2.imread(str(a)), cv2.imread(str(b))
+    if x is None or y is None or x.shape != y.shape:
+        return False
+    changed = (np.abs(x.astype(int) - y.astype(int)).max(axis=2) > 64).sum()
+    return bool(changed < 1e-4 * x.shape[0] * x.shape[1])
+
+
+def refresh_figures(check=False):
+    """Redraw the shipped scan's figures; rewrite (unless ``check``) those docs/figures shows otherwise.
+
+    Returns the names that were stale.
+    """
+    import tempfile
+
+    from hopperlab.fileio import atomic_write
+
+    stale = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, png in shipped_scan_figures(tmp).items():
+            dest = FIGURES / name
+            if dest.is_file() and same_figure(png, dest):
+                continue
+            stale.append(name)
+            if not check:
+                atomic_write(dest, png.read_bytes())
+    return stale
+
+
 def refreshed(plot=True):
     """{path: (old text, new text)} of the four documents (0009's forest plot redrawn if ``plot``)."""
     decision = DECISION.read_text(encoding="utf-8")
@@ -143,6 +200,9 @@ def main(argv=None):
         else:
             atomic_write(path, new)
             print(f"{path.relative_to(REPO)}: block re-captured")
+    for name in refresh_figures(check=args.check):
+        stale += 1
+        print(f"docs/figures/{name}: {'stale (run bench/studies/refresh_docs.py)' if args.check else 'redrawn'}")
     return 1 if args.check and stale else 0
 
 
