@@ -105,7 +105,7 @@ def read_checkpoint_state(directory):
         raise InputError(f"{path}: a damaged checkpoint (restart {state['restart']!r} is not a file of the "
                          f"checkpoint directory); {_DAMAGED}")
     if not (path.parent / state["restart"]).is_file():
-        raise InputError(f"{path}: a damaged checkpoint (its restart {state['restart']} is missing); {_DAMAGED}")
+        raise InputError(f"{path}: a damaged checkpoint (its restart {state['restart']!r} is missing); {_DAMAGED}")
     return state
 
 

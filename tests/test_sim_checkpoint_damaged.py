@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hopperlab.errors import InputError
@@ -62,7 +62,7 @@ def _damage_step(run):
 def _damage_restart_missing(run):
     name = _state(run)["restart"]
     (run / "checkpoint" / name).unlink()
-    return f"{run / 'checkpoint' / 'state.json'}: a damaged checkpoint (its restart {name} is missing); {DAMAGED}"
+    return f"{run / 'checkpoint' / 'state.json'}: a damaged checkpoint (its restart {name!r} is missing); {DAMAGED}"
 
 
 def _damage_state_truncated(run):
@@ -123,6 +123,7 @@ json_values = st.recursive(st.none() | st.booleans() | st.integers(-5, 10**6) | 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(key=st.sampled_from(sorted(_STATE_KEYS) + ["<drop>", "<text>"]), value=json_values,
        drop=st.sampled_from(sorted(_STATE_KEYS)), text=st.text(max_size=30))
+@example(key="restart", value="\n", drop="disc", text="")  # found in CI: the name was quoted raw
 def test_any_state_json_is_read_or_refused_in_one_line(checkpointed, tmp_path, key, value, drop, text):
     """Any value for any key, a key dropped, or any text at all: the state comes back with every key of
     its type, or an InputError of one line naming state.json; never another exception."""
