@@ -121,7 +121,9 @@ def _rig(out, progress=False):
     return out
 
 
-def _twin_scan_runs():
+def twin_scan_runs():
+    """``(runs, references)``: the run directories of the shipped twin scan (``data_samples/twin/scan``)
+    and, among them, those without obstacle; both empty when none is shipped."""
     from hopperlab.rundir.meta import read_run_json
 
     scan = DATA_SAMPLES / "twin" / "scan"
@@ -164,7 +166,7 @@ def run_demo(out_dir, *, heights=BENCH_HEIGHTS_D, strikes=60, workers=2, twin_di
     echo(f"3/4 live twin run: {twin_discharges} discharges of the LAMMPS hopper")
     live = _twin_live(out / "twin_live", twin_discharges, progress)
     echo("4/4 report")
-    twin_runs, twin_ref = _twin_scan_runs()
+    twin_runs, twin_ref = twin_scan_runs()
     live_summary = live["summary"]
     figs = live_summary.get("figures") or {}
     figs = figs.values() if isinstance(figs, dict) else figs

@@ -71,6 +71,7 @@ import signal
 import socket
 import sys
 import time
+from collections import Counter
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -891,7 +892,7 @@ def plan_sweep(sweep, out=None, *, executor=None, workers=None, cores=(64, 256),
     slots = sorted({c for c in (info["slots"], *cores) if c})
     steps = [c["todo"] * c["atom_steps_per_discharge"] for c in costs.values() if c["atom_steps_per_discharge"]]
     return {"file": sweep.get("file"), "points": len({t["point"] for t in tasks}), "replicas": len(tasks),
-            "replicas_per_point": _span(_replicas_per_point(tasks).values()),
+            "replicas_per_point": _span(Counter(t["point"] for t in tasks).values()),
             "discharges_per_replica": _span(t["target"] for t in tasks),
             "discharges": sum(t["target"] for t in tasks), "todo_replicas": len(todo),
             "todo_discharges": sum(todo.values()), "cpu_hours_per_discharge": file_cost, "costs": costs,
@@ -1008,14 +1009,6 @@ def _job_script(args):
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"[executor.slurm]: {exc}") from None
     return script if logs is None else script.replace(tmp, str(logs))
-
-
-def _replicas_per_point(tasks):
-    """``{point: its number of replicas}``."""
-    counts = {}
-    for t in tasks:
-        counts[t["point"]] = counts.get(t["point"], 0) + 1
-    return counts
 
 
 def _span(values):
@@ -1357,14 +1350,13 @@ def _check_resumable(out, tasks):
         info = read_done(run_dir)
         if info is not None and info["discharges"] < t["target"] and \
                 not (run_dir / "checkpoint" / "state.json").exists():
-            stuck.append(t)
+            stuck.append((t, info["discharges"]))
     if stuck:
-        t = stuck[0]
+        (t, done), more = stuck[0], len(stuck) > 1
         raise InputError(
-            f"{out}: {len(stuck)} complete replica(s) ({t['point']}/r{t['replica']}"
-            f"{', ...' if len(stuck) > 1 else ''}) have no checkpoint to resume for their raised target "
-            f"({read_done(replica_dir(out, t))['discharges']} -> {t['target']}): they would run again from their "
-            "start; give their points more replicas instead ([[points]] replicas = N)")
+            f"{out}: {len(stuck)} complete replica(s) ({t['point']}/r{t['replica']}{', ...' if more else ''}) "
+            f"have no checkpoint to resume for their raised target ({done} -> {t['target']}): they would run "
+            "again from their start; give their points more replicas instead ([[points]] replicas = N)")
 
 
 def _canonical(tasks):

@@ -125,11 +125,9 @@ def shipped_scan_numbers():
 def shipped_scan_figures(workdir):
     """``{name: PNG}`` of the :data:`SCAN_FIGURES` the report of the shipped scan draws (into ``workdir``)."""
     from hopperlab.analysis.compare import compare_runs
-    from hopperlab.rundir.meta import read_run_json
+    from hopperlab.demo import twin_scan_runs
 
-    scan = REPO / "data_samples" / "twin" / "scan"
-    runs = [p for p in sorted(scan.iterdir()) if (p / "run.json").is_file()]
-    refs = [p for p in runs if read_run_json(p)["geometry"]["obstacle"] == "none"]
+    runs, refs = twin_scan_runs()
     report = Path(workdir) / "report"
     with contextlib.redirect_stderr(io.StringIO()):  # its warnings are the report's, shown there
         compare_runs([p for p in runs if p not in refs], refs, "obstacle_height_d", report)
