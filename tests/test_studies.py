@@ -427,6 +427,13 @@ def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypa
     usable = int((~extra["excluded"]).sum())
     assert rows["outlet2.5"]["pooled"] == usable and rows["outlet2.7"]["pooled"] == 0
     assert rows["outlet2.5"]["clogs"] == own_clogs + int((extra["clogged"] & ~extra["excluded"]).sum())
+    # and checks the pool against the scan's own discharges there: <m> = sum of grains / clogs each
+    check, ratios = rows["outlet2.5"]["own_over_pool"], []
+    for t in (own, extra):
+        t = t[~t["excluded"] & (t["duration_s"] != 0)]  # the usable ones
+        ratios.append(t["grains"].sum() / t["clogged"].sum())
+    assert check["ratio"] == pytest.approx(ratios[0] / ratios[1]) and check["low"] < check["ratio"] < check["high"]
+    assert rows["outlet2.7"]["own_over_pool"] is None
     # refused before the shipped scan is touched: a pool of another geometry, a point the sweep lacks
     before = (dest / "provenance.json").read_text()
     (tmp_path / "pool.toml").write_text('"outlet2.7" = "results/gate/points/p000_outlet2.5"\n')
@@ -441,6 +448,22 @@ def test_a_kept_sweep_ships_with_its_structure_and_provenance(tmp_path, monkeypa
     (kept / "provenance.json").write_text(json.dumps(prov))
     with pytest.raises(SystemExit, match="keep.py the sweep as it is now"):
         ship.ship(out, kept, dest, force=True)
+
+
+def test_the_pool_check_reads_a_ratio_of_means_and_its_interval():
+    """scan_so_far's pool check: the scan's own <m> over the pool's with var ln = 1/d + 1/d, so
+    twice the mean at 100 effective clogs each is 2 (1.51-2.65), not one sample; equal means at
+    few clogs are consistent; without a clog on either side there is nothing to check."""
+    from helpers import load_script
+
+    check = load_script(STUDIES / "scan_so_far.py").own_over_pool
+    mine, pooled = {"m": 200.0, "clogs": 100, "d_eff": 100.0}, {"m": 100.0, "clogs": 100, "d_eff": 100.0}
+    c = check(mine, pooled)
+    half = 1.959964 * np.sqrt(2 / 100)
+    assert c["ratio"] == pytest.approx(2.0) and (c["low"], c["high"]) == pytest.approx((2 * np.exp(-half), 2 * np.exp(half)))
+    assert not c["consistent"] and c["mine"] == (200.0, 100)
+    assert check({**mine, "d_eff": 10.0}, {**mine, "d_eff": 12.0})["consistent"]
+    assert check(mine, {**pooled, "d_eff": 0.0}) is None and check({**mine, "d_eff": None}, pooled) is None
 
 
 def test_twin_md_quotes_the_shipped_scan_as_the_report_computes_it(tmp_path):

@@ -9,7 +9,9 @@ the clogs, ⟨m⟩ in grains with its 95 % interval (censored-exponential MLE) a
 nominal 95 % interval (var ln ratio = 1/d_eff + 1/d_eff,∞, as in ``convergence.py``), all over the
 pooled discharges; then the scan's own CPU-hours and discharges, all written and those within each
 point's target (what the stage still needs is the targets' sum less these; ``sim sweep --dry-run``
-counts a running replica's cut discharge as still to run). These are progress, not the scan's
+counts a running replica's cut discharge as still to run); then, at each pooled point, the scan's
+own ⟨m⟩ over the pool's with its nominal 95 % interval: the configuration makes them one sample
+(decision 0033), and this is the measured check that they read as one. These are progress, not the scan's
 result: h_pk, its error and whether a peak is resolved come from ``hopperlab compare`` on the
 finished stage (decision 0026), which is not read at every look.
 
@@ -71,7 +73,9 @@ def scan_rows(out, pool=None):
         h = geo.get("obstacle_height_d")
         row.update(discharges=mine["discharges"], cpu_h=mine["cpu_h"], pooled=row["discharges"] - mine["discharges"],
                    h=h, s=float(gap("sphere", h, geo["outlet_d"], geo["obstacle_diameter_d"])) if h else None,
-                   norm=None, norm_low=None, norm_high=None)
+                   norm=None, norm_low=None, norm_high=None, own_over_pool=None)
+        if own and extra:
+            row["own_over_pool"] = own_over_pool(mine, arm_row(name, extra))
         rows.append(row)
     ref = next((r for r in rows if r["arm"] == REFERENCE), None)
     for row in rows:
@@ -80,6 +84,18 @@ def scan_rows(out, pool=None):
             row["norm"], row["norm_low"], row["norm_high"] = log_ratio_interval(
                 np.log(row["m"] / ref["m"]), se, Z95)
     return sorted(rows, key=lambda r: (r["h"] is not None, r["h"] or 0))
+
+
+def own_over_pool(mine, pooled):
+    """The scan's own ⟨m⟩ over its pool's at one point, ``{"mine", "pooled"}`` each (m, clogs) and
+    ``{"ratio", "low", "high"}`` the ratio with its nominal 95 % interval (var ln = 1/d_eff + 1/d_eff);
+    ``consistent`` when that interval holds 1. None while either has no effective clog.
+    ``mine``, ``pooled``: ``convergence.arm_row``'s rows."""
+    if not ((mine["d_eff"] or 0) > 0 and (pooled["d_eff"] or 0) > 0):
+        return None
+    r, lo, hi = log_ratio_interval(np.log(mine["m"] / pooled["m"]), np.sqrt(1 / mine["d_eff"] + 1 / pooled["d_eff"]), Z95)
+    return {"mine": (mine["m"], mine["clogs"]), "pooled": (pooled["m"], pooled["clogs"]),
+            "ratio": r, "low": lo, "high": hi, "consistent": lo <= 1 <= hi}
 
 
 def stage2_targets(rows, h_pk_d):
@@ -148,6 +164,11 @@ def main(argv):
           f"points without a discharge of the scan's own yet: {len(goal) - own}"
           + (f"; pooled from elsewhere: {sum(r['pooled'] for r in rows)} discharges at {sum(1 for r in rows if r['pooled'])} points"
              if args.pool else ""))
+    for r in rows:
+        if (c := r["own_over_pool"]) is not None:
+            print(f"pool check at {r['arm']}: the scan's own <m> {c['mine'][0]:.0f} ({c['mine'][1]} clogs) over the "
+                  f"pool's {c['pooled'][0]:.0f} ({c['pooled'][1]}) = {c['ratio']:.2f} (95% CI {c['low']:.2f}-{c['high']:.2f}): "
+                  + ("consistent" if c["consistent"] else "they differ; is the pool one sample with the scan? (decision 0033)"))
     if report:
         print(f"report of the scan as it stands: {report['report']}")
         mass = report["peaks"][report["peaks"]["quantity"] == "mass"]
