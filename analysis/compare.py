@@ -109,9 +109,18 @@ def _mismatch_warnings(scan):
     return lines
 
 
+def error_parts(p):
+    """`` (bootstrap 0.16, grid 0.09)``: the two parts of a resolved peak's h_pk error
+    (:func:`~hopperlab.analysis.scan.peak_table`), ``""`` when either is unknown."""
+    boot, grid = p.get("h_pk_boot_se"), p.get("h_pk_grid_d")
+    if boot is None or grid is None or boot != boot or grid != grid:
+        return ""
+    return f" (bootstrap {boot:.2f}, grid {grid:.2f})"
+
+
 def peak_notes(peaks, confidence=0.95):
-    """One line per scan and quantity: h_pk and s_pk (beside the paper's s_pk) with their bootstrap
-    errors, m_pk/m∞ or τ_pk/τ∞ with its interval at ``confidence``, and the second maximum; a peak
+    """One line per scan and quantity: h_pk and s_pk (beside the paper's s_pk) with their errors
+    (the bootstrap's and the grid's in quadrature, both parts named), m_pk/m∞ or τ_pk/τ∞ with its interval at ``confidence``, and the second maximum; a peak
     or second maximum not resolved is said to be so at the scan's counts."""
     notes = []
     for p in peaks.to_dict("records"):
@@ -127,7 +136,7 @@ def peak_notes(peaks, confidence=0.95):
         lo, hi = p.get("peak_norm_low"), p.get("peak_norm_high")
         interval = "" if lo is None or lo != lo else f" ({level_percent(confidence)} % interval {lo:.2f}–{hi:.2f})"
         if p["resolved"]:
-            head = (f"{name}: peak at h_pk = {p['h_pk_d']:.2f}{plus_minus(p.get('h_pk_se'))} d{s_text}, value "
+            head = (f"{name}: peak at h_pk = {p['h_pk_d']:.2f}{plus_minus(p.get('h_pk_se'))} d{error_parts(p)}{s_text}, value "
                     f"{p['peak_norm']:.2f}{interval} ({p['resolution']}; {n})")
         else:
             head = (f"{name}: plateau / not resolved at {n} ({p['resolution']}); highest point "
@@ -157,7 +166,7 @@ def _weibull_display(scan, by, confidence):
                          for r in scan.to_dict("records")])
 
 
-_PEAK_COLUMNS = ["group", "quantity", "h_pk_d", "h_pk_se", "h_pk_low", "h_pk_high", "peak_norm", "peak_norm_se",
+_PEAK_COLUMNS = ["group", "quantity", "h_pk_d", "h_pk_se", "h_pk_boot_se", "h_pk_grid_d", "h_pk_low", "h_pk_high", "peak_norm", "peak_norm_se",
                  "peak_norm_low", "peak_norm_high", "s_pk_d", "s_pk_se", "n_min", "n_max", "resolved", "h_pk_width_d", "second_h_d", "second_norm", "second_z", "second_p",
                  "second_candidates", "second_resolved", "reference"]
 

@@ -22,7 +22,9 @@ Uncertainties
   (:func:`~hopperlab.analysis.stats.effective_clogs`, docs/decisions/0029);
 - Q/Q∞: first-order propagation of the two standard errors;
 - h_pk: bootstrap over discharges (each run resampled with replacement, the peak located
-  again), reported as the bootstrap standard deviation and 16–84 % range.
+  again), its standard deviation and 16–84 % range; the reported error adds in quadrature what
+  the grid leaves, W/√12 over the cell W of the highest point (:func:`grid_uncertainty`): on
+  the same grid every resample finds a peak narrower than the spacing at the same place.
 
 The peak is located on the scan grid and refined by the vertex of the parabola through
 the maximum and its two neighbours (kept inside them), so h_pk is not stuck to the grid.
@@ -58,7 +60,7 @@ from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
 __all__ = ["CONTACT_KEYS", "MAX_PEAK_WIDTH_D", "NEAR_POINTS", "MIN_BOOTSTRAP", "MAX_BOOTSTRAP", "mean_ratio", "reference_key", "match_reference", "scan_table",
-           "locate_peak", "peak_resolution", "secondary_maximum", "peak_interval", "basic_interval",
+           "locate_peak", "grid_uncertainty", "combined_uncertainty", "peak_resolution", "secondary_maximum", "peak_interval", "basic_interval",
            "highest_point_interval", "scan_peak", "peak_table", "plus_minus", "describe_counts", "describe_peak",
            "h_model_table", "describe_differences"]
 
@@ -354,14 +356,9 @@ def locate_peak(x, y):
     >>> round(x_pk, 4), round(y_pk, 4)
     (2.1667, 2.0208)
     """
-    x = np.asarray(x, float)
-    y = np.asarray(y, float)
-    ok = np.isfinite(y)
-    x, y = x[ok], y[ok]
+    x, y = _sorted_finite(x, y)
     if x.size == 0:
         return None, None
-    order = np.argsort(x)
-    x, y = x[order], y[order]
     i = int(np.argmax(y))
     if 0 < i < x.size - 1:
         a, b, c = np.polyfit(x[i - 1:i + 2], y[i - 1:i + 2], 2)
@@ -369,6 +366,43 @@ def locate_peak(x, y):
             xv = float(np.clip(-b / (2 * a), x[i - 1], x[i + 1]))
             return xv, float(np.polyval([a, b, c], xv))
     return float(x[i]), float(y[i])
+
+
+def grid_uncertainty(x, y):
+    """The standard uncertainty [units of x] the scan's grid leaves on the position of its maximum.
+
+    The maximum of y(x) lies in the cell of its highest point (from the midpoint to one neighbour
+    to the midpoint to the other; at an end of the grid, from the end). Where in that cell the
+    parabola of :func:`locate_peak` cannot say when the peak is narrower than the spacing: its
+    neighbours then sit on the baseline whatever the peak's position. A position uniform over a
+    cell of width W has the standard deviation W/√12 (the GUM's rectangular distribution), which
+    the bootstrap, drawing the discharges again on the same grid, cannot see: a peak one grid
+    point wide had 97 % of its resamples within 0.02 d of its vertex on a 0.3 d grid
+    (docs/decisions/0036).
+
+    Examples
+    --------
+    >>> round(grid_uncertainty([2.6, 2.9, 3.2, 3.5], [1.0, 1.1, 2.2, 1.0]), 4)  # 0.3 / √12
+    0.0866
+    >>> round(grid_uncertainty([1.0, 2.0, 4.0], [3.0, 2.0, 1.0]), 4)  # the first point's cell: 0.5
+    0.1443
+    """
+    x, y = _sorted_finite(x, y)
+    if x.size < 2:
+        return None
+    i = int(np.argmax(y))
+    left = x[i] if i == 0 else (x[i - 1] + x[i]) / 2
+    right = x[i] if i == x.size - 1 else (x[i] + x[i + 1]) / 2
+    return float((right - left) / math.sqrt(12.0))
+
+
+def _sorted_finite(x, y):
+    """(x, y) of the points with a finite y, in the order of x."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    ok = np.isfinite(y)
+    order = np.argsort(x[ok])
+    return x[ok][order], y[ok][order]
 
 
 def _sorted_points(x, y, d):
@@ -606,11 +640,13 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
             boot_h.append(hb)
             boot_y.append(vb)
     boot_h = np.array(boot_h)
+    boot_se = float(boot_h.std(ddof=1)) if boot_h.size > 1 else None
+    grid = grid_uncertainty(hs, ys)
     low, high = peak_interval(hs, ys, clogs, y_pk, boot_y, effective_clogs(*ref_arrays), confidence)
     res = peak_resolution(hs, ys, clogs, boot_h, confidence)
     second = secondary_maximum(hs, ys, clogs, confidence)
     return {"h_pk_d": h_pk, "peak_norm": y_pk,
-            "h_pk_se": float(boot_h.std(ddof=1)) if boot_h.size > 1 else None,
+            "h_pk_se": combined_uncertainty(boot_se, grid), "h_pk_boot_se": boot_se, "h_pk_grid_d": grid,
             "h_pk_low": float(np.percentile(boot_h, 16)) if boot_h.size else None,
             "h_pk_high": float(np.percentile(boot_h, 84)) if boot_h.size else None,
             "peak_norm_se": float(np.std(boot_y, ddof=1)) if len(boot_y) > 1 else None,
@@ -619,6 +655,14 @@ def scan_peak(hs, ys, clogs, ref_arrays, member_arrays, n_boot, rng, confidence=
             "second_h_d": second["x"], "second_norm": second["y"], "second_z": second["z"],
             "second_p": second["p"], "second_candidates": second["k"], "second_resolved": second["resolved"],
             "boot_h": boot_h, "boot_y": np.array(boot_y)}
+
+
+def combined_uncertainty(*parts):
+    """The quadrature sum of independent standard uncertainties (the GUM's combined standard
+    uncertainty); None when any part is None, since a part unknown is not a part of zero."""
+    if any(p is None for p in parts):
+        return None
+    return float(math.sqrt(sum(p * p for p in parts)))
 
 
 def plus_minus(error):
@@ -663,9 +707,10 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
     -------
     pandas.DataFrame
         One row per (group, quantity): group keys, ``group``, ``reference``, ``quantity``
-        ("mass"|"duration"), ``h_pk_d``, ``h_pk_se``, ``h_pk_low``, ``h_pk_high`` (16–84 %),
+        ("mass"|"duration"), ``h_pk_d``, ``h_pk_se`` (the bootstrap's ``h_pk_boot_se`` and the grid's
+        ``h_pk_grid_d``, :func:`grid_uncertainty`, in quadrature), ``h_pk_low``, ``h_pk_high`` (the bootstrap's 16–84 %),
         ``peak_norm`` (m_pk/m∞ or τ_pk/τ∞), ``peak_norm_se``, its interval at ``confidence``
-        ``peak_norm_low``, ``peak_norm_high`` (:func:`peak_interval`), ``s_pk_d`` and its ``s_pk_se``,
+        ``peak_norm_low``, ``peak_norm_high`` (:func:`peak_interval`), ``s_pk_d`` and its ``s_pk_se`` (both parts, through s(h)),
         ``n_points`` and the fewest and most usable discharges a point has, ``n_min``, ``n_max``;
         ``resolved``, ``resolution`` (why, from :func:`peak_resolution`),
         ``h_pk_width_d`` (of the 16–84 % range); ``second_h_d``, ``second_norm``, ``second_z``, ``second_p``,
@@ -707,7 +752,10 @@ def peak_table(runs, references, by="obstacle_height_d", n_boot=300, seed=0, con
             if by == "obstacle_height_d" and keys["obstacle"] in ("rod", "sphere"):
                 s = lambda h: float(gap(keys["obstacle"], h, keys["outlet_d"], keys["obstacle_diameter_d"]))  # noqa: E731
                 row["s_pk_d"] = s(h_pk)
-                row["s_pk_se"] = float(np.std([s(h) for h in boot_h], ddof=1)) if boot_h.size > 1 else None
+                g = peak["h_pk_grid_d"]  # the grid's part, carried through s(h) at the peak
+                row["s_pk_se"] = combined_uncertainty(
+                    float(np.std([s(h) for h in boot_h], ddof=1)) if boot_h.size > 1 else None,
+                    None if g is None else abs(s(h_pk + g) - s(h_pk - g)) / 2)
             rows.append(row)
     return pd.DataFrame(rows)
 

@@ -200,6 +200,32 @@ def test_two_maxima_second_one_reported_with_its_significance(tmp_path):
     assert secondary_maximum([1, 2, 3, 4], [1, 2, 3, 4], [100] * 4)["x"] is None  # monotonic: none
 
 
+def test_a_peak_every_resample_finds_at_the_same_place_keeps_the_grids_error(tmp_path):
+    """Constant discharges: every bootstrap resample is the data, so the bootstrap sees no error on
+    h_pk at all. Where between the heights the peak is, the grid still cannot say: h_pk's error is
+    the cell's 1/√12 (heights every 0.5 d here; the cell of the highest, h = 3.5 d, is 0.5 d wide), and
+    s_pk's the same through s = h/2 + const, half of it; the report names both parts."""
+    from hopperlab.analysis.compare import peak_notes
+    from hopperlab.analysis.scan import combined_uncertainty, grid_uncertainty
+
+    ref = load_run(sim_run(tmp_path / "ref", [1.0] * 200))
+    heights, values = [2.5, 3.0, 3.5, 4.0, 4.5], [1.0, 1.2, 2.5, 1.1, 1.0]
+    runs = [load_run(sim_run(tmp_path / f"h{h}", [v] * 200, h=h)) for h, v in zip(heights, values)]
+    peaks = peak_table(runs, [ref], n_boot=30)
+    p = peaks.set_index("quantity").loc["mass"]
+    grid = 0.5 / math.sqrt(12)
+    assert p["resolved"] and p["h_pk_boot_se"] == pytest.approx(0.0, abs=1e-12)
+    assert p["h_pk_grid_d"] == pytest.approx(grid) and p["h_pk_se"] == pytest.approx(grid)
+    assert p["s_pk_se"] == pytest.approx(grid / 2)
+    line = next(n for n in peak_notes(peaks) if "<m>/m∞" in n)
+    assert f"h_pk = {p['h_pk_d']:.2f} ± 0.14 d (bootstrap 0.00, grid 0.14), s_pk = {p['s_pk_d']:.2f} ± 0.07 d" in line
+    # the cell is the highest point's between the midpoints to its neighbours, whatever the spacing
+    assert grid_uncertainty([1.0, 2.0, 4.0, 5.0], [1.0, 1.5, 3.0, 1.0]) == pytest.approx(1.5 / math.sqrt(12))  # 3 to 4.5
+    assert grid_uncertainty([1.0, 2.0, 3.0, 4.0], [1.0, 1.5, np.nan, 1.0]) == pytest.approx(1.5 / math.sqrt(12))  # no mean at 3
+    assert grid_uncertainty([3.0], [1.0]) is None
+    assert combined_uncertainty(0.3, 0.4) == pytest.approx(0.5) and combined_uncertainty(0.3, None) is None
+
+
 def test_the_second_maximum_pays_for_being_chosen_among_several():
     """The most significant of k local maxima needs z above the two-sided value at 0.05/k."""
     # one candidate (h = 4) with z = ln(2/1.5)/sqrt(2/100) = 2.03: above 1.96, resolved

@@ -72,3 +72,18 @@ def test_flows_cut_at_a_cap_are_censored_and_the_mle_still_finds_the_mean(power)
     assert values.mean() < 0.9 * 800.0  # the plain mean of cut flows is biased low
     uncut = power.draw(np.random.default_rng(7), 800.0, 50)
     assert uncut[1].all() and exponential_mean(*uncut).value == pytest.approx(uncut[0].mean())
+
+
+def test_a_peak_narrower_than_the_grid_gets_the_grids_error():
+    """``hpk_grid.py``: a bump of width 0.08 d centred anywhere in h = 3.2 d's cell, at the shipped
+    scan's counts. The bootstrap's 16-84 % range misses the centre in most scans, since every
+    resample finds the peak at the same height; the reported error, with the grid's 0.3/√12 d, holds
+    it within two errors in nearly all."""
+    grid = load_script(SCRIPT.parent / "hpk_grid.py")
+    top = grid.truth(3.2, 0.08)
+    assert top[3] == pytest.approx(1.05 + grid.BUMP) and top[2] == pytest.approx(1.05, abs=2e-3)
+    assert list(top[:2]) == pytest.approx([0.2, 0.45]) and len(grid.COUNTS) == len(grid.HEIGHTS)
+    rows = grid.simulate(0.08, scans=40, n_boot=40, rng=np.random.default_rng(6))
+    r = grid.summarise(rows)
+    assert all(reported >= 0.3 / np.sqrt(12) - 1e-9 for _, _, reported, _, _ in rows)
+    assert r["range_16_84"] < 0.5 and r["reported_2"] >= 0.9
