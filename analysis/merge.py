@@ -1,7 +1,8 @@
 """Merge replica runs of one configuration into one run directory for the analysis.
 
 A sweep splits a point's discharge target over independent replicas (seeds); the statistics
-want them as one sample. Discharges are independent (the paper's Poisson picture), so the
+want them as one sample. Discharges are independent (the paper's Poisson picture; in the twin,
+a replica's successive discharges show no lag-1 correlation, docs/decisions/0037), so the
 merged table is the concatenation, renumbered, with the replica each row came from. Twin runs
 are one sample only when their configurations agree in everything but the keys replicas may
 differ in (:data:`hopperlab.sim.config.REPLICA_KEYS`) and no seed is given twice: a replica
