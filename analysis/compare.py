@@ -10,7 +10,7 @@ from hopperlab.errors import InputError
 from hopperlab.fileio import atomic_write, atomic_write_json, json_safe
 from hopperlab.rundir.discharges import load_run
 
-__all__ = ["summarize_runs", "format_summary_table", "compare_runs", "summary_json", "peak_notes"]
+__all__ = ["summarize_runs", "format_summary_table", "compare_runs", "summary_json", "peak_notes", "replica_notes"]
 
 
 def summarize_runs(paths, confidence=0.95):
@@ -152,6 +152,39 @@ def peak_notes(peaks, confidence=0.95):
     return notes
 
 
+def replica_notes(scan, by, confidence=0.95):
+    """One line per scan group whose points merge replicas: do each point's replicas share one mean
+    (``replica_p_mass``, :func:`~hopperlab.analysis.stats.replica_homogeneity`)? The point where they
+    agree least, its p Bonferroni-corrected over the points tested, the test over all points at
+    once (the G's and degrees of freedom summed), and m/m∞ there without one replica at a time. The
+    intervals take each point's discharges as one sample; where the replicas disagree they are
+    too narrow, by about √(G/df) (docs/decisions/0038)."""
+    from scipy import stats as sps
+
+    notes = []
+    tested = scan[scan["replica_p_mass"].notna()] if "replica_p_mass" in scan else scan.iloc[0:0]
+    for label, df in tested.groupby("group", sort=False):
+        worst = df.loc[df["replica_p_mass"].idxmin()]
+        n, alpha = len(df), 1.0 - confidence
+        p_b = min(1.0, float(worst["replica_p_mass"]) * n)
+        dof = df["replicas"] - 1
+        g_all = float((df["replica_dispersion_mass"] * dof).sum())
+        p_all = float(sps.chi2.sf(g_all, int(dof.sum())))
+        where = f"{by} = {worst[by]:g}"
+        loo = (f"; without one replica at a time m/m∞ there is {worst['m_norm_loo_low']:.2f}–{worst['m_norm_loo_high']:.2f} "
+               f"(all: {worst['m_norm']:.2f})") if worst["m_norm_loo_low"] == worst["m_norm_loo_low"] else ""
+        p_ref = df["reference_replica_p_mass"].iloc[0]
+        ref = "" if p_ref != p_ref or p_ref is None else f"; the reference's replicas: p = {p_ref:.2g}"
+        verdict = (f"the replicas at {where} disagree" if p_b < alpha or p_all < alpha else
+                   f"the replicas read as one sample at every point; they agree least at {where}")
+        notes.append(f"{label}, replicas: {verdict} ({int(worst['replicas'])} replicas, G/df = "
+                     f"{worst['replica_dispersion_mass']:.2f}, p = {worst['replica_p_mass']:.3g}, {p_b:.3g} after "
+                     f"Bonferroni over {n} points; all points together: G = {g_all:.1f} on {int(dof.sum())} df, "
+                     f"p = {p_all:.2g}){loo}{ref}. The intervals take each point's discharges as one sample; where "
+                     "replicas disagree they are too narrow by about √(G/df).")
+    return notes
+
+
 def _weibull_display(scan, by, confidence):
     import pandas as pd
 
@@ -288,8 +321,8 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
     figures.append(png)
     shown = peaks[[c for c in _PEAK_COLUMNS if c in peaks]] if len(peaks) else peaks
     sections.append(Section("Flow as a function of obstacle position (paper Fig. 2)",
-                            f"Normalised mean duration and mass against {by}; red: h_pk with its bootstrap standard "
-                            "error, drawn only when the peak is resolved: one of its "
+                            f"Normalised mean duration and mass against {by}; red: h_pk with its error (the bootstrap's "
+                            "and the grid's), drawn only when the peak is resolved: one of its "
                             f"{NEAR_POINTS} nearest points on each side significantly lower (z of the log-ratio of "
                             f"the two means above {stats.norm.ppf(0.5 + confidence / 2):.2f}) and the bootstrap "
                             "h_pk (16–84 %) at most "
@@ -299,7 +332,7 @@ def compare_runs(run_paths, reference_paths, by, out_dir, *, n_boot=300, seed=0,
                             f"exponential (Weibull shape k = 1 outside its {pct} % profile-likelihood interval). Insets: "
                             "distributions of m/m∞ and τ/τ∞ over the whole scan.",
                             figures=[(png, "<τ>/τ∞ and <m>/m∞ against h.", "scan.csv")],
-                            notes=peak_notes(peaks, confidence) if len(peaks) else [],
+                            notes=(peak_notes(peaks, confidence) if len(peaks) else []) + replica_notes(scan, by, confidence),
                             tables=([("Peaks (peaks.csv)", shown)] if len(peaks) else [])
                             + [("Weibull shape per point (scan.csv)", _weibull_display(scan, by, confidence))]))
     png = out / "flow_rate.png"

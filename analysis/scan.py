@@ -55,7 +55,8 @@ import pandas as pd
 from scipy import stats as sps
 
 from hopperlab.analysis.geometry import CONE_HALF_ANGLE_DEG, gap
-from hopperlab.analysis.stats import effective_clogs, exponential_mean, flow_rate, usable_discharges, weibull_shape
+from hopperlab.analysis.stats import (effective_clogs, exponential_mean, flow_rate, replica_homogeneity, usable_discharges,
+                                     weibull_shape)
 from hopperlab.errors import InputError
 from hopperlab.rundir.meta import run_param
 
@@ -275,6 +276,24 @@ def _weibull_columns(table, confidence):
     return row
 
 
+def _replica_columns(table, m_inf):
+    """Whether a merged point's replicas read as one sample (:func:`~hopperlab.analysis.stats.replica_homogeneity`
+    on the mass) and m/m∞ without one replica at a time (its least and greatest), so a report can say
+    how much one replica moves the point; None where the table has one replica."""
+    t = usable_discharges(table)
+    t = t[np.isfinite(t["mass_g"].to_numpy(float))]
+    none = {"replicas": 1, "replica_p_mass": None, "replica_dispersion_mass": None,
+            "m_norm_loo_low": None, "m_norm_loo_high": None}
+    if "replica" not in t or t["replica"].nunique() < 2:
+        return none
+    values, observed, rep = t["mass_g"].to_numpy(float), t["clogged"].to_numpy(bool), t["replica"].to_numpy()
+    h = replica_homogeneity(values, observed, rep)
+    loo = [exponential_mean(values[rep != k], observed[rep != k]).value for k in dict.fromkeys(rep.tolist())]
+    loo = [m / m_inf for m in loo if m is not None and m_inf]  # none for a reference (m_inf None)
+    return {"replicas": h["replicas"], "replica_p_mass": h["p"], "replica_dispersion_mass": h["dispersion"],
+            "m_norm_loo_low": min(loo, default=None), "m_norm_loo_high": max(loo, default=None)}
+
+
 def scan_table(runs, references, by, confidence=0.95, *, explicit=None):
     """One row per run: the parameter ``by``, group keys, normalised means with intervals.
 
@@ -297,12 +316,17 @@ def scan_table(runs, references, by, confidence=0.95, *, explicit=None):
         ``s_d`` (obstacle–wall gap), ``reference`` (the run normalised by),
         ``reference_mismatch`` (what differs from it; empty when it matches), and per point
         the Weibull shape of P(m) and P(τ) with its interval, ``weibull_k_mass``/``_low``/``_high``,
-        and ``exponential_rejected_mass`` (k = 1 outside the interval), the same for duration.
+        and ``exponential_rejected_mass`` (k = 1 outside the interval), the same for duration;
+        for a merged point (a ``replica`` column) its ``replicas``, ``replica_p_mass`` and
+        ``replica_dispersion_mass`` (do they share one mean, :func:`~hopperlab.analysis.stats.replica_homogeneity`)
+        and ``m_norm_loo_low``/``_high`` (m/m∞ without one replica at a time; the reference kept whole),
+        and ``reference_replica_p_mass``, the same test on its reference.
     """
     z = sps.norm.ppf(0.5 + confidence / 2.0)
     rows = []
     assigned = _assign(runs, references, explicit)
     ref_means = {id(r): _means(r.discharges) for r in references}
+    ref_replicas = {id(r): _replica_columns(r.discharges, None)["replica_p_mass"] for r in references}
     for run in runs:
         value = run.param(by)
         if value is None:
@@ -336,6 +360,8 @@ def scan_table(runs, references, by, confidence=0.95, *, explicit=None):
         else:
             row["s_d"] = None
         row.update(_weibull_columns(run.discharges, confidence))
+        row.update(_replica_columns(run.discharges, refm["mass"][0]))
+        row["reference_replica_p_mass"] = ref_replicas[id(ref)]
         rows.append(row)
     df = pd.DataFrame(rows)
     return df.sort_values([k for k in ("kind_family", "group", by) if k in df]).reset_index(drop=True)

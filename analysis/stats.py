@@ -32,6 +32,7 @@ __all__ = [
     "Estimate",
     "exponential_mean",
     "effective_clogs",
+    "replica_homogeneity",
     "weibull_shape",
     "censored_histogram",
     "flow_rate",
@@ -176,6 +177,54 @@ def effective_clogs(values, observed):
         return None
     spread = float(np.sum((c - x * d / total) ** 2))
     return d if spread <= d else d * d / spread
+
+
+def replica_homogeneity(values, observed, replica):
+    """Do a merged sample's replicas share one censored-exponential mean? The likelihood-ratio test.
+
+    Every interval here takes a point's discharges as one sample of independent draws; replicas of
+    one configuration should then differ only by chance. Replica r, with d_r clogs and total S_r,
+    has the maximised log-likelihood d_r ln(d_r/S_r) − d_r (0 without a clog: its mean is
+    unbounded). G = 2 (Σ_r ℓ_r − ℓ_pooled) is χ² with k − 1 degrees of freedom when they share
+    one mean. ``dispersion`` G/(k − 1) is about 1 then; a larger one says the replicas scatter more
+    than their discharges do, which the intervals do not include (docs/decisions/0038).
+
+    Parameters
+    ----------
+    values, observed : array_like, shape (n,)
+        As for :func:`exponential_mean`.
+    replica : array_like, shape (n,)
+        Which replica each value came from (``merge_runs``' ``replica`` column).
+
+    Returns
+    -------
+    dict
+        ``replicas`` (k), ``g``, ``df``, ``p``, ``dispersion``; ``g`` ... None with fewer than two
+        replicas or no clog.
+
+    Examples
+    --------
+    >>> r = replica_homogeneity([1.0, 1.0, 3.0, 3.0], [True] * 4, [0, 0, 1, 1])
+    >>> r["replicas"], r["df"], round(r["g"], 4)   # 2 [(2 ln 1 − 2) + (2 ln(1/3) − 2) − (4 ln(1/2) − 4)]
+    (2, 1, 1.1507)
+    """
+    x = np.asarray(values, float)
+    c = np.asarray(observed, bool)
+    rep = np.asarray(replica)
+    keys = list(dict.fromkeys(rep.tolist()))
+    out = {"replicas": len(keys), "g": None, "df": None, "p": None, "dispersion": None}
+    d_all, s_all = float(c.sum()), float(x.sum())
+    if len(keys) < 2 or d_all == 0 or s_all <= 0:
+        return out
+
+    def loglik(d, s):
+        return d * math.log(d / s) - d if d > 0 else 0.0
+
+    split = sum(loglik(float(c[rep == k].sum()), float(x[rep == k].sum())) for k in keys)
+    g = max(0.0, 2.0 * (split - loglik(d_all, s_all)))
+    df = len(keys) - 1
+    out.update(g=g, df=df, p=float(stats.chi2.sf(g, df)), dispersion=g / df)
+    return out
 
 
 def weibull_shape(values, observed, confidence=0.95):

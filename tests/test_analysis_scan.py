@@ -20,7 +20,7 @@ CONTACTS = {"preset": "paper", "mu": 0.5, "mu_wall": 0.5, "mu_obstacle": 0.5, "k
             "gamma_n_per_s": 8e5, "gamma_t_per_s": 4e5, "timestep_s": 3.2e-6}
 
 
-def sim_run(path, masses, *, h=None, D=2.0, a=3.0, mu=0.5, clogged=None, release=8.0, rate=2.0, **contacts):
+def sim_run(path, masses, *, h=None, D=2.0, a=3.0, mu=0.5, clogged=None, release=8.0, rate=2.0, seed=None, **contacts):
     """A twin run directory: one discharge per mass [g] (τ = m / rate, rate in g/s), all clogged unless told."""
     c = {**CONTACTS, "mu": mu, "mu_wall": mu, "mu_obstacle": mu, **contacts}
     geometry = {"outlet_d": a, "obstacle": "none" if h is None else "sphere", "cylinder_radius_d": 5.0}
@@ -28,7 +28,7 @@ def sim_run(path, masses, *, h=None, D=2.0, a=3.0, mu=0.5, clogged=None, release
         geometry.update(obstacle_diameter_d=D, obstacle_height_d=h)
     config = {"geometry": dict(geometry), "grains": {"count": 1000, "diameter_mm": 2.5, "density_kg_m3": 2500.0,
                                                      "material": "glass", "polydispersity": 0.0},
-              "contacts": c, "protocol": {"release_height_d": release}}
+              "contacts": c, "protocol": {"release_height_d": release, **({} if seed is None else {"seed": seed})}}
     meta = new_run_meta("sim", geometry, {"diameter_mm": 2.5, "density_kg_m3": 2500.0, "material": "glass"},
                         config=config, units={"tau_s": 0.016})
     path.mkdir(parents=True)
@@ -224,6 +224,55 @@ def test_a_peak_every_resample_finds_at_the_same_place_keeps_the_grids_error(tmp
     assert grid_uncertainty([1.0, 2.0, 3.0, 4.0], [1.0, 1.5, np.nan, 1.0]) == pytest.approx(1.5 / math.sqrt(12))  # no mean at 3
     assert grid_uncertainty([3.0], [1.0]) is None
     assert combined_uncertainty(0.3, 0.4) == pytest.approx(0.5) and combined_uncertainty(0.3, None) is None
+
+
+def test_replicas_that_share_one_mean_read_so_and_a_replica_three_times_higher_does_not():
+    """The likelihood-ratio test of one censored-exponential mean over replicas: on seeded samples of
+    4 replicas x 15 discharges from one mean, cut at 3.5 means as the twin cuts its flows, it rejects
+    at 5 % in about 5 % of samples; with one replica's mean 3 times the others' in most."""
+    from hopperlab.analysis.stats import replica_homogeneity
+
+    rng = np.random.default_rng(21)
+    rep = np.repeat(np.arange(4), 15)
+
+    def p_value(scale):
+        x = rng.exponential(np.repeat(scale, 15))
+        return replica_homogeneity(np.minimum(x, 3.5), x < 3.5, rep)["p"]
+
+    null = np.array([p_value([1.0, 1.0, 1.0, 1.0]) for _ in range(600)])
+    assert 0.03 <= np.mean(null < 0.05) <= 0.075 and 0.4 <= np.median(null) <= 0.6
+    assert np.mean([p_value([1.0, 1.0, 1.0, 3.0]) < 0.05 for _ in range(200)]) > 0.7
+    one = replica_homogeneity([1.0, 2.0], [True, True], [0, 0])
+    assert one["replicas"] == 1 and one["p"] is None
+    assert replica_homogeneity([1.0, 2.0], [False, False], [0, 1])["g"] is None  # no clog: nothing to compare
+
+
+def test_a_merged_point_says_whether_its_replicas_agree_and_what_one_replica_moves(tmp_path):
+    """Merged twin points (merge_runs' replica column): at h = 3 the two replicas' 40 discharges of
+    1 g and of 3 g cannot share one mean (G = 2[40 ln(1/1) + 40 ln(1/3) − 80 ln(1/2)] + 0 from the
+    −d terms), and m/m∞ without one of them is 3 or 1 (the reference's mean is 1 g); the report says
+    they disagree there and gives that range; at h = 4 they agree."""
+    from hopperlab.analysis.compare import replica_notes
+    from hopperlab.analysis.merge import merge_runs
+
+    ref = load_run(sim_run(tmp_path / "ref", [1.0] * 80))
+    merged = []
+    for h, (a, b) in ((3.0, (1.0, 3.0)), (4.0, (2.0, 2.0))):
+        reps = [sim_run(tmp_path / f"h{h:g}r{k}", [v] * 40, h=h, seed=10 * h + k) for k, v in enumerate((a, b))]
+        merged.append(merge_runs(reps, tmp_path / f"h{h:g}"))
+    t = scan_table(merged, [ref], "obstacle_height_d").set_index("obstacle_height_d")
+    g = 2 * (40 * math.log(1 / 3) - 80 * math.log(1 / 2))
+    assert t.loc[3.0, "replicas"] == 2 and t.loc[3.0, "replica_dispersion_mass"] == pytest.approx(g)
+    assert t.loc[3.0, "replica_p_mass"] == pytest.approx(math.erfc(math.sqrt(g / 2)))  # χ² on 1 df
+    assert (t.loc[3.0, "m_norm_loo_low"], t.loc[3.0, "m_norm_loo_high"]) == (pytest.approx(1.0), pytest.approx(3.0))
+    assert t.loc[4.0, "replica_p_mass"] == pytest.approx(1.0) and t.loc[4.0, "m_norm_loo_low"] == pytest.approx(2.0)
+    assert t["reference_replica_p_mass"].isna().all()  # one replica: nothing to test
+    note, = replica_notes(t.reset_index(), "obstacle_height_d")
+    assert "the replicas at obstacle_height_d = 3 disagree" in note and "m/m∞ there is 1.00–3.00 (all: 2.00)" in note
+    assert "after Bonferroni over 2 points" in note
+    calm = t.reset_index()
+    calm = calm[calm["obstacle_height_d"] == 4.0]
+    assert "read as one sample at every point" in replica_notes(calm, "obstacle_height_d")[0]
 
 
 def test_the_second_maximum_pays_for_being_chosen_among_several():
