@@ -403,7 +403,7 @@ def grid_uncertainty(x, y):
     neighbours then sit on the baseline whatever the peak's position. A position uniform over a
     cell of width W has the standard deviation W/√12 (the GUM's rectangular distribution), which
     the bootstrap, drawing the discharges again on the same grid, cannot see: a peak one grid
-    point wide had 97 % of its resamples within 0.02 d of its vertex on a 0.3 d grid
+    point wide had 97 % of its resamples within 0.05 d of its vertex on a 0.3 d grid
     (docs/decisions/0036).
 
     Examples
