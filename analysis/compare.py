@@ -430,7 +430,7 @@ def _h_model_section(peaks, t_d, out):
         "h_model = (D/2 + 1 + t) sec θ − (a/2) tan θ, i.e. a gap s = 1 + t whatever D and a. The formula printed "
         "in the supplement, (D/2 + 1) sec θ − (a/2) cot θ − t cos θ cosec² θ, does not follow from that construction "
         f"(docs/decisions/0011); both are shown. θ = 60°, t = {t_d:g} d (the first wall layer, not fitted); "
-        "dotted: h_pk = h_model; σ = the bootstrap standard error of h_pk.",
+        "dotted: h_pk = h_model; σ = h_pk's error (the bootstrap's and the grid's in quadrature, docs/decisions/0036).",
         figures=[(png, "Simulated h_pk against h_model, re-derived (black) and as printed (red); symbol size grows "
                        "with D; open: peak not resolved.", "h_model.csv")],
         notes=notes, tables=[("Model against measurement (h_model.csv)", table)])

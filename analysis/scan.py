@@ -706,8 +706,8 @@ def describe_counts(p):
 
 
 def describe_peak(p):
-    """One line on a :func:`peak_table` row: h_pk (s_pk) and the peak with their bootstrap standard
-    errors when the peak is resolved; otherwise only what the data say (the highest point, where).
+    """One line on a :func:`peak_table` row: h_pk (s_pk) with its error (the bootstrap's and the
+    grid's) and the peak with its bootstrap standard error when the peak is resolved; otherwise only what the data say (the highest point, where).
 
     An unresolved peak is never given an h_pk with an error bar: its bootstrap spread is the
     reason it is not resolved.
@@ -803,7 +803,7 @@ def h_model_table(peaks, t_d):
         (:func:`~hopperlab.analysis.geometry.h_model`), ``h_model_tangent_d``
         (:func:`~hopperlab.analysis.geometry.h_model_tangent`, sphere centre), ``s_model_d`` (= 1 + t),
         ``diff_printed_d`` and ``diff_tangent_d`` (h_pk − model), ``z_printed``, ``z_tangent``
-        (the differences over h_pk's bootstrap standard error).
+        (the differences over h_pk's error ``h_pk_se``, the bootstrap's and the grid's).
     """
     from hopperlab.analysis.geometry import h_model, h_model_tangent
 
