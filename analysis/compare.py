@@ -170,7 +170,7 @@ def replica_notes(scan, by, confidence=0.95):
         dof = df["replicas"] - 1
         g_all = float((df["replica_dispersion_mass"] * dof).sum())
         p_all = float(sps.chi2.sf(g_all, int(dof.sum())))
-        where = f"{by} = {worst[by]:g}"
+        where = f"h = {worst[by]:g} d" if by == "obstacle_height_d" else f"{by} = {worst[by]:g}"
         loo = (f"; without one replica at a time m/m∞ there is {worst['m_norm_loo_low']:.2f}–{worst['m_norm_loo_high']:.2f} "
                f"(all: {worst['m_norm']:.2f})") if worst["m_norm_loo_low"] == worst["m_norm_loo_low"] else ""
         p_ref = df["reference_replica_p_mass"].iloc[0]

@@ -268,7 +268,7 @@ def test_a_merged_point_says_whether_its_replicas_agree_and_what_one_replica_mov
     assert t.loc[4.0, "replica_p_mass"] == pytest.approx(1.0) and t.loc[4.0, "m_norm_loo_low"] == pytest.approx(2.0)
     assert t["reference_replica_p_mass"].isna().all()  # one replica: nothing to test
     note, = replica_notes(t.reset_index(), "obstacle_height_d")
-    assert "the replicas at obstacle_height_d = 3 disagree" in note and "m/m∞ there is 1.00–3.00 (all: 2.00)" in note
+    assert "the replicas at h = 3 d disagree" in note and "m/m∞ there is 1.00–3.00 (all: 2.00)" in note
     assert "after Bonferroni over 2 points" in note
     calm = t.reset_index()
     calm = calm[calm["obstacle_height_d"] == 4.0]

@@ -3,7 +3,7 @@
     python data_samples/twin/scan_numbers.py [SCAN]        # default data_samples/twin/scan
 
 One row per point (h and the gap s [d], usable discharges, clogs, ⟨m⟩/m∞ and ⟨τ⟩/τ∞ with their 95 %
-intervals), then the report's peak lines. Everything comes from the functions ``hopperlab compare``
+intervals), then the report's peak lines and its line on whether each point's replicas agree. Everything comes from the functions ``hopperlab compare``
 runs, with its defaults (300 bootstrap resamples, seed 0, 95 %), on the shipped tables: the points
 normalised by the scan's one run without obstacle. ``bench/studies/refresh_docs.py`` re-captures
 this into docs/twin.md, and a test fails while the block there is stale, so the numbers the docs
@@ -13,7 +13,7 @@ quote are the tables'.
 import sys
 from pathlib import Path
 
-from hopperlab.analysis.compare import peak_notes
+from hopperlab.analysis.compare import peak_notes, replica_notes
 from hopperlab.analysis.scan import peak_table, scan_table
 from hopperlab.errors import InputError
 from hopperlab.rundir.discharges import load_run
@@ -37,7 +37,7 @@ def scan_numbers(scan):
                      f"{r['m_norm_low']:.2f}-{r['m_norm_high']:.2f},{r['tau_norm']:.2f},"
                      f"{r['tau_norm_low']:.2f}-{r['tau_norm_high']:.2f}")
     peaks = peak_table(points, refs, "obstacle_height_d", n_boot=300, seed=0, explicit=refs)
-    return lines + [""] + peak_notes(peaks)
+    return lines + [""] + peak_notes(peaks) + replica_notes(table, "obstacle_height_d")
 
 
 def main(argv=None):
