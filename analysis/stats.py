@@ -200,7 +200,7 @@ def replica_homogeneity(values, observed, replica):
     -------
     dict
         ``replicas`` (k), ``g``, ``df``, ``p``, ``dispersion``; ``g`` ... None with fewer than two
-        replicas or no clog.
+        replicas, no clog, or a replica whose clogs all have size 0 (a mean of 0 has no likelihood to compare).
 
     Examples
     --------
@@ -220,7 +220,10 @@ def replica_homogeneity(values, observed, replica):
     def loglik(d, s):
         return d * math.log(d / s) - d if d > 0 else 0.0
 
-    split = sum(loglik(float(c[rep == k].sum()), float(x[rep == k].sum())) for k in keys)
+    parts = [(float(c[rep == k].sum()), float(x[rep == k].sum())) for k in keys]
+    if any(d > 0 and s <= 0 for d, s in parts):  # a replica of clogs at zero size: its mean is 0, no test
+        return out
+    split = sum(loglik(d, s) for d, s in parts)
     g = max(0.0, 2.0 * (split - loglik(d_all, s_all)))
     df = len(keys) - 1
     out.update(g=g, df=df, p=float(stats.chi2.sf(g, df)), dispersion=g / df)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from hopperlab.analysis.compare import compare_runs
 from hopperlab.analysis.geometry import gap_sphere, h_model, h_model_tangent
@@ -245,6 +246,22 @@ def test_replicas_that_share_one_mean_read_so_and_a_replica_three_times_higher_d
     one = replica_homogeneity([1.0, 2.0], [True, True], [0, 0])
     assert one["replicas"] == 1 and one["p"] is None
     assert replica_homogeneity([1.0, 2.0], [False, False], [0, 1])["g"] is None  # no clog: nothing to compare
+
+
+@given(st.lists(st.tuples(st.floats(0, 1e6), st.booleans(), st.integers(0, 4)), max_size=40))
+@settings(max_examples=300, deadline=None)
+def test_the_replica_test_of_any_sample_is_a_probability_or_none(rows):
+    """Any sizes (zeros included), clogs or cut flows and replica labels: G >= 0 and p in [0, 1] with
+    k - 1 degrees of freedom, or no test (fewer than two replicas, no clog, a replica of zero-size
+    clogs); never an exception."""
+    from hopperlab.analysis.stats import replica_homogeneity
+
+    x = [r[0] for r in rows]
+    r = replica_homogeneity(x, [r[1] for r in rows], [r[2] for r in rows])
+    assert r["replicas"] == len({row[2] for row in rows})
+    if r["g"] is not None:
+        assert r["g"] >= 0 and 0 <= r["p"] <= 1 and r["df"] == r["replicas"] - 1 >= 1
+        assert r["dispersion"] == pytest.approx(r["g"] / r["df"])
 
 
 def test_a_merged_point_says_whether_its_replicas_agree_and_what_one_replica_moves(tmp_path):
