@@ -87,3 +87,13 @@ def test_a_peak_narrower_than_the_grid_gets_the_grids_error():
     r = grid.summarise(rows)
     assert all(reported >= 0.3 / np.sqrt(12) - 1e-9 for _, _, reported, _, _ in rows)
     assert r["range_16_84"] < 0.5 and r["reported_2"] >= 0.9
+
+
+def test_a_second_maximum_is_rarely_resolved_where_there_is_none_and_often_where_there_is():
+    """``hpk_second.py`` at the shipped scan's counts: after a sharp peak at 3.2 d a flat tail shows a
+    resolved second maximum in about the rule's 5 %, a bump like the scan's (1.6 at 4.1 d) in half."""
+    second = load_script(SCRIPT.parent / "hpk_second.py")
+    assert second.curve(0.0)[6] == pytest.approx(1.05, abs=1e-6) and second.curve(0.55)[6] == pytest.approx(1.6, abs=1e-3)
+    flat, _ = second.share_resolved(second.curve(0.0), scans=300, n_boot=4, rng=np.random.default_rng(8))
+    bump, at = second.share_resolved(second.curve(0.55), scans=150, n_boot=4, rng=np.random.default_rng(9))
+    assert flat <= 0.09 and bump >= 0.35 and at <= bump
