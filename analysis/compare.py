@@ -159,6 +159,7 @@ def replica_notes(scan, by, confidence=0.95):
     once (the G's and degrees of freedom summed), and m/m∞ there without one replica at a time. The
     intervals take each point's discharges as one sample; where the replicas disagree they are
     too narrow, by about √(G/df) (docs/decisions/0038)."""
+    import pandas as pd
     from scipy import stats as sps
 
     notes = []
@@ -172,9 +173,9 @@ def replica_notes(scan, by, confidence=0.95):
         p_all = float(sps.chi2.sf(g_all, int(dof.sum())))
         where = f"h = {worst[by]:g} d" if by == "obstacle_height_d" else f"{by} = {worst[by]:g}"
         loo = (f"; without one replica at a time m/m∞ there is {worst['m_norm_loo_low']:.2f}–{worst['m_norm_loo_high']:.2f} "
-               f"(all: {worst['m_norm']:.2f})") if worst["m_norm_loo_low"] == worst["m_norm_loo_low"] else ""
+               f"(all: {worst['m_norm']:.2f})") if pd.notna(worst["m_norm_loo_low"]) and pd.notna(worst["m_norm"]) else ""
         p_ref = df["reference_replica_p_mass"].iloc[0]
-        ref = "" if p_ref != p_ref or p_ref is None else f"; the reference's replicas: p = {p_ref:.2g}"
+        ref = f"; the reference's replicas: p = {p_ref:.2g}" if pd.notna(p_ref) else ""
         verdict = (f"the replicas at {where} disagree" if p_b < alpha or p_all < alpha else
                    f"the replicas read as one sample at every point; they agree least at {where}")
         notes.append(f"{label}, replicas: {verdict} ({int(worst['replicas'])} replicas, G/df = "

@@ -290,6 +290,12 @@ def test_a_merged_point_says_whether_its_replicas_agree_and_what_one_replica_mov
     calm = t.reset_index()
     calm = calm[calm["obstacle_height_d"] == 4.0]
     assert "read as one sample at every point" in replica_notes(calm, "obstacle_height_d")[0]
+    # a reference without a clog leaves no m/m∞ and its replicas no test: the line says the rest
+    bare = pd.DataFrame([{"group": "g", "obstacle_height_d": 3.0, "replicas": 2, "replica_p_mass": 0.01,
+                          "replica_dispersion_mass": 6.6, "m_norm": None, "m_norm_loo_low": None,
+                          "m_norm_loo_high": None, "reference_replica_p_mass": None}])
+    note, = replica_notes(bare, "obstacle_height_d")
+    assert "the replicas at h = 3 d disagree" in note and "without one replica" not in note and "reference's" not in note
 
 
 def test_the_second_maximum_pays_for_being_chosen_among_several():
