@@ -120,8 +120,9 @@ def error_parts(p):
 
 def peak_notes(peaks, confidence=0.95):
     """One line per scan and quantity: h_pk and s_pk (beside the paper's s_pk) with their errors
-    (the bootstrap's and the grid's in quadrature, both parts named), m_pk/m∞ or τ_pk/τ∞ with its interval at ``confidence``, and the second maximum; a peak
-    or second maximum not resolved is said to be so at the scan's counts."""
+    (the bootstrap's and the grid's in quadrature, both parts named), m_pk/m∞ or τ_pk/τ∞ with its
+    interval at ``confidence``, and the second maximum; a peak or second maximum not resolved is
+    said to be so at the scan's counts."""
     notes = []
     for p in peaks.to_dict("records"):
         name = f"{p['group']}, {'<m>/m∞' if p['quantity'] == 'mass' else '<τ>/τ∞'}"
@@ -176,8 +177,12 @@ def replica_notes(scan, by, confidence=0.95):
                f"(all: {worst['m_norm']:.2f})") if pd.notna(worst["m_norm_loo_low"]) and pd.notna(worst["m_norm"]) else ""
         p_ref = df["reference_replica_p_mass"].iloc[0]
         ref = f"; the reference's replicas: p = {p_ref:.2g}" if pd.notna(p_ref) else ""
-        verdict = (f"the replicas at {where} disagree" if p_b < alpha or p_all < alpha else
-                   f"the replicas read as one sample at every point; they agree least at {where}")
+        if p_b < alpha:
+            verdict = f"the replicas at {where} disagree"
+        elif p_all < alpha:
+            verdict = f"over the scan the replicas scatter more than their discharges; they agree least at {where}"
+        else:
+            verdict = f"the replicas read as one sample at every point; they agree least at {where}"
         notes.append(f"{label}, replicas: {verdict} ({int(worst['replicas'])} replicas, G/df = "
                      f"{worst['replica_dispersion_mass']:.2f}, p = {worst['replica_p_mass']:.3g}, {p_b:.3g} after "
                      f"Bonferroni over {n} points; all points together: G = {g_all:.1f} on {int(dof.sum())} df, "

@@ -296,6 +296,11 @@ def test_a_merged_point_says_whether_its_replicas_agree_and_what_one_replica_mov
                           "m_norm_loo_high": None, "reference_replica_p_mass": None}])
     note, = replica_notes(bare, "obstacle_height_d")
     assert "the replicas at h = 3 d disagree" in note and "without one replica" not in note and "reference's" not in note
+    # no point alone, but all of them together: the scan's replicas scatter more than their discharges
+    spread = pd.concat([bare.assign(obstacle_height_d=h, replica_p_mass=0.04, replica_dispersion_mass=4.2)
+                        for h in (3.0, 3.5, 4.0, 4.5)], ignore_index=True)
+    note, = replica_notes(spread, "obstacle_height_d")
+    assert "over the scan the replicas scatter more than their discharges; they agree least at h = 3 d" in note
 
 
 def test_the_second_maximum_pays_for_being_chosen_among_several():
