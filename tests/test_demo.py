@@ -80,7 +80,8 @@ def test_demo_then_a_second_run_into_one_directory(cli, tmp_path):
     assert len(bench) >= 2 and bench[-1] == (7, 7), r.stderr
     assert [d for d, _ in bench] == sorted(d for d, _ in bench)
     assert "\r" not in r.stderr  # no bar redrawn into a log
-    assert "given more than once" not in r.stderr, r.stderr  # the demo gives compare each reference once
+    # the demo gives compare each reference once, and the shipped scan shares its reference's protocol
+    assert "warning" not in r.stderr, r.stderr
 
     stale = out / "bench" / "reference" / "stale.txt"
     stale.write_text("left by the first run")

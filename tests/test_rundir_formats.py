@@ -355,7 +355,7 @@ SHIPPED_RUNS = sorted({p.parent for base in ("data_samples", "bench/studies/resu
 
 
 def test_the_shipped_run_directories_are_found():
-    """The bench scan (16 runs), the twin scan (7), and every study replica that has written its
+    """The bench scan (16 runs), the twin scan (13 points), and every study replica that has written its
     table, as the studies' own index.csv files list them (they grow from session to session)."""
     import csv
 
@@ -364,7 +364,7 @@ def test_the_shipped_run_directories_are_found():
         rows = list(csv.DictReader(index.read_text().splitlines()))
         studies += sum((index.parent / r["dir"] / "run.json").exists() for r in rows)
     scans = [p for p in SHIPPED_RUNS if p.is_relative_to(ROOT / "data_samples")]
-    assert len(scans) == 16 + 7 and studies > 0 and len(SHIPPED_RUNS) == len(scans) + studies
+    assert len(scans) == 16 + 13 and studies > 0 and len(SHIPPED_RUNS) == len(scans) + studies
 
 
 @pytest.mark.parametrize("run", SHIPPED_RUNS, ids=lambda p: p.relative_to(ROOT).as_posix())

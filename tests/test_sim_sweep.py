@@ -150,18 +150,30 @@ def test_a_slurm_sweeps_dashboard_answers_on_this_machine_only_unless_the_file_s
         _slurm_args({"cores": 1, "worker_extra_args": "--no-dashboard"})
 
 
-def test_shipped_scan_record_is_refused_now(data_samples):
-    """The shipped scan's sweep file is kept as the record of what ran; its spheres at h >= 4.6 d
-    reach the cone's junction with the R = 5 d cylinder, which the twin now refuses, naming the
-    radius that would do; the shipped index holds every replica of the record complete."""
+def test_shipped_scan_meets_issue_12s_counts(data_samples):
+    """Issue 12's counts on the shipped h_pk scan: >= 120 usable discharges at every height within
+    0.6 d of the h_pk its report finds, >= 60 at every other height, >= 150 at the reference (the
+    pool's included, as the report counts them); its sweep file, the record of what ran, loads, and
+    its index holds every replica of it complete."""
+    from hopperlab.analysis.scan import peak_table
+    from hopperlab.analysis.stats import usable_discharges
+    from hopperlab.rundir.discharges import load_run
 
-    record = data_samples / "twin" / "scan" / "sweep.toml"
-    with pytest.raises(ConfigError, match="junction with the cylinder at z = 6.06 d: raise geometry.cylinder_radius_d"):
-        load_sweep(record)
-    shipped = pd.read_csv(data_samples / "twin" / "scan" / "index.csv")
-    provenance = json.loads((data_samples / "twin" / "scan" / "provenance.json").read_text())
-    assert len(shipped) == provenance["replicas"] and shipped["point"].nunique() == provenance["points"]
-    assert (shipped["state"] == "complete").all()
+    scan = data_samples / "twin" / "scan"
+    tasks = expand_sweep(load_sweep(scan / "sweep.toml"))
+    index = pd.read_csv(scan / "index.csv")
+    assert sorted(zip(index["point"], index["replica"])) == sorted((t["point"], t["replica"]) for t in tasks)
+    assert (index["state"] == "complete").all()
+    runs = [load_run(p) for p in sorted(scan.glob("p0*"))]
+    refs = [r for r in runs if r.geometry["obstacle"] == "none"]
+    points = [r for r in runs if r not in refs]
+    n = {r.geometry["obstacle_height_d"]: len(usable_discharges(r.discharges)) for r in points}
+    assert len(refs) == 1 and len(usable_discharges(refs[0].discharges)) >= 150
+    peak, = peak_table(points, refs, "obstacle_height_d", n_boot=300, seed=0, explicit=refs).query(
+        "quantity == 'mass'").itertuples()
+    assert peak.resolved
+    near = {h for h in n if abs(h - peak.h_pk_d) <= 0.6}
+    assert len(near) >= 4 and all(n[h] >= 120 for h in near) and all(n[h] >= 60 for h in n), (peak.h_pk_d, n)
 
 
 def test_the_shipped_scan_agrees_with_its_provenance(data_samples):
@@ -202,8 +214,9 @@ def test_what_the_twin_ships_stays_small(data_samples):
 
 
 def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
-    """The shipped scan (a = 3 d, sphere D = 2 d, 40 discharges a point): the sphere plugs the
-    outlet while its gap to the wall s < 1.9 d (the paper's s_pk) and no longer does beyond."""
+    """The shipped scan (a = 3 d, sphere D = 2 d, mu = 0.5, N = 1500): the sphere plugs the outlet
+    while its gap to the wall s <= 1.6 d (<m> and <tau> below the reference's at 95 %), and lets
+    more through than the reference at s = 1.9 d, the paper's s_pk, at 95 %."""
     from hopperlab.analysis.scan import scan_table
     from hopperlab.rundir.discharges import load_run
 
@@ -211,10 +224,11 @@ def test_shipped_twin_scan_shows_the_obstacle_effect(data_samples):
     runs = [load_run(p) for p in sorted(scan.glob("p0*"))]
     refs = [r for r in runs if r.geometry["obstacle"] == "none"]
     table = scan_table([r for r in runs if r not in refs], refs, "obstacle_height_d").set_index("obstacle_height_d")
-    assert list(table.index) == [2.0, 2.6, 3.2, 3.8, 4.6, 6.0] and (table["n"] >= 40).all()
-    plugged, open_ = table[table["s_d"] < 1.85], table[table["s_d"] > 1.85]
-    assert (plugged["m_norm_high"] < 0.5).all() and (plugged["tau_norm_high"] < 0.6).all()
-    assert (open_["m_norm_low"] > 0.75).all() and (open_["m_norm"] > 1.0).all()
+    assert list(table.index) == [2.0, 2.6, 2.9, 3.2, 3.5, 3.8, 4.1, 4.4, 4.7, 5.0, 5.6, 6.2]
+    plugged = table[table["s_d"] < 1.65]
+    assert list(plugged.index) == [2.0, 2.6]
+    assert (plugged["m_norm_high"] < 1).all() and (plugged["tau_norm_high"] < 1).all()
+    assert table.loc[3.2, "m_norm_low"] > 1 and table.loc[3.2, "tau_norm_low"] > 1
 
 
 @pytest.mark.slow
