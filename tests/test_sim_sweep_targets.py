@@ -8,7 +8,7 @@ import shutil
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hopperlab.cli import main
@@ -160,11 +160,13 @@ TOML_VALUES = st.one_of(st.integers(-5, 1500), st.floats(allow_nan=False, allow_
 
 
 def _toml(value):
-    return json.dumps(value, ensure_ascii=False) if not isinstance(value, bool) else str(value).lower()
+    # JSON's escapes are TOML's, but JSON leaves DEL (0x7f) raw, which a TOML string may not hold
+    return json.dumps(value, ensure_ascii=False).replace("\x7f", "\\u007f") if not isinstance(value, bool) else str(value).lower()
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(value=TOML_VALUES)
+@example(value="\x7f")  # a string of DEL, which JSON leaves raw (CI's hypothesis found it, session 34)
 def test_any_point_replica_count_loads_as_that_many_or_is_refused_in_one_line(tmp_path, value):
     path = write(tmp_path, narrow=f"replicas = {_toml(value)}")
     if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= 999:
