@@ -28,10 +28,8 @@ import pandas as pd
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from convergence import Z95  # noqa: E402  (a sibling script, not a package)
-from scan_so_far import own_over_pool  # noqa: E402
+from scan_so_far import own_over_pool  # noqa: E402  (a sibling script, not a package)
 
-from hopperlab.analysis.scan import log_ratio_interval  # noqa: E402
 from hopperlab.analysis.stats import (effective_clogs, exponential_mean, replica_homogeneity,  # noqa: E402
                                       usable_discharges)
 from hopperlab.errors import InputError  # noqa: E402
@@ -64,10 +62,10 @@ def sample(point_dirs):
 
 
 def normalised(s, ref):
-    """``s``'s ⟨m⟩ over the reference's, (ratio, low, high) at nominal 95 %; None without a clog."""
-    if not ((s["d_eff"] or 0) > 0 and (ref["d_eff"] or 0) > 0):
-        return None
-    return log_ratio_interval(np.log(s["m"] / ref["m"]), np.sqrt(1 / s["d_eff"] + 1 / ref["d_eff"]), Z95)
+    """``s``'s ⟨m⟩ over the reference's, (ratio, low, high) at nominal 95 % (scan_so_far's ratio of
+    means); None without a clog."""
+    c = own_over_pool(s, ref)
+    return None if c is None else (c["ratio"], c["low"], c["high"])
 
 
 def join(*samples):
@@ -91,7 +89,8 @@ def peak_check(fresh_dirs, shipped_dirs, reference_dirs):
     everything = exponential_mean(values, observed)
     return {"fresh": fresh, "shipped": shipped, "reference": ref,
             "fresh_norm": normalised(fresh, ref), "shipped_norm": normalised(shipped, ref),
-            "all_norm": normalised({"m": everything.value, "d_eff": effective_clogs(values, observed)}, ref),
+            "all_norm": normalised({"m": everything.value, "clogs": int(observed.sum()),
+                                    "d_eff": effective_clogs(values, observed)}, ref),
             "fresh_over_shipped": own_over_pool(fresh, shipped),
             "homogeneity": {"fresh": replica_homogeneity(fresh["values"], fresh["observed"], fresh["replica"]),
                             "shipped": replica_homogeneity(shipped["values"], shipped["observed"], shipped["replica"]),
